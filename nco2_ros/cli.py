@@ -1,0 +1,144 @@
+"""``nco2-solve``: plan one SOPCC instance from a TSPLIB file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import sys
+from typing import NoReturn, Sequence
+
+import numpy as np
+
+from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.solve import METHODS, solve, SolveParams
+from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
+from nco2_ros.tsplib import benchmark_rewards, read_rewards, read_tour, read_tsplib
+
+PROG = 'nco2-solve'
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f'{self.prog}: error: {message}\n')
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _OneLineParser(
+        prog=PROG,
+        description='Solve a Stochastic Orienteering Problem with Chance Constraints on a '
+                    'TSPLIB graph and print the path, its reward and failure probability.',
+    )
+    parser.add_argument('--tsplib', required=True, type=Path, help='TSPLIB .tsp file')
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument('--budget', type=float,
+                        help='travel budget (default: half the optimal tour of a .opt.tour '
+                             'file beside the .tsp, the paper\'s convention)')
+    budget.add_argument('--budget-samples', type=Path,
+                        help='file of budget samples (one number per line): uncertain energy')
+    parser.add_argument('--pf', type=float, default=0.1, help='failure bound P_f in (0, 1)')
+    parser.add_argument('--start', type=int, default=0, help='start vertex (0-based)')
+    parser.add_argument('--goal', type=int, help='goal vertex (0-based; default: last)')
+    rewards = parser.add_mutually_exclusive_group()
+    rewards.add_argument('--rewards-seed', type=int, default=0,
+                         help='rewards = numpy.random.default_rng(SEED).random(N)')
+    rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
+    parser.add_argument('--kappa', type=float, default=0.5,
+                        help='deterministic share of the edge cost (paper: 0.5)')
+    parser.add_argument('--method', choices=METHODS, default='baseline')
+    parser.add_argument('--rollouts', type=int, default=100, help='paths per iteration (K)')
+    parser.add_argument('--samples', type=int, default=100, help='SAA cost samples per edge (S)')
+    parser.add_argument('--sample-heuristic', action='store_true',
+                        help='sample from softmax of the heuristic instead of greedy arg-max')
+    parser.add_argument('--iterations', type=int, default=1, help='improvement iterations')
+    parser.add_argument('--time-limit', type=float, help='stop after this many seconds')
+    parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
+    parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    return parser
+
+
+def _budget(args: argparse.Namespace, tsp: Path, instance) -> np.ndarray | float:
+    if args.budget is not None:
+        return args.budget
+    if args.budget_samples is not None:
+        try:
+            return np.loadtxt(args.budget_samples, dtype=np.float64, ndmin=1, comments='#')
+        except ValueError as error:
+            raise ValueError(f'{args.budget_samples}: budget samples must be numbers ({error})')
+    tour_file = tsp.with_suffix('.opt.tour')
+    if not tour_file.exists():
+        raise ValueError(f'--budget is required: no {tour_file.name} beside {tsp} to derive it')
+    return float(instance.tour_length(read_tour(tour_file)) // 2)
+
+
+def _stop(args: argparse.Namespace) -> StoppingCriterion:
+    iterations = MaxIterations(args.iterations)
+    if args.time_limit is None:
+        return iterations
+    return FirstOf(iterations, MaxRuntime(args.time_limit))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        instance = read_tsplib(args.tsplib)
+        n = instance.num_vertices
+        rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
+                   else benchmark_rewards(n, args.rewards_seed))
+        problem = instance.to_problem(
+            rewards, _budget(args, args.tsplib, instance), args.pf, start=args.start,
+            goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa),
+        )
+        params = SolveParams(
+            method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
+            greedy=not args.sample_heuristic,
+        )
+        stop = _stop(args)
+    except (OSError, ValueError) as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 2
+
+    result = solve(problem, params, stop, seed=args.seed)
+    summary = {
+        'instance': problem.name,
+        'num_vertices': n,
+        'budget': problem.budget.tolist() if problem.budget.size > 1 else float(problem.budget[0]),
+        'p_f': problem.p_f,
+        'start': problem.start,
+        'goal': problem.goal,
+        'method': result.method,
+        'seed': args.seed,
+        'path': list(result.path),
+        'reward': result.reward,
+        'failure': result.failure,
+        'failure_method': result.failure_method,
+        'failure_stderr': result.failure_stderr,
+        'meets_pf': result.meets_pf,
+        'time_s': result.runtime,
+        't_path': result.stats.t_path,
+        'iterations': result.stats.iterations,
+        'rollouts': result.stats.rollouts,
+        'unique_paths': result.stats.unique_paths,
+        'evaluated_paths': result.stats.evaluated_paths,
+    }
+    if args.plot is not None:
+        from nco2_ros.plotting import plot_path  # matplotlib only when asked for
+
+        title = (f'{problem.name}: {result.method}  R = {result.reward:.2f}  '
+                 f'F = {100 * result.failure:.1f}% (P_f = {100 * problem.p_f:.0f}%)')
+        summary['plot'] = str(plot_path(problem, result.path, args.plot, title))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f'{problem.name}: {n} vertices, budget {summary["budget"]}, P_f {problem.p_f}')
+        print(f'path ({len(result.path)} vertices): {" ".join(map(str, result.path))}')
+        print(f'reward {result.reward:.3f}  failure {result.failure:.4f} ({result.failure_method})'
+              f'  meets P_f: {"yes" if result.meets_pf else "NO"}  time {result.runtime:.3f} s')
+        if 'plot' in summary:
+            print(f'plot: {summary["plot"]}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

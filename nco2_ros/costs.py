@@ -1,0 +1,99 @@
+"""Stochastic edge-cost models.
+
+A cost model turns deterministic edge lengths ``d_ij`` into random travel
+costs.  The planner only needs to *draw samples* (the SAA check of
+Algorithm 1 and the Monte Carlo risk estimate work with samples alone); a
+model that can also give the exact exceedance probability of a path cost
+lets the planner report the failure probability exactly.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+import math
+
+import numpy as np
+import torch
+
+
+class CostModel(abc.ABC):
+    """Distribution of the cost of traversing an edge of length ``d``."""
+
+    @abc.abstractmethod
+    def sample(
+        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
+    ) -> torch.Tensor:
+        """Draw ``num_samples`` i.i.d. costs per edge: ``[*] -> [*, num_samples]``."""
+
+    def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float | None:
+        """Return ``Pr[C(path) > B]`` exactly, or None when the model has no closed form.
+
+        ``path_distances`` are the lengths of the path's edges; ``budgets`` are
+        equally likely budget values (one value for a deterministic budget).
+        """
+        return None
+
+
+@dataclass(frozen=True)
+class ShiftedExponentialCost(CostModel):
+    """The paper's cost model ``c_ij = kappa * d_ij + Exp(rate = 1 / ((1 - kappa) * d_ij))``.
+
+    The mean cost equals ``d_ij``; ``kappa`` is the deterministic share.
+    """
+
+    kappa: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.kappa) and 0.0 <= self.kappa < 1.0):
+            raise ValueError(f'kappa must be in [0, 1), got {self.kappa!r}')
+
+    def sample(
+        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
+    ) -> torch.Tensor:
+        unit = torch.empty(
+            (*distances.shape, num_samples), dtype=distances.dtype, device=distances.device
+        ).exponential_(generator=generator)
+        # Exp(rate = 1 / ((1 - kappa) d)) == (1 - kappa) d * Exp(1); zero-length edges cost 0.
+        return distances.unsqueeze(-1) * (self.kappa + (1.0 - self.kappa) * unit)
+
+    def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float:
+        distances = np.asarray(path_distances, dtype=np.float64)
+        shift = self.kappa * distances.sum()
+        means = (1.0 - self.kappa) * distances[distances > 0.0]
+        slack = np.asarray(budgets, dtype=np.float64).ravel() - shift
+        return float(np.mean(hypoexponential_tail(means, slack)))
+
+
+# Budget values per batched matrix exponential: bounds memory at U * m * m doubles.
+_TAIL_CHUNK = 32
+
+
+def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``Pr[X_1 + ... + X_m > t]`` for independent ``X_i ~ Exp(mean = means[i])``.
+
+    The sum is a phase-type distribution with a bidiagonal sub-generator
+    ``T``; its tail is ``alpha @ expm(T t) @ 1``.  The matrix exponential stays
+    accurate when rates repeat or nearly repeat, where the textbook
+    closed form (a sum with ``1 / (rate_i - rate_j)`` factors) cancels badly.
+    """
+    means = np.asarray(means, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    if means.size == 0:
+        return np.where(t < 0.0, 1.0, 0.0)
+    tail = np.ones_like(t)
+    positive = t > 0.0
+    if not positive.any():
+        return tail
+    values, inverse = np.unique(t[positive], return_inverse=True)
+    rates = torch.from_numpy(1.0 / means)
+    sub_generator = torch.diag(-rates) + torch.diag(rates[:-1], diagonal=1)  # shape: (m, m)
+    alive = np.empty_like(values)
+    for chunk in range(0, values.size, _TAIL_CHUNK):
+        times = torch.from_numpy(values[chunk:chunk + _TAIL_CHUNK])  # shape: (U,)
+        scaled = sub_generator.unsqueeze(0) * times.view(-1, 1, 1)  # shape: (U, m, m)
+        # Starting in phase 1, row 0 of expm(T t) holds the phase probabilities at time t.
+        phases = torch.linalg.matrix_exp(scaled)[:, 0, :]  # shape: (U, m)
+        alive[chunk:chunk + _TAIL_CHUNK] = phases.sum(-1).clamp(0.0, 1.0).numpy()
+    tail[positive] = alive[inverse]
+    return tail

@@ -1,0 +1,145 @@
+"""The SOPCC instance: a validated, immutable data object."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from nco2_ros.costs import CostModel, ShiftedExponentialCost
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=np.float64, copy=True)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """Stochastic Orienteering Problem with Chance Constraints.
+
+    Find a path ``start -> goal`` without revisits that maximizes the reward
+    of the visited vertices subject to ``Pr[cost > budget] <= p_f``.
+
+    Build it with :meth:`from_coordinates` or pass a distance matrix.  The
+    budget is a scalar or ``S`` equally likely samples (a robot's uncertain
+    remaining energy).  Arrays are copied and made read-only.
+    """
+
+    distances: np.ndarray
+    rewards: np.ndarray
+    start: int
+    goal: int
+    budget: np.ndarray
+    p_f: float
+    cost_model: CostModel = field(default_factory=ShiftedExponentialCost)
+    coordinates: np.ndarray | None = None
+    name: str = ''
+
+    def __post_init__(self) -> None:
+        distances = _frozen(self.distances)
+        rewards = _frozen(self.rewards)
+        budget = _frozen(np.atleast_1d(np.asarray(self.budget, dtype=np.float64)))
+        if distances.ndim != 2 or distances.shape[0] != distances.shape[1]:
+            raise ValueError(f'distances must be a square [N, N] matrix, got {distances.shape}')
+        n = distances.shape[0]
+        if n < 2:
+            raise ValueError(f'a problem needs at least 2 vertices, got {n}')
+        if not np.all(np.isfinite(distances)) or np.any(distances < 0.0):
+            raise ValueError('distances must be finite and non-negative')
+        if np.any(np.diag(distances) != 0.0):
+            raise ValueError('distances must have a zero diagonal')
+        if rewards.shape != (n,):
+            raise ValueError(f'rewards must have shape ({n},), got {rewards.shape}')
+        if not np.all(np.isfinite(rewards)) or np.any(rewards < 0.0):
+            raise ValueError('rewards must be finite and non-negative')
+        for label in ('start', 'goal'):
+            index = getattr(self, label)
+            if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+                raise ValueError(f'{label} must be an integer vertex index, got {index!r}')
+            if not 0 <= index < n:
+                raise ValueError(f'{label} = {index} is not a vertex index in [0, {n - 1}]')
+            object.__setattr__(self, label, int(index))
+        if budget.ndim != 1 or budget.size == 0:
+            raise ValueError('budget must be a scalar or a non-empty 1-D array of samples')
+        if not np.all(np.isfinite(budget)) or np.any(budget <= 0.0):
+            raise ValueError('budget (every sample) must be finite and > 0')
+        p_f = float(self.p_f)
+        if not (np.isfinite(p_f) and 0.0 < p_f < 1.0):
+            raise ValueError(f'p_f must be in (0, 1), got {self.p_f!r}')
+        if not isinstance(self.cost_model, CostModel):
+            raise ValueError(f'cost_model must be a CostModel, got {type(self.cost_model).__name__}')
+        if self.coordinates is not None:
+            coordinates = _frozen(self.coordinates)
+            if coordinates.shape != (n, 2) or not np.all(np.isfinite(coordinates)):
+                raise ValueError(f'coordinates must be finite with shape ({n}, 2)')
+            object.__setattr__(self, 'coordinates', coordinates)
+        object.__setattr__(self, 'distances', distances)
+        object.__setattr__(self, 'rewards', rewards)
+        object.__setattr__(self, 'budget', budget)
+        object.__setattr__(self, 'p_f', p_f)
+
+    @classmethod
+    def from_coordinates(
+        cls,
+        coordinates: np.ndarray | Sequence[Sequence[float]],
+        rewards: np.ndarray | Sequence[float],
+        start: int,
+        goal: int,
+        budget: float | np.ndarray | Sequence[float],
+        p_f: float,
+        cost_model: CostModel | None = None,
+        name: str = '',
+    ) -> Problem:
+        """Build a problem on points in the plane with Euclidean edge lengths."""
+        points = np.asarray(coordinates, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 2:
+            raise ValueError(f'coordinates must have shape [N, 2], got {points.shape}')
+        if not np.all(np.isfinite(points)):
+            raise ValueError('coordinates must be finite')
+        return cls(
+            distances=euclidean_distances(points),
+            rewards=np.asarray(rewards, dtype=np.float64),
+            start=start,
+            goal=goal,
+            budget=np.asarray(budget, dtype=np.float64),
+            p_f=p_f,
+            cost_model=cost_model if cost_model is not None else ShiftedExponentialCost(),
+            coordinates=points,
+            name=name,
+        )
+
+    @property
+    def num_vertices(self) -> int:
+        return self.distances.shape[0]
+
+    def path_reward(self, path: Sequence[int]) -> float:
+        """``R(P)``: rewards of every vertex of the path except the start."""
+        return float(self.rewards[list(path[1:])].sum())
+
+    def path_distances(self, path: Sequence[int]) -> np.ndarray:
+        """Lengths of the path's edges, in order."""
+        nodes = np.asarray(path, dtype=np.int64)
+        return self.distances[nodes[:-1], nodes[1:]]
+
+    def check_path(self, path: Sequence[int]) -> None:
+        """Raise ValueError unless ``path`` is a start-to-goal path without revisits."""
+        nodes = [int(v) for v in path]
+        if len(nodes) < 2:
+            raise ValueError(f'a path needs at least start and goal, got {nodes}')
+        if nodes[0] != self.start or nodes[-1] != self.goal:
+            raise ValueError(f'path must run from {self.start} to {self.goal}, got {nodes}')
+        if any(not 0 <= v < self.num_vertices for v in nodes):
+            raise ValueError(f'path has vertex indices outside [0, {self.num_vertices - 1}]')
+        # The goal may close a loop back to the start; nothing else may repeat.
+        inner = nodes[:-1] if self.start == self.goal else nodes
+        if len(set(inner)) != len(inner):
+            raise ValueError(f'path revisits a vertex: {nodes}')
+
+
+def euclidean_distances(points: np.ndarray) -> np.ndarray:
+    """Pairwise Euclidean distances ``[N, 2] -> [N, N]``."""
+    delta = points[:, None, :] - points[None, :, :]
+    return np.sqrt((delta * delta).sum(-1))

@@ -1,0 +1,311 @@
+"""Solution construction with a heuristic: Algorithm 1 of the paper, batched.
+
+Shape legend for this module:
+    B  instances in a batch          N  vertices of each instance
+    K  rollouts per instance         S  cost samples per edge (SAA)
+    M  = B * K rollouts, flattened   T  = N steps (transitions) at most per path
+
+Mask convention: a boolean vertex mask is True where the vertex MAY be chosen.
+
+Algorithm 1 proposes a vertex, rejects it when the SAA check fails and
+proposes again.  Rejection and resampling draws from the same distribution
+as sampling once from the softmax restricted to the vertices that pass the
+check, so each step here computes the passing set and samples once.  The
+recorded log-probability is the one of that restricted softmax, i.e. the
+true probability of the step under the sampling procedure.
+
+The SAA check of candidate ``j`` from the current vertex ``i`` asks whether
+``#{s : c_ij[s] + c_jg[s] > b[s]} <= floor(P_f * S)`` for the residual budget
+samples ``b``.  Let ``q_ij`` be the ``(floor(P_f S) + 1)``-th largest sample of
+``c_ij + c_jg``: if ``q_ij <= min(b)`` the check passes and if
+``q_ij > max(b)`` it fails, whatever the pairing of samples.  Only the pairs
+in between are counted sample by sample, which is what keeps the walk fast.
+
+The step loop is data-dependent and runs per rollout in a compiled kernel
+(numba, single-threaded, so concurrent callers are safe) on pre-drawn random
+numbers; log-probabilities are then computed in one vectorized, differentiable
+torch pass over the recorded allowed sets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Sequence
+
+import numba
+import numpy as np
+import torch
+
+from nco2_ros.problem import Problem
+
+_FLOAT = torch.float32
+
+
+@dataclass(frozen=True)
+class ProblemBatch:
+    """B problems of equal size with their cost samples drawn, as tensors."""
+
+    rewards: torch.Tensor  # shape: (B, N)
+    start: torch.Tensor  # shape: (B,), long
+    goal: torch.Tensor  # shape: (B,), long
+    p_f: torch.Tensor  # shape: (B,)
+    costs: torch.Tensor  # shape: (B, N, N, S), sampled c_ij
+    budgets: torch.Tensor  # shape: (B, S), initial budget samples
+    via_goal: torch.Tensor  # shape: (B, N, N, S), c_ij + c_jg
+    via_goal_bound: torch.Tensor  # shape: (B, N, N), (max_violations + 1)-th largest of via_goal
+    max_violations: torch.Tensor  # shape: (B,), long: floor(P_f * S)
+
+    @property
+    def num_samples(self) -> int:
+        return self.costs.shape[-1]
+
+    @classmethod
+    def from_tensors(
+        cls,
+        rewards: torch.Tensor,
+        start: torch.Tensor,
+        goal: torch.Tensor,
+        p_f: torch.Tensor,
+        costs: torch.Tensor,
+        budgets: torch.Tensor,
+    ) -> ProblemBatch:
+        """Derive the SAA look-up tensors from sampled costs."""
+        b, n, _, s = costs.shape
+        batch_index = torch.arange(b)
+        to_goal = costs[batch_index, :, goal]  # shape: (B, N, S), c_jg
+        via_goal = costs + to_goal.unsqueeze(1)  # shape: (B, N, N, S)
+        # The epsilon keeps e.g. 0.29 * 100 == 28.999... from dropping a sample.
+        max_violations = torch.floor(p_f.double() * s + 1e-9).long()  # shape: (B,)
+        bound = torch.empty((b, n, n), dtype=costs.dtype)
+        for i in range(b):
+            k = int(max_violations[i]) + 1
+            bound[i] = torch.topk(via_goal[i], k, dim=-1, sorted=True).values[..., -1]
+        return cls(
+            rewards=rewards, start=start, goal=goal, p_f=p_f, costs=costs, budgets=budgets,
+            via_goal=via_goal, via_goal_bound=bound, max_violations=max_violations,
+        )
+
+    @classmethod
+    def from_problems(
+        cls, problems: Sequence[Problem], num_samples: int, generator: torch.Generator
+    ) -> ProblemBatch:
+        """Draw ``num_samples`` costs per edge for each problem (all of equal size).
+
+        A budget given as ``S`` samples is used as is; any other number of
+        budget samples is resampled with replacement to ``S``.
+        """
+        if num_samples < 1:
+            raise ValueError(f'num_samples must be >= 1, got {num_samples}')
+        sizes = {p.num_vertices for p in problems}
+        if len(sizes) != 1:
+            raise ValueError(f'a batch needs problems of one size, got sizes {sorted(sizes)}')
+        costs = torch.stack([
+            p.cost_model.sample(torch.tensor(p.distances, dtype=_FLOAT), num_samples, generator)
+            for p in problems
+        ])
+        budgets = torch.stack([_budget_samples(p, num_samples, generator) for p in problems])
+        return cls.from_tensors(
+            rewards=torch.tensor(np.stack([p.rewards for p in problems]), dtype=_FLOAT),
+            start=torch.tensor([p.start for p in problems]),
+            goal=torch.tensor([p.goal for p in problems]),
+            p_f=torch.tensor([p.p_f for p in problems], dtype=torch.float64),
+            costs=costs,
+            budgets=budgets,
+        )
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """K constructed paths per instance and what scoring and learning need."""
+
+    paths: torch.Tensor  # shape: (B, K, N + 1), long, -1 after the goal
+    lengths: torch.Tensor  # shape: (B, K), vertices in each path
+    residual: torch.Tensor  # shape: (B, K, S), budget samples left at the goal
+    rewards: torch.Tensor  # shape: (B, K), R(P)
+    saa_failure: torch.Tensor  # shape: (B, K), share of residual samples below zero
+    log_probs: torch.Tensor | None  # shape: (B, K), log Pr[P | H], differentiable in H
+
+    def path(self, instance: int, rollout: int) -> list[int]:
+        length = int(self.lengths[instance, rollout])
+        return self.paths[instance, rollout, :length].tolist()
+
+
+def construct(
+    batch: ProblemBatch,
+    heatmap: torch.Tensor,
+    num_rollouts: int,
+    generator: torch.Generator,
+    greedy: bool = False,
+    track_log_probs: bool | None = None,
+) -> Rollouts:
+    """Build ``num_rollouts`` paths per instance with heuristic ``heatmap`` (B, N, N).
+
+    Each step picks the next vertex from ``softmax(H[current])`` over unvisited
+    vertices that pass the SAA check (``greedy``: the arg-max instead).  An
+    entry of ``-inf`` in ``H`` is never chosen.  When no vertex is left, the
+    walk goes to the goal and ends: rewards are non-negative, so stopping
+    earlier never collects more (this is also how the paper's code runs
+    Algorithm 1).  The forced goal step has log-probability 0.
+
+    Residual budget samples are cyclically shifted by a random offset per
+    rollout and step: each edge's samples are i.i.d., so any pairing with the
+    residual samples is an equally valid SAA draw, and rollouts that share
+    the batch's cost samples (greedy ones in particular) still differ.
+
+    ``track_log_probs`` (default: whether ``heatmap`` requires grad) also
+    returns ``log Pr[P | H]``, computed from the recorded allowed sets.
+    """
+    b, n, _, s = batch.costs.shape
+    k = num_rollouts
+    m = b * k
+    if heatmap.shape != (b, n, n):
+        raise ValueError(f'heatmap must have shape {(b, n, n)}, got {tuple(heatmap.shape)}')
+    if k < 1:
+        raise ValueError(f'num_rollouts must be >= 1, got {k}')
+    if track_log_probs is None:
+        track_log_probs = heatmap.requires_grad
+    # One uniform (vertex draw) and one shift (sample pairing) per rollout and step.
+    uniforms = torch.rand((m, n + 1), generator=generator, dtype=torch.float64)
+    shifts = torch.randint(0, s, (m, n + 1), generator=generator)
+    paths = np.full((m, n + 1), -1, dtype=np.int64)
+    lengths = np.zeros(m, dtype=np.int64)
+    residual = np.empty((m, s), dtype=np.float32)
+    rewards = np.zeros(m, dtype=np.float64)
+    # allowed[r, t, j]: vertex j could be chosen at step t of rollout r.
+    allowed = np.zeros((m, n + 1, n) if track_log_probs else (1, 1, 1), dtype=np.bool_)
+    _walk_kernel(
+        heatmap.detach().to(torch.float64).contiguous().numpy(),
+        batch.costs.contiguous().numpy(),
+        batch.via_goal.contiguous().numpy(),
+        batch.via_goal_bound.contiguous().numpy(),
+        batch.rewards.to(torch.float64).contiguous().numpy(),
+        batch.start.numpy(), batch.goal.numpy(), batch.max_violations.numpy(),
+        batch.budgets.contiguous().numpy(),
+        k, greedy, uniforms.numpy(), shifts.numpy(),
+        track_log_probs, allowed, paths, lengths, residual, rewards,
+    )
+    paths_t = torch.from_numpy(paths)
+    residual_t = torch.from_numpy(residual)
+    log_probs = None
+    if track_log_probs:
+        log_probs = _path_log_probs(heatmap, paths_t, torch.from_numpy(allowed), k).view(b, k)
+    return Rollouts(
+        paths=paths_t.view(b, k, n + 1),
+        lengths=torch.from_numpy(lengths).view(b, k),
+        residual=residual_t.view(b, k, s),
+        rewards=torch.from_numpy(rewards).to(_FLOAT).view(b, k),
+        saa_failure=(residual_t < 0).to(_FLOAT).mean(-1).view(b, k),
+        log_probs=log_probs,
+    )
+
+
+def _path_log_probs(
+    heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.Tensor, num_rollouts: int
+) -> torch.Tensor:
+    """Sum over steps of ``log softmax(H[from] restricted to allowed)[to]``, shape (M,)."""
+    b, n, _ = heatmap.shape
+    steps = paths.shape[1] - 1
+    origin = paths[:, :-1].clamp_min(0)  # shape: (M, T)
+    target = paths[:, 1:]  # shape: (M, T), -1 after the goal
+    instance = torch.arange(b).repeat_interleave(num_rollouts)  # shape: (M,)
+    rows = (instance.unsqueeze(1) * n + origin).view(-1)  # shape: (M * T,)
+    logits = heatmap.reshape(b * n, n)[rows].view(-1, steps, n)  # shape: (M, T, N)
+    masked = logits.masked_fill(~allowed[:, :steps], -math.inf)
+    # A step whose allowed set has no finite logit was forced (to the goal): log-prob 0.
+    # Zeroing such rows keeps logsumexp and its gradient finite.
+    real = torch.isfinite(masked).any(-1) & (target >= 0)  # shape: (M, T)
+    masked = torch.where(real.unsqueeze(-1), masked, torch.zeros_like(masked))
+    chosen = masked.gather(2, target.clamp_min(0).unsqueeze(-1)).squeeze(-1)  # shape: (M, T)
+    step_log_probs = chosen - torch.logsumexp(masked, -1)
+    return torch.where(real, step_log_probs, torch.zeros_like(step_log_probs)).sum(-1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk_kernel(
+    heat, costs, via_goal, bound, vertex_rewards, start, goal, max_violations, budgets,
+    num_rollouts, greedy, uniforms, shifts, record, allowed, paths, lengths, residual, rewards,
+):  # pragma: no cover - compiled; exercised through construct()
+    m, s = residual.shape
+    n = heat.shape[1]
+    logits = np.empty(n)
+    scratch = np.empty(s, dtype=residual.dtype)
+    for r in range(m):
+        b = r // num_rollouts
+        g = goal[b]
+        current = start[b]
+        budget = residual[r]
+        budget[:] = budgets[b]
+        visited = np.zeros(n, dtype=np.bool_)
+        visited[current] = True
+        paths[r, 0] = current
+        length = 1
+        reward = 0.0
+        for step in range(n + 1):
+            low = budget.min()
+            high = budget.max()
+            top = -np.inf
+            for j in range(n):
+                ok = False
+                if j != g and not visited[j]:
+                    q = bound[b, current, j]
+                    if q <= low:
+                        ok = True
+                    elif q <= high:
+                        violations = 0
+                        for t in range(s):
+                            if via_goal[b, current, j, t] > budget[t]:
+                                violations += 1
+                                if violations > max_violations[b]:
+                                    break
+                        ok = violations <= max_violations[b]
+                if record:
+                    allowed[r, step, j] = ok
+                logits[j] = heat[b, current, j] if ok else -np.inf
+                if logits[j] > top:
+                    top = logits[j]
+            choice = g
+            if record and top == -np.inf:
+                allowed[r, step, g] = True
+            if top > -np.inf:
+                if greedy:
+                    for j in range(n):
+                        if logits[j] == top:
+                            choice = j
+                            break
+                else:
+                    total = 0.0
+                    for j in range(n):
+                        total += np.exp(logits[j] - top)
+                    threshold = uniforms[r, step] * total
+                    cumulative = 0.0
+                    for j in range(n):
+                        if logits[j] > -np.inf:
+                            choice = j  # the last allowed vertex absorbs rounding
+                            cumulative += np.exp(logits[j] - top)
+                            if cumulative > threshold:
+                                break
+            shift = shifts[r, step]
+            for t in range(s):
+                scratch[t] = budget[t] - costs[b, current, choice, t]
+            for t in range(s):
+                budget[t] = scratch[(t + shift) % s]
+            paths[r, length] = choice
+            length += 1
+            reward += vertex_rewards[b, choice]
+            if choice == g:
+                break
+            visited[choice] = True
+            current = choice
+        lengths[r] = length
+        rewards[r] = reward
+
+
+def _budget_samples(problem: Problem, num_samples: int, generator: torch.Generator) -> torch.Tensor:
+    budget = torch.tensor(problem.budget, dtype=_FLOAT)
+    if budget.numel() == 1:
+        return budget.expand(num_samples).clone()
+    if budget.numel() == num_samples:
+        return budget.clone()
+    index = torch.randint(0, budget.numel(), (num_samples,), generator=generator)
+    return budget[index]
