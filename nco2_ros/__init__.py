@@ -1,4 +1,5 @@
-"""nco2_ros: N(CO)^2 planning for the Stochastic Orienteering Problem with Chance Constraints.
+"""
+nco2_ros: N(CO)^2 planning for the Stochastic Orienteering Problem with Chance Constraints.
 
 The planner library (everything but ``nco2_ros.ros``) never imports ROS.
 """

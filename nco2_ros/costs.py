@@ -1,4 +1,5 @@
-"""Stochastic edge-cost models.
+"""
+Stochastic edge-cost models.
 
 A cost model turns deterministic edge lengths ``d_ij`` into random travel
 costs.  The planner only needs to *draw samples* (the SAA check of
@@ -27,7 +28,8 @@ class CostModel(abc.ABC):
         """Draw ``num_samples`` i.i.d. costs per edge: ``[*] -> [*, num_samples]``."""
 
     def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float | None:
-        """Return ``Pr[C(path) > B]`` exactly, or None when the model has no closed form.
+        """
+        Return ``Pr[C(path) > B]`` exactly, or None when the model has no closed form.
 
         ``path_distances`` are the lengths of the path's edges; ``budgets`` are
         equally likely budget values (one value for a deterministic budget).
@@ -37,7 +39,8 @@ class CostModel(abc.ABC):
 
 @dataclass(frozen=True)
 class ShiftedExponentialCost(CostModel):
-    """The paper's cost model ``c_ij = kappa * d_ij + Exp(rate = 1 / ((1 - kappa) * d_ij))``.
+    """
+    The paper's cost model ``c_ij = kappa * d_ij + Exp(rate = 1 / ((1 - kappa) * d_ij))``.
 
     The mean cost equals ``d_ij``; ``kappa`` is the deterministic share.
     """
@@ -70,7 +73,8 @@ _TAIL_CHUNK = 32
 
 
 def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``Pr[X_1 + ... + X_m > t]`` for independent ``X_i ~ Exp(mean = means[i])``.
+    """
+    ``Pr[X_1 + ... + X_m > t]`` for independent ``X_i ~ Exp(mean = means[i])``.
 
     The sum is a phase-type distribution with a bidiagonal sub-generator
     ``T``; its tail is ``alpha @ expm(T t) @ 1``.  The matrix exponential stays

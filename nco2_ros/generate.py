@@ -25,7 +25,8 @@ def random_problem(
     p_f: float | None = None,
     cost_model: CostModel | None = None,
 ) -> Problem:
-    """One instance: points and rewards uniform in [0, 1], start and goal uniform (may coincide).
+    """
+    One instance: points and rewards uniform in [0, 1], start and goal uniform (may coincide).
 
     Unless given, the budget is drawn from ``U[1.5, 3]`` and ``p_f`` from
     ``{0.01, 0.02, ..., 0.15}``.

@@ -8,7 +8,8 @@ import torch
 
 
 def baseline_heatmap(rewards: torch.Tensor, costs: torch.Tensor) -> torch.Tensor:
-    """The paper's baseline ``H_ij = R(v_j) / mean(sCosts(v_i, v_j, S))``.
+    """
+    Build the paper's baseline ``H_ij = R(v_j) / mean(sCosts(v_i, v_j, S))``.
 
     ``rewards`` (B, N) and sampled ``costs`` (B, N, N, S) give ``H`` (B, N, N).
     Staying on a vertex is never an option (``-inf`` on the diagonal); an edge

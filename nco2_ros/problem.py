@@ -18,7 +18,8 @@ def _frozen(array: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """Stochastic Orienteering Problem with Chance Constraints.
+    """
+    Stochastic Orienteering Problem with Chance Constraints.
 
     Find a path ``start -> goal`` without revisits that maximizes the reward
     of the visited vertices subject to ``Pr[cost > budget] <= p_f``.
@@ -70,7 +71,8 @@ class Problem:
         if not (np.isfinite(p_f) and 0.0 < p_f < 1.0):
             raise ValueError(f'p_f must be in (0, 1), got {self.p_f!r}')
         if not isinstance(self.cost_model, CostModel):
-            raise ValueError(f'cost_model must be a CostModel, got {type(self.cost_model).__name__}')
+            kind = type(self.cost_model).__name__
+            raise ValueError(f'cost_model must be a CostModel, got {kind}')
         if self.coordinates is not None:
             coordinates = _frozen(self.coordinates)
             if coordinates.shape != (n, 2) or not np.all(np.isfinite(coordinates)):

@@ -23,7 +23,7 @@ class FailureEstimate:
 
 
 def score(reward: torch.Tensor, failure: torch.Tensor, p_f: torch.Tensor | float) -> torch.Tensor:
-    """The paper's ``f_s = R * (1 - max(0, F_hat - P_f))`` (broadcasting)."""
+    """Score paths with the paper's ``f_s = R * (1 - max(0, F_hat - P_f))`` (broadcasts)."""
     return reward * (1.0 - (failure - p_f).clamp_min(0.0))
 
 
@@ -33,7 +33,8 @@ def failure_monte_carlo(
     generator: torch.Generator,
     num_samples: int = EVALUATION_SAMPLES,
 ) -> FailureEstimate:
-    """Estimate the failure probability with fresh cost samples for every edge of the path.
+    """
+    Estimate the failure probability with fresh cost samples for every edge of the path.
 
     Each sampled path cost is compared with every budget sample, so a budget
     given as samples is averaged over, not paired with one draw.

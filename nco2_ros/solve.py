@@ -47,7 +47,8 @@ class SolveStats:
 
 @dataclass(frozen=True)
 class Result:
-    """The best path found whose independently evaluated failure meets ``p_f``.
+    """
+    The best path found whose independently evaluated failure meets ``p_f``.
 
     When no constructed path meets it, ``path`` is the direct start-goal edge
     and ``meets_pf`` is False.
@@ -70,7 +71,8 @@ def solve(
     stop: StoppingCriterion | None = None,
     seed: int | torch.Generator = 0,
 ) -> Result:
-    """Plan a start-to-goal path for ``problem``.
+    """
+    Plan a start-to-goal path for ``problem``.
 
     Every iteration draws fresh cost samples, builds the heuristic and
     constructs ``num_rollouts`` paths with Algorithm 1; ``stop`` (default: one

@@ -1,4 +1,5 @@
-"""Stopping rules for the planner's improvement loop.
+"""
+Stopping rules for the planner's improvement loop.
 
 A rule looks at the loop's progress and says whether to stop.  Rules are
 immutable, so one rule object can be reused for many ``solve`` calls; the

@@ -1,4 +1,5 @@
-"""TSPLIB instances as SOPCC problems.
+"""
+TSPLIB instances as SOPCC problems.
 
 Coordinates are kept as floats and edge lengths are continuous (no TSPLIB
 rounding), as in the paper: Euclidean for ``EUC_2D`` and ``CEIL_2D``, the
@@ -43,7 +44,7 @@ class TsplibInstance:
         return _geo_distances(self.coordinates)
 
     def tour_length(self, tour: list[int]) -> int:
-        """Closed tour length with the TSPLIB integer distance of the edge weight type."""
+        """Measure a closed tour with the TSPLIB integer distance of the edge weight type."""
         nodes = np.asarray(tour + tour[:1])
         exact = self.distances()[nodes[:-1], nodes[1:]]
         if self.edge_weight_type == 'EUC_2D':
@@ -64,7 +65,7 @@ class TsplibInstance:
         goal: int | None = None,
         cost_model: CostModel | None = None,
     ) -> Problem:
-        """An SOPCC problem on this graph; the goal defaults to the last vertex."""
+        """Make an SOPCC problem on this graph; the goal defaults to the last vertex."""
         n = self.num_vertices
         kwargs = {} if cost_model is None else {'cost_model': cost_model}
         return Problem(
@@ -81,7 +82,7 @@ class TsplibInstance:
 
 
 def benchmark_rewards(num_vertices: int, seed: int) -> np.ndarray:
-    """The project's convention for rewards on TSPLIB graphs: U[0, 1) from ``default_rng(seed)``."""
+    """Draw rewards on TSPLIB graphs by convention: U[0, 1) from ``default_rng(seed)``."""
     return np.random.default_rng(seed).random(num_vertices)
 
 

@@ -1,4 +1,5 @@
-"""Solution construction with a heuristic: Algorithm 1 of the paper, batched.
+"""
+Solution construction with a heuristic: Algorithm 1 of the paper, batched.
 
 Shape legend for this module:
     B  instances in a batch          N  vertices of each instance
@@ -90,7 +91,8 @@ class ProblemBatch:
     def from_problems(
         cls, problems: Sequence[Problem], num_samples: int, generator: torch.Generator
     ) -> ProblemBatch:
-        """Draw ``num_samples`` costs per edge for each problem (all of equal size).
+        """
+        Draw ``num_samples`` costs per edge for each problem (all of equal size).
 
         A budget given as ``S`` samples is used as is; any other number of
         budget samples is resampled with replacement to ``S``.
@@ -139,7 +141,8 @@ def construct(
     greedy: bool = False,
     track_log_probs: bool | None = None,
 ) -> Rollouts:
-    """Build ``num_rollouts`` paths per instance with heuristic ``heatmap`` (B, N, N).
+    """
+    Build ``num_rollouts`` paths per instance with heuristic ``heatmap`` (B, N, N).
 
     Each step picks the next vertex from ``softmax(H[current])`` over unvisited
     vertices that pass the SAA check (``greedy``: the arg-max instead).  An
@@ -149,9 +152,12 @@ def construct(
     Algorithm 1).  The forced goal step has log-probability 0.
 
     Residual budget samples are cyclically shifted by a random offset per
-    rollout and step: each edge's samples are i.i.d., so any pairing with the
-    residual samples is an equally valid SAA draw, and rollouts that share
-    the batch's cost samples (greedy ones in particular) still differ.
+    rollout after each step: each edge's samples are i.i.d., so any pairing
+    with the residual samples is an equally valid SAA draw, and rollouts that
+    share the batch's cost samples (greedy ones in particular) still differ.
+    The goal edge is paired as it was in the check that admitted the last
+    vertex, so every path's in-walk SAA failure is <= ``P_f`` (except the
+    direct start-goal path when nothing else was ever allowed).
 
     ``track_log_probs`` (default: whether ``heatmap`` requires grad) also
     returns ``log Pr[P | H]``, computed from the recorded allowed sets.
@@ -241,6 +247,7 @@ def _walk_kernel(
         paths[r, 0] = current
         length = 1
         reward = 0.0
+        last_shift = 0
         for step in range(n + 1):
             low = budget.min()
             high = budget.max()
@@ -285,23 +292,29 @@ def _walk_kernel(
                             cumulative += np.exp(logits[j] - top)
                             if cumulative > threshold:
                                 break
-            shift = shifts[r, step]
-            for t in range(s):
-                scratch[t] = budget[t] - costs[b, current, choice, t]
-            for t in range(s):
-                budget[t] = scratch[(t + shift) % s]
             paths[r, length] = choice
             length += 1
             reward += vertex_rewards[b, choice]
             if choice == g:
+                # Undo the last shift for the goal edge: the residual then is a permutation of
+                # the vector the SAA check admitted `current` with, so it passes the check too.
+                for t in range(s):
+                    budget[t] -= costs[b, current, g, (t + last_shift) % s]
                 break
+            last_shift = shifts[r, step]
+            for t in range(s):
+                scratch[t] = budget[t] - costs[b, current, choice, t]
+            for t in range(s):
+                budget[t] = scratch[(t + last_shift) % s]
             visited[choice] = True
             current = choice
         lengths[r] = length
         rewards[r] = reward
 
 
-def _budget_samples(problem: Problem, num_samples: int, generator: torch.Generator) -> torch.Tensor:
+def _budget_samples(
+    problem: Problem, num_samples: int, generator: torch.Generator
+) -> torch.Tensor:
     budget = torch.tensor(problem.budget, dtype=_FLOAT)
     if budget.numel() == 1:
         return budget.expand(num_samples).clone()

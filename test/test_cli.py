@@ -1,0 +1,74 @@
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+from nco2_ros.cli import main
+
+
+def run(capsys, *args):
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_solves_berlin52_and_prints_json(capsys, tsplib_dir, tmp_path):
+    png = tmp_path / 'path.png'
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--budget', 3771,
+                       '--pf', 0.1, '--start', 0, '--goal', 51, '--rewards-seed', 0,
+                       '--method', 'baseline', '--rollouts', 100, '--samples', 100,
+                       '--seed', 0, '--json', '--plot', png)
+    assert code == 0
+    result = json.loads(out)
+    assert result['path'][0] == 0 and result['path'][-1] == 51
+    assert result['failure_method'] == 'exact'
+    assert result['failure'] <= 0.1 and result['meets_pf']
+    assert result['reward'] > 10.0 and result['time_s'] > 0
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_budget_defaults_to_half_the_optimal_tour(capsys, tsplib_dir):
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'st70.tsp', '--json')
+    assert code == 0
+    result = json.loads(out)
+    assert result['budget'] == 337.0 and result['goal'] == 69
+
+
+def test_human_readable_output(capsys, tsplib_dir):
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--budget', 3771)
+    assert code == 0 and 'meets P_f: yes' in out and '(exact)' in out
+
+
+@pytest.mark.parametrize('args', [
+    ['--tsplib', 'missing.tsp', '--budget', '1'],
+    ['--tsplib', '{berlin}', '--pf', '1.5'],
+    ['--tsplib', '{berlin}', '--start', '99'],
+    ['--tsplib', '{berlin}', '--rollouts', '0'],
+    ['--tsplib', '{berlin}', '--rollouts', 'many'],
+    ['--tsplib', '{berlin}', '--budget', '-5'],
+    ['--tsplib', '{berlin}', '--method', 'magic'],
+    ['--budget', '5'],
+])
+def test_bad_arguments_give_one_line_and_exit_2(capsys, tsplib_dir, args):
+    args = [a.replace('{berlin}', str(tsplib_dir / 'berlin52.tsp')) for a in args]
+    try:
+        code = main(args)
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count('\n') == 1 and err.startswith('nco2-solve: error:'), err
+
+
+def test_installed_console_script(tsplib_dir):
+    script = Path(sys.executable).with_name('nco2-solve')
+    assert script.exists(), 'run `make venv` to install the package'
+    completed = subprocess.run(
+        [str(script), '--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--json'],
+        capture_output=True, text=True, timeout=120, env={**os.environ},
+    )
+    assert completed.returncode == 0, completed.stderr
+    assert json.loads(completed.stdout)['meets_pf'] is True

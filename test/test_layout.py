@@ -1,0 +1,35 @@
+"""The algorithm never imports ROS: only nco2_ros/ros/ may."""
+
+import ast
+from pathlib import Path
+import subprocess
+import sys
+
+PACKAGE = Path(__file__).resolve().parents[1] / 'nco2_ros'
+ROS_MODULES = ('rclpy', 'rosidl', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'std_srvs',
+               'diagnostic_msgs', 'visualization_msgs', 'sensor_msgs', 'ament_index_python')
+
+
+def library_files():
+    return [p for p in PACKAGE.rglob('*.py') if 'ros' not in p.relative_to(PACKAGE).parts[:-1]]
+
+
+def test_library_sources_do_not_import_ros():
+    offenders = []
+    for path in library_files():
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [f'{path.name}: {n}' for n in names if n.split('.')[0] in ROS_MODULES]
+    assert library_files() and not offenders
+
+
+def test_importing_the_library_loads_no_ros_module():
+    code = ('import sys, nco2_ros, nco2_ros.cli, nco2_ros.plotting, nco2_ros.walk; '
+            f'print([m for m in sys.modules if m.split(".")[0] in {ROS_MODULES!r}])')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == '[]'

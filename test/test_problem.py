@@ -1,0 +1,128 @@
+import math
+
+import numpy as np
+import pytest
+
+from nco2_ros import Problem, ShiftedExponentialCost
+from nco2_ros.generate import BUDGET_RANGE, FAILURE_LEVELS, random_problem, random_problems
+
+SQUARE = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+
+
+def square(**overrides):
+    kwargs = dict(coordinates=SQUARE, rewards=[0.0, 1.0, 2.0, 3.0], start=0, goal=3,
+                  budget=5.0, p_f=0.1)
+    kwargs.update(overrides)
+    return Problem.from_coordinates(**kwargs)
+
+
+def test_distances_rewards_and_budget_are_stored_read_only():
+    problem = square()
+    assert problem.num_vertices == 4
+    assert problem.distances[0, 2] == pytest.approx(math.sqrt(2.0))
+    assert problem.budget.shape == (1,)
+    for array in (problem.distances, problem.rewards, problem.budget, problem.coordinates):
+        with pytest.raises(ValueError):
+            array[0] = 1.0
+    with pytest.raises(AttributeError):
+        problem.p_f = 0.2
+
+
+def test_input_arrays_are_copied():
+    rewards = np.array([0.0, 1.0, 2.0, 3.0])
+    problem = square(rewards=rewards)
+    rewards[1] = 100.0
+    assert problem.rewards[1] == 1.0
+
+
+def test_budget_samples_are_kept():
+    problem = square(budget=[4.0, 5.0, 6.0])
+    np.testing.assert_array_equal(problem.budget, [4.0, 5.0, 6.0])
+
+
+def test_reward_counts_every_vertex_but_the_start():
+    problem = square()
+    assert problem.path_reward([0, 1, 2, 3]) == 6.0
+    assert problem.path_reward([0, 3]) == 3.0
+    loop = square(goal=0, rewards=[5.0, 1.0, 2.0, 3.0])
+    assert loop.path_reward([0, 2, 0]) == 7.0  # the goal closes the loop: counted on arrival
+
+
+@pytest.mark.parametrize('overrides, message', [
+    (dict(coordinates=[[0.0, 0.0], [math.nan, 1.0], [1.0, 1.0], [0.0, 1.0]]), 'finite'),
+    (dict(coordinates=[[0.0, 0.0], [math.inf, 1.0], [1.0, 1.0], [0.0, 1.0]]), 'finite'),
+    (dict(rewards=[0.0, -1.0, 2.0, 3.0]), 'non-negative'),
+    (dict(rewards=[0.0, math.nan, 2.0, 3.0]), 'finite'),
+    (dict(rewards=[0.0, 1.0]), 'shape'),
+    (dict(start=4), 'start'),
+    (dict(goal=-1), 'goal'),
+    (dict(start=1.5), 'integer'),
+    (dict(budget=0.0), 'budget'),
+    (dict(budget=-3.0), 'budget'),
+    (dict(budget=math.nan), 'budget'),
+    (dict(budget=[1.0, math.inf]), 'budget'),
+    (dict(budget=[]), 'budget'),
+    (dict(p_f=0.0), 'p_f'),
+    (dict(p_f=1.0), 'p_f'),
+    (dict(p_f=math.nan), 'p_f'),
+])
+def test_validation_rejects_bad_input_with_a_clear_message(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        square(**overrides)
+
+
+def test_validation_rejects_tiny_and_malformed_graphs():
+    with pytest.raises(ValueError, match='at least 2'):
+        Problem(distances=[[0.0]], rewards=[1.0], start=0, goal=0, budget=1.0, p_f=0.1)
+    with pytest.raises(ValueError, match='square'):
+        Problem(distances=np.zeros((2, 3)), rewards=[1.0, 1.0], start=0, goal=1,
+                budget=1.0, p_f=0.1)
+    with pytest.raises(ValueError, match='non-negative'):
+        Problem(distances=[[0.0, -1.0], [1.0, 0.0]], rewards=[1.0, 1.0], start=0, goal=1,
+                budget=1.0, p_f=0.1)
+    with pytest.raises(ValueError, match='diagonal'):
+        Problem(distances=[[1.0, 1.0], [1.0, 0.0]], rewards=[1.0, 1.0], start=0, goal=1,
+                budget=1.0, p_f=0.1)
+    with pytest.raises(ValueError, match='kappa'):
+        ShiftedExponentialCost(kappa=1.0)
+
+
+def test_a_distance_matrix_problem_works_without_coordinates():
+    problem = Problem(distances=[[0.0, 2.0], [3.0, 0.0]], rewards=[1.0, 1.0], start=0, goal=1,
+                      budget=4.0, p_f=0.1)
+    assert problem.coordinates is None
+    np.testing.assert_array_equal(problem.path_distances([0, 1]), [2.0])
+
+
+def test_check_path():
+    problem = square()
+    problem.check_path([0, 2, 1, 3])
+    for bad in ([0], [1, 3], [0, 1], [0, 1, 1, 3], [0, 7, 3], [0, 3, 1, 3]):
+        with pytest.raises(ValueError):
+            problem.check_path(bad)
+    loop = square(goal=0)
+    loop.check_path([0, 1, 2, 0])
+    loop.check_path([0, 0])
+    with pytest.raises(ValueError):
+        loop.check_path([0, 1, 0, 2, 0])
+
+
+def test_random_problem_follows_the_training_distribution():
+    problems = random_problems(200, 10, seed=3)
+    assert all(p.num_vertices == 10 for p in problems)
+    budgets = np.array([p.budget[0] for p in problems])
+    assert BUDGET_RANGE[0] <= budgets.min() and budgets.max() <= BUDGET_RANGE[1]
+    assert {p.p_f for p in problems} <= set(FAILURE_LEVELS)
+    assert any(p.start == p.goal for p in problems)
+    coordinates = np.stack([p.coordinates for p in problems])
+    assert coordinates.min() >= 0.0 and coordinates.max() <= 1.0
+
+
+def test_random_problem_is_reproducible_from_its_seed():
+    a, b = random_problem(20, seed=5), random_problem(20, seed=5)
+    np.testing.assert_array_equal(a.coordinates, b.coordinates)
+    assert (a.start, a.goal, a.p_f) == (b.start, b.goal, b.p_f)
+    assert not np.array_equal(a.coordinates, random_problem(20, seed=6).coordinates)
+    fixed = random_problem(20, seed=5, budget=2.0, p_f=0.05)
+    assert fixed.budget[0] == 2.0 and fixed.p_f == 0.05
+    np.testing.assert_array_equal(fixed.coordinates, a.coordinates)

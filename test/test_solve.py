@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+from reference import brute_force_optimum, simple_paths
+import torch
+
+from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams)
+from nco2_ros.generate import random_problem
+from test_risk import UniformCost
+
+SEARCH = SolveParams(num_rollouts=200, num_samples=400, greedy=False)
+
+
+def clear_instances(count, n, budget):
+    """Random instances whose optimum is not a knife-edge for a 400-sample SAA check."""
+    found = []
+    for seed in range(200):
+        problem = random_problem(n, seed=seed, budget=budget, p_f=0.1)
+        reward, path = brute_force_optimum(problem)
+        if len(path) < 4:
+            continue
+        failures = {p: problem.cost_model.exceedance(problem.path_distances(p), problem.budget)
+                    for p in simple_paths(problem)}
+        better = [f for p, f in failures.items() if problem.path_reward(p) > reward]
+        if failures[path] <= 0.05 and all(f >= 0.2 for f in better):
+            found.append((problem, reward))
+        if len(found) == count:
+            return found
+    raise AssertionError('not enough clear instances')
+
+
+@pytest.mark.parametrize('problem, optimum', clear_instances(4, 6, budget=2.0))
+def test_finds_the_brute_force_optimum_on_tiny_instances(problem, optimum):
+    result = solve(problem, SEARCH, MaxIterations(5), seed=0)
+    problem.check_path(result.path)
+    assert result.meets_pf and result.failure <= problem.p_f
+    assert result.reward == pytest.approx(optimum)
+
+
+def test_finds_the_optimum_of_a_loop_with_budget_samples():
+    for seed in range(100):
+        problem = random_problem(6, seed=seed, p_f=0.1)
+        if problem.start == problem.goal:
+            break
+    rng = np.random.default_rng(0)
+    problem = Problem.from_coordinates(problem.coordinates, problem.rewards, problem.start,
+                                       problem.goal, budget=rng.normal(2.2, 0.1, 100), p_f=0.1)
+    optimum, path = brute_force_optimum(problem)
+    result = solve(problem, SEARCH, MaxIterations(5), seed=1)
+    assert result.path[0] == result.path[-1] == problem.start
+    assert result.meets_pf and result.failure <= problem.p_f
+    assert result.reward == pytest.approx(optimum)
+
+
+def test_same_seed_same_result():
+    problem = random_problem(30, seed=4, budget=2.5, p_f=0.05)
+    a, b = solve(problem, seed=3), solve(problem, seed=3)
+    assert a.path == b.path and a.failure == b.failure
+    generator_result = solve(problem, seed=torch.Generator().manual_seed(3))
+    assert generator_result.path == a.path
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_paths_that_pass_a_noisy_saa_check_by_luck_are_not_returned(seed):
+    # With S = 5 the in-walk estimate is crude: many constructed paths break P_f.
+    problem = random_problem(25, seed=seed, budget=2.5, p_f=0.05)
+    noisy = SolveParams(num_rollouts=100, num_samples=5)
+    result = solve(problem, noisy, MaxIterations(3), seed=seed)
+    problem.check_path(result.path)
+    assert result.failure_method == 'exact'
+    assert result.meets_pf and result.failure <= problem.p_f
+    assert result.stats.evaluated_paths > 2  # some lucky paths were checked and refused
+
+
+def test_returns_the_direct_path_when_nothing_meets_p_f():
+    problem = Problem.from_coordinates([[0, 0], [3, 0], [1, 0]], [0, 5, 1], 0, 2, budget=0.6,
+                                       p_f=0.05)
+    result = solve(problem, seed=0)
+    assert result.path == (0, 2) and not result.meets_pf
+    assert result.failure > problem.p_f
+
+
+def test_stopping_rules_bound_the_loop():
+    problem = random_problem(20, seed=1, budget=2.0, p_f=0.1)
+    assert solve(problem, stop=MaxIterations(3)).stats.iterations == 3
+    timed = solve(problem, stop=FirstOf(MaxIterations(10_000), MaxRuntime(0.3)))
+    assert 1 <= timed.stats.iterations < 10_000 and timed.runtime < 5.0
+    assert solve(problem, stop=MaxRuntime(0.0)).stats.iterations == 1  # anytime: one pass
+
+
+def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():
+    base = random_problem(10, seed=2, budget=2.5, p_f=0.1)
+    problem = Problem.from_coordinates(base.coordinates, base.rewards, base.start, base.goal,
+                                       budget=2.5, p_f=0.1, cost_model=UniformCost())
+    result = solve(problem, seed=0)
+    problem.check_path(result.path)
+    assert result.failure_method == 'monte_carlo' and result.failure_stderr > 0
+    assert result.meets_pf
+
+
+def test_bad_parameters_are_rejected():
+    for bad in (dict(method='milp'), dict(num_rollouts=0), dict(num_samples=-1),
+                dict(num_rollouts=2.5)):
+        with pytest.raises(ValueError):
+            SolveParams(**bad)
+    with pytest.raises(ValueError):
+        MaxIterations(0)
+    with pytest.raises(ValueError):
+        MaxRuntime(-1.0)

@@ -1,0 +1,163 @@
+import math
+
+import numpy as np
+import pytest
+from reference import reference_walk
+import torch
+
+from nco2_ros import Problem
+from nco2_ros.generate import random_problems
+from nco2_ros.heuristics import baseline_heatmap
+from nco2_ros.walk import construct, ProblemBatch
+
+
+def generator(seed=0):
+    return torch.Generator().manual_seed(seed)
+
+
+def make_batch(count=3, n=9, seed=0, samples=40, **kwargs):
+    problems = random_problems(count, n, seed=seed, **kwargs)
+    return problems, ProblemBatch.from_problems(problems, samples, generator(seed))
+
+
+def clone(g):
+    copy = torch.Generator()
+    copy.set_state(g.get_state())
+    return copy
+
+
+def assert_valid(problem, path):
+    problem.check_path(path)
+
+
+@pytest.mark.parametrize('greedy', [False, True])
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_walk_matches_a_step_by_step_reference(greedy, seed):
+    _, batch = make_batch(count=4, n=9, seed=seed, budget=2.0)
+    heat = torch.randn(4, 9, 9, generator=generator(seed + 10))
+    g = generator(seed + 20)
+    expected = reference_walk(batch, heat, 5, clone(g), greedy)
+    rollouts = construct(batch, heat, 5, g, greedy=greedy, track_log_probs=True)
+    for r, (path, residual, log_prob) in enumerate(expected):
+        i, k = divmod(r, 5)
+        assert rollouts.path(i, k) == path
+        np.testing.assert_allclose(rollouts.residual[i, k].numpy(), residual, rtol=1e-6,
+                                   atol=1e-5)
+        assert float(rollouts.log_probs[i, k]) == pytest.approx(log_prob, abs=1e-4)
+
+
+def test_every_path_is_valid_and_passes_its_own_saa_check():
+    problems, batch = make_batch(count=8, n=15, seed=4, samples=60)
+    rollouts = construct(batch, torch.zeros(8, 15, 15), 50, generator())
+    for i, problem in enumerate(problems):
+        for k in range(50):
+            path = rollouts.path(i, k)
+            assert_valid(problem, path)
+            assert rollouts.lengths[i, k] == len(path)
+            assert float(rollouts.rewards[i, k]) == pytest.approx(problem.path_reward(path),
+                                                                  abs=1e-5)
+            if len(path) > 2:
+                assert float(rollouts.saa_failure[i, k]) <= problem.p_f + 1e-6
+    assert (rollouts.paths[rollouts.paths >= 0] < 15).all()
+
+
+def test_same_seed_same_paths_and_different_seed_different_paths():
+    _, batch = make_batch(count=2, n=20, seed=1, budget=2.5)
+    heat = torch.zeros(2, 20, 20)
+    a = construct(batch, heat, 30, generator(7))
+    b = construct(batch, heat, 30, generator(7))
+    c = construct(batch, heat, 30, generator(8))
+    assert torch.equal(a.paths, b.paths) and torch.equal(a.residual, b.residual)
+    assert not torch.equal(a.paths, c.paths)
+
+
+def test_greedy_rollouts_differ_through_sample_pairing():
+    _, batch = make_batch(count=1, n=30, seed=2, budget=2.5)
+    heat = baseline_heatmap(batch.rewards, batch.costs)
+    rollouts = construct(batch, heat, 50, generator(), greedy=True)
+    assert len({tuple(rollouts.path(0, k)) for k in range(50)}) > 1
+
+
+def test_start_equal_goal_makes_a_loop():
+    problems = [p for p in random_problems(60, 8, seed=9) if p.start == p.goal][:3]
+    assert problems
+    batch = ProblemBatch.from_problems(problems, 30, generator())
+    rollouts = construct(batch, torch.zeros(len(problems), 8, 8), 20, generator())
+    for i, problem in enumerate(problems):
+        for k in range(20):
+            path = rollouts.path(i, k)
+            assert path[0] == path[-1] == problem.start
+            assert_valid(problem, path)
+
+
+def test_infeasible_budget_goes_straight_to_the_goal():
+    problem = Problem.from_coordinates([[0, 0], [5, 0], [1, 0]], [0, 9, 1], 0, 2, budget=1.2,
+                                       p_f=0.05)
+    batch = ProblemBatch.from_problems([problem], 50, generator())
+    rollouts = construct(batch, torch.zeros(1, 3, 3), 10, generator(), track_log_probs=True)
+    assert all(rollouts.path(0, k) == [0, 2] for k in range(10))
+    assert torch.all(rollouts.log_probs == 0)
+
+
+def test_minus_infinity_in_the_heatmap_is_never_chosen():
+    problems, batch = make_batch(count=1, n=10, seed=3, budget=3.0)
+    heat = torch.zeros(1, 10, 10)
+    banned = [v for v in range(10) if v not in (problems[0].start, problems[0].goal)][:3]
+    heat[0, :, banned] = -math.inf
+    rollouts = construct(batch, heat, 100, generator())
+    visited = set(rollouts.paths[rollouts.paths >= 0].tolist())
+    assert not visited & set(banned)
+
+
+def test_sampling_frequencies_follow_the_restricted_softmax():
+    # A star: from the start, all of 1..4 pass the check, and the budget allows one site only.
+    points = [[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1], [0, 0.01]]
+    problem = Problem.from_coordinates(points, [0, 1, 1, 1, 1, 0], 0, 5, budget=3.3, p_f=0.1)
+    batch = ProblemBatch.from_problems([problem], 200, generator())
+    heat = torch.zeros(1, 6, 6)
+    heat[0, 0, 1:5] = torch.tensor([0.0, 1.0, 2.0, -1.0])
+    rollouts = construct(batch, heat, 4000, generator(), track_log_probs=True)
+    first = rollouts.paths[0, :, 1]
+    frequencies = torch.bincount(first, minlength=6)[1:5].double() / 4000
+    expected = torch.softmax(heat[0, 0, 1:5].double(), 0)
+    assert torch.allclose(frequencies, expected, atol=0.03)
+    assert torch.allclose(rollouts.log_probs[0, :20].double(),
+                          torch.log(expected[first[:20] - 1]), atol=1e-5)
+
+
+def test_log_probs_are_differentiable_in_the_heatmap():
+    _, batch = make_batch(count=2, n=12, seed=5)
+    heat = torch.randn(2, 12, 12, generator=generator(), requires_grad=True)
+    rollouts = construct(batch, heat, 16, generator())
+    assert rollouts.log_probs is not None and rollouts.log_probs.requires_grad
+    rollouts.log_probs.sum().backward()
+    assert torch.isfinite(heat.grad).all() and heat.grad.abs().sum() > 0
+    assert construct(batch, heat.detach(), 4, generator()).log_probs is None
+
+
+def test_budget_samples_are_used_or_resampled():
+    problem = Problem.from_coordinates([[0, 0], [1, 0], [2, 0]], [0, 1, 1], 0, 2,
+                                       budget=[3.0, 4.0], p_f=0.1)
+    batch = ProblemBatch.from_problems([problem], 2, generator())
+    assert batch.budgets[0].tolist() == [3.0, 4.0]
+    resampled = ProblemBatch.from_problems([problem], 50, generator()).budgets[0]
+    assert set(resampled.tolist()) == {3.0, 4.0}
+
+
+def test_saa_bound_is_the_right_order_statistic():
+    _, batch = make_batch(count=2, n=6, seed=6, samples=25, p_f=0.13)
+    k = int(batch.max_violations[0])
+    assert k == 3  # floor(0.13 * 25)
+    ordered = batch.via_goal.sort(-1, descending=True).values
+    assert torch.equal(batch.via_goal_bound, ordered[..., k])
+
+
+def test_bad_arguments_are_rejected():
+    _, batch = make_batch(count=1, n=5)
+    with pytest.raises(ValueError, match='heatmap'):
+        construct(batch, torch.zeros(1, 4, 4), 3, generator())
+    with pytest.raises(ValueError, match='num_rollouts'):
+        construct(batch, torch.zeros(1, 5, 5), 0, generator())
+    problems = random_problems(2, 5, seed=0) + random_problems(1, 6, seed=0)
+    with pytest.raises(ValueError, match='one size'):
+        ProblemBatch.from_problems(problems, 10, generator())
