@@ -1,4 +1,5 @@
-"""Time one walk (Algorithm 1) of K = 100 rollouts with S = 100 samples on TSPLIB graphs.
+"""
+Time one walk (Algorithm 1) of K = 100 rollouts with S = 100 samples on TSPLIB graphs.
 
 Uniform heatmap, paper budgets, P_f = 0.1, median of --runs walks after a warm-up
 (the warm-up loads the compiled kernel).  Sampling the edge costs and building
@@ -25,7 +26,7 @@ CASES = {'berlin52': (3771, 100.0, 5.0), 'eil101': (314, 235.0, 12.0),
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--runs', type=int, default=30)
     parser.add_argument('--rollouts', type=int, default=100)
     parser.add_argument('--samples', type=int, default=100)
