@@ -8,6 +8,7 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    package_data={PACKAGE: ['weights/*.pt', 'weights/*.md', 'data/*.npz', 'py.typed']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
@@ -24,6 +25,9 @@ setup(
     entry_points={
         'console_scripts': [
             'nco2-solve = nco2_ros.cli:main',
+            'nco2-train = nco2_ros.train_cli:main',
+            'nco2-plot-training = nco2_ros.train_cli:plot_main',
+            'planner = nco2_ros.ros.planner:main',
         ],
     },
 )

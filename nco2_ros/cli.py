@@ -45,12 +45,19 @@ def _parser() -> argparse.ArgumentParser:
     rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
     parser.add_argument('--kappa', type=float, default=0.5,
                         help='deterministic share of the edge cost (paper: 0.5)')
-    parser.add_argument('--method', choices=METHODS, default='baseline')
+    parser.add_argument('--method', choices=METHODS, default='nco2',
+                        help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
+                             'hand-made heuristic')
+    parser.add_argument('--as-iters', type=int, default=0,
+                        help='nco2: active-search iterations (paper: 50 below 200 nodes, 100 above)')
+    parser.add_argument('--as-lr', type=float, default=0.1, help='nco2: active-search step size')
+    parser.add_argument('--model', type=Path, help='nco2: weights file (default: shipped model)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per iteration (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA cost samples per edge (S)')
     parser.add_argument('--sample-heuristic', action='store_true',
                         help='sample from softmax of the heuristic instead of greedy arg-max')
-    parser.add_argument('--iterations', type=int, default=1, help='improvement iterations')
+    parser.add_argument('--iterations', type=int, default=1,
+                        help='baseline: walks of --rollouts paths, fresh samples each')
     parser.add_argument('--time-limit', type=float, help='stop after this many seconds')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
@@ -72,11 +79,12 @@ def _budget(args: argparse.Namespace, tsp: Path, instance) -> np.ndarray | float
     return float(instance.tour_length(read_tour(tour_file)) // 2)
 
 
-def _stop(args: argparse.Namespace) -> StoppingCriterion:
-    iterations = MaxIterations(args.iterations)
-    if args.time_limit is None:
-        return iterations
-    return FirstOf(iterations, MaxRuntime(args.time_limit))
+def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
+    # nco2 runs --as-iters iterations of active search; --iterations counts baseline walks.
+    iterations = MaxIterations(args.iterations) if args.method == 'baseline' else None
+    runtime = MaxRuntime(args.time_limit) if args.time_limit is not None else None
+    rules = [rule for rule in (iterations, runtime) if rule is not None]
+    return FirstOf(*rules) if rules else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -92,14 +100,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         params = SolveParams(
             method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
-            greedy=not args.sample_heuristic,
+            greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
+            active_search_lr=args.as_lr,
+            model_path=str(args.model) if args.model is not None else None,
         )
         stop = _stop(args)
+        result = solve(problem, params, stop, seed=args.seed)
     except (OSError, ValueError) as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
-
-    result = solve(problem, params, stop, seed=args.seed)
     summary = {
         'instance': problem.name,
         'num_vertices': n,
@@ -116,6 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         'failure_stderr': result.failure_stderr,
         'meets_pf': result.meets_pf,
         'time_s': result.runtime,
+        't_model': result.stats.t_model,
+        't_as': result.stats.t_as,
         't_path': result.stats.t_path,
         'iterations': result.stats.iterations,
         'rollouts': result.stats.rollouts,

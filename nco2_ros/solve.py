@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import functools
+import math
 import time
 
 import torch
 
 from nco2_ros.heuristics import baseline_heatmap
+from nco2_ros.losses import OBJECTIVES
+from nco2_ros.model import HeatmapModel, load_model
 from nco2_ros.problem import Problem
-from nco2_ros.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
-from nco2_ros.stop import MaxIterations, Progress, StoppingCriterion
+from nco2_ros.risk import EVALUATION_SAMPLES
+from nco2_ros.search import active_search, BestFeasible
+from nco2_ros.stop import FirstOf, MaxIterations, Progress, StoppingCriterion
 from nco2_ros.walk import construct, ProblemBatch
 
-METHODS = ('baseline',)
+METHODS = ('nco2', 'baseline')
 
 
 @dataclass(frozen=True)
@@ -25,6 +30,10 @@ class SolveParams:
     num_samples: int = 100  # S cost samples per edge for the in-walk SAA check
     greedy: bool = True  # baseline: arg-max of the heuristic (the paper); False samples it
     evaluation_samples: int = EVALUATION_SAMPLES  # Monte Carlo re-check when no exact model
+    active_search_iterations: int = 0  # nco2: Algorithm 3 iterations before the final walk
+    active_search_lr: float = 0.1
+    objective: str = 'reinforce_pop'  # active-search objective
+    model_path: str | None = None  # nco2: weights file (default: the shipped model)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -33,16 +42,25 @@ class SolveParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
+        iterations = self.active_search_iterations
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+            raise ValueError(f'active_search_iterations must be an integer >= 0, got {iterations!r}')
+        if not (math.isfinite(self.active_search_lr) and self.active_search_lr > 0):
+            raise ValueError(f'active_search_lr must be > 0, got {self.active_search_lr!r}')
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f'objective must be one of {", ".join(OBJECTIVES)}')
 
 
 @dataclass(frozen=True)
 class SolveStats:
-    iterations: int = 0
+    iterations: int = 0  # baseline: walks; nco2: active-search iterations
     rollouts: int = 0  # paths constructed
     unique_paths: int = 0
     evaluated_paths: int = 0  # paths whose failure was re-evaluated independently
-    t_path: float = 0.0  # seconds spent constructing paths (Algorithm 1)
-    t_eval: float = 0.0  # seconds spent re-evaluating failure probabilities
+    t_model: float = 0.0  # seconds to sample costs and predict the heatmap
+    t_as: float = 0.0  # seconds of active search
+    t_path: float = 0.0  # seconds constructing paths (Algorithm 1) outside active search
+    t_eval: float = 0.0  # seconds re-evaluating failure probabilities (within the above)
 
 
 @dataclass(frozen=True)
@@ -74,76 +92,86 @@ def solve(
     """
     Plan a start-to-goal path for ``problem``.
 
-    Every iteration draws fresh cost samples, builds the heuristic and
-    constructs ``num_rollouts`` paths with Algorithm 1; ``stop`` (default: one
-    iteration) ends the loop.  Candidate paths are re-evaluated in order of
-    decreasing reward with the exact failure probability (or 10,000 fresh
-    Monte Carlo samples) and the first one within ``p_f`` is kept, so a path
-    that passed the in-walk SAA check only by luck is never returned.
+    ``baseline``: every iteration draws fresh cost samples and constructs
+    ``num_rollouts`` paths greedily with the paper's baseline heuristic; ``stop``
+    (default: one iteration) ends the loop.  ``nco2``: the network predicts the
+    heatmap once, active search fine-tunes it for ``active_search_iterations``
+    (``stop`` may end it earlier), then ``num_rollouts`` paths are sampled.
+
+    Candidate paths are re-evaluated in order of decreasing reward with the exact
+    failure probability (or 10,000 fresh Monte Carlo samples) and the best one
+    within ``p_f`` over all iterations is kept, so a path that passed the in-walk
+    SAA check only by luck is never returned.
     """
     params = params or SolveParams()
-    stop = stop or MaxIterations(1)
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
     started = time.perf_counter()
-    evaluated: dict[tuple[int, ...], FailureEstimate] = {}
-    seen: set[tuple[int, ...]] = set()
-    t_path = t_eval = 0.0
-
-    def evaluate(path: tuple[int, ...]) -> FailureEstimate:
-        nonlocal t_eval
-        if path not in evaluated:
-            tick = time.perf_counter()
-            evaluated[path] = failure_probability(
-                problem, path, generator, params.evaluation_samples
-            )
-            t_eval += time.perf_counter() - tick
-        return evaluated[path]
-
-    direct = (problem.start, problem.goal)
-    seen.add(direct)
-    best: tuple[int, ...] | None = direct if evaluate(direct).probability <= problem.p_f else None
-    best_reward = problem.path_reward(direct) if best else -1.0
-    iterations = rollouts = 0
-    while True:
-        tick = time.perf_counter()
-        batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
-        heatmap = baseline_heatmap(batch.rewards, batch.costs)
-        walks = construct(batch, heatmap, params.num_rollouts, generator, greedy=params.greedy)
-        t_path += time.perf_counter() - tick
-        fresh = []
-        for rollout in range(params.num_rollouts):
-            path = tuple(walks.path(0, rollout))
-            if path not in seen:
-                seen.add(path)
-                fresh.append((problem.path_reward(path), rollout, path))
-        for reward, _, path in sorted(fresh, key=lambda item: (-item[0], item[1])):
-            if reward <= best_reward:
-                break
-            if evaluate(path).probability <= problem.p_f:
-                best, best_reward = path, reward
-                break
-        iterations += 1
-        rollouts += params.num_rollouts
-        if stop(Progress(iterations, time.perf_counter() - started)):
-            break
-
-    chosen = best if best is not None else direct
-    estimate = evaluate(chosen)
+    incumbent = BestFeasible(problem, generator, params.evaluation_samples)
+    if params.method == 'baseline':
+        iterations, t_model, t_as, t_path = _baseline(problem, params, stop, generator, incumbent)
+    else:
+        iterations, t_model, t_as, t_path = _nco2(problem, params, stop, generator, incumbent)
+    chosen = incumbent.best
+    estimate = incumbent.estimate(chosen)
+    walks = iterations if params.method == 'baseline' else iterations + 1
     return Result(
         path=chosen,
         reward=problem.path_reward(chosen),
         failure=estimate.probability,
         failure_method=estimate.method,
         failure_stderr=estimate.standard_error,
-        meets_pf=best is not None,
+        meets_pf=incumbent.meets_pf,
         runtime=time.perf_counter() - started,
         method=params.method,
         stats=SolveStats(
             iterations=iterations,
-            rollouts=rollouts,
-            unique_paths=len(seen),
-            evaluated_paths=len(evaluated),
+            rollouts=walks * params.num_rollouts,
+            unique_paths=len(incumbent.seen),
+            evaluated_paths=len(incumbent.evaluated),
+            t_model=t_model,
+            t_as=t_as,
             t_path=t_path,
-            t_eval=t_eval,
+            t_eval=incumbent.eval_time,
         ),
     )
+
+
+def _baseline(problem, params, stop, generator, incumbent):
+    stop = stop or MaxIterations(1)
+    started = time.perf_counter()
+    iterations = 0
+    while True:
+        batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
+        heatmap = baseline_heatmap(batch.rewards, batch.costs)
+        incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator,
+                                  greedy=params.greedy))
+        iterations += 1
+        if stop(Progress(iterations, time.perf_counter() - started)):
+            return iterations, 0.0, 0.0, time.perf_counter() - started
+
+
+def _nco2(problem, params, stop, generator, incumbent):
+    tick = time.perf_counter()
+    model = _cached_model(params.model_path)
+    batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
+    with torch.no_grad():
+        heatmap = model.heatmap(batch)
+    t_model = time.perf_counter() - tick
+    tick = time.perf_counter()
+    iterations = 0
+    if params.active_search_iterations > 0:
+        rule = MaxIterations(params.active_search_iterations)
+        heatmap, iterations = active_search(
+            batch, heatmap, FirstOf(rule, stop) if stop is not None else rule, generator,
+            num_rollouts=params.num_rollouts, objective=params.objective,
+            lr=params.active_search_lr, incumbent=incumbent,
+        )
+    t_as = time.perf_counter() - tick
+    tick = time.perf_counter()
+    incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator))
+    return iterations, t_model, t_as, time.perf_counter() - tick
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_model(path: str | None) -> HeatmapModel:
+    return load_model(path)

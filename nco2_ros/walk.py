@@ -5,6 +5,7 @@ Shape legend for this module:
     B  instances in a batch          N  vertices of each instance
     K  rollouts per instance         S  cost samples per edge (SAA)
     M  = B * K rollouts, flattened   T  = N steps (transitions) at most per path
+    R  rollouts selected per instance (e.g. the best one, for the population loss)
 
 Mask convention: a boolean vertex mask is True where the vertex MAY be chosen.
 
@@ -126,11 +127,29 @@ class Rollouts:
     residual: torch.Tensor  # shape: (B, K, S), budget samples left at the goal
     rewards: torch.Tensor  # shape: (B, K), R(P)
     saa_failure: torch.Tensor  # shape: (B, K), share of residual samples below zero
-    log_probs: torch.Tensor | None  # shape: (B, K), log Pr[P | H], differentiable in H
+    allowed: torch.Tensor | None  # shape: (B, K, T + 1, N), the allowed set of every step
 
     def path(self, instance: int, rollout: int) -> list[int]:
         length = int(self.lengths[instance, rollout])
         return self.paths[instance, rollout, :length].tolist()
+
+    def log_probs(self, heatmap: torch.Tensor, rollouts: torch.Tensor | None = None
+                  ) -> torch.Tensor:
+        """
+        Differentiable ``log Pr[P | H]`` (B, R) of the chosen ``rollouts`` (B, R), default all.
+
+        Needs the allowed sets, recorded by ``construct(..., track_log_probs=True)``.
+        """
+        if self.allowed is None:
+            raise ValueError('construct(..., track_log_probs=True) records what this needs')
+        b, k, n_plus_1 = self.paths.shape
+        if rollouts is None:
+            rollouts = torch.arange(k).expand(b, k)
+        r = rollouts.shape[1]
+        pick = rollouts.unsqueeze(-1)
+        paths = self.paths.gather(1, pick.expand(b, r, n_plus_1))  # shape: (B, R, N + 1)
+        allowed = self.allowed[torch.arange(b).unsqueeze(1), rollouts]  # shape: (B, R, T+1, N)
+        return _path_log_probs(heatmap, paths, allowed)
 
 
 def construct(
@@ -159,8 +178,9 @@ def construct(
     vertex, so every path's in-walk SAA failure is <= ``P_f`` (except the
     direct start-goal path when nothing else was ever allowed).
 
-    ``track_log_probs`` (default: whether ``heatmap`` requires grad) also
-    returns ``log Pr[P | H]``, computed from the recorded allowed sets.
+    ``track_log_probs`` (default: whether ``heatmap`` requires grad) records
+    the allowed set of every step, from which :meth:`Rollouts.log_probs`
+    computes differentiable ``log Pr[P | H]``.
     """
     b, n, _, s = batch.costs.shape
     k = num_rollouts
@@ -193,36 +213,31 @@ def construct(
     )
     paths_t = torch.from_numpy(paths)
     residual_t = torch.from_numpy(residual)
-    log_probs = None
-    if track_log_probs:
-        log_probs = _path_log_probs(heatmap, paths_t, torch.from_numpy(allowed), k).view(b, k)
     return Rollouts(
         paths=paths_t.view(b, k, n + 1),
         lengths=torch.from_numpy(lengths).view(b, k),
         residual=residual_t.view(b, k, s),
         rewards=torch.from_numpy(rewards).to(_FLOAT).view(b, k),
         saa_failure=(residual_t < 0).to(_FLOAT).mean(-1).view(b, k),
-        log_probs=log_probs,
+        allowed=torch.from_numpy(allowed).view(b, k, n + 1, n) if track_log_probs else None,
     )
 
 
-def _path_log_probs(
-    heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.Tensor, num_rollouts: int
-) -> torch.Tensor:
-    """Sum over steps of ``log softmax(H[from] restricted to allowed)[to]``, shape (M,)."""
+def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.Tensor
+                    ) -> torch.Tensor:
+    """Sum over steps of ``log softmax(H[from] restricted to allowed)[to]``, shape (B, R)."""
     b, n, _ = heatmap.shape
-    steps = paths.shape[1] - 1
-    origin = paths[:, :-1].clamp_min(0)  # shape: (M, T)
-    target = paths[:, 1:]  # shape: (M, T), -1 after the goal
-    instance = torch.arange(b).repeat_interleave(num_rollouts)  # shape: (M,)
-    rows = (instance.unsqueeze(1) * n + origin).view(-1)  # shape: (M * T,)
-    logits = heatmap.reshape(b * n, n)[rows].view(-1, steps, n)  # shape: (M, T, N)
-    masked = logits.masked_fill(~allowed[:, :steps], -math.inf)
+    r, steps = paths.shape[1], paths.shape[2] - 1
+    origin = paths[..., :-1].clamp_min(0)  # shape: (B, R, T)
+    target = paths[..., 1:]  # shape: (B, R, T), -1 after the goal
+    rows = torch.arange(b).view(b, 1, 1) * n + origin  # shape: (B, R, T), flat (instance, from)
+    logits = heatmap.reshape(b * n, n)[rows]  # shape: (B, R, T, N)
+    masked = logits.masked_fill(~allowed[:, :, :steps], -math.inf)
     # A step whose allowed set has no finite logit was forced (to the goal): log-prob 0.
     # Zeroing such rows keeps logsumexp and its gradient finite.
-    real = torch.isfinite(masked).any(-1) & (target >= 0)  # shape: (M, T)
+    real = torch.isfinite(masked).any(-1) & (target >= 0)  # shape: (B, R, T)
     masked = torch.where(real.unsqueeze(-1), masked, torch.zeros_like(masked))
-    chosen = masked.gather(2, target.clamp_min(0).unsqueeze(-1)).squeeze(-1)  # shape: (M, T)
+    chosen = masked.gather(3, target.clamp_min(0).unsqueeze(-1)).squeeze(-1)  # shape: (B, R, T)
     step_log_probs = chosen - torch.logsumexp(masked, -1)
     return torch.where(real, step_log_probs, torch.zeros_like(step_log_probs)).sum(-1)
 

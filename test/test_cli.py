@@ -30,15 +30,32 @@ def test_solves_berlin52_and_prints_json(capsys, tsplib_dir, tmp_path):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b'\x89PNG'
 
 
+def test_nco2_with_active_search(capsys, tsplib_dir):
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
+                       '--as-iters', 3, '--json')
+    assert code == 0
+    result = json.loads(out)
+    assert result['method'] == 'nco2' and result['meets_pf'] and result['iterations'] == 3
+    assert result['t_model'] > 0 and result['t_as'] > 0 and result['t_path'] > 0
+
+
+def test_missing_weights_file_is_a_one_line_error(capsys, tsplib_dir, tmp_path):
+    code, _, err = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
+                       '--model', tmp_path / 'gone.pt')
+    assert code == 2 and 'gone.pt' in err and err.count('\n') == 1
+
+
 def test_budget_defaults_to_half_the_optimal_tour(capsys, tsplib_dir):
-    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'st70.tsp', '--json')
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'st70.tsp', '--method', 'baseline',
+                       '--json')
     assert code == 0
     result = json.loads(out)
     assert result['budget'] == 337.0 and result['goal'] == 69
 
 
 def test_human_readable_output(capsys, tsplib_dir):
-    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--budget', 3771)
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--budget', 3771,
+                       '--method', 'baseline')
     assert code == 0 and 'meets P_f: yes' in out and '(exact)' in out
 
 
@@ -67,7 +84,8 @@ def test_installed_console_script(tsplib_dir):
     script = Path(sys.executable).with_name('nco2-solve')
     assert script.exists(), 'run `make venv` to install the package'
     completed = subprocess.run(
-        [str(script), '--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--json'],
+        [str(script), '--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--method', 'baseline',
+         '--json'],
         capture_output=True, text=True, timeout=120, env={**os.environ},
     )
     assert completed.returncode == 0, completed.stderr

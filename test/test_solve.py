@@ -7,7 +7,8 @@ from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveP
 from nco2_ros.generate import random_problem
 from test_risk import UniformCost
 
-SEARCH = SolveParams(num_rollouts=200, num_samples=400, greedy=False)
+SEARCH = SolveParams(method='baseline', num_rollouts=200, num_samples=400, greedy=False)
+BASELINE = SolveParams(method='baseline')
 
 
 def clear_instances(count, n, budget):
@@ -53,9 +54,9 @@ def test_finds_the_optimum_of_a_loop_with_budget_samples():
 
 def test_same_seed_same_result():
     problem = random_problem(30, seed=4, budget=2.5, p_f=0.05)
-    a, b = solve(problem, seed=3), solve(problem, seed=3)
+    a, b = solve(problem, BASELINE, seed=3), solve(problem, BASELINE, seed=3)
     assert a.path == b.path and a.failure == b.failure
-    generator_result = solve(problem, seed=torch.Generator().manual_seed(3))
+    generator_result = solve(problem, BASELINE, seed=torch.Generator().manual_seed(3))
     assert generator_result.path == a.path
 
 
@@ -63,7 +64,7 @@ def test_same_seed_same_result():
 def test_paths_that_pass_a_noisy_saa_check_by_luck_are_not_returned(seed):
     # With S = 5 the in-walk estimate is crude: many constructed paths break P_f.
     problem = random_problem(25, seed=seed, budget=2.5, p_f=0.05)
-    noisy = SolveParams(num_rollouts=100, num_samples=5)
+    noisy = SolveParams(method='baseline', num_rollouts=100, num_samples=5)
     result = solve(problem, noisy, MaxIterations(3), seed=seed)
     problem.check_path(result.path)
     assert result.failure_method == 'exact'
@@ -74,24 +75,24 @@ def test_paths_that_pass_a_noisy_saa_check_by_luck_are_not_returned(seed):
 def test_returns_the_direct_path_when_nothing_meets_p_f():
     problem = Problem.from_coordinates([[0, 0], [3, 0], [1, 0]], [0, 5, 1], 0, 2, budget=0.6,
                                        p_f=0.05)
-    result = solve(problem, seed=0)
+    result = solve(problem, BASELINE, seed=0)
     assert result.path == (0, 2) and not result.meets_pf
     assert result.failure > problem.p_f
 
 
 def test_stopping_rules_bound_the_loop():
     problem = random_problem(20, seed=1, budget=2.0, p_f=0.1)
-    assert solve(problem, stop=MaxIterations(3)).stats.iterations == 3
-    timed = solve(problem, stop=FirstOf(MaxIterations(10_000), MaxRuntime(0.3)))
+    assert solve(problem, BASELINE, MaxIterations(3)).stats.iterations == 3
+    timed = solve(problem, BASELINE, FirstOf(MaxIterations(10_000), MaxRuntime(0.3)))
     assert 1 <= timed.stats.iterations < 10_000 and timed.runtime < 5.0
-    assert solve(problem, stop=MaxRuntime(0.0)).stats.iterations == 1  # anytime: one pass
+    assert solve(problem, BASELINE, MaxRuntime(0.0)).stats.iterations == 1  # anytime: one pass
 
 
 def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():
     base = random_problem(10, seed=2, budget=2.5, p_f=0.1)
     problem = Problem.from_coordinates(base.coordinates, base.rewards, base.start, base.goal,
                                        budget=2.5, p_f=0.1, cost_model=UniformCost())
-    result = solve(problem, seed=0)
+    result = solve(problem, BASELINE, seed=0)
     problem.check_path(result.path)
     assert result.failure_method == 'monte_carlo' and result.failure_stderr > 0
     assert result.meets_pf
@@ -99,10 +100,47 @@ def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():
 
 def test_bad_parameters_are_rejected():
     for bad in (dict(method='milp'), dict(num_rollouts=0), dict(num_samples=-1),
-                dict(num_rollouts=2.5)):
+                dict(num_rollouts=2.5), dict(active_search_iterations=-1),
+                dict(active_search_lr=0.0), dict(objective='adam')):
         with pytest.raises(ValueError):
             SolveParams(**bad)
     with pytest.raises(ValueError):
         MaxIterations(0)
     with pytest.raises(ValueError):
         MaxRuntime(-1.0)
+
+
+@pytest.fixture(scope='module')
+def random_weights(tmp_path_factory):
+    from nco2_ros.model import HeatmapModel, initialize, save_model
+
+    model = HeatmapModel()
+    initialize(model, torch.Generator().manual_seed(0))
+    return str(save_model(model, tmp_path_factory.mktemp('weights') / 'random.pt'))
+
+
+def test_nco2_with_active_search_reports_the_timing_split(random_weights):
+    problem = random_problem(30, seed=7, budget=2.0, p_f=0.1)
+    params = SolveParams(method='nco2', active_search_iterations=4, num_rollouts=20,
+                         model_path=random_weights)
+    result = solve(problem, params, seed=0)
+    problem.check_path(result.path)
+    assert result.method == 'nco2' and result.meets_pf and result.failure <= problem.p_f
+    assert result.stats.iterations == 4 and result.stats.rollouts == 5 * 20
+    assert result.stats.t_model > 0 and result.stats.t_as > 0 and result.stats.t_path > 0
+    assert solve(problem, params, seed=0).path == result.path  # same seed, same path
+    timed = solve(problem, SolveParams(method='nco2', active_search_iterations=10_000,
+                                       model_path=random_weights), MaxRuntime(0.2), seed=0)
+    assert timed.stats.iterations < 10_000
+
+
+def test_nco2_names_a_missing_weights_file(tmp_path):
+    problem = random_problem(10, seed=0)
+    with pytest.raises(ValueError, match='missing.pt'):
+        solve(problem, SolveParams(method='nco2', model_path=str(tmp_path / 'missing.pt')))
+
+
+def test_nco2_uses_the_shipped_weights_by_default():
+    problem = random_problem(40, seed=8, budget=2.0, p_f=0.05)
+    result = solve(problem, SolveParams(method='nco2'), seed=0)
+    assert result.meets_pf and result.reward > 0

@@ -38,12 +38,13 @@ def test_walk_matches_a_step_by_step_reference(greedy, seed):
     g = generator(seed + 20)
     expected = reference_walk(batch, heat, 5, clone(g), greedy)
     rollouts = construct(batch, heat, 5, g, greedy=greedy, track_log_probs=True)
+    log_probs = rollouts.log_probs(heat)
     for r, (path, residual, log_prob) in enumerate(expected):
         i, k = divmod(r, 5)
         assert rollouts.path(i, k) == path
         np.testing.assert_allclose(rollouts.residual[i, k].numpy(), residual, rtol=1e-6,
                                    atol=1e-5)
-        assert float(rollouts.log_probs[i, k]) == pytest.approx(log_prob, abs=1e-4)
+        assert float(log_probs[i, k]) == pytest.approx(log_prob, abs=1e-4)
 
 
 def test_every_path_is_valid_and_passes_its_own_saa_check():
@@ -94,9 +95,10 @@ def test_infeasible_budget_goes_straight_to_the_goal():
     problem = Problem.from_coordinates([[0, 0], [5, 0], [1, 0]], [0, 9, 1], 0, 2, budget=1.2,
                                        p_f=0.05)
     batch = ProblemBatch.from_problems([problem], 50, generator())
-    rollouts = construct(batch, torch.zeros(1, 3, 3), 10, generator(), track_log_probs=True)
+    heat = torch.zeros(1, 3, 3)
+    rollouts = construct(batch, heat, 10, generator(), track_log_probs=True)
     assert all(rollouts.path(0, k) == [0, 2] for k in range(10))
-    assert torch.all(rollouts.log_probs == 0)
+    assert torch.all(rollouts.log_probs(heat) == 0)
 
 
 def test_minus_infinity_in_the_heatmap_is_never_chosen():
@@ -121,7 +123,7 @@ def test_sampling_frequencies_follow_the_restricted_softmax():
     frequencies = torch.bincount(first, minlength=6)[1:5].double() / 4000
     expected = torch.softmax(heat[0, 0, 1:5].double(), 0)
     assert torch.allclose(frequencies, expected, atol=0.03)
-    assert torch.allclose(rollouts.log_probs[0, :20].double(),
+    assert torch.allclose(rollouts.log_probs(heat)[0, :20].double(),
                           torch.log(expected[first[:20] - 1]), atol=1e-5)
 
 
@@ -129,10 +131,14 @@ def test_log_probs_are_differentiable_in_the_heatmap():
     _, batch = make_batch(count=2, n=12, seed=5)
     heat = torch.randn(2, 12, 12, generator=generator(), requires_grad=True)
     rollouts = construct(batch, heat, 16, generator())
-    assert rollouts.log_probs is not None and rollouts.log_probs.requires_grad
-    rollouts.log_probs.sum().backward()
+    log_probs = rollouts.log_probs(heat)
+    assert log_probs.shape == (2, 16) and log_probs.requires_grad
+    log_probs.sum().backward()
     assert torch.isfinite(heat.grad).all() and heat.grad.abs().sum() > 0
-    assert construct(batch, heat.detach(), 4, generator()).log_probs is None
+    chosen = torch.tensor([[3], [7]])
+    assert torch.equal(rollouts.log_probs(heat, chosen), log_probs.gather(1, chosen))
+    with pytest.raises(ValueError, match='track_log_probs'):
+        construct(batch, heat.detach(), 4, generator()).log_probs(heat)
 
 
 def test_budget_samples_are_used_or_resampled():

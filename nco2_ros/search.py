@@ -1,0 +1,106 @@
+"""
+Per-instance search: the incumbent of re-checked paths and active search (Algorithm 3).
+
+Shapes: a single instance (B = 1), K rollouts, N vertices, S samples.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from nco2_ros.losses import objective_loss
+from nco2_ros.problem import Problem
+from nco2_ros.risk import failure_probability, FailureEstimate
+from nco2_ros.stop import Progress, StoppingCriterion
+from nco2_ros.walk import construct, ProblemBatch, Rollouts
+
+
+class BestFeasible:
+    """
+    The best path seen whose independently re-evaluated failure is within ``p_f``.
+
+    Offered paths are re-evaluated (exactly, or by fresh Monte Carlo) in order of
+    decreasing reward until one passes, so a path that passed the in-walk SAA check only
+    by luck is never kept.  The direct start-goal path is the fallback.
+    """
+
+    def __init__(self, problem: Problem, generator: torch.Generator, evaluation_samples: int):
+        self.problem = problem
+        self.generator = generator
+        self.evaluation_samples = evaluation_samples
+        self.evaluated: dict[tuple[int, ...], FailureEstimate] = {}
+        self.seen: set[tuple[int, ...]] = set()
+        self.eval_time = 0.0
+        self.direct = (problem.start, problem.goal)
+        self.seen.add(self.direct)
+        self.path: tuple[int, ...] | None = None
+        self.reward = -1.0
+        if self.estimate(self.direct).probability <= problem.p_f:
+            self.path, self.reward = self.direct, problem.path_reward(self.direct)
+
+    def estimate(self, path: tuple[int, ...]) -> FailureEstimate:
+        if path not in self.evaluated:
+            tick = time.perf_counter()
+            self.evaluated[path] = failure_probability(
+                self.problem, path, self.generator, self.evaluation_samples)
+            self.eval_time += time.perf_counter() - tick
+        return self.evaluated[path]
+
+    def offer(self, rollouts: Rollouts) -> None:
+        """Consider the paths of instance 0 of ``rollouts``."""
+        fresh = []
+        for k in range(rollouts.paths.shape[1]):
+            path = tuple(rollouts.path(0, k))
+            if path not in self.seen:
+                self.seen.add(path)
+                fresh.append((self.problem.path_reward(path), k, path))
+        for reward, _, path in sorted(fresh, key=lambda item: (-item[0], item[1])):
+            if reward <= self.reward:
+                break
+            if self.estimate(path).probability <= self.problem.p_f:
+                self.path, self.reward = path, reward
+                break
+
+    @property
+    def meets_pf(self) -> bool:
+        return self.path is not None
+
+    @property
+    def best(self) -> tuple[int, ...]:
+        return self.path if self.path is not None else self.direct
+
+
+def active_search(
+    batch: ProblemBatch,
+    heatmap: torch.Tensor,
+    stop: StoppingCriterion,
+    generator: torch.Generator,
+    num_rollouts: int = 100,
+    objective: str = 'reinforce_pop',
+    lr: float = 0.1,
+    incumbent: BestFeasible | None = None,
+) -> tuple[torch.Tensor, int]:
+    """
+    Fine-tune the heatmap itself on one instance (the network stays frozen).
+
+    Each iteration samples ``num_rollouts`` paths with the current heatmap, offers them to
+    ``incumbent`` and takes one AdamW step on the objective.  Returns the tuned heatmap
+    (1, N, N) and the number of iterations run.
+    """
+    tuned = heatmap.detach().clone().requires_grad_(True)
+    optimizer = torch.optim.AdamW([tuned], lr=lr)
+    started = time.perf_counter()
+    iterations = 0
+    while True:
+        rollouts = construct(batch, tuned, num_rollouts, generator, track_log_probs=True)
+        if incumbent is not None:
+            incumbent.offer(rollouts)
+        loss, _ = objective_loss(objective, rollouts, tuned, batch.p_f)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        iterations += 1
+        if stop(Progress(iterations, time.perf_counter() - started)):
+            return tuned.detach(), iterations

@@ -1,0 +1,83 @@
+import csv
+
+import pytest
+import torch
+
+from nco2_ros import MaxIterations, MaxRuntime, Problem
+from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
+from nco2_ros.generate import random_problem
+from nco2_ros.model import HeatmapModel, load_model
+from nco2_ros.search import active_search, BestFeasible
+from nco2_ros.train_cli import main as train_main, plot_main
+from nco2_ros.training import train, TrainConfig
+from nco2_ros.walk import ProblemBatch
+
+TINY = dict(num_vertices=10, steps_per_epoch=2, batch_size=3, num_rollouts=6, num_samples=20,
+            eval_rollouts=2)
+
+
+def test_evaluation_datasets_are_the_papers():
+    expected = [(50, 50, 1.5, 0.1), (50, 50, 2.0, 0.05), (25, 100, 1.5, 0.1), (25, 100, 2.0, 0.05)]
+    for spec, (count, n, budget, p_f) in zip(EVALUATION_DATASETS, expected):
+        problems = load_dataset(spec)
+        assert len(problems) == count
+        assert all(p.num_vertices == n and p.budget[0] == budget and p.p_f == p_f
+                   for p in problems)
+
+
+def test_training_resumes_exactly_where_it_stopped(tmp_path):
+    straight = train(TrainConfig(epochs=3, **TINY), seed=1, out_dir=tmp_path / 'a',
+                     progress=False)
+    train(TrainConfig(epochs=2, **TINY), seed=1, out_dir=tmp_path / 'b', progress=False)
+    resumed = train(TrainConfig(epochs=3, **TINY), seed=1, out_dir=tmp_path / 'b', resume=True,
+                    progress=False)
+    a, b = load_model(straight), load_model(resumed)
+    for p, q in zip(a.parameters(), b.parameters()):
+        assert torch.equal(p, q)
+    rows = list(csv.DictReader((tmp_path / 'b' / 'log.csv').open()))
+    assert [r['epoch'] for r in rows] == ['1', '2', '3']
+    assert float(rows[-1]['n100_b2_pf0.05']) > 0
+    with pytest.raises(ValueError, match='another config or seed'):
+        train(TrainConfig(epochs=4, **TINY), seed=2, out_dir=tmp_path / 'b', resume=True,
+              progress=False)
+
+
+def test_train_cli_and_training_plot(tmp_path, capsys):
+    config = tmp_path / 'tiny.yaml'
+    config.write_text('\n'.join(f'{k}: {v}' for k, v in TINY.items()) + '\nepochs: 1\n')
+    assert train_main(['--config', str(config), '--seed', '0', '--out', str(tmp_path / 'pop')]) == 0
+    assert train_main(['--config', str(config), '--seed', '0', '--objective', 'reinforce_b',
+                       '--out', str(tmp_path / 'b')]) == 0
+    png = tmp_path / 'curves.png'
+    assert plot_main([str(tmp_path / 'pop'), str(tmp_path / 'b'), '-o', str(png)]) == 0
+    assert png.read_bytes()[:4] == b'\x89PNG'
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('learning_rate: 3\n')
+    assert train_main(['--config', str(bad), '--seed', '0', '--out', str(tmp_path / 'x')]) == 2
+    assert 'unknown options learning_rate' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_main(['--config', str(config), '--out', str(tmp_path / 'x')])  # seed is required
+
+
+def test_active_search_tunes_the_heatmap_and_keeps_the_best_feasible_path():
+    problem = random_problem(20, seed=3, budget=2.5, p_f=0.1)
+    generator = torch.Generator().manual_seed(0)
+    batch = ProblemBatch.from_problems([problem], 50, generator)
+    with torch.no_grad():
+        heatmap = HeatmapModel().heatmap(batch)
+    incumbent = BestFeasible(problem, generator, 10_000)
+    tuned, iterations = active_search(batch, heatmap, MaxIterations(5), generator,
+                                      num_rollouts=20, incumbent=incumbent)
+    assert iterations == 5 and not torch.equal(tuned, heatmap) and not tuned.requires_grad
+    assert incumbent.meets_pf and len(incumbent.seen) > 1
+    problem.check_path(incumbent.best)
+    assert incumbent.estimate(incumbent.best).probability <= problem.p_f
+    _, timed = active_search(batch, heatmap, MaxRuntime(0.0), generator, num_rollouts=4)
+    assert timed == 1
+
+
+def test_best_feasible_falls_back_to_the_direct_path():
+    problem = Problem.from_coordinates([[0, 0], [3, 0], [1, 0]], [0, 5, 1], 0, 2, budget=0.6,
+                                       p_f=0.05)
+    incumbent = BestFeasible(problem, torch.Generator(), 1000)
+    assert not incumbent.meets_pf and incumbent.best == (0, 2)
