@@ -25,7 +25,7 @@ METHODS = ('nco2', 'baseline')
 class SolveParams:
     """How to search; the stopping rule is passed to :func:`solve` separately."""
 
-    method: str = 'baseline'
+    method: str = 'nco2'
     num_rollouts: int = 100  # K paths constructed per iteration
     num_samples: int = 100  # S cost samples per edge for the in-walk SAA check
     greedy: bool = True  # baseline: arg-max of the heuristic (the paper); False samples it
