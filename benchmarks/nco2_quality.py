@@ -41,26 +41,28 @@ def datasets_part(args, rows):
     for spec in EVALUATION_DATASETS:
         problems = load_dataset(spec)[:args.graphs]
         rewards = {'baseline': [], 'nco2': [], 'nco2_as': []}
-        violations = 0
+        unmet = dict.fromkeys(rewards, 0)  # no path within P_f found (returns the direct edge)
         for index, problem in enumerate(tqdm(problems, desc=spec.name, leave=False)):
             for key, method, iters in (('baseline', 'baseline', 0), ('nco2', 'nco2', 0),
                                        ('nco2_as', 'nco2', args.as_iters)):
                 result = run(problem, method, iters, seed=index, model=args.model)
                 rewards[key].append(result.reward)
-                violations += not (result.meets_pf and result.failure <= problem.p_f)
+                assert not result.meets_pf or result.failure <= problem.p_f
+                unmet[key] += not result.meets_pf
                 rows.append({'part': 'datasets', 'case': f'{spec.name}/{index}', 'method': key,
                              'p_f': problem.p_f, 'reward': f'{result.reward:.4f}',
                              'failure': f'{result.failure:.4f}',
                              'time_s': f'{result.runtime:.3f}'})
         means = {k: statistics.mean(v) for k, v in rewards.items()}
-        summary.append((spec.name, len(problems), means, violations))
+        summary.append((spec.name, len(problems), means, '/'.join(map(str, unmet.values()))))
     lines = [f'| dataset | graphs | baseline R | N(CO)2 R (ratio) | N(CO)2 + {args.as_iters} AS R '
-             '(ratio) | paths over P_f |', '|---|---|---|---|---|---|']
-    for name, count, means, violations in summary:
+             '(ratio) | graphs without a path within P_f (baseline/N(CO)2/+AS) |',
+             '|---|---|---|---|---|---|']
+    for name, count, means, unmet in summary:
         base = means['baseline']
         lines.append(f'| {name} | {count} | {base:.3f} | {means["nco2"]:.3f} '
                      f'({means["nco2"] / base:.3f}) | {means["nco2_as"]:.3f} '
-                     f'({means["nco2_as"] / base:.3f}) | {violations} |')
+                     f'({means["nco2_as"] / base:.3f}) | {unmet} |')
     overall = [statistics.mean(m[k] / m['baseline'] for _, _, m, _ in summary)
                for k in ('nco2', 'nco2_as')]
     lines.append(f'| **mean ratio** | | | **{overall[0]:.3f}** | **{overall[1]:.3f}** | |')
@@ -68,7 +70,7 @@ def datasets_part(args, rows):
 
 
 def tsplib_part(args, rows):
-    lines = ['| instance | P_f | baseline R | N(CO)2+AS R | ratio | paper ratio | F (exact) | '
+    lines = ['| instance | P_f | baseline R | N(CO)2+AS R | ratio | paper ratio | max F (exact) | '
              't_model + t_as + t_path = t (s) | paper t (s) | t / paper t |',
              '|---|---|---|---|---|---|---|---|---|---|']
     names = list(PAPER['instances'])[:args.instances]

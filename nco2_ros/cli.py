@@ -49,7 +49,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
                              'hand-made heuristic')
     parser.add_argument('--as-iters', type=int, default=0,
-                        help='nco2: active-search iterations (paper: 50 below 200 nodes, 100 above)')
+                        help='nco2: active-search iterations (paper: 50 below 200 nodes, '
+                             '100 above)')
     parser.add_argument('--as-lr', type=float, default=0.1, help='nco2: active-search step size')
     parser.add_argument('--model', type=Path, help='nco2: weights file (default: shipped model)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per iteration (K)')

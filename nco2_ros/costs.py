@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+import scipy.linalg
 import torch
 
 
@@ -83,6 +84,8 @@ def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
     ``T``; its tail is ``alpha @ expm(T t) @ 1``.  The matrix exponential stays
     accurate when rates repeat or nearly repeat, where the textbook
     closed form (a sum with ``1 / (rate_i - rate_j)`` factors) cancels badly.
+    SciPy's single-threaded ``expm`` is used because torch's multi-threaded one
+    is slower on such small matrices, by orders of magnitude on a loaded CPU.
     """
     means = np.asarray(means, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
@@ -93,14 +96,13 @@ def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
     if not positive.any():
         return tail
     values, inverse = np.unique(t[positive], return_inverse=True)
-    rates = torch.from_numpy(1.0 / means)
-    sub_generator = torch.diag(-rates) + torch.diag(rates[:-1], diagonal=1)  # shape: (m, m)
+    rates = 1.0 / means
+    sub_generator = np.diag(-rates) + np.diag(rates[:-1], k=1)  # shape: (m, m)
     alive = np.empty_like(values)
     for chunk in range(0, values.size, _TAIL_CHUNK):
-        times = torch.from_numpy(values[chunk:chunk + _TAIL_CHUNK])  # shape: (U,)
-        scaled = sub_generator.unsqueeze(0) * times.view(-1, 1, 1)  # shape: (U, m, m)
+        times = values[chunk:chunk + _TAIL_CHUNK]  # shape: (U,)
         # Starting in phase 1, row 0 of expm(T t) holds the phase probabilities at time t.
-        phases = torch.linalg.matrix_exp(scaled)[:, 0, :]  # shape: (U, m)
-        alive[chunk:chunk + _TAIL_CHUNK] = phases.sum(-1).clamp(0.0, 1.0).numpy()
+        phases = scipy.linalg.expm(sub_generator * times[:, None, None])[:, 0, :]  # (U, m)
+        alive[chunk:chunk + _TAIL_CHUNK] = phases.sum(-1).clip(0.0, 1.0)
     tail[positive] = alive[inverse]
     return tail

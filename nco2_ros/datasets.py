@@ -54,7 +54,7 @@ def write_dataset(spec: DatasetSpec, directory: Path = DATA_DIR) -> Path:
 
 
 def load_dataset(spec: DatasetSpec, directory: Path = DATA_DIR) -> list[Problem]:
-    """The stored problems of ``spec``."""
+    """Load the stored problems of ``spec``."""
     path = dataset_path(spec, directory)
     if not path.is_file():
         raise ValueError(f'evaluation dataset not found: {path}')

@@ -15,13 +15,13 @@ OBJECTIVES = ('reinforce_b', 'reinforce_pop')
 
 
 def reinforce_baseline_loss(scores: torch.Tensor, log_probs: torch.Tensor) -> torch.Tensor:
-    """REINFORCE with the shared mean baseline of the K paths (Kool et al.): scores, log_probs (B, K)."""
+    """Compute REINFORCE with the shared mean baseline of the K paths: inputs (B, K)."""
     advantage = scores - scores.mean(-1, keepdim=True)
     return -(advantage.detach() * log_probs).mean()
 
 
 def population_loss(scores: torch.Tensor, best_log_probs: torch.Tensor) -> torch.Tensor:
-    """Poppy's objective: (best - second best score) times log Pr of the best path, (B, K), (B,)."""
+    """Compute Poppy's (best - second best score) * log Pr[best path]: (B, K), (B,)."""
     top_two = scores.topk(2, dim=-1).values  # (B, 2)
     advantage = top_two[:, 0] - top_two[:, 1]
     return -(advantage.detach() * best_log_probs).mean()

@@ -40,7 +40,7 @@ def _mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
 
 
 class EGTLayer(nn.Module):
-    """One EGT layer (Hussain et al., 2022): edges bias and gate attention, attention updates edges."""
+    """One EGT layer (Hussain et al., 2022): edges bias and gate attention, which updates edges."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -60,7 +60,8 @@ class EGTLayer(nn.Module):
         self.edge_ffn_norm = nn.LayerNorm(e)
         self.edge_ffn = _mlp(e, e, e)
 
-    def forward(self, nodes: torch.Tensor, edges: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, nodes: torch.Tensor, edges: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         b, n, d = nodes.shape
         a = self.num_heads
         h = self.node_norm(nodes)
@@ -109,13 +110,14 @@ def initialize(model: nn.Module, generator: torch.Generator) -> None:
     with torch.no_grad():
         for module in model.modules():
             if isinstance(module, nn.Linear):
-                bound = module.in_features ** -0.5  # kaiming_uniform(a=sqrt(5)) == U(+-1/sqrt(fan_in))
+                # kaiming_uniform(a=sqrt(5)) is U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+                bound = module.in_features ** -0.5
                 module.weight.uniform_(-bound, bound, generator=generator)
                 module.bias.uniform_(-bound, bound, generator=generator)
 
 
 def features(batch: ProblemBatch) -> tuple[torch.Tensor, torch.Tensor]:
-    """Node features (B, N, 3) and edge features (B, N, N, 4) of the paper."""
+    """Compute the paper's node features, shape (B, N, 3), and edge features, (B, N, N, 4)."""
     b, n = batch.rewards.shape
     rewards = batch.rewards
     low = rewards.min(-1, keepdim=True).values
@@ -147,7 +149,8 @@ def save_model(model: HeatmapModel, path: str | Path, **metadata) -> Path:
 
 
 def load_model(path: str | Path | None = None) -> HeatmapModel:
-    """Load a model saved by :func:`save_model` (default: the shipped weights).
+    """
+    Load a model saved by :func:`save_model` (default: the shipped weights).
 
     Raises ValueError naming the file when it is missing or not a valid model file.
     """

@@ -44,7 +44,8 @@ class SolveParams:
                 raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
         iterations = self.active_search_iterations
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f'active_search_iterations must be an integer >= 0, got {iterations!r}')
+            raise ValueError(
+                f'active_search_iterations must be an integer >= 0, got {iterations!r}')
         if not (math.isfinite(self.active_search_lr) and self.active_search_lr > 0):
             raise ValueError(f'active_search_lr must be > 0, got {self.active_search_lr!r}')
         if self.objective not in OBJECTIVES:

@@ -83,7 +83,7 @@ class EvaluationSet:
 
 @functools.lru_cache(maxsize=1)
 def evaluation_sets() -> tuple[EvaluationSet, ...]:
-    """The four stored datasets with fixed cost samples (built once per process; read-only)."""
+    """Load the four stored datasets with fixed cost samples (once per process; read-only)."""
     generator = torch.Generator().manual_seed(EVAL_SEED)
     return tuple(EvaluationSet(spec.name, ProblemBatch.from_problems(load_dataset(spec), 100,
                                                                      generator))
@@ -104,7 +104,7 @@ def evaluate(model: HeatmapModel, sets: Sequence[EvaluationSet], num_rollouts: i
 
 
 def evaluate_baseline(sets: Sequence[EvaluationSet], num_rollouts: int = 100) -> dict[str, float]:
-    """The same measure for the paper's baseline: best of ``num_rollouts`` greedy paths."""
+    """Measure the paper's baseline the same way: best of ``num_rollouts`` greedy paths."""
     generator = torch.Generator().manual_seed(EVAL_SEED)
     results = {}
     for evaluation in sets:

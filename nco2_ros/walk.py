@@ -227,7 +227,7 @@ def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.T
                     ) -> torch.Tensor:
     """Sum over steps of ``log softmax(H[from] restricted to allowed)[to]``, shape (B, R)."""
     b, n, _ = heatmap.shape
-    r, steps = paths.shape[1], paths.shape[2] - 1
+    steps = paths.shape[2] - 1
     origin = paths[..., :-1].clamp_min(0)  # shape: (B, R, T)
     target = paths[..., 1:]  # shape: (B, R, T), -1 after the goal
     rows = torch.arange(b).view(b, 1, 1) * n + origin  # shape: (B, R, T), flat (instance, from)

@@ -23,7 +23,12 @@ def test_colcon_build_installs_the_package(tmp_path):
     )
     assert completed.returncode == 0, completed.stdout + completed.stderr
     prefix = tmp_path / 'install' / 'nco2_ros'
-    assert (prefix / 'lib' / 'nco2_ros' / 'nco2-solve').is_file()
+    for executable in ('nco2-solve', 'nco2-train', 'planner'):
+        assert (prefix / 'lib' / 'nco2_ros' / executable).is_file(), executable
     assert (prefix / 'share' / 'nco2_ros' / 'package.xml').is_file()
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'nco2_ros').exists()
-    assert any((prefix / 'share' / 'nco2_ros' / 'config').glob('*.yaml'))
+    assert (prefix / 'share' / 'nco2_ros' / 'config' / 'planner.yaml').is_file()
+    assert (prefix / 'share' / 'nco2_ros' / 'launch' / 'planner.launch.py').is_file()
+    package = next(prefix.glob('lib/python3*/site-packages/nco2_ros'))
+    assert (package / 'weights' / 'nco2_pop.pt').is_file()  # shipped weights are package data
+    assert len(list((package / 'data').glob('*.npz'))) == 4

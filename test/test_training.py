@@ -17,7 +17,8 @@ TINY = dict(num_vertices=10, steps_per_epoch=2, batch_size=3, num_rollouts=6, nu
 
 
 def test_evaluation_datasets_are_the_papers():
-    expected = [(50, 50, 1.5, 0.1), (50, 50, 2.0, 0.05), (25, 100, 1.5, 0.1), (25, 100, 2.0, 0.05)]
+    expected = [(50, 50, 1.5, 0.1), (50, 50, 2.0, 0.05), (25, 100, 1.5, 0.1),
+                (25, 100, 2.0, 0.05)]
     for spec, (count, n, budget, p_f) in zip(EVALUATION_DATASETS, expected):
         problems = load_dataset(spec)
         assert len(problems) == count
@@ -45,7 +46,8 @@ def test_training_resumes_exactly_where_it_stopped(tmp_path):
 def test_train_cli_and_training_plot(tmp_path, capsys):
     config = tmp_path / 'tiny.yaml'
     config.write_text('\n'.join(f'{k}: {v}' for k, v in TINY.items()) + '\nepochs: 1\n')
-    assert train_main(['--config', str(config), '--seed', '0', '--out', str(tmp_path / 'pop')]) == 0
+    out = str(tmp_path / 'pop')
+    assert train_main(['--config', str(config), '--seed', '0', '--out', out]) == 0
     assert train_main(['--config', str(config), '--seed', '0', '--objective', 'reinforce_b',
                        '--out', str(tmp_path / 'b')]) == 0
     png = tmp_path / 'curves.png'

@@ -1,0 +1,142 @@
+"""
+Latency of the planner node from a budget update to its first and its refined path.
+
+Starts the ``planner`` executable, publishes 50 sample sites (latched) and a
+robot pose, then ``--updates`` budget updates one after another; each waits
+for the refined plan of the one before, so every figure is one update's own.
+Measured in this process: publish of ``budget_samples`` to receipt of the
+first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
+``plan_status`` (target: within ``planning_time_limit``, 1 s).
+
+    .venv/bin/python benchmarks/node_latency.py [--updates 30] [--method nco2|baseline]
+"""
+
+import argparse
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path as PathMsg
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nco2_ros.ros.bags import Recorder, wait_until
+from nco2_ros.ros.outputs import status_values
+from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, STATUS_QOS
+
+TIMEOUT = 60.0
+
+
+def percentiles(values):
+    values = np.asarray(values) * 1e3
+    return (f'median {np.median(values):6.1f} ms  p95 {np.percentile(values, 95):6.1f} ms  '
+            f'max {values.max():6.1f} ms')
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--updates', type=int, default=30)
+    parser.add_argument('--sites', type=int, default=50)
+    parser.add_argument('--method', choices=('nco2', 'baseline'), default='nco2')
+    parser.add_argument('--planning-time-limit', type=float, default=1.0)
+    parser.add_argument('--samples', type=int, default=20, help='budget samples per update')
+    parser.add_argument('--model-path', default='', help='nco2 weights (default: shipped)')
+    args = parser.parse_args()
+    if args.updates < 20:
+        parser.error('--updates must be >= 20 for a p95')
+
+    log_dir = Path(tempfile.mkdtemp(prefix='node_latency_'))
+    domain = 10 + os.getpid() % 90
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir),
+           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_LOG_DIR',
+                                           'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    planner = Path(sys.executable).with_name('planner')
+    log = open(log_dir / 'planner.log', 'w')
+    overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}']
+    overrides += [f'model_path:={args.model_path}'] if args.model_path else []
+    process = subprocess.Popen(
+        [str(planner), '--ros-args', *(arg for o in overrides for arg in ('-p', o))],
+        env=env, stdout=log, stderr=subprocess.STDOUT)
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = Node('node_latency', context=context)
+    recorder = Recorder(node, {'/planned_path': (PathMsg, LATCHED),
+                               '/plan_status': (DiagnosticArray, STATUS_QOS)})
+    sites_pub = node.create_publisher(MarkerArray, 'sample_sites', LATCHED)
+    pose_pub = node.create_publisher(PoseStamped, 'robot_pose', POSE_QOS)
+    budget_pub = node.create_publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    rng = np.random.default_rng(0)
+    try:
+        publishers = (sites_pub, pose_pub, budget_pub)
+        if not wait_until(lambda: recorder.matched() and all(
+                p.get_subscription_count() for p in publishers), TIMEOUT):
+            print(f'planner did not come up, see {log_dir / "planner.log"}')
+            return 1
+        markers = []
+        for i, (x, y) in enumerate(rng.uniform(-25.0, 25.0, size=(args.sites, 2))):
+            marker = Marker(ns='site', id=i, text=f'{rng.uniform(0.2, 1.0):.2f}')
+            marker.header.frame_id = 'map'
+            marker.pose.position.x, marker.pose.position.y = float(x), float(y)
+            markers.append(marker)
+        sites_pub.publish(MarkerArray(markers=markers))
+        pose = PoseStamped()
+        pose.header.frame_id = 'map'
+        # A pose stream, as a localization node would publish it (best effort may lose one).
+        node.create_timer(0.1, lambda: pose_pub.publish(pose))
+        time.sleep(1.0)
+        first, refined, planning = [], [], []
+        for update in range(1, args.updates + 1):
+            budget = rng.normal(150.0, 5.0, size=args.samples)
+            paths_before = len(recorder.received('/planned_path'))
+            sent = time.monotonic()
+            budget_pub.publish(Float64MultiArray(data=budget.tolist()))
+
+            def status(stage):
+                return next((r for r in recorder.received('/plan_status')
+                             if (s := status_values(r.message))['stage'] == stage
+                             and s['budget_updates'] == str(update)), None)
+
+            if not wait_until(lambda: status('refined') or status('failed'), TIMEOUT):
+                print(f'no plan for update {update}, see {log_dir / "planner.log"}')
+                return 1
+            path = recorder.received('/planned_path')[paths_before]
+            first.append(path.monotonic - sent)
+            refined.append(status('refined').monotonic - sent)
+            planning.append(float(status_values(status('first').message)['planning_time_s']))
+        method = status_values(status('first').message)['method']
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            process.wait(timeout=TIMEOUT)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    print(f'{args.updates} budget updates, {args.sites} sites, {args.samples} budget samples, '
+          f'method {args.method} (ran: {method}), planning_time_limit '
+          f'{args.planning_time_limit:g} s, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
+    print(f'update -> first path:      {percentiles(first)}   (target p95 <= 100 ms)')
+    print(f'  of which first solve:    {percentiles(planning)}')
+    print(f'update -> refined status:  {percentiles(refined)}   '
+          f'(target <= {args.planning_time_limit:g} s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

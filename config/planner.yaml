@@ -1,0 +1,20 @@
+# Default parameters of the `planner` node (nco2_planner); the node declares the same defaults.
+# Use: planner --ros-args --params-file config/planner.yaml   (ros2 run nco2_ros planner ...)
+# `/**/nco2_planner` matches the node in any namespace (e.g. -r __ns:=/robot1).
+/**/nco2_planner:
+  ros__parameters:
+    p_f: 0.1                       # failure bound P_f, in (0, 1)
+    kappa: 0.5                     # deterministic share of an edge cost, in [0, 1)
+    num_samples: 100               # cost samples per edge (SAA check), [1, 1000]
+    num_rollouts: 100              # paths per walk, [1, 1000]
+    method: nco2                   # nco2 (baseline while its weights are missing) | baseline
+    active_search_iterations: 50   # refined plan: AS iterations (nco2) / walks (baseline); 0: off
+    planning_time_limit: 1.0       # s from a trigger to the refined plan, [0, 60]; 0: off
+    model_path: ''                 # nco2 weights; empty: the shipped nco2_ros/weights/nco2_pop.pt
+    energy_per_meter: 1.0          # energy units per meter: budget [m] = energy / this, > 0
+    default_reward: 1.0            # reward of a site whose marker text is no number >= 0
+    max_sites: 200                 # most unvisited sites planned over, [1, 1000]
+    arrival_radius: 1.0            # m: a site this close to the robot counts as visited
+    goal_x: 0.0                    # m: goal (depot) while no goal_pose arrived, sites' frame
+    goal_y: 0.0                    # m
+    seed: 0                        # random seed of every plan, [0, 2^31 - 1]

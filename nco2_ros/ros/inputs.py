@@ -1,0 +1,161 @@
+"""
+Incoming messages to planner data: sample sites, energy, poses.
+
+Every function here is pure or works on a small state object, so the checks of
+bad input are unit-testable without a running node.  Problems are reported as
+strings (for the log and ``plan_status``) or :class:`InputError`, never by
+crashing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Sequence
+
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+from visualization_msgs.msg import Marker
+
+SiteKey = tuple[str, int]  # (ns, id): a marker's identity, as RViz keys them
+Point = tuple[float, float, float]
+
+# Each distinct budget sample costs the exact failure check one matrix exponential.
+MAX_BUDGET_SAMPLES = 1000
+
+
+class InputError(ValueError):
+    """A message that cannot be used; the text says why."""
+
+
+@dataclass(frozen=True)
+class Site:
+    """A sample site; ``reward`` None means the marker text held no usable reward."""
+
+    point: Point
+    reward: float | None
+
+
+def reward_from_text(text: str) -> float | None:
+    """Return ``float(text)`` when it is a finite number >= 0, else None."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) and value >= 0.0 else None
+
+
+def key_text(key: SiteKey) -> str:
+    return f'{key[0]}/{key[1]}'
+
+
+class SiteTable:
+    """
+    The sample sites as RViz would accumulate the markers, plus the visited ones.
+
+    ``ADD``/``MODIFY`` upsert a site, ``DELETE`` removes one, ``DELETEALL``
+    clears all of them (RViz 2 ignores the namespace there, so this does too).
+    The table has one frame, set by the first marker added while it is empty;
+    markers in another frame are refused, since no transform is available.
+    Visited sites stay in the table but are left out of plans until deleted.
+    """
+
+    def __init__(self) -> None:
+        self.sites: dict[SiteKey, Site] = {}
+        self.visited: set[SiteKey] = set()
+        self.frame: str | None = None
+
+    def apply(self, markers: Sequence[Marker]) -> list[str]:
+        """Apply a MarkerArray's markers in order; return the problems found."""
+        if not markers:
+            return ['sample_sites message holds no markers; sites unchanged']
+        no_reward: list[str] = []
+        foreign: dict[str, int] = {}
+        bad_position: list[str] = []
+        bad_action: list[str] = []
+        for marker in markers:
+            key = (marker.ns, int(marker.id))
+            if marker.action == Marker.DELETEALL:
+                self.clear()
+            elif marker.action == Marker.DELETE:
+                self.sites.pop(key, None)
+                self.visited.discard(key)
+            elif marker.action != Marker.ADD:
+                bad_action.append(f'{key_text(key)} (action {marker.action})')
+            elif self.sites and marker.header.frame_id != self.frame:
+                foreign[marker.header.frame_id] = foreign.get(marker.header.frame_id, 0) + 1
+            else:
+                position = marker.pose.position
+                point = (float(position.x), float(position.y), float(position.z))
+                if not all(math.isfinite(v) for v in point):
+                    bad_position.append(key_text(key))
+                    continue
+                reward = reward_from_text(marker.text)
+                if reward is None:
+                    no_reward.append(key_text(key))
+                self.frame = marker.header.frame_id
+                self.sites[key] = Site(point, reward)
+        if not self.sites:
+            self.frame = None
+        problems = []
+        if no_reward:
+            problems.append(f'{len(no_reward)} marker(s) without a finite reward >= 0 in text '
+                            f'({_some(no_reward)}): default_reward used')
+        for frame, count in foreign.items():
+            problems.append(f'mixed frames: {count} marker(s) in frame {frame!r} refused, '
+                            f'the sites are in {self.frame!r}')
+        if bad_position:
+            problems.append(f'{len(bad_position)} marker(s) with a non-finite position refused '
+                            f'({_some(bad_position)})')
+        if bad_action:
+            problems.append(f'marker(s) with an unknown action ignored ({_some(bad_action)})')
+        return problems
+
+    def clear(self) -> None:
+        self.sites.clear()
+        self.visited.clear()
+        self.frame = None
+
+    def mark_visited(self, point: Point, radius: float) -> list[SiteKey]:
+        """Mark the sites within ``radius`` (in the plane) of ``point``; return the new ones."""
+        reached = sorted(
+            key for key, site in self.sites.items()
+            if key not in self.visited
+            and math.hypot(site.point[0] - point[0], site.point[1] - point[1]) <= radius)
+        self.visited.update(reached)
+        return reached
+
+    def unvisited(self, default_reward: float) -> tuple[tuple[SiteKey, Point, float], ...]:
+        """Return the sites still to visit, sorted by key so plans are reproducible."""
+        return tuple(
+            (key, site.point, default_reward if site.reward is None else site.reward)
+            for key, site in sorted(self.sites.items()) if key not in self.visited)
+
+
+def _some(items: Sequence[str], shown: int = 5) -> str:
+    head = ', '.join(items[:shown])
+    return head + (f', ... {len(items) - shown} more' if len(items) > shown else '')
+
+
+def energy_samples(values: Sequence[float], source: str) -> np.ndarray:
+    """Check remaining-energy samples: 1 to MAX_BUDGET_SAMPLES, finite, > 0."""
+    energy = np.asarray(values, dtype=np.float64).ravel()
+    if energy.size == 0:
+        raise InputError(f'{source} holds no energy samples')
+    if energy.size > MAX_BUDGET_SAMPLES:
+        raise InputError(f'{source} holds {energy.size} samples, more than '
+                         f'{MAX_BUDGET_SAMPLES}')
+    if not np.all(np.isfinite(energy)):
+        raise InputError(f'{source} holds non-finite energy (NaN or inf)')
+    if np.any(energy <= 0.0):
+        raise InputError(f'{source} holds energy <= 0 (min {energy.min():g})')
+    return energy
+
+
+def pose_point(message: PoseStamped, source: str) -> tuple[str, Point]:
+    """Return the frame and position of a pose, or raise InputError if not finite."""
+    position = message.pose.position
+    point = (float(position.x), float(position.y), float(position.z))
+    if not all(math.isfinite(v) for v in point):
+        raise InputError(f'{source} has a non-finite position {point}')
+    return message.header.frame_id, point

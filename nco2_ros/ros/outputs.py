@@ -1,0 +1,110 @@
+"""Planner data to outgoing messages: the path, its RViz markers and the status."""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point as PointMsg, Pose, PoseStamped, Quaternion
+from nav_msgs.msg import Path
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nco2_ros.ros.inputs import Point
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+
+
+def headings(points: Sequence[Point]) -> list[float]:
+    """
+    Return the yaw of each pose, facing the next pose at a different position.
+
+    Poses after the last move keep the heading before them; a path that never
+    moves faces yaw 0.
+    """
+    yaws: list[float | None] = [
+        math.atan2(b[1] - a[1], b[0] - a[0]) if (b[0], b[1]) != (a[0], a[1]) else None
+        for a, b in zip(points, points[1:])] + [None]
+    ahead = None
+    for i in reversed(range(len(yaws))):
+        ahead = yaws[i] = yaws[i] if yaws[i] is not None else ahead
+    behind = 0.0
+    for i, yaw in enumerate(yaws):
+        behind = yaws[i] = yaw if yaw is not None else behind
+    return yaws
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def path_message(frame: str, stamp: Time, points: Sequence[Point]) -> Path:
+    """Build the nav_msgs/Path through ``points``, each pose facing the next."""
+    header = Header(frame_id=frame, stamp=stamp)
+    message = Path(header=header)
+    for point, yaw in zip(points, headings(points)):
+        pose = Pose(orientation=yaw_quaternion(yaw))
+        pose.position.x, pose.position.y, pose.position.z = point
+        message.poses.append(PoseStamped(header=header, pose=pose))
+    return message
+
+
+def plan_markers(frame: str, stamp: Time, points: Sequence[Point]) -> MarkerArray:
+    """
+    Draw a plan for RViz: the path line, a numbered sphere per site, the goal.
+
+    The first marker deletes the previous plan's markers, whose number may differ.
+    """
+    header = Header(frame_id=frame, stamp=stamp)
+    markers = [Marker(header=header, action=Marker.DELETEALL)]
+    line = Marker(header=header, ns='plan_path', id=0, type=Marker.LINE_STRIP)
+    line.pose.orientation.w = 1.0
+    line.scale.x = 0.15
+    line.color = ColorRGBA(r=0.1, g=0.4, b=0.9, a=1.0)
+    line.points = [PointMsg(x=p[0], y=p[1], z=p[2]) for p in points]
+    markers.append(line)
+    for order, point in enumerate(points[1:-1], start=1):
+        sphere = Marker(header=header, ns='plan_sites', id=order, type=Marker.SPHERE)
+        label = Marker(header=header, ns='plan_order', id=order, type=Marker.TEXT_VIEW_FACING,
+                       text=str(order))
+        for marker, lift in ((sphere, 0.0), (label, 0.6)):
+            marker.pose.position = PointMsg(x=point[0], y=point[1], z=point[2] + lift)
+            marker.pose.orientation.w = 1.0
+        sphere.scale.x = sphere.scale.y = sphere.scale.z = 0.5
+        sphere.color = ColorRGBA(r=0.1, g=0.8, b=0.2, a=0.9)
+        label.scale.z = 0.6
+        label.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+        markers += [sphere, label]
+    goal = Marker(header=header, ns='plan_goal', id=0, type=Marker.CUBE)
+    goal.pose.position = PointMsg(x=points[-1][0], y=points[-1][1], z=points[-1][2])
+    goal.pose.orientation.w = 1.0
+    goal.scale.x = goal.scale.y = goal.scale.z = 0.6
+    goal.color = ColorRGBA(r=0.9, g=0.2, b=0.1, a=0.9)
+    markers.append(goal)
+    return MarkerArray(markers=markers)
+
+
+def status_message(
+    stamp: Time, name: str, level: bytes, summary: str, values: Mapping[str, object],
+) -> DiagnosticArray:
+    """Build the one-status DiagnosticArray; floats get 6 significant digits."""
+    pairs = [KeyValue(key=key, value=_text(value)) for key, value in values.items()]
+    status = DiagnosticStatus(level=level, name=name, message=summary, values=pairs)
+    return DiagnosticArray(header=Header(stamp=stamp), status=[status])
+
+
+def status_values(message: DiagnosticArray) -> dict[str, str]:
+    """Return the key-value pairs of the first status (for tests, the demo, the benchmark)."""
+    return {pair.key: pair.value for pair in message.status[0].values}
+
+
+def _text(value: object) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)

@@ -1,0 +1,160 @@
+"""
+The planner node's parameters: defaults, ranges, descriptions and validation.
+
+One table drives the declarations, the validation on set and the settings the
+planning code reads, so ``config/planner.yaml`` and the README can be checked
+against it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from pathlib import Path
+from typing import Mapping
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+METHODS = ('nco2', 'baseline')
+MAX_SEED = 2 ** 31 - 1
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One parameter: default (its type is the parameter's type) and admissible values."""
+
+    default: float | int | str
+    description: str
+    low: float | int | None = None
+    high: float | int | None = None
+    open_low: bool = False  # the range excludes ``low``
+    open_high: bool = False  # the range excludes ``high``
+    unit: str = ''
+
+    def range_text(self) -> str:
+        if self.low is None:
+            return ''
+        left = '(' if self.open_low else '['
+        right = ')' if self.open_high else ']'
+        return f'{left}{_number(self.low)}, {_number(self.high)}{right}'
+
+
+def _number(value: float | int) -> str:
+    return f'{value:g}' if isinstance(value, float) else str(value)
+
+
+PARAMETERS: dict[str, Spec] = {
+    'p_f': Spec(0.1, 'failure bound P_f: a plan must satisfy Pr[travel cost > budget] <= P_f',
+                0.0, 1.0, open_low=True, open_high=True),
+    'kappa': Spec(0.5, 'deterministic share of an edge cost: kappa d + Exp(mean (1 - kappa) d)',
+                  0.0, 1.0, open_high=True),
+    'num_samples': Spec(100, 'cost samples per edge for the in-walk chance-constraint check',
+                        1, 1000),
+    'num_rollouts': Spec(100, 'paths constructed per walk', 1, 1000),
+    'method': Spec('nco2', 'nco2 (learned heatmap; falls back to baseline while its weights '
+                   'are missing) or baseline (the paper\'s heuristic)'),
+    'active_search_iterations': Spec(
+        50, 'iterations of the refined plan (nco2: active search; baseline: walks); '
+        '0 publishes the first plan only', 0, 10000),
+    'planning_time_limit': Spec(1.0, 'time from a trigger to the refined plan; '
+                                '0 publishes the first plan only', 0.0, 60.0, unit='s'),
+    'model_path': Spec('', 'nco2 weights file; empty: the shipped nco2_ros/weights/nco2_pop.pt'),
+    'energy_per_meter': Spec(1.0, 'energy used per meter of travel: budget = energy / this',
+                             0.0, 1.0e6, open_low=True, unit='energy unit / m'),
+    'default_reward': Spec(1.0, 'reward of a site whose marker text is not a number >= 0',
+                           0.0, 1.0e6),
+    'max_sites': Spec(200, 'most unvisited sites planned over; more are refused', 1, 1000),
+    'arrival_radius': Spec(1.0, 'a site this close to the robot counts as visited',
+                           0.0, 100.0, unit='m'),
+    'goal_x': Spec(0.0, 'goal (depot) x in the sites\' frame while no goal_pose arrived',
+                   -1.0e6, 1.0e6, unit='m'),
+    'goal_y': Spec(0.0, 'goal (depot) y in the sites\' frame while no goal_pose arrived',
+                   -1.0e6, 1.0e6, unit='m'),
+    'seed': Spec(0, 'random seed of every plan: same data, same seed, same first plan',
+                 0, MAX_SEED),
+}
+
+
+def descriptor(name: str) -> ParameterDescriptor:
+    """Describe parameter ``name`` with its range for ``declare_parameter``."""
+    spec = PARAMETERS[name]
+    text = spec.description + (f' [{spec.unit}]' if spec.unit else '')
+    result = ParameterDescriptor(name=name, description=text)
+    if isinstance(spec.default, float):
+        result.floating_point_range = [
+            FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    elif isinstance(spec.default, int):
+        result.integer_range = [IntegerRange(from_value=spec.low, to_value=spec.high, step=1)]
+    if spec.open_low or spec.open_high:
+        result.additional_constraints = f'in {spec.range_text()}'
+    elif name == 'method':
+        result.additional_constraints = 'one of: ' + ', '.join(METHODS)
+    elif name == 'model_path':
+        result.additional_constraints = 'empty or an existing file'
+    return result
+
+
+def validate(name: str, value: object) -> str | None:
+    """Return why ``value`` is not admissible for parameter ``name``, or None."""
+    spec = PARAMETERS.get(name)
+    if spec is None:
+        return f'{name} is not a parameter of the planner'
+    if name == 'method':
+        return None if value in METHODS else f'method must be one of {METHODS}, got {value!r}'
+    if name == 'model_path':
+        if not isinstance(value, str):
+            return f'model_path must be a string, got {value!r}'
+        if value and not Path(value).is_file():
+            return f'model_path {value!r} is not a file'
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f'{name} must be a number, got {value!r}'
+    if isinstance(spec.default, int) and not isinstance(value, int):
+        return f'{name} must be an integer, got {value!r}'
+    if not math.isfinite(value):
+        return f'{name} must be finite, got {value!r}'
+    below = value <= spec.low if spec.open_low else value < spec.low
+    above = value >= spec.high if spec.open_high else value > spec.high
+    if below or above:
+        return f'{name} must be in {spec.range_text()}, got {value!r}'
+    return None
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The parameter values one plan uses (a consistent snapshot)."""
+
+    p_f: float
+    kappa: float
+    num_samples: int
+    num_rollouts: int
+    method: str
+    active_search_iterations: int
+    planning_time_limit: float
+    model_path: str
+    energy_per_meter: float
+    default_reward: float
+    max_sites: int
+    arrival_radius: float
+    goal_x: float
+    goal_y: float
+    seed: int
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, object]) -> Settings:
+        """Build settings from parameter values, defaults for those missing; ValueError if bad."""
+        merged = {name: values.get(name, spec.default) for name, spec in PARAMETERS.items()}
+        problems = [reason for name, value in merged.items()
+                    if (reason := validate(name, value)) is not None]
+        if problems:
+            raise ValueError('; '.join(problems))
+        return cls(**merged)
+
+    @classmethod
+    def defaults(cls) -> Settings:
+        return cls.from_mapping({})
+
+    @property
+    def refines(self) -> bool:
+        """Whether a refined plan follows the first one."""
+        return self.active_search_iterations > 0 and self.planning_time_limit > 0.0

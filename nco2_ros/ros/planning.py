@@ -1,0 +1,147 @@
+"""
+One replan: a snapshot of the node's data becomes a Problem, a first and a refined plan.
+
+Vertex 0 is the robot, then the unvisited sites sorted by ``(ns, id)``, the last
+vertex is the goal; both end vertices have reward 0.  The first plan is fast
+(one baseline walk, or the network's heatmap without active search); the
+refined one searches until ``planning_time_limit`` after the trigger, and stops
+early when newer data arrives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import threading
+import time
+
+import numpy as np
+
+from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, Result,
+                      ShiftedExponentialCost, solve, SolveParams)
+from nco2_ros.ros.inputs import Point, SiteKey
+from nco2_ros.ros.params import Settings
+from nco2_ros.stop import Progress
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """Everything one replan needs, copied out of the node under its lock."""
+
+    frame: str
+    start: Point
+    goal: Point
+    sites: tuple[tuple[SiteKey, Point, float], ...]  # unvisited: key, position, reward
+    energy: np.ndarray  # remaining-energy samples
+    settings: Settings
+
+    @property
+    def budget(self) -> np.ndarray:
+        """Travel budget samples in meters."""
+        return self.energy / self.settings.energy_per_meter
+
+    def points(self) -> list[Point]:
+        """Vertex positions: robot, sites, goal."""
+        return [self.start, *(point for _, point, _ in self.sites), self.goal]
+
+    def problem(self) -> Problem:
+        """Build the SOPCC instance (ValueError if the data cannot form one)."""
+        points = np.asarray(self.points(), dtype=np.float64)
+        rewards = np.concatenate([[0.0], [reward for _, _, reward in self.sites], [0.0]])
+        # Distances that overflow become inf, which Problem refuses with a clear message.
+        with np.errstate(over='ignore'):
+            return Problem.from_coordinates(
+                points[:, :2], rewards, start=0, goal=len(points) - 1, budget=self.budget,
+                p_f=self.settings.p_f, cost_model=ShiftedExponentialCost(self.settings.kappa))
+
+    def path_keys(self, path: tuple[int, ...]) -> list[SiteKey]:
+        """Return the site keys of a path's inner vertices, in visiting order."""
+        return [self.sites[v - 1][0] for v in path[1:-1]]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A solver result and how it was obtained."""
+
+    result: Result
+    stage: str  # 'first' or 'refined'
+    method: str  # the method that ran
+    fallback: str  # why nco2 was replaced by baseline, or ''
+
+
+@dataclass(frozen=True)
+class WhenSet:
+    """Stopping rule: stop once ``event`` is set (newer data is waiting)."""
+
+    event: threading.Event
+
+    def __call__(self, progress: Progress) -> bool:
+        return self.event.is_set()
+
+
+def plan_first(problem: Problem, settings: Settings) -> Plan:
+    """Return the fast plan: one baseline walk, or the heatmap without active search."""
+    params = _params(settings, settings.method, 0)
+    return _solve(problem, params, MaxIterations(1), settings, 'first')
+
+
+def plan_refined(
+    problem: Problem, settings: Settings, seconds: float, interrupt: threading.Event,
+) -> Plan:
+    """Search for ``seconds`` at most (and ``active_search_iterations``), or until interrupted."""
+    iterations = settings.active_search_iterations
+    rules = [MaxRuntime(max(seconds, 0.0)), WhenSet(interrupt)]
+    if settings.method == 'baseline':
+        rules.append(MaxIterations(iterations))
+    params = _params(settings, settings.method, iterations)
+    return _solve(problem, params, FirstOf(*rules), settings, 'refined')
+
+
+def _params(settings: Settings, method: str, iterations: int) -> SolveParams:
+    return SolveParams(
+        method=method, num_rollouts=settings.num_rollouts, num_samples=settings.num_samples,
+        active_search_iterations=iterations if method == 'nco2' else 0,
+        model_path=settings.model_path or None)
+
+
+def _solve(problem, params, stop, settings, stage) -> Plan:
+    if params.method == 'nco2':
+        try:
+            return Plan(solve(problem, params, stop, seed=settings.seed), stage, 'nco2', '')
+        except ValueError as error:
+            # The only ValueError of a validated problem is a missing or unreadable model.
+            fallback = str(error)
+        baseline = SolveParams(method='baseline', num_rollouts=params.num_rollouts,
+                               num_samples=params.num_samples)
+        if stage == 'refined':
+            stop = FirstOf(stop, MaxIterations(max(settings.active_search_iterations, 1)))
+        return Plan(solve(problem, baseline, stop, seed=settings.seed), stage, 'baseline',
+                    fallback)
+    return Plan(solve(problem, params, stop, seed=settings.seed), stage, 'baseline', '')
+
+
+def time_left(settings: Settings, triggered: float, first_duration: float) -> float:
+    """
+    Return the search time left to the refined plan.
+
+    The search checks the clock only between iterations and ends with one more
+    walk and its failure checks, each about as long as the first plan took, so
+    1.5 times that is kept in reserve.
+    """
+    elapsed = time.monotonic() - triggered
+    return settings.planning_time_limit - elapsed - 1.5 * first_duration
+
+
+def warm_up(settings: Settings) -> Plan:
+    """
+    Plan a three-vertex problem once, first and refined.
+
+    The first solve of a process loads the compiled walk, the model and the
+    autograd kernels of active search; doing it before any trigger keeps that
+    out of the latency of the first real plans.
+    """
+    problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
+                                       start=0, goal=2, budget=10.0, p_f=settings.p_f)
+    first = plan_first(problem, settings)
+    if settings.refines:
+        plan_refined(problem, settings, 0.0, threading.Event())
+    return first

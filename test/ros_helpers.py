@@ -1,0 +1,288 @@
+"""
+Helpers of the node tests: an isolated ROS graph, bag replay in lockstep, plan checks.
+
+Each test process gets its own DDS domain (from its pid), discovery limited
+to localhost, and its own log directory, so concurrent runs do not meet.
+Waits are generous and nothing is timed: the machine may be loaded.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Path as PathMsg
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+import torch
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nco2_ros import failure_probability, Problem, ShiftedExponentialCost
+from nco2_ros.ros.bags import BagMessage, Recorder, Replayer, wait_until
+from nco2_ros.ros.outputs import status_values
+from nco2_ros.ros.planner import LATCHED, PlannerNode, STATUS_QOS
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / 'test' / 'data'
+PLANNER = Path(sys.executable).with_name('planner')
+DOMAIN_ID = 10 + os.getpid() % 90
+WAIT = 60.0  # seconds for any single expected answer; generous for a loaded machine
+OUTPUTS = {'/planned_path': (PathMsg, LATCHED), '/plan_status': (DiagnosticArray, STATUS_QOS),
+           '/planned_sites': (MarkerArray, LATCHED)}
+
+
+def make_bags():
+    """Import test/data/make_bags.py (the bags' builder and expectations)."""
+    spec = importlib.util.spec_from_file_location('make_bags', DATA / 'make_bags.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def ros_environment(log_dir: Path) -> dict[str, str]:
+    """Isolate this process's ROS graph; return the environment for child processes."""
+    settings = {'ROS_DOMAIN_ID': str(DOMAIN_ID), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+                'ROS_LOG_DIR': str(log_dir), 'AMENT_PREFIX_PATH': str(PLANNER.parents[1]),
+                'PYTHONUNBUFFERED': '1'}
+    os.environ.update(settings)
+    return dict(os.environ)
+
+
+class Graph:
+    """An rclpy context with a tester node and, optionally, an in-process planner, spinning."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.env = ros_environment(log_dir)
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.tester = Node('tester', context=self.context)
+        self.executor.add_node(self.tester)
+        self.planners: list[PlannerNode] = []
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def planner(self, overrides: dict[str, object], namespace: str = '') -> PlannerNode:
+        node = PlannerNode(context=self.context, namespace=namespace, parameter_overrides=[
+            Parameter(name, value=value) for name, value in overrides.items()])
+        self.planners.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def recorder(self, namespace: str = '') -> Recorder:
+        return Recorder(self.tester, OUTPUTS, namespace)
+
+    def call(self, client, request, timeout: float = WAIT):
+        """Call a service from the tester; return the response (the executor spins it)."""
+        assert client.wait_for_service(timeout_sec=timeout)
+        future = client.call_async(request)
+        assert wait_until(future.done, timeout)
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for node in self.planners:
+            node.destroy_node()
+        self.tester.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def start_planner_process(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    """Start the installed ``planner`` executable with ``--ros-args args``."""
+    handle = open(log, 'w')
+    return subprocess.Popen([str(PLANNER), '--ros-args', *args], env=env, stdout=handle,
+                            stderr=subprocess.STDOUT)
+
+
+def stop_process(process: subprocess.Popen) -> int:
+    """Interrupt the process like Ctrl-C; return its exit status."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=WAIT)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+            subprocess.run([str(PLANNER.with_name('fastdds')), 'shm', 'clean'],
+                           capture_output=True)
+    return process.returncode
+
+
+class Tracker:
+    """
+    What the planner should know after the messages replayed so far.
+
+    An independent model of the interface: sites by ``ns/id`` (frame ``map``),
+    robot poses, which sites were visited by the time of each pose, the valid
+    energy updates in order, and the goal.
+    """
+
+    def __init__(self, parameters: dict[str, object]) -> None:
+        self.radius = float(parameters.get('arrival_radius', 1.0))
+        self.energy_per_meter = float(parameters.get('energy_per_meter', 1.0))
+        self.p_f = float(parameters.get('p_f', 0.1))
+        self.kappa = float(parameters.get('kappa', 0.5))
+        self.sites: dict[str, tuple[float, float]] = {}
+        self.visited: set[str] = set()
+        self.poses: list[tuple[tuple[float, float], frozenset[str]]] = []
+        self.energies: list[np.ndarray] = []
+        self.goal = (float(parameters.get('goal_x', 0.0)), float(parameters.get('goal_y', 0.0)))
+        self.frame = 'map'
+
+    def sent(self, item: BagMessage) -> None:
+        message = item.message
+        if item.topic == '/sample_sites':
+            for marker in message.markers:
+                key = f'{marker.ns}/{marker.id}'
+                point = (marker.pose.position.x, marker.pose.position.y)
+                if marker.action == Marker.DELETEALL:
+                    self.sites.clear()
+                    self.visited.clear()
+                elif marker.action == Marker.DELETE:
+                    self.sites.pop(key, None)
+                    self.visited.discard(key)
+                elif marker.header.frame_id == self.frame and all(map(math.isfinite, point)):
+                    self.sites[key] = point
+            self._arrive()
+        elif item.topic == '/robot_pose':
+            point = (message.pose.position.x, message.pose.position.y)
+            if message.header.frame_id == self.frame:
+                self.poses.append((point, frozenset()))
+                self._arrive()
+        elif item.topic == '/goal_pose':
+            point = (message.pose.position.x, message.pose.position.y)
+            if all(map(math.isfinite, point)):
+                self.goal = point
+        else:
+            values = np.atleast_1d(np.asarray(message.data, dtype=np.float64))
+            if values.size and np.all(np.isfinite(values)) and np.all(values > 0):
+                self.energies.append(values)
+
+    def _arrive(self) -> None:
+        if not self.poses:
+            return
+        here = self.poses[-1][0]
+        self.visited |= {key for key, point in self.sites.items()
+                         if math.dist(point, here) <= self.radius}
+        self.poses[-1] = (here, frozenset(self.visited))
+
+    def check(self, path: PathMsg, status: dict[str, str]) -> float:
+        """
+        Assert ``path`` is a valid plan for what was sent; return its failure, recomputed.
+
+        Valid: from a robot pose to the goal, through known sites not visited by
+        then, none twice, failure within P_f under the energy the status names,
+        each pose facing the next.
+        """
+        points = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+        assert path.header.frame_id == self.frame
+        assert len(points) >= 2
+        starts = [visited for pose, visited in self.poses if math.dist(pose, points[0]) < 1e-9]
+        assert starts, f'path starts at {points[0]}, no robot pose sent there'
+        assert math.dist(points[-1], self.goal) < 1e-9
+        keys = status['plan_sites'].split()
+        assert len(keys) == len(points) - 2 and len(set(keys)) == len(keys)
+        for key, point in zip(keys, points[1:-1]):
+            assert key in self.sites and math.dist(self.sites[key], point) < 1e-9
+        assert not set(keys) & starts[-1], 'the path visits a visited site'
+        for pose, after in zip(path.poses, points[1:]):
+            here = (pose.pose.position.x, pose.pose.position.y)
+            if math.dist(here, after) > 1e-9:
+                yaw = 2.0 * math.atan2(pose.pose.orientation.z, pose.pose.orientation.w)
+                heading = math.atan2(after[1] - here[1], after[0] - here[0])
+                assert abs(math.remainder(yaw - heading, 2.0 * math.pi)) < 1e-6
+        # Under a burst some updates are dropped unread, so find the energy by its summary.
+        energy = next(e for e in reversed(self.energies) if e.size == int(status['budget_samples'])
+                      and math.isclose(e.mean() / self.energy_per_meter,
+                                       float(status['budget_mean_m']), rel_tol=1e-5))
+        problem = Problem.from_coordinates(
+            points, np.zeros(len(points)), start=0, goal=len(points) - 1,
+            budget=energy / self.energy_per_meter, p_f=self.p_f,
+            cost_model=ShiftedExponentialCost(self.kappa))
+        failure = failure_probability(problem, tuple(range(len(points))),
+                                      torch.Generator()).probability
+        assert failure <= self.p_f + 1e-12
+        assert math.isclose(failure, float(status['failure_probability']), rel_tol=1e-4,
+                            abs_tol=1e-9)
+        return failure
+
+
+def statuses(recorder: Recorder) -> list[dict[str, str]]:
+    return [status_values(r.message) for r in recorder.received('/plan_status')]
+
+
+def answers(recorder: Recorder) -> list[dict[str, str]]:
+    """Return the statuses that answer a message (all but refinements)."""
+    return [s for s in statuses(recorder) if s['stage'] != 'refined']
+
+
+class Replay:
+    """What a lockstep replay saw: per message the expected and received answers; plans."""
+
+    def __init__(self) -> None:
+        self.answers: list[tuple[list[tuple[str, str]], list[dict[str, str]]]] = []
+        self.failures: list[float] = []  # recomputed failure of every published path
+        self.plans: list[tuple[PathMsg, dict[str, str]]] = []
+
+    def assert_expected(self) -> None:
+        for expect, got in self.answers:
+            assert [stage for stage, _ in expect] == [s['stage'] for s in got], (expect, got)
+            for (_, part), status in zip(expect, got):
+                assert part in status['reason'], (part, status)
+
+
+def replay_lockstep(replayer: Replayer, recorder: Recorder, items, tracker: Tracker,
+                    refines: bool = False) -> Replay:
+    """
+    Publish each message, wait for the statuses it should cause, check each new plan.
+
+    Messages without an answer get a short pause, so that a pose lands before
+    the update that follows it.  With ``refines``, a first plan's refinement is
+    awaited too, so that the next message does not cut it short.
+    """
+    replay = Replay()
+    for item, expect in items:
+        before = len(answers(recorder))
+        tracker.sent(item)
+        # A best-effort message (a pose) is repeated like a stream would: it can be lost.
+        lossy = item.qos.reliability == ReliabilityPolicy.BEST_EFFORT
+        for _ in range(3 if lossy else 1):
+            replayer.publish(item)
+            if not expect:
+                time.sleep(0.05)
+        assert wait_until(lambda: len(answers(recorder)) >= before + len(expect), WAIT), (
+            f'no answer to {item.topic} at {item.stamp_ns}: {answers(recorder)[before:]}')
+        got = answers(recorder)[before:before + len(expect)]
+        for status in got:
+            if refines and status['stage'] == 'first':
+                assert wait_until(lambda: any(
+                    s['stage'] == 'refined' and s['seq'] == status['seq']
+                    for s in statuses(recorder)), WAIT)
+        replay.answers.append((expect, got))
+        # Checked now, while the tracker holds the data these plans were made from.
+        for path, status in published_plans(recorder)[len(replay.plans):]:
+            replay.failures.append(tracker.check(path, status))
+            replay.plans.append((path, status))
+    return replay
+
+
+def published_plans(recorder: Recorder) -> list[tuple[PathMsg, dict[str, str]]]:
+    """Pair each received path with the status that announced it (they come in order)."""
+    announced = [s for s in statuses(recorder) if s['published'] == 'true']
+    assert wait_until(lambda: len(recorder.received('/planned_path')) >= len(announced), WAIT)
+    # A path precedes its status, so the next plan's path may already be here.
+    paths = [r.message for r in recorder.received('/planned_path')][:len(announced)]
+    return list(zip(paths, announced))

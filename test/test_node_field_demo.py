@@ -1,0 +1,69 @@
+"""The bundled field scenario: the simulated mission and the demo run end to end."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from ros_helpers import REPO, ros_environment, WAIT
+import torch
+
+from nco2_ros.ros.bags import read_bag
+from nco2_ros.ros.field_demo import orchard, plot_field, POSE_PERIOD, scenario, UPDATE_PERIOD
+from nco2_ros.ros.outputs import status_values
+
+
+@pytest.fixture
+def one_thread():
+    # As the planner and the demo run; restored for the rest of the session.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_the_scenario_robot_drives_planned_paths_back_to_the_depot(one_thread, tmp_path):
+    field = orchard(0)
+    assert len(field.sites) == 50
+    messages = scenario(field, seed=0)
+    assert messages == sorted(messages, key=lambda m: m.stamp_ns)
+    sites, goal = messages[:2]
+    assert sites.topic == '/sample_sites' and len(sites.message.markers) == 50
+    assert sites.qos.durability.name == 'TRANSIENT_LOCAL'
+    assert (goal.message.pose.position.x, goal.message.pose.position.y) == field.depot
+    poses = [m for m in messages if m.topic == '/robot_pose']
+    steps = np.diff([m.stamp_ns for m in poses]) * 1e-9
+    assert np.allclose(steps, POSE_PERIOD)
+    moves = [math.dist((a.message.pose.position.x, a.message.pose.position.y),
+                       (b.message.pose.position.x, b.message.pose.position.y))
+             for a, b in zip(poses, poses[1:])]
+    assert max(moves) <= 0.5 + 1e-9  # 1 m/s
+    last = poses[-1].message.pose.position
+    assert (last.x, last.y) == pytest.approx(field.depot)
+    budgets = [np.mean(m.message.data) for m in messages if m.topic == '/budget_samples']
+    assert len(budgets) >= len(poses) * POSE_PERIOD / UPDATE_PERIOD
+    assert budgets[-1] < budgets[0]
+    driven = np.array([(m.message.pose.position.x, m.message.pose.position.y) for m in poses])
+    png = plot_field(field, driven, driven, None, {0, 1}, 'test', tmp_path / 'plan.png')
+    assert png.stat().st_size > 10_000
+
+
+def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
+    env = ros_environment(tmp_path / 'log')
+    out = tmp_path / 'field'
+    completed = subprocess.run(
+        [sys.executable, '-m', 'nco2_ros.ros.field_demo', '--out', str(out), '--rate', '40',
+         '--method', 'baseline'], cwd=REPO, env=env, capture_output=True, text=True,
+        timeout=10 * WAIT)
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    lines = completed.stdout.splitlines()
+    assert any(' first ' in line and 'latency' in line for line in lines), completed.stdout
+    assert (out / 'field_plan.png').stat().st_size > 10_000
+    recorded = read_bag(out / 'plans')
+    statuses = [status_values(m.message) for m in recorded if m.topic == '/plan_status']
+    published = [s for s in statuses if s['published'] == 'true']
+    paths = [m.message for m in recorded if m.topic == '/planned_path']
+    assert published and len(paths) == len(published)
+    assert all(float(s['failure_probability']) <= float(s['p_f']) for s in published)
+    assert read_bag(out / 'scenario')[0].topic == '/sample_sites'

@@ -1,0 +1,187 @@
+"""The planner node in-process (real rclpy and DDS): bags replayed, outputs checked."""
+
+import time
+
+import pytest
+import torch
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from ros_helpers import (answers, DATA, Graph, make_bags, published_plans, replay_lockstep,
+                         statuses, Tracker, WAIT)
+from std_srvs.srv import Trigger
+
+from nco2_ros.model import HeatmapModel, ModelConfig, save_model
+from nco2_ros.ros.bags import read_bag, Replayer, wait_until
+
+FIRST_ONLY = {'active_search_iterations': 0}
+
+
+@pytest.fixture
+def graph(tmp_path):
+    graph = Graph(tmp_path / 'log')
+    yield graph
+    graph.close()
+
+
+def bag_items(name):
+    """Return the committed bag's messages with the builder's expected answers."""
+    built = make_bags().BUILDERS[name]()
+    messages = read_bag(DATA / name)
+    assert len(messages) == len(built.items)
+    return list(zip(messages, [expect for _, expect in built.items]))
+
+
+def start(graph, name, overrides):
+    items = bag_items(name)
+    recorder = graph.recorder()
+    replayer = Replayer(graph.tester, [item for item, _ in items])
+    planner = graph.planner(overrides)
+    assert wait_until(lambda: replayer.matched() and recorder.matched(), WAIT)
+    time.sleep(0.5)  # matched here does not yet mean matched at the planner's end
+    return items, recorder, replayer, planner
+
+
+def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY}
+    items, recorder, replayer, _ = start(graph, 'replan', parameters)
+    replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
+    replay.assert_expected()
+    updates = [i for i, _ in items if i.topic in ('/budget_samples', '/remaining_energy')]
+    assert len(replay.plans) == len(updates) == 8
+    assert all(status['stage'] == 'first' for _, status in replay.plans)
+    assert max(replay.failures) <= parameters['p_f']
+    # The robot drove over sites 3, 11 and 20; site 7 was deleted: none may be planned after.
+    last_sites = replay.plans[-1][1]['plan_sites'].split()
+    assert not {'field/3', 'field/11', 'field/20', 'field/7'} & set(last_sites)
+    assert replay.plans[-1][1]['sites_visited'] == '3'
+    assert any(int(status['sites_planned']) > 0 for _, status in replay.plans)
+
+
+def test_bad_input_is_answered_with_reasons_and_never_an_unsafe_plan(graph):
+    parameters = {**make_bags().PARAMETERS['bad_input'], **FIRST_ONLY}
+    items, recorder, replayer, _ = start(graph, 'bad_input', parameters)
+    replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
+    replay.assert_expected()
+    stages = [s['stage'] for s in answers(recorder)]
+    assert stages.count('failed') == 2 and stages.count('refused') == 3
+    # Only the two good updates were planned; every plan is checked by replay_lockstep.
+    assert len(replay.plans) == 2
+    assert max(replay.failures) <= parameters['p_f']
+    failed = [s for s in answers(recorder) if s['stage'] == 'failed']
+    assert all(s['published'] == 'false' and float(s['failure_probability']) > 0.1
+               for s in failed)
+
+
+def test_burst_of_1khz_updates_coalesces_and_plans_the_newest(graph):
+    parameters = {**make_bags().PARAMETERS['burst'], **FIRST_ONLY}
+    items, recorder, replayer, planner = start(graph, 'burst', parameters)
+    tracker = Tracker(parameters)
+    began = time.monotonic()
+    first_stamp = items[0][0].stamp_ns
+    for item, _ in items:
+        tracker.sent(item)
+        delay = (item.stamp_ns - first_stamp) * 1e-9 - (time.monotonic() - began)
+        if delay > 0:
+            time.sleep(delay)
+        replayer.publish(item)
+    assert len(tracker.energies) == 1000
+    newest = f'{tracker.energies[-1].mean():.6g}'
+    # The reader keeps the last 10 unread updates; the newest is always planned.
+    assert wait_until(lambda: any(s['budget_mean_m'] == newest and s['stage'] == 'first'
+                                  for s in statuses(recorder)), WAIT)
+    plans = published_plans(recorder)
+    assert 1 <= len(plans) < 1000
+    assert any(int(status['coalesced']) > 0 for _, status in plans)
+    for path, status in plans:
+        tracker.check(path, status)
+    assert plans[-1][1]['budget_mean_m'] == newest
+    # Still serving after the burst.
+    response = graph.call(graph.tester.create_client(Trigger, '/nco2_planner/replan'),
+                          Trigger.Request())
+    assert response.success
+
+
+def test_parameters_change_at_runtime_and_bad_values_are_refused(graph):
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY}
+    items, recorder, replayer, planner = start(graph, 'replan', parameters)
+    tracker = Tracker(parameters)
+    first_update = next(i for i, (item, _) in enumerate(items) if item.topic == '/budget_samples')
+    replay_lockstep(replayer, recorder, items[:first_update + 1], tracker)
+    before = answers(recorder)[-1]
+    assert before['p_f'] == '0.1' and before['stage'] == 'first'
+
+    client = AsyncParameterClient(graph.tester, 'nco2_planner')
+    assert client.wait_for_services(timeout_sec=WAIT)
+
+    def set_parameters(**values):
+        future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+        assert wait_until(future.done, WAIT)
+        return future.result().results
+
+    count = len(answers(recorder))
+    [result] = set_parameters(p_f=0.02)
+    assert result.successful
+    assert wait_until(lambda: len(answers(recorder)) > count, WAIT)
+    after = answers(recorder)[-1]
+    assert (after['trigger'], after['p_f'], after['stage']) == ('parameters', '0.02', 'first')
+    tracker.p_f = 0.02
+    path, status = published_plans(recorder)[-1]
+    assert tracker.check(path, status) <= 0.02
+
+    count = len(answers(recorder))
+    refused = {'p_f': 1.0, 'kappa': 1.0, 'method': 'dijkstra', 'num_rollouts': 0,
+               'model_path': '/nonexistent/weights.pt', 'energy_per_meter': 0.0}
+    for name, value in refused.items():
+        [result] = set_parameters(**{name: value})
+        assert not result.successful and result.reason, name
+    assert planner.get_parameter('p_f').value == 0.02
+    assert planner.get_parameter('method').value == 'nco2'
+    time.sleep(0.5)
+    assert len(answers(recorder)) == count  # refused changes trigger nothing
+
+    [result] = set_parameters(max_sites=5)
+    assert result.successful
+    assert wait_until(lambda: len(answers(recorder)) > count, WAIT)
+    assert answers(recorder)[-1]['stage'] == 'refused'
+    assert 'more than max_sites' in answers(recorder)[-1]['reason']
+
+    count = len(answers(recorder))
+    [result] = set_parameters(max_sites=200)
+    assert wait_until(lambda: len(answers(recorder)) > count, WAIT)
+    assert answers(recorder)[-1]['stage'] == 'first'
+
+
+def test_replan_service_replans_the_same_data_to_the_same_path(graph):
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY}
+    items, recorder, replayer, _ = start(graph, 'replan', parameters)
+    client = graph.tester.create_client(Trigger, '/nco2_planner/replan')
+    response = graph.call(client, Trigger.Request())
+    assert not response.success and 'no budget' in response.message
+
+    first_update = next(i for i, (item, _) in enumerate(items) if item.topic == '/budget_samples')
+    replay_lockstep(replayer, recorder, items[:first_update + 1], Tracker(parameters))
+    [(path, status)] = published_plans(recorder)
+
+    response = graph.call(client, Trigger.Request())
+    assert response.success
+    assert wait_until(lambda: len(published_plans(recorder)) == 2, WAIT)
+    again, again_status = published_plans(recorder)[-1]
+    assert again_status['trigger'] == 'replan_service'
+    assert again_status['plan_sites'] == status['plan_sites']
+    assert [p.pose for p in again.poses] == [p.pose for p in path.poses]
+
+
+def test_nco2_plans_first_and_refined_with_a_model_file(graph, tmp_path):
+    torch.manual_seed(0)
+    weights = save_model(HeatmapModel(ModelConfig()), tmp_path / 'untrained.pt')
+    parameters = {**make_bags().PARAMETERS['replan'], 'method': 'nco2',
+                  'model_path': str(weights), 'active_search_iterations': 3,
+                  'planning_time_limit': 5.0}
+    items, recorder, replayer, _ = start(graph, 'replan', parameters)
+    first_update = next(i for i, (item, _) in enumerate(items) if item.topic == '/budget_samples')
+    replay = replay_lockstep(replayer, recorder, items[:first_update + 1], Tracker(parameters),
+                             refines=True)
+    replay.assert_expected()
+    first, refined = [s for s in statuses(recorder) if s['stage'] in ('first', 'refined')]
+    assert (first['method'], refined['method']) == ('nco2', 'nco2')
+    assert first['fallback'] == refined['fallback'] == ''

@@ -1,0 +1,85 @@
+"""
+The installed ``planner`` executable as a subprocess, namespaced, with parameter files.
+
+A bag is replayed into it (the latched sites published before it starts), its
+outputs are recorded to an mcap bag, read back and checked.
+"""
+
+import time
+
+import pytest
+from ros_helpers import (answers, DATA, Graph, make_bags, PLANNER, REPO, replay_lockstep,
+                         start_planner_process, stop_process, Tracker, WAIT)
+from std_srvs.srv import Trigger
+
+from nco2_ros.ros.bags import read_bag, Replayer, wait_until
+
+NAMESPACE = '/robot1'
+
+pytestmark = pytest.mark.skipif(not PLANNER.exists(), reason=f'{PLANNER} is not installed')
+
+
+@pytest.fixture
+def graph(tmp_path):
+    graph = Graph(tmp_path / 'log')
+    yield graph
+    graph.close()
+
+
+def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
+    built = make_bags()
+    overlay = tmp_path / 'overlay.yaml'
+    # Proves the `/**/nco2_planner` key reaches a namespaced node: p_f differs from the default.
+    overlay.write_text('/**/nco2_planner:\n  ros__parameters:\n    p_f: 0.08\n')
+    parameters = {**built.PARAMETERS['replan'], 'p_f': 0.08}
+    items = list(zip(read_bag(DATA / 'replan'),
+                     [expect for _, expect in built.build_replan().items]))
+    recorder = graph.recorder(NAMESPACE)
+    replayer = Replayer(graph.tester, [item for item, _ in items], NAMESPACE)
+    tracker = Tracker(parameters)
+    sites, _ = items[0]
+    assert sites.topic == '/sample_sites'
+    tracker.sent(sites)
+    replayer.publish(sites)  # latched: the node must get it although it starts later
+
+    process = start_planner_process(
+        ['--params-file', str(REPO / 'config' / 'planner.yaml'), '--params-file', str(overlay),
+         '-r', f'__ns:={NAMESPACE}', '-p', 'energy_per_meter:=2.0', '-p', 'arrival_radius:=1.0',
+         '-p', 'planning_time_limit:=0.3', '-p', 'method:=baseline'],
+        graph.env, tmp_path / 'planner.log')
+    try:
+        assert wait_until(lambda: replayer.matched() and recorder.matched(), WAIT), (
+            (tmp_path / 'planner.log').read_text())
+        time.sleep(0.5)  # matched here does not yet mean matched at the planner's end
+        replay = replay_lockstep(replayer, recorder, items[1:], tracker, refines=True)
+        replay.assert_expected()
+        assert all(status['p_f'] == '0.08' for status in answers(recorder))
+        firsts = [s for _, s in replay.plans if s['stage'] == 'first']
+        updates = [i for i, _ in items if i.topic in ('/budget_samples', '/remaining_energy')]
+        assert len(firsts) == len(updates)
+        assert int(firsts[0]['sites_known']) == 30  # the latched sites arrived
+        assert max(replay.failures) <= 0.08
+
+        client = graph.tester.create_client(Trigger, f'{NAMESPACE}/nco2_planner/replan')
+        response = graph.call(client, Trigger.Request())
+        assert response.success
+        assert wait_until(lambda: answers(recorder)[-1]['trigger'] == 'replan_service', WAIT)
+    finally:
+        code = stop_process(process)
+    log = (tmp_path / 'planner.log').read_text()
+    assert code == 0 and 'Traceback' not in log, log
+
+    recorded = recorder.write(tmp_path / 'outputs')
+    messages = read_bag(recorded)
+    paths = [m.message for m in messages if m.topic == '/planned_path']
+    assert paths[:len(replay.plans)] == [path for path, _ in replay.plans]
+    assert {m.topic for m in messages} == {'/planned_path', '/plan_status', '/planned_sites'}
+    assert (recorded / 'metadata.yaml').read_text().count('storage_identifier: mcap') == 1
+
+
+def test_bad_parameter_at_start_exits_with_a_message(graph, tmp_path):
+    process = start_planner_process(['-p', 'p_f:=1.5'], graph.env, tmp_path / 'planner.log')
+    process.wait(timeout=WAIT)
+    log = (tmp_path / 'planner.log').read_text()
+    assert process.returncode == 2 and 'bad parameter' in log and 'p_f' in log, log
+    assert 'Traceback' not in log

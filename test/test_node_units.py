@@ -1,0 +1,199 @@
+"""The node's translation layer without a running node: messages <-> planner data."""
+
+import math
+import threading
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from ros_helpers import DATA, make_bags, REPO
+from std_msgs.msg import Float64
+from visualization_msgs.msg import Marker
+import yaml
+
+from nco2_ros.ros.bags import BagMessage, read_bag, write_bag
+from nco2_ros.ros.inputs import (energy_samples, InputError, MAX_BUDGET_SAMPLES, pose_point,
+                                 reward_from_text, SiteTable)
+from nco2_ros.ros.outputs import (headings, path_message, plan_markers, status_message,
+                                  status_values, WARN)
+from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
+from nco2_ros.ros.planner import LATCHED, POSE_QOS
+from nco2_ros.ros.planning import plan_first, plan_refined, PlanRequest
+
+
+def marker(ns, id_, x, y, text='1.0', frame='map', action=Marker.ADD):
+    item = Marker(ns=ns, id=id_, action=action, text=text)
+    item.header.frame_id = frame
+    item.pose.position.x, item.pose.position.y = x, y
+    return item
+
+
+@pytest.mark.parametrize('text, reward', [('2.5', 2.5), ('0', 0.0), (' 3 ', 3.0), ('', None),
+                                          ('abc', None), ('-1', None), ('nan', None),
+                                          ('inf', None)])
+def test_reward_is_the_marker_text_when_a_finite_number_at_least_zero(text, reward):
+    assert reward_from_text(text) == reward
+
+
+def test_site_table_accumulates_markers_like_rviz():
+    table = SiteTable()
+    assert table.apply([marker('a', 1, 0.0, 0.0), marker('a', 2, 1.0, 0.0, 'x'),
+                        marker('b', 1, 2.0, 0.0)]) == [
+        '1 marker(s) without a finite reward >= 0 in text (a/2): default_reward used']
+    assert table.frame == 'map'
+    table.apply([marker('a', 1, 5.0, 5.0, '3')])  # MODIFY (== ADD) upserts
+    assert table.sites[('a', 1)].point == (5.0, 5.0, 0.0)
+    table.apply([marker('b', 1, 0.0, 0.0, action=Marker.DELETE)])
+    assert sorted(table.sites) == [('a', 1), ('a', 2)]
+    assert [(key, reward) for key, _, reward in table.unvisited(7.0)] == [
+        (('a', 1), 3.0), (('a', 2), 7.0)]
+    # DELETEALL then ADD in one message: a fresh set, which may use a new frame.
+    table.apply([marker('', 0, 0.0, 0.0, action=Marker.DELETEALL),
+                 marker('c', 1, 1.0, 1.0, frame='odom')])
+    assert sorted(table.sites) == [('c', 1)] and table.frame == 'odom'
+
+
+def test_site_table_refuses_bad_markers_and_reports_why():
+    table = SiteTable()
+    assert table.apply([]) == ['sample_sites message holds no markers; sites unchanged']
+    problems = table.apply([marker('a', 1, 0.0, 0.0), marker('a', 2, 1.0, 0.0, frame='odom'),
+                            marker('a', 3, math.nan, 0.0), marker('a', 4, 0.0, 0.0, action=1)])
+    assert sorted(table.sites) == [('a', 1)]
+    assert [p.split(':')[0].split(' (')[0] for p in problems] == [
+        'mixed frames', '1 marker(s) with a non-finite position refused',
+        'marker(s) with an unknown action ignored']
+
+
+def test_sites_near_the_robot_are_visited_until_deleted():
+    table = SiteTable()
+    table.apply([marker('a', i, float(i), 0.0) for i in range(4)])
+    assert table.mark_visited((0.2, 0.0, 0.0), 1.0) == [('a', 0), ('a', 1)]
+    assert table.mark_visited((0.2, 0.0, 0.0), 1.0) == []
+    assert [key for key, _, _ in table.unvisited(1.0)] == [('a', 2), ('a', 3)]
+    table.apply([marker('a', 1, 0.0, 0.0, action=Marker.DELETE), marker('a', 1, 9.0, 0.0)])
+    assert ('a', 1) not in table.visited
+
+
+@pytest.mark.parametrize('values, reason', [
+    ([], 'no energy samples'), ([1.0, math.nan], 'non-finite'), ([math.inf], 'non-finite'),
+    ([-1.0, 2.0], 'energy <= 0'), ([0.0], 'energy <= 0'),
+    ([1.0] * (MAX_BUDGET_SAMPLES + 1), 'more than')])
+def test_bad_energy_is_refused_with_a_reason(values, reason):
+    with pytest.raises(InputError, match=reason):
+        energy_samples(values, 'budget_samples')
+
+
+def test_good_energy_and_poses_pass():
+    assert energy_samples((3.0, 4.0), 'x').tolist() == [3.0, 4.0]
+    pose = PoseStamped()
+    pose.header.frame_id = 'map'
+    pose.pose.position.x = 2.0
+    assert pose_point(pose, 'robot_pose') == ('map', (2.0, 0.0, 0.0))
+    pose.pose.position.y = math.inf
+    with pytest.raises(InputError, match='non-finite'):
+        pose_point(pose, 'robot_pose')
+
+
+def test_path_poses_face_the_next_pose():
+    points = [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 2.0, 0.0), (1.0, 2.0, 0.0)]
+    assert headings(points) == pytest.approx([0.0, 0.0, math.pi / 2, math.pi / 2, math.pi / 2])
+    message = path_message('map', Time(sec=3), points)
+    assert message.header.frame_id == 'map' and len(message.poses) == 5
+    orientation = message.poses[2].pose.orientation
+    yaw = 2.0 * math.atan2(orientation.z, orientation.w)
+    assert yaw == pytest.approx(math.pi / 2)
+    assert all(p.header.frame_id == 'map' for p in message.poses)
+
+
+def test_plan_markers_number_the_sites_in_visiting_order():
+    points = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0)]
+    markers = plan_markers('map', Time(), points).markers
+    assert markers[0].action == Marker.DELETEALL
+    assert [m.text for m in markers if m.ns == 'plan_order'] == ['1', '2']
+    assert len(next(m for m in markers if m.ns == 'plan_path').points) == 4
+
+
+def test_status_round_trip():
+    message = status_message(Time(), 'n: plan', WARN, 'why', {'a': 0.1234567, 'b': True, 'c': 3})
+    assert message.status[0].level == WARN and message.status[0].message == 'why'
+    assert status_values(message) == {'a': '0.123457', 'b': 'true', 'c': '3'}
+
+
+def test_parameters_are_validated_with_reasons(tmp_path):
+    assert validate('p_f', 0.05) is None
+    assert 'in (0, 1)' in validate('p_f', 1.0)
+    assert validate('kappa', 0.0) is None and validate('kappa', 1.0)
+    assert validate('num_samples', 1.5) and validate('num_samples', 0)
+    assert validate('method', 'baseline') is None and validate('method', 'x')
+    assert validate('model_path', '') is None and 'not a file' in validate('model_path', '/no')
+    assert validate('energy_per_meter', 0.0) and validate('goal_x', math.nan)
+    assert validate('seed', True)
+    assert descriptor('p_f').floating_point_range[0].to_value == 1.0
+    assert descriptor('max_sites').integer_range[0].to_value == 1000
+    assert descriptor('method').additional_constraints == 'one of: nco2, baseline'
+    with pytest.raises(ValueError, match='p_f'):
+        Settings.from_mapping({'p_f': 2.0})
+    assert list(Settings.__dataclass_fields__) == list(PARAMETERS)
+
+
+def test_config_file_holds_the_declared_defaults():
+    config = yaml.safe_load((REPO / 'config' / 'planner.yaml').read_text())
+    assert config == {'/**/nco2_planner': {'ros__parameters': {
+        name: spec.default for name, spec in PARAMETERS.items()}}}
+
+
+def request(settings=None, sites=3):
+    entries = tuple(((('s', i), (float(i + 1), 0.0, 0.0), 1.0)) for i in range(sites))
+    return PlanRequest('map', (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), entries,
+                       np.array([20.0, 22.0]), settings or Settings.defaults())
+
+
+def test_problem_has_robot_first_sites_then_goal():
+    settings = Settings.from_mapping({'energy_per_meter': 2.0})
+    problem = request(settings).problem()
+    assert problem.num_vertices == 5 and (problem.start, problem.goal) == (0, 4)
+    assert problem.rewards.tolist() == [0.0, 1.0, 1.0, 1.0, 0.0]
+    assert problem.budget.tolist() == [10.0, 11.0]
+    assert request().path_keys((0, 3, 1, 4)) == [('s', 2), ('s', 0)]
+
+
+def test_nco2_falls_back_to_baseline_when_the_model_cannot_load(tmp_path):
+    weights = tmp_path / 'broken.pt'
+    weights.write_text('not a model')
+    settings = Settings.from_mapping({'method': 'nco2', 'model_path': str(weights)})
+    plan = plan_first(request(settings).problem(), settings)
+    assert plan.method == 'baseline' and 'broken.pt' in plan.fallback
+    assert plan.result.meets_pf
+
+
+def test_refinement_stops_when_newer_data_waits():
+    settings = Settings.from_mapping({'method': 'baseline', 'active_search_iterations': 1000})
+    interrupt = threading.Event()
+    interrupt.set()
+    plan = plan_refined(request(settings).problem(), settings, 30.0, interrupt)
+    assert plan.stage == 'refined' and plan.result.stats.iterations == 1
+
+
+def test_bags_round_trip_with_their_qos(tmp_path):
+    messages = [BagMessage('/e', 10, Float64(data=1.5), POSE_QOS),
+                BagMessage('/s', 20, Float64(data=2.5), LATCHED)]
+    back = read_bag(write_bag(tmp_path / 'bag', messages))
+    assert [(m.topic, m.stamp_ns, m.message) for m in back] == [
+        (m.topic, m.stamp_ns, m.message) for m in messages]
+    assert back[0].qos.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert back[1].qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert (tmp_path / 'bag' / 'bag.mcap').is_file()
+
+
+def test_committed_bags_are_what_the_script_writes_and_small():
+    bags = make_bags()
+    for name, build in bags.BUILDERS.items():
+        committed = read_bag(DATA / name)
+        built = build().messages
+        assert [(m.topic, m.stamp_ns) for m in committed] == [(m.topic, m.stamp_ns) for m in built]
+        # NaN != NaN, so compare the messages' text, which spells NaN the same.
+        assert [repr(m.message) for m in committed] == [repr(m.message) for m in built]
+    size = sum(f.stat().st_size for f in DATA.rglob('*') if f.is_file())
+    assert size < 1_000_000
