@@ -17,11 +17,13 @@ recorded log-probability is the one of that restricted softmax, i.e. the
 true probability of the step under the sampling procedure.
 
 The SAA check of candidate ``j`` from the current vertex ``i`` asks whether
-``#{s : c_ij[s] + c_jg[s] > b[s]} <= floor(P_f * S)`` for the residual budget
-samples ``b``.  Let ``q_ij`` be the ``(floor(P_f S) + 1)``-th largest sample of
-``c_ij + c_jg``: if ``q_ij <= min(b)`` the check passes and if
-``q_ij > max(b)`` it fails, whatever the pairing of samples.  Only the pairs
-in between are counted sample by sample, which is what keeps the walk fast.
+``V = #{s : d[s] > b[s]} <= m`` with ``d = c_ij + c_jg``, the residual budget
+samples ``b`` and ``m = floor(P_f * S)``.  Order statistics decide most checks
+whatever the pairing of samples: with ``q`` the ``(m + 1)``-th largest ``d`` and
+``b_m`` the ``(m + 1)``-th smallest ``b``, the check passes if ``q <= min(b)``
+(at most m samples of d exceed any b) or ``max(d) <= b_m`` (at most m samples of
+b lie below any d), and fails if ``q > max(b)`` or ``min(d) > b_m``.  Only the
+candidates in between are counted sample by sample, which keeps the walk fast.
 
 The step loop is data-dependent and runs per rollout in a compiled kernel
 (numba, single-threaded, so concurrent callers are safe) on pre-drawn random
@@ -31,8 +33,11 @@ torch pass over the recorded allowed sets.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+import functools
 import math
+import os
 from typing import Sequence
 
 import numba
@@ -42,6 +47,8 @@ import torch
 from nco2_ros.problem import Problem
 
 _FLOAT = torch.float32
+# Below this many (rollout, vertex, vertex) entries a walk is too short to share out.
+_PARALLEL_WORK = 200_000
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,8 @@ class ProblemBatch:
     budgets: torch.Tensor  # shape: (B, S), initial budget samples
     via_goal: torch.Tensor  # shape: (B, N, N, S), c_ij + c_jg
     via_goal_bound: torch.Tensor  # shape: (B, N, N), (max_violations + 1)-th largest of via_goal
+    via_goal_min: torch.Tensor  # shape: (B, N, N)
+    via_goal_max: torch.Tensor  # shape: (B, N, N)
     max_violations: torch.Tensor  # shape: (B,), long: floor(P_f * S)
 
     @property
@@ -85,7 +94,8 @@ class ProblemBatch:
             bound[i] = torch.topk(via_goal[i], k, dim=-1, sorted=True).values[..., -1]
         return cls(
             rewards=rewards, start=start, goal=goal, p_f=p_f, costs=costs, budgets=budgets,
-            via_goal=via_goal, via_goal_bound=bound, max_violations=max_violations,
+            via_goal=via_goal, via_goal_bound=bound, via_goal_min=via_goal.amin(-1),
+            via_goal_max=via_goal.amax(-1), max_violations=max_violations,
         )
 
     @classmethod
@@ -148,7 +158,10 @@ class Rollouts:
         r = rollouts.shape[1]
         pick = rollouts.unsqueeze(-1)
         paths = self.paths.gather(1, pick.expand(b, r, n_plus_1))  # shape: (B, R, N + 1)
-        allowed = self.allowed[torch.arange(b).unsqueeze(1), rollouts]  # shape: (B, R, T+1, N)
+        # Only the steps some selected path took: paths are usually much shorter than N.
+        width = int(self.lengths.gather(1, rollouts).max())
+        paths = paths[..., :width]  # shape: (B, R, T + 1)
+        allowed = self.allowed[torch.arange(b).unsqueeze(1), rollouts, :width]  # (B, R, T+1, N)
         return _path_log_probs(heatmap, paths, allowed)
 
 
@@ -200,17 +213,29 @@ def construct(
     rewards = np.zeros(m, dtype=np.float64)
     # allowed[r, t, j]: vertex j could be chosen at step t of rollout r.
     allowed = np.zeros((m, n + 1, n) if track_log_probs else (1, 1, 1), dtype=np.bool_)
-    _walk_kernel(
+    arguments = (
         heatmap.detach().to(torch.float64).contiguous().numpy(),
         batch.costs.contiguous().numpy(),
         batch.via_goal.contiguous().numpy(),
         batch.via_goal_bound.contiguous().numpy(),
+        batch.via_goal_min.contiguous().numpy(),
+        batch.via_goal_max.contiguous().numpy(),
         batch.rewards.to(torch.float64).contiguous().numpy(),
         batch.start.numpy(), batch.goal.numpy(), batch.max_violations.numpy(),
         batch.budgets.contiguous().numpy(),
         k, greedy, uniforms.numpy(), shifts.numpy(),
         track_log_probs, allowed, paths, lengths, residual, rewards,
     )
+    # Rollouts are independent and their random numbers are drawn above, so slices of them
+    # run on threads (the kernel releases the GIL) with the same result as one pass.
+    workers = min(torch.get_num_threads(), m) if m * n * n >= _PARALLEL_WORK else 1
+    bounds = np.linspace(0, m, workers + 1).astype(np.int64)
+    if workers == 1:
+        _walk_kernel(*arguments, 0, m)
+    else:
+        list(_thread_pool().map(lambda i: _walk_kernel(*arguments, bounds[i], bounds[i + 1]),
+                                range(workers)))
+
     paths_t = torch.from_numpy(paths)
     residual_t = torch.from_numpy(residual)
     return Rollouts(
@@ -244,14 +269,17 @@ def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.T
 
 @numba.njit(cache=True, nogil=True)
 def _walk_kernel(
-    heat, costs, via_goal, bound, vertex_rewards, start, goal, max_violations, budgets,
+    heat, costs, via_goal, bound, via_min, via_max, vertex_rewards, start, goal, max_violations,
+    budgets,
     num_rollouts, greedy, uniforms, shifts, record, allowed, paths, lengths, residual, rewards,
+    first, stop,
 ):  # pragma: no cover - compiled; exercised through construct()
-    m, s = residual.shape
+    s = residual.shape[1]
     n = heat.shape[1]
-    logits = np.empty(n)
+    candidates = np.empty(n, dtype=np.int64)  # allowed vertices of the current step
+    weights = np.empty(n)  # their unnormalized softmax weights
     scratch = np.empty(s, dtype=residual.dtype)
-    for r in range(m):
+    for r in range(first, stop):
         b = r // num_rollouts
         g = goal[b]
         current = start[b]
@@ -263,50 +291,56 @@ def _walk_kernel(
         length = 1
         reward = 0.0
         last_shift = 0
+        limit = max_violations[b]
         for step in range(n + 1):
             low = budget.min()
             high = budget.max()
+            pivot = np.partition(budget, limit)[limit]  # the (m + 1)-th smallest residual
+            count = 0
             top = -np.inf
             for j in range(n):
-                ok = False
-                if j != g and not visited[j]:
-                    q = bound[b, current, j]
-                    if q <= low:
-                        ok = True
-                    elif q <= high:
-                        violations = 0
-                        for t in range(s):
-                            if via_goal[b, current, j, t] > budget[t]:
-                                violations += 1
-                                if violations > max_violations[b]:
-                                    break
-                        ok = violations <= max_violations[b]
-                if record:
-                    allowed[r, step, j] = ok
-                logits[j] = heat[b, current, j] if ok else -np.inf
-                if logits[j] > top:
-                    top = logits[j]
+                if j == g or visited[j]:
+                    continue
+                q = bound[b, current, j]
+                ok = q <= low or via_max[b, current, j] <= pivot
+                if not ok and q <= high and via_min[b, current, j] <= pivot:
+                    violations = 0
+                    for t in range(s):
+                        if via_goal[b, current, j, t] > budget[t]:
+                            violations += 1
+                            if violations > limit:
+                                break
+                    ok = violations <= limit
+                if ok and heat[b, current, j] > -np.inf:
+                    candidates[count] = j
+                    weights[count] = heat[b, current, j]
+                    count += 1
+                    if heat[b, current, j] > top:
+                        top = heat[b, current, j]
             choice = g
-            if record and top == -np.inf:
-                allowed[r, step, g] = True
-            if top > -np.inf:
+            if record:
+                if count == 0:
+                    allowed[r, step, g] = True
+                for c in range(count):
+                    allowed[r, step, candidates[c]] = True
+            if count > 0:
                 if greedy:
-                    for j in range(n):
-                        if logits[j] == top:
-                            choice = j
+                    for c in range(count):
+                        if weights[c] == top:
+                            choice = candidates[c]
                             break
                 else:
                     total = 0.0
-                    for j in range(n):
-                        total += np.exp(logits[j] - top)
+                    for c in range(count):
+                        weights[c] = np.exp(weights[c] - top)
+                        total += weights[c]
                     threshold = uniforms[r, step] * total
                     cumulative = 0.0
-                    for j in range(n):
-                        if logits[j] > -np.inf:
-                            choice = j  # the last allowed vertex absorbs rounding
-                            cumulative += np.exp(logits[j] - top)
-                            if cumulative > threshold:
-                                break
+                    for c in range(count):
+                        choice = candidates[c]  # the last candidate absorbs rounding
+                        cumulative += weights[c]
+                        if cumulative > threshold:
+                            break
             paths[r, length] = choice
             length += 1
             reward += vertex_rewards[b, choice]
@@ -325,6 +359,11 @@ def _walk_kernel(
             current = choice
         lengths[r] = length
         rewards[r] = reward
+
+
+@functools.lru_cache(maxsize=1)
+def _thread_pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix='nco2-walk')
 
 
 def _budget_samples(
