@@ -123,12 +123,12 @@ def time_left(settings: Settings, triggered: float, first_duration: float) -> fl
     """
     Return the search time left to the refined plan.
 
-    The search checks the clock only between iterations and ends with one more
-    walk and its failure checks, each about as long as the first plan took, so
-    1.5 times that is kept in reserve.
+    The refined solve predicts the heatmap again, checks the clock only between
+    iterations and ends with one more walk and its failure checks: about three
+    times what the first plan took (measured with 50 sites), kept in reserve.
     """
     elapsed = time.monotonic() - triggered
-    return settings.planning_time_limit - elapsed - 1.5 * first_duration
+    return settings.planning_time_limit - elapsed - 3.0 * first_duration
 
 
 def warm_up(settings: Settings) -> Plan:
