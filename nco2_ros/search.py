@@ -51,8 +51,10 @@ class BestFeasible:
     def offer(self, rollouts: Rollouts) -> None:
         """Consider the paths of instance 0 of ``rollouts``."""
         fresh = []
-        for k in range(rollouts.paths.shape[1]):
-            path = tuple(rollouts.path(0, k))
+        # One conversion to Python lists: per-rollout tensor slicing dominates otherwise.
+        rows = rollouts.paths[0].tolist()
+        for k, (row, length) in enumerate(zip(rows, rollouts.lengths[0].tolist())):
+            path = tuple(row[:length])
             if path not in self.seen:
                 self.seen.add(path)
                 fresh.append((self.problem.path_reward(path), k, path))

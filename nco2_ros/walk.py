@@ -304,13 +304,7 @@ def _walk_kernel(
                 q = bound[b, current, j]
                 ok = q <= low or via_max[b, current, j] <= pivot
                 if not ok and q <= high and via_min[b, current, j] <= pivot:
-                    violations = 0
-                    for t in range(s):
-                        if via_goal[b, current, j, t] > budget[t]:
-                            violations += 1
-                            if violations > limit:
-                                break
-                    ok = violations <= limit
+                    ok = _count_above(via_goal[b, current, j], budget) <= limit
                 if ok and heat[b, current, j] > -np.inf:
                     candidates[count] = j
                     weights[count] = heat[b, current, j]
@@ -359,6 +353,15 @@ def _walk_kernel(
             current = choice
         lengths[r] = length
         rewards[r] = reward
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _count_above(values, thresholds):  # pragma: no cover - compiled
+    # No early exit: a branch-free loop vectorizes, which beats stopping at the limit.
+    count = 0
+    for t in range(values.size):
+        count += values[t] > thresholds[t]
+    return count
 
 
 @functools.lru_cache(maxsize=1)
