@@ -18,13 +18,15 @@ from nco2_ros.tsplib import benchmark_rewards, read_rewards, read_tour, read_tsp
 PROG = 'nco2-solve'
 
 
-class _OneLineParser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and exit status 2."""
+
     def error(self, message: str) -> NoReturn:
         self.exit(2, f'{self.prog}: error: {message}\n')
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _OneLineParser(
+    parser = OneLineParser(
         prog=PROG,
         description='Solve a Stochastic Orienteering Problem with Chance Constraints on a '
                     'TSPLIB graph and print the path, its reward and failure probability.',

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from pathlib import Path
@@ -11,18 +10,14 @@ from typing import Sequence
 
 import torch
 
+from nco2_ros.cli import OneLineParser
 from nco2_ros.losses import OBJECTIVES
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'train.yaml'
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        self.exit(2, f'{self.prog}: error: {message}\n')
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _OneLineParser(prog='nco2-train', description=(
+    parser = OneLineParser(prog='nco2-train', description=(
         'Train the N(CO)^2 heatmap model with REINFORCE (Algorithm 2); writes checkpoint.pt, '
         'log.csv, baseline.json and model.pt into --out.'))
     parser.add_argument('--config', type=Path, required=True,
@@ -56,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def plot_main(argv: Sequence[str] | None = None) -> int:
-    parser = _OneLineParser(prog='nco2-plot-training', description=(
+    parser = OneLineParser(prog='nco2-plot-training', description=(
         'Plot best-of-100 reward on the four evaluation datasets per epoch for one or more '
         'training runs (the paper\'s evaluation figure).'))
     parser.add_argument('runs', type=Path, nargs='+', help='training output directories')
