@@ -25,10 +25,11 @@ whatever the pairing of samples: with ``q`` the ``(m + 1)``-th largest ``d`` and
 b lie below any d), and fails if ``q > max(b)`` or ``min(d) > b_m``.  Only the
 candidates in between are counted sample by sample, which keeps the walk fast.
 
-The step loop is data-dependent and runs per rollout in a compiled kernel
-(numba, single-threaded, so concurrent callers are safe) on pre-drawn random
-numbers; log-probabilities are then computed in one vectorized, differentiable
-torch pass over the recorded allowed sets.
+The step loop is data-dependent and runs per rollout in a compiled numba kernel
+on pre-drawn random numbers, on slices of the rollouts in plain threads (no
+numba threading layer, so concurrent callers are safe); log-probabilities are
+then computed in one vectorized, differentiable torch pass over the recorded
+allowed sets.
 """
 
 from __future__ import annotations
@@ -66,10 +67,6 @@ class ProblemBatch:
     via_goal_min: torch.Tensor  # shape: (B, N, N)
     via_goal_max: torch.Tensor  # shape: (B, N, N)
     max_violations: torch.Tensor  # shape: (B,), long: floor(P_f * S)
-
-    @property
-    def num_samples(self) -> int:
-        return self.costs.shape[-1]
 
     @classmethod
     def from_tensors(
