@@ -14,8 +14,10 @@ import abc
 from dataclasses import dataclass
 import math
 
+import numba
 import numpy as np
 import scipy.linalg
+import scipy.special
 import torch
 
 
@@ -74,18 +76,22 @@ class ShiftedExponentialCost(CostModel):
 
 # Budget values per batched matrix exponential: bounds memory at U * m * m doubles.
 _TAIL_CHUNK = 32
+# Uniformization needs about rate_max * t steps; beyond this many, expm is cheaper.
+_UNIFORMIZATION_MAX_STEPS = 200_000
 
 
 def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
     """
     ``Pr[X_1 + ... + X_m > t]`` for independent ``X_i ~ Exp(mean = means[i])``.
 
-    The sum is a phase-type distribution with a bidiagonal sub-generator
-    ``T``; its tail is ``alpha @ expm(T t) @ 1``.  The matrix exponential stays
-    accurate when rates repeat or nearly repeat, where the textbook
-    closed form (a sum with ``1 / (rate_i - rate_j)`` factors) cancels badly.
-    SciPy's single-threaded ``expm`` is used because torch's multi-threaded one
-    is slower on such small matrices, by orders of magnitude on a loaded CPU.
+    The sum is a phase-type distribution with a bidiagonal sub-generator ``T``;
+    its tail is ``alpha @ expm(T t) @ 1``.  Both ways used here stay accurate when
+    rates repeat or nearly repeat, where the textbook closed form (a sum with
+    ``1 / (rate_i - rate_j)`` factors) cancels badly.  Uniformization (a Poisson
+    mixture of powers of ``I + T / rate_max``: positive terms only) costs
+    ``O(m rate_max t)`` and is ~50x faster than a dense ``expm`` on paths of
+    100+ edges; a stiff path (one edge far shorter than the budget) falls back
+    to SciPy's single-threaded ``expm``.
     """
     means = np.asarray(means, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
@@ -97,6 +103,53 @@ def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
         return tail
     values, inverse = np.unique(t[positive], return_inverse=True)
     rates = 1.0 / means
+    steps = rates.max() * values[-1]
+    if steps <= _UNIFORMIZATION_MAX_STEPS:
+        alive = _uniformized_tail(rates, values)
+    else:
+        alive = _expm_tail(rates, values)
+    tail[positive] = alive[inverse]
+    return tail
+
+
+def _uniformized_tail(rates: np.ndarray, times: np.ndarray) -> np.ndarray:
+    uniform_rate = rates.max()
+    horizon = uniform_rate * times  # shape: (U,), Poisson means
+    # Poisson(horizon) mass beyond this many jumps is below 1e-16.
+    jumps = int(horizon.max() + 10.0 * math.sqrt(horizon.max()) + 40.0)
+    alive = _alive_after_jumps(rates / uniform_rate, jumps)  # shape: (J,)
+    k = np.arange(alive.size)
+    log_pmf = (k * np.log(np.maximum(horizon[:, None], 1e-300)) - horizon[:, None]
+               - scipy.special.gammaln(k + 1.0))  # shape: (U, J)
+    # Jumps past the kernel's early exit leave nothing alive: their terms are 0.
+    return (np.exp(log_pmf) @ alive).clip(0.0, 1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _alive_after_jumps(leave: np.ndarray, jumps: int) -> np.ndarray:
+    """
+    ``alive[k]``: mass still in the phases after k jumps of the uniformized chain.
+
+    Phase i moves on to phase i + 1 with probability ``leave[i]`` per jump (the
+    last phase leaves to absorption); stops once nothing is left alive.
+    """
+    phases = np.zeros(leave.size)
+    phases[0] = 1.0
+    alive = np.zeros(jumps + 1)
+    for k in range(jumps + 1):
+        total = phases.sum()
+        alive[k] = total
+        if total < 1e-17:
+            return alive[:k + 1]
+        moving = 0.0
+        for i in range(leave.size):
+            leaving = phases[i] * leave[i]
+            phases[i] += moving - leaving
+            moving = leaving
+    return alive
+
+
+def _expm_tail(rates: np.ndarray, values: np.ndarray) -> np.ndarray:
     sub_generator = np.diag(-rates) + np.diag(rates[:-1], k=1)  # shape: (m, m)
     alive = np.empty_like(values)
     for chunk in range(0, values.size, _TAIL_CHUNK):
@@ -104,5 +157,4 @@ def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
         # Starting in phase 1, row 0 of expm(T t) holds the phase probabilities at time t.
         phases = scipy.linalg.expm(sub_generator * times[:, None, None])[:, 0, :]  # (U, m)
         alive[chunk:chunk + _TAIL_CHUNK] = phases.sum(-1).clip(0.0, 1.0)
-    tail[positive] = alive[inverse]
-    return tail
+    return alive

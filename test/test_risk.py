@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 import torch
 
 from nco2_ros import failure_monte_carlo, failure_probability, Problem, score
@@ -44,6 +45,26 @@ def test_tail_with_distinct_rates_matches_the_closed_form():
                for i in range(3)]
     expected = [sum(w * math.exp(-r * x) for w, r in zip(weights, rates)) for x in t]
     np.testing.assert_allclose(hypoexponential_tail(means, t), expected, rtol=1e-9)
+
+
+@pytest.mark.parametrize('shortest_mean', [0.3, 1e-6])  # uniformization / stiff: expm
+def test_tail_with_distinct_rates_matches_the_closed_form_on_both_routes(shortest_mean):
+    means = np.array([shortest_mean, 1.1, 2.5])
+    rates = 1.0 / means
+    t = np.array([0.5, 4.0, 12.0])
+    weights = [np.prod([rates[j] / (rates[j] - rates[i]) for j in range(3) if j != i])
+               for i in range(3)]
+    expected = [sum(w * math.exp(-r * x) for w, r in zip(weights, rates)) for x in t]
+    np.testing.assert_allclose(hypoexponential_tail(means, t), expected, rtol=1e-9)
+
+
+def test_tail_of_a_long_path_agrees_with_the_matrix_exponential():
+    means = np.random.default_rng(3).uniform(0.3, 5.0, 150)
+    t = means.sum() * np.array([0.8, 1.0, 1.2, 1.5])
+    rates = 1.0 / means
+    sub_generator = np.diag(-rates) + np.diag(rates[:-1], k=1)
+    expected = [scipy.linalg.expm(sub_generator * x)[0].sum() for x in t]
+    np.testing.assert_allclose(hypoexponential_tail(means, t), expected, rtol=1e-9, atol=1e-15)
 
 
 def test_tail_edge_cases():
