@@ -49,7 +49,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='deterministic share of the edge cost (paper: 0.5)')
     parser.add_argument('--method', choices=METHODS, default='nco2',
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
-                             'hand-made heuristic')
+                             'hand-made heuristic; local: insertion + 2-opt + drop/add local '
+                             'search; milp: SAA-MILP with HiGHS (set --time-limit)')
     parser.add_argument('--as-iters', type=int, default=0,
                         help='nco2: active-search iterations (paper: 50 below 200 nodes, '
                              '100 above)')
@@ -60,8 +61,14 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--sample-heuristic', action='store_true',
                         help='sample from softmax of the heuristic instead of greedy arg-max')
     parser.add_argument('--iterations', type=int, default=1,
-                        help='baseline: walks of --rollouts paths, fresh samples each')
-    parser.add_argument('--time-limit', type=float, help='stop after this many seconds')
+                        help='baseline: walks of --rollouts paths, fresh samples each; '
+                             'local: descents (later ones restart from perturbed paths)')
+    parser.add_argument('--time-limit', type=float,
+                        help='stop after this many seconds (milp default: 60)')
+    parser.add_argument('--milp-samples', type=int, default=100,
+                        help='milp: cost samples Q of the SAA (more: fewer P_f violations)')
+    parser.add_argument('--milp-alpha', type=float,
+                        help='milp: share of samples allowed over budget (default: --pf)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -83,8 +90,9 @@ def _budget(args: argparse.Namespace, tsp: Path, instance) -> np.ndarray | float
 
 
 def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
-    # nco2 runs --as-iters iterations of active search; --iterations counts baseline walks.
-    iterations = MaxIterations(args.iterations) if args.method == 'baseline' else None
+    # nco2 runs --as-iters iterations of active search; milp has only a time limit.
+    iterations = (MaxIterations(args.iterations) if args.method in ('baseline', 'local')
+                  else None)
     runtime = MaxRuntime(args.time_limit) if args.time_limit is not None else None
     rules = [rule for rule in (iterations, runtime) if rule is not None]
     return FirstOf(*rules) if rules else None
@@ -104,7 +112,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         params = SolveParams(
             method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
             greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
-            active_search_lr=args.as_lr,
+            active_search_lr=args.as_lr, milp_samples=args.milp_samples,
+            milp_alpha=args.milp_alpha,
             model_path=str(args.model) if args.model is not None else None,
         )
         stop = _stop(args)
@@ -136,6 +145,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         'unique_paths': result.stats.unique_paths,
         'evaluated_paths': result.stats.evaluated_paths,
     }
+    milp = result.stats.milp
+    if milp is not None:
+        summary.update(milp_status=milp.status, milp_bound=milp.bound, milp_gap=milp.gap,
+                       milp_t_first=milp.t_first, milp_t_best=milp.t_best,
+                       milp_violated_samples=milp.violated_samples)
     if args.plot is not None:
         from nco2_ros.plotting import plot_path  # matplotlib only when asked for
 
@@ -149,6 +163,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'path ({len(result.path)} vertices): {" ".join(map(str, result.path))}')
         print(f'reward {result.reward:.3f}  failure {result.failure:.4f} ({result.failure_method})'
               f'  meets P_f: {"yes" if result.meets_pf else "NO"}  time {result.runtime:.3f} s')
+        if milp is not None:
+            first = 'none' if milp.t_first is None else f'{milp.t_first:.2f} s'
+            print(f'milp: {milp.status}, bound {milp.bound:.3f}, gap {100 * milp.gap:.1f}%, '
+                  f'first feasible {first}, SAA samples over budget {milp.violated_samples}')
         if 'plot' in summary:
             print(f'plot: {summary["plot"]}')
     return 0

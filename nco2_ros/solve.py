@@ -10,15 +10,18 @@ import time
 import torch
 
 from nco2_ros.heuristics import baseline_heatmap
+from nco2_ros.local_search import local_search, LocalSearchParams
 from nco2_ros.losses import OBJECTIVES
+from nco2_ros.milp import MilpOutcome, MilpParams, solve_milp
 from nco2_ros.model import HeatmapModel, load_model
 from nco2_ros.problem import Problem
-from nco2_ros.risk import EVALUATION_SAMPLES
+from nco2_ros.risk import EVALUATION_SAMPLES, failure_probability
 from nco2_ros.search import active_search, BestFeasible
-from nco2_ros.stop import FirstOf, MaxIterations, Progress, StoppingCriterion
+from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 from nco2_ros.walk import construct, ProblemBatch
 
-METHODS = ('nco2', 'baseline')
+METHODS = ('nco2', 'baseline', 'local', 'milp')
+MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,8 @@ class SolveParams:
     active_search_lr: float = 0.1
     objective: str = 'reinforce_pop'  # active-search objective
     model_path: str | None = None  # nco2: weights file (default: the shipped model)
+    milp_samples: int = 100  # milp: Q cost samples of the SAA
+    milp_alpha: float | None = None  # milp: share of samples allowed over budget (None: p_f)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -50,11 +55,12 @@ class SolveParams:
             raise ValueError(f'active_search_lr must be > 0, got {self.active_search_lr!r}')
         if self.objective not in OBJECTIVES:
             raise ValueError(f'objective must be one of {", ".join(OBJECTIVES)}')
+        MilpParams(self.milp_samples, self.milp_alpha)  # validates them
 
 
 @dataclass(frozen=True)
 class SolveStats:
-    iterations: int = 0  # baseline: walks; nco2: active-search iterations
+    iterations: int = 0  # baseline: walks; nco2: active-search iterations; local: descents
     rollouts: int = 0  # paths constructed
     unique_paths: int = 0
     evaluated_paths: int = 0  # paths whose failure was re-evaluated independently
@@ -62,6 +68,7 @@ class SolveStats:
     t_as: float = 0.0  # seconds of active search
     t_path: float = 0.0  # seconds constructing paths (Algorithm 1) outside active search
     t_eval: float = 0.0  # seconds re-evaluating failure probabilities (within the above)
+    milp: MilpOutcome | None = None  # milp: bound, gap, status, times to first/best solution
 
 
 @dataclass(frozen=True)
@@ -70,7 +77,9 @@ class Result:
     The best path found whose independently evaluated failure meets ``p_f``.
 
     When no constructed path meets it, ``path`` is the direct start-goal edge
-    and ``meets_pf`` is False.
+    and ``meets_pf`` is False.  ``milp`` is the exception: its path meets the
+    chance constraint on the SAA samples only and is returned as the solver
+    found it, with its exact failure (``meets_pf`` False when it breaks ``p_f``).
     """
 
     path: tuple[int, ...]
@@ -98,6 +107,10 @@ def solve(
     (default: one iteration) ends the loop.  ``nco2``: the network predicts the
     heatmap once, active search fine-tunes it for ``active_search_iterations``
     (``stop`` may end it earlier), then ``num_rollouts`` paths are sampled.
+    ``local``: insertion, 2-opt and drop/add local search; ``stop`` counts descents
+    (default one; more are restarts from perturbed paths).  ``milp``: the SAA-MILP
+    with ``milp_samples`` samples, solved by HiGHS from a ``local`` warm start until
+    ``stop`` (default: 60 s; it counts improving solutions).
 
     Candidate paths are re-evaluated in order of decreasing reward with the exact
     failure probability (or 10,000 fresh Monte Carlo samples) and the best one
@@ -107,6 +120,8 @@ def solve(
     params = params or SolveParams()
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
     started = time.perf_counter()
+    if params.method in ('local', 'milp'):
+        return _search(problem, params, stop, generator, started)
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     if params.method == 'baseline':
         iterations, t_model, t_as, t_path = _baseline(problem, params, stop, generator, incumbent)
@@ -134,6 +149,35 @@ def solve(
             t_path=t_path,
             t_eval=incumbent.eval_time,
         ),
+    )
+
+
+def _search(problem, params, stop, generator, started) -> Result:
+    local_stop = stop if params.method == 'local' else None
+    found = local_search(problem, LocalSearchParams(evaluation_samples=params.evaluation_samples),
+                         local_stop, generator)
+    t_local = time.perf_counter() - started
+    path, outcome, estimate, t_eval = found.path, None, found.failure, 0.0
+    if params.method == 'milp':
+        outcome = solve_milp(problem, MilpParams(params.milp_samples, params.milp_alpha),
+                             stop or MaxRuntime(MILP_DEFAULT_TIME_LIMIT), generator,
+                             warm_start=found.path)
+        path = outcome.path or (problem.start, problem.goal)
+        tick = time.perf_counter()
+        estimate = failure_probability(problem, path, generator, params.evaluation_samples)
+        t_eval = time.perf_counter() - tick
+    return Result(
+        path=path,
+        reward=problem.path_reward(path),
+        failure=estimate.probability,
+        failure_method=estimate.method,
+        failure_stderr=estimate.standard_error,
+        meets_pf=estimate.probability <= problem.p_f,
+        runtime=time.perf_counter() - started,
+        method=params.method,
+        stats=SolveStats(iterations=found.descents, unique_paths=found.exact_checks,
+                         evaluated_paths=found.exact_checks, t_path=t_local, t_eval=t_eval,
+                         milp=outcome),
     )
 
 

@@ -59,8 +59,26 @@ def test_human_readable_output(capsys, tsplib_dir):
     assert code == 0 and 'meets P_f: yes' in out and '(exact)' in out
 
 
+def test_local_and_milp_methods(capsys, tsplib_dir):
+    tsp = tsplib_dir / 'berlin52.tsp'
+    code, out, _ = run(capsys, '--tsplib', tsp, '--method', 'local', '--iterations', 3, '--json')
+    local = json.loads(out)
+    assert code == 0 and local['meets_pf'] and local['iterations'] == 3
+    code, out, _ = run(capsys, '--tsplib', tsp, '--method', 'milp', '--time-limit', 3,
+                       '--milp-samples', 50, '--json')
+    milp = json.loads(out)
+    assert code == 0 and milp['path'][0] == 0 and milp['path'][-1] == 51
+    assert milp['milp_bound'] >= milp['reward'] > 10.0 and milp['milp_t_first'] is not None
+    assert milp['failure_method'] == 'exact' and milp['milp_violated_samples'] <= 5
+    assert 2.5 < milp['time_s'] < 30
+    code, out, _ = run(capsys, '--tsplib', tsp, '--method', 'milp', '--time-limit', 1)
+    assert code == 0 and 'milp: ' in out and 'bound' in out
+
+
 @pytest.mark.parametrize('args', [
     ['--tsplib', 'missing.tsp', '--budget', '1'],
+    ['--tsplib', '{berlin}', '--method', 'milp', '--milp-alpha', '1.5'],
+    ['--tsplib', '{berlin}', '--method', 'milp', '--milp-samples', '0'],
     ['--tsplib', '{berlin}', '--pf', '1.5'],
     ['--tsplib', '{berlin}', '--start', '99'],
     ['--tsplib', '{berlin}', '--rollouts', '0'],

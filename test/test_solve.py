@@ -99,7 +99,7 @@ def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():
 
 
 def test_bad_parameters_are_rejected():
-    for bad in (dict(method='milp'), dict(num_rollouts=0), dict(num_samples=-1),
+    for bad in (dict(method='tabu'), dict(num_rollouts=0), dict(num_samples=-1),
                 dict(num_rollouts=2.5), dict(active_search_iterations=-1),
                 dict(active_search_lr=0.0), dict(objective='adam')):
         with pytest.raises(ValueError):

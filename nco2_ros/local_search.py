@@ -1,0 +1,232 @@
+"""
+A practitioner's heuristic for SOPCC: ratio insertion, 2-opt and drop/add moves.
+
+The kind of local search one writes without learning anything: insert the
+vertex with the best reward per added length, shorten the path with 2-opt,
+then try to trade one visited vertex for more reward; repeat from perturbed
+paths while the stopping rule allows (iterated local search).
+
+Every kept path meets the chance constraint exactly (or by fresh Monte Carlo
+when the cost model has no closed form).  Exact checks cost a matrix
+exponential each, so candidate moves are first screened with ``S`` cost
+samples per edge (common random numbers): only candidates whose sample
+failure is below ``screen_factor * P_f`` are checked exactly, best first.
+
+Shapes: N vertices, S cost samples, U candidate vertices, m path edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import time
+
+import numpy as np
+import torch
+
+from nco2_ros.problem import Problem
+from nco2_ros.risk import failure_probability, FailureEstimate
+from nco2_ros.stop import MaxIterations, Progress, StoppingCriterion
+
+# Exact checks per insertion step: beyond the first few screened candidates the
+# remaining ones are almost always infeasible too, and each check costs ~0.3 ms.
+_CHECKS_PER_STEP = 6
+_PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart drops
+
+
+@dataclass(frozen=True)
+class LocalSearchParams:
+    num_samples: int = 100  # S screening samples per edge
+    screen_factor: float = 1.5  # check exactly when sample failure <= factor * P_f
+    evaluation_samples: int = 10_000  # Monte Carlo check when the model has no closed form
+
+
+@dataclass(frozen=True)
+class LocalSearchResult:
+    path: tuple[int, ...]
+    reward: float
+    failure: FailureEstimate  # the check that admitted the path (exact, or fresh Monte Carlo)
+    descents: int  # local-search descents (the first one plus restarts)
+    exact_checks: int
+
+
+class _Checker:
+    """Screens paths with common cost samples and confirms them with the exact failure."""
+
+    def __init__(self, problem: Problem, params: LocalSearchParams, generator: torch.Generator):
+        self.problem = problem
+        self.params = params
+        self.generator = generator
+        distances = torch.from_numpy(np.array(problem.distances))
+        # shape: (N, N, S); float32 halves the memory of the largest TSPLIB graphs
+        self.costs = problem.cost_model.sample(
+            distances, params.num_samples, generator).to(torch.float32).numpy()
+        draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
+        self.budget = problem.budget[draw.numpy()].astype(np.float32)  # shape: (S,)
+        self.threshold = params.screen_factor * problem.p_f
+        self.failures: dict[tuple[int, ...], FailureEstimate] = {}
+
+    def path_costs(self, path: list[int]) -> np.ndarray:
+        return self.costs[path[:-1], path[1:]].sum(0)  # shape: (S,)
+
+    def screened(self, candidate_costs: np.ndarray) -> np.ndarray:
+        """Which candidates (rows of ``[U, S]`` sampled costs) are worth an exact check."""
+        return (candidate_costs > self.budget).mean(-1) <= self.threshold
+
+    def failure(self, path: list[int]) -> FailureEstimate:
+        key = tuple(path)
+        if key not in self.failures:
+            self.failures[key] = failure_probability(
+                self.problem, key, self.generator, self.params.evaluation_samples)
+        return self.failures[key]
+
+    def feasible(self, path: list[int]) -> bool:
+        return self.failure(path).probability <= self.problem.p_f
+
+
+def local_search(
+    problem: Problem,
+    params: LocalSearchParams | None = None,
+    stop: StoppingCriterion | None = None,
+    generator: torch.Generator | None = None,
+    initial: tuple[int, ...] | None = None,
+) -> LocalSearchResult:
+    """
+    Improve ``initial`` (default: the direct start-goal path) until ``stop``.
+
+    ``stop`` counts descents (default: one, which is deterministic given the
+    generator); each later descent starts from the previous local optimum with a
+    random share of its vertices dropped and a few random vertices inserted.
+    A path that breaks ``P_f`` is never returned: if even the direct path breaks
+    it, that path comes back as is.
+    """
+    params = params or LocalSearchParams()
+    stop = stop or MaxIterations(1)
+    generator = generator if generator is not None else torch.Generator().manual_seed(0)
+    checker = _Checker(problem, params, generator)
+    rewards = problem.rewards
+    best = list(initial) if initial is not None else [problem.start, problem.goal]
+    if not checker.feasible(best):
+        best = [problem.start, problem.goal]
+    started = time.perf_counter()
+    descents = 0
+    current = best
+    while True:
+        if checker.feasible(current):
+            current = _descend(current, checker)
+            if _reward(current, rewards) > _reward(best, rewards) + 1e-12:
+                best = current
+        descents += 1
+        if stop(Progress(descents, time.perf_counter() - started)):
+            break
+        # Walk on from the latest local optimum, not the best: restarts from the best
+        # tend to fall back into it.
+        current = _perturb(current, checker, generator)
+    return LocalSearchResult(
+        path=tuple(best), reward=problem.path_reward(best), failure=checker.failure(best),
+        descents=descents, exact_checks=len(checker.failures),
+    )
+
+
+def _reward(path: list[int], rewards: np.ndarray) -> float:
+    return float(rewards[path[1:]].sum())  # R(P), as Problem.path_reward
+
+
+def _descend(path: list[int], checker: _Checker) -> list[int]:
+    rewards = checker.problem.rewards
+    while True:
+        path = _two_opt(_fill(path, checker), checker)
+        traded = _drop_add(path, checker)
+        if _reward(traded, rewards) <= _reward(path, rewards) + 1e-12:
+            return path
+        path = traded
+
+
+def _fill(path: list[int], checker: _Checker) -> list[int]:
+    """Insert vertices by reward per added length while the chance constraint allows."""
+    problem = checker.problem
+    d = problem.distances
+    while True:
+        unvisited = np.setdiff1d(np.arange(len(d)), path)
+        unvisited = unvisited[problem.rewards[unvisited] > 0.0]
+        if unvisited.size == 0:
+            return path
+        tails, heads = np.array(path[:-1]), np.array(path[1:])
+        # Added length of inserting u between tails[k] and heads[k]: shape (U, m)
+        added = d[tails][:, unvisited].T + d[unvisited][:, heads] - d[tails, heads]
+        position = added.argmin(1)  # shape: (U,), cheapest place for each candidate
+        tail, head = tails[position], heads[position]
+        sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
+                   + checker.costs[unvisited, head] - checker.costs[tail, head])  # (U, S)
+        promising = np.flatnonzero(checker.screened(sampled))
+        ratio = problem.rewards[unvisited[promising]] / np.maximum(
+            added[promising, position[promising]], 1e-12)
+        for index in promising[np.argsort(-ratio, kind='stable')][:_CHECKS_PER_STEP]:
+            k = position[index] + 1
+            candidate = path[:k] + [int(unvisited[index])] + path[k:]
+            if checker.feasible(candidate):
+                path = candidate
+                break
+        else:
+            return path
+
+
+def _two_opt(path: list[int], checker: _Checker) -> list[int]:
+    """Shorten the path by best-improvement segment reversals (symmetric distances only)."""
+    d = checker.problem.distances
+    if len(path) < 4 or not np.array_equal(d, d.T):
+        return path
+    shortened = np.array(path)
+    while True:
+        # Reversing shortened[i..j] swaps edges (i-1, i), (j, j+1) for (i-1, j), (i, j+1).
+        before, after = shortened[:-1], shortened[1:]
+        gain = (d[before, after][:, None] + d[before, after][None, :]
+                - d[before[:, None], before[None, :]] - d[after[:, None], after[None, :]])
+        gain = np.triu(gain, 1)  # shape: (m, m), edge pairs a < b
+        a, b = np.unravel_index(gain.argmax(), gain.shape)
+        if gain[a, b] <= 1e-9 * max(d.max(), 1.0):
+            break
+        shortened[a + 1:b + 1] = shortened[a + 1:b + 1][::-1].copy()
+    candidate = shortened.tolist()
+    # A shorter path is almost always less risky; confirm rather than assume.
+    return candidate if checker.feasible(candidate) else path
+
+
+def _drop_add(path: list[int], checker: _Checker) -> list[int]:
+    """Drop one visited vertex and refill; return the first trade that gains reward."""
+    problem = checker.problem
+    d = problem.distances
+    interior = np.array(path[1:-1])
+    if interior.size == 0:
+        return path
+    rewards = problem.rewards
+    saving = d[path[:-2], interior] + d[interior, path[2:]] - d[path[:-2], path[2:]]
+    base = _reward(path, rewards)
+    # Least reward per saved length first: those are the vertices worth trading away.
+    for k in np.argsort(rewards[interior] / np.maximum(saving, 1e-12), kind='stable'):
+        dropped = path[:k + 1] + path[k + 2:]
+        refilled = _fill(dropped, checker)
+        if _reward(refilled, rewards) > base + 1e-12:
+            return refilled
+    return path
+
+
+def _perturb(path: list[int], checker: _Checker, generator: torch.Generator) -> list[int]:
+    """Drop a random share of the path, then insert random vertices where they fit."""
+    interior = len(path) - 2
+    if interior > 0:
+        # Between one and a share of the vertices (at least two, so short paths can change).
+        most = max(2, math.ceil(_PERTURB_SHARE * interior))
+        drop = int(torch.randint(1, most + 1, (), generator=generator))
+        removed = set((torch.randperm(interior, generator=generator)[:drop] + 1).tolist())
+        path = [vertex for position, vertex in enumerate(path) if position not in removed]
+    d = checker.problem.distances
+    outside = np.setdiff1d(np.arange(len(d)), path)
+    # Random rather than best-ratio vertices: the next descent starts somewhere new.
+    for vertex in outside[torch.randperm(outside.size, generator=generator).numpy()][:3]:
+        added = d[path[:-1], vertex] + d[vertex, path[1:]] - d[path[:-1], path[1:]]
+        k = int(added.argmin()) + 1
+        candidate = path[:k] + [int(vertex)] + path[k:]
+        if checker.feasible(candidate):
+            path = candidate
+    return path

@@ -1,0 +1,136 @@
+"""The practitioner's local search and the SAA-MILP against brute force."""
+
+import itertools
+
+import numpy as np
+import pytest
+from reference import brute_force_optimum
+import torch
+
+from nco2_ros import MaxIterations, MaxRuntime, Problem, solve, SolveParams
+from nco2_ros.costs import CostModel
+from nco2_ros.generate import random_problem
+from nco2_ros.local_search import local_search
+from nco2_ros.milp import MilpParams, solve_milp
+from test_risk import UniformCost
+
+LOCAL = SolveParams(method='local')
+MILP = SolveParams(method='milp')
+
+
+class DeterministicCost(CostModel):
+    """Costs equal to distances: the SAA-MILP becomes the deterministic orienteering MILP."""
+
+    def sample(self, distances, num_samples, generator):
+        return distances.unsqueeze(-1).expand(*distances.shape, num_samples).clone()
+
+    def exceedance(self, path_distances, budgets):
+        return float(np.mean(np.sum(path_distances) > np.asarray(budgets)))
+
+
+def deterministic_optimum(problem):
+    inner = [v for v in range(len(problem.rewards)) if v not in (problem.start, problem.goal)]
+    best = (problem.path_reward((problem.start, problem.goal)), (problem.start, problem.goal))
+    for size in range(1, len(inner) + 1):
+        for middle in itertools.permutations(inner, size):
+            path = (problem.start, *middle, problem.goal)
+            if sum(problem.path_distances(path)) <= problem.budget[0]:
+                best = max(best, (problem.path_reward(path), path))
+    return best
+
+
+def deterministic(problem, start, goal):
+    return Problem.from_coordinates(problem.coordinates, problem.rewards, start, goal,
+                                    budget=1.6, p_f=0.1, cost_model=DeterministicCost())
+
+
+@pytest.mark.parametrize('seed', range(4))
+@pytest.mark.parametrize('loop', [False, True])
+def test_milp_proves_the_deterministic_optimum(seed, loop):
+    base = random_problem(7, seed=seed)
+    problem = deterministic(base, 0, 0 if loop else 6)
+    optimum, _ = deterministic_optimum(problem)
+    result = solve(problem, MILP, MaxRuntime(30), seed=0)
+    problem.check_path(result.path)
+    assert result.stats.milp.status == 'Optimal'
+    assert result.reward == pytest.approx(optimum)
+    assert result.stats.milp.bound == pytest.approx(optimum, rel=1e-3)
+    assert result.path[0] == problem.start and result.path[-1] == problem.goal
+
+
+def test_milp_keeps_the_saa_constraint_and_reports_the_exact_failure():
+    problem = random_problem(12, seed=5, budget=2.5, p_f=0.1)
+    result = solve(problem, SolveParams(method='milp', milp_samples=50), MaxRuntime(5), seed=2)
+    problem.check_path(result.path)
+    outcome = result.stats.milp
+    assert outcome.warm_start_accepted
+    assert outcome.violated_samples <= 5  # floor(0.1 * 50)
+    assert outcome.bound >= outcome.objective - 1e-9
+    assert result.failure == pytest.approx(problem.cost_model.exceedance(
+        problem.path_distances(result.path), problem.budget))
+    assert result.meets_pf == (result.failure <= problem.p_f)
+    assert outcome.t_first is not None and outcome.t_first <= outcome.t_best <= outcome.runtime
+
+
+def test_milp_warm_start_that_breaks_the_saa_is_repaired_not_refused():
+    problem = random_problem(10, seed=1, budget=2.0, p_f=0.1)
+    tour = (problem.start, *[v for v in range(10) if v not in (problem.start, problem.goal)],
+            problem.goal)
+    outcome = solve_milp(problem, MilpParams(num_samples=40), MaxRuntime(10),
+                         torch.Generator().manual_seed(0), warm_start=tour)
+    assert outcome.warm_start_accepted and outcome.path is not None
+
+
+def test_milp_parameters_are_validated():
+    with pytest.raises(ValueError, match='alpha'):
+        SolveParams(method='milp', milp_alpha=1.5)
+    with pytest.raises(ValueError, match='num_samples'):
+        SolveParams(method='milp', milp_samples=0)
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_local_search_is_near_the_brute_force_optimum(seed):
+    problem = random_problem(7, seed=seed, budget=2.0, p_f=0.1)
+    optimum, _ = brute_force_optimum(problem)
+    result = solve(problem, LOCAL, MaxIterations(20), seed=0)
+    problem.check_path(result.path)
+    assert result.meets_pf and result.failure <= problem.p_f
+    assert result.reward >= 0.9 * optimum
+
+
+def test_local_search_never_returns_a_path_over_pf():
+    for seed in range(5):
+        problem = random_problem(40, seed=seed, budget=2.0, p_f=0.05)
+        result = solve(problem, LOCAL, seed=seed)
+        problem.check_path(result.path)
+        assert result.failure <= problem.p_f
+        assert result.failure == pytest.approx(problem.cost_model.exceedance(
+            problem.path_distances(result.path), problem.budget))
+
+
+def test_local_search_restarts_do_not_lose_reward_and_are_reproducible():
+    problem = random_problem(60, seed=3, budget=2.0, p_f=0.1)
+    one = local_search(problem, generator=torch.Generator().manual_seed(4))
+    more = local_search(problem, stop=MaxIterations(10),
+                        generator=torch.Generator().manual_seed(4))
+    again = local_search(problem, stop=MaxIterations(10),
+                         generator=torch.Generator().manual_seed(4))
+    assert more.reward >= one.reward and more.descents == 10
+    assert more.path == again.path
+
+
+def test_local_search_on_a_loop_with_budget_samples_and_a_sampled_only_model():
+    base = random_problem(15, seed=2)
+    budget = np.random.default_rng(0).normal(2.0, 0.1, 20)
+    problem = Problem.from_coordinates(base.coordinates, base.rewards, 3, 3, budget=budget,
+                                       p_f=0.1, cost_model=UniformCost())
+    result = solve(problem, LOCAL, seed=0)
+    problem.check_path(result.path)
+    assert result.path[0] == result.path[-1] == 3 and len(result.path) > 3
+    assert result.failure_method == 'monte_carlo' and result.meets_pf
+
+
+def test_hopeless_budget_returns_the_direct_path_flagged():
+    problem = random_problem(10, seed=0, budget=0.05, p_f=0.1)
+    result = solve(problem, LOCAL, seed=0)
+    assert result.path == (problem.start, problem.goal) and not result.meets_pf
