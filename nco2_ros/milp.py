@@ -112,16 +112,13 @@ def solve_milp(
     draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
     budgets = problem.budget[draw.numpy()]  # shape: (Q,), budget paired with sample q
     arc_costs = samples[model.original[model.tails], model.original[model.heads]]  # (A, Q)
-    # No path leaves a vertex twice: the dearest arc out of every vertex bounds its cost.
-    worst = np.zeros((model.size, params.num_samples))
-    np.maximum.at(worst, model.tails, arc_costs)
-    big_m = np.maximum(worst.sum(0) - budgets, 0.0)  # shape: (Q,)
+    big_m = _big_m(model, arc_costs, budgets)
 
     highs = highspy.Highs()
     highs.setOptionValue('output_flag', False)
     highs.setOptionValue('threads', params.threads or os.cpu_count() or 1)
     highs.setOptionValue('random_seed', int(torch.randint(2**31 - 1, (), generator=generator)))
-    highs.passModel(_lp(problem, model, arc_costs, budgets, big_m, allowed))
+    highs.passModel(_lp(problem, model, arc_costs, budgets, big_m, allowed, generator))
 
     warm = _saa_feasible(list(warm_start), problem, model, arc_costs, budgets, allowed) \
         if warm_start is not None else None
@@ -184,7 +181,26 @@ def _runtime_limit(stop: StoppingCriterion) -> float | None:
     return None
 
 
-def _lp(problem, model, arc_costs, budgets, big_m, allowed) -> highspy.HighsLp:
+def _big_m(model: _Model, arc_costs: np.ndarray, budgets: np.ndarray) -> np.ndarray:
+    """
+    Per sample q, how far over ``B_q`` a path the SAA admits can cost: shape (Q,).
+
+    The LP relaxation lets every ``z_q`` be ``alpha``, so it is only as tight as these.
+    Two bounds: no path leaves a vertex twice (the dearest arc out of each vertex);
+    and an admitted path meets the budget in some sample q', where each arc costs at
+    least its cheapest sample, so its cost in sample q is at most
+    ``max_a(c^q_a / min_q' c^q'_a) * max B``.
+    """
+    worst = np.zeros((model.size, arc_costs.shape[1]))
+    np.maximum.at(worst, model.tails, arc_costs)
+    floor = arc_costs.min(1)  # shape: (A,)
+    positive = floor > 0.0
+    ratio = (arc_costs[positive] / floor[positive, None]).max(0) if positive.any() \
+        else np.zeros(arc_costs.shape[1])  # shape: (Q,)
+    return np.maximum(np.minimum(worst.sum(0), ratio * budgets.max()) - budgets, 0.0)
+
+
+def _lp(problem, model, arc_costs, budgets, big_m, allowed, generator) -> highspy.HighsLp:
     a, q = arc_costs.shape
     m = model.num_interior
     arcs = np.arange(a)
@@ -219,6 +235,12 @@ def _lp(problem, model, arc_costs, budgets, big_m, allowed) -> highspy.HighsLp:
         add(np.append(arcs, model.z0 + sample), np.append(arc_costs[:, sample], -big_m[sample]),
             -highspy.kHighsInf, budgets[sample])
     add(model.z0 + np.arange(q), np.ones(q), -highspy.kHighsInf, allowed)
+    # Valid cuts that tighten the relaxation: among any allowed + 1 samples one is met, so
+    # the path's cost under the cheapest of their costs per arc fits the largest budget.
+    if allowed + 1 <= q:
+        order = torch.randperm(q, generator=generator).numpy()
+        for group in order[:q - q % (allowed + 1)].reshape(-1, allowed + 1):
+            add(arcs, arc_costs[:, group].min(1), -highspy.kHighsInf, budgets[group].max())
 
     matrix = scipy.sparse.csr_matrix(
         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
