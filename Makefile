@@ -12,7 +12,7 @@ OUT ?= out
 # The venv is the ROS prefix: ament index look-ups must search it.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 
-.PHONY: venv demo solve-demo test bench bags clean
+.PHONY: venv demo solve-demo test bench paper-eval bags clean
 
 venv: $(STAMP)
 
@@ -36,6 +36,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/walk_speed.py
 	$(BIN)/python benchmarks/node_latency.py
+
+# The paper's evaluation (Table I and figures, ~40 min, resumable) into benchmarks/results/paper_eval.
+paper-eval: $(STAMP)
+	$(BIN)/python benchmarks/paper_eval.py
 
 bags: $(STAMP)
 	$(BIN)/python test/data/make_bags.py

@@ -69,6 +69,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='milp: cost samples Q of the SAA (more: fewer P_f violations)')
     parser.add_argument('--milp-alpha', type=float,
                         help='milp: share of samples allowed over budget (default: --pf)')
+    parser.add_argument('--milp-cold', action='store_true',
+                        help='milp: no warm start from the local-search path')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -113,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
             greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
             active_search_lr=args.as_lr, milp_samples=args.milp_samples,
-            milp_alpha=args.milp_alpha,
+            milp_alpha=args.milp_alpha, milp_warm_start=not args.milp_cold,
             model_path=str(args.model) if args.model is not None else None,
         )
         stop = _stop(args)

@@ -39,6 +39,7 @@ class SolveParams:
     model_path: str | None = None  # nco2: weights file (default: the shipped model)
     milp_samples: int = 100  # milp: Q cost samples of the SAA
     milp_alpha: float | None = None  # milp: share of samples allowed over budget (None: p_f)
+    milp_warm_start: bool = True  # milp: start HiGHS from the local-search path
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -161,7 +162,7 @@ def _search(problem, params, stop, generator, started) -> Result:
     if params.method == 'milp':
         outcome = solve_milp(problem, MilpParams(params.milp_samples, params.milp_alpha),
                              stop or MaxRuntime(MILP_DEFAULT_TIME_LIMIT), generator,
-                             warm_start=found.path)
+                             warm_start=found.path if params.milp_warm_start else None)
         path = outcome.path or (problem.start, problem.goal)
         tick = time.perf_counter()
         estimate = failure_probability(problem, path, generator, params.evaluation_samples)

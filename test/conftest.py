@@ -9,7 +9,7 @@ REPO = Path(__file__).resolve().parents[1]
 TSPLIB = REPO.parent / 'shared' / 'data' / 'tsplib'
 
 
-@pytest.fixture
+@pytest.fixture(scope='session')
 def tsplib_dir() -> Path:
     if not TSPLIB.is_dir():
         pytest.skip(f'{TSPLIB} not available')
