@@ -129,27 +129,32 @@ def solve(
     else:
         iterations, t_model, t_as, t_path = _nco2(problem, params, stop, generator, incumbent)
     chosen = incumbent.best
-    estimate = incumbent.estimate(chosen)
     walks = iterations if params.method == 'baseline' else iterations + 1
+    stats = SolveStats(
+        iterations=iterations,
+        rollouts=walks * params.num_rollouts,
+        unique_paths=len(incumbent.seen),
+        evaluated_paths=len(incumbent.evaluated),
+        t_model=t_model,
+        t_as=t_as,
+        t_path=t_path,
+        t_eval=incumbent.eval_time,
+    )
+    return _result(problem, params, chosen, incumbent.estimate(chosen), incumbent.meets_pf,
+                   started, stats)
+
+
+def _result(problem, params, path, estimate, meets_pf, started, stats) -> Result:
     return Result(
-        path=chosen,
-        reward=problem.path_reward(chosen),
+        path=path,
+        reward=problem.path_reward(path),
         failure=estimate.probability,
         failure_method=estimate.method,
         failure_stderr=estimate.standard_error,
-        meets_pf=incumbent.meets_pf,
+        meets_pf=meets_pf,
         runtime=time.perf_counter() - started,
         method=params.method,
-        stats=SolveStats(
-            iterations=iterations,
-            rollouts=walks * params.num_rollouts,
-            unique_paths=len(incumbent.seen),
-            evaluated_paths=len(incumbent.evaluated),
-            t_model=t_model,
-            t_as=t_as,
-            t_path=t_path,
-            t_eval=incumbent.eval_time,
-        ),
+        stats=stats,
     )
 
 
@@ -167,19 +172,11 @@ def _search(problem, params, stop, generator, started) -> Result:
         tick = time.perf_counter()
         estimate = failure_probability(problem, path, generator, params.evaluation_samples)
         t_eval = time.perf_counter() - tick
-    return Result(
-        path=path,
-        reward=problem.path_reward(path),
-        failure=estimate.probability,
-        failure_method=estimate.method,
-        failure_stderr=estimate.standard_error,
-        meets_pf=estimate.probability <= problem.p_f,
-        runtime=time.perf_counter() - started,
-        method=params.method,
-        stats=SolveStats(iterations=found.descents, unique_paths=found.exact_checks,
-                         evaluated_paths=found.exact_checks, t_path=t_local, t_eval=t_eval,
-                         milp=outcome),
-    )
+    stats = SolveStats(iterations=found.descents, unique_paths=found.exact_checks,
+                       evaluated_paths=found.exact_checks, t_path=t_local, t_eval=t_eval,
+                       milp=outcome)
+    return _result(problem, params, path, estimate, estimate.probability <= problem.p_f,
+                   started, stats)
 
 
 def _baseline(problem, params, stop, generator, incumbent):
