@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 import time
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -104,7 +105,6 @@ def local_search(
     stop = stop or MaxIterations(1)
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     checker = _Checker(problem, params, generator)
-    rewards = problem.rewards
     best = list(initial) if initial is not None else [problem.start, problem.goal]
     if not checker.feasible(best):
         best = [problem.start, problem.goal]
@@ -114,7 +114,7 @@ def local_search(
     while True:
         if checker.feasible(current):
             current = _descend(current, checker)
-            if _reward(current, rewards) > _reward(best, rewards) + 1e-12:
+            if problem.path_reward(current) > problem.path_reward(best) + 1e-12:
                 best = current
         descents += 1
         if stop(Progress(descents, time.perf_counter() - started)):
@@ -128,16 +128,12 @@ def local_search(
     )
 
 
-def _reward(path: list[int], rewards: np.ndarray) -> float:
-    return float(rewards[path[1:]].sum())  # R(P), as Problem.path_reward
-
-
 def _descend(path: list[int], checker: _Checker) -> list[int]:
-    rewards = checker.problem.rewards
+    problem = checker.problem
     while True:
         path = _two_opt(_fill(path, checker), checker)
         traded = _drop_add(path, checker)
-        if _reward(traded, rewards) <= _reward(path, rewards) + 1e-12:
+        if problem.path_reward(traded) <= problem.path_reward(path) + 1e-12:
             return path
         path = traded
 
@@ -195,20 +191,25 @@ def _two_opt(path: list[int], checker: _Checker) -> list[int]:
 def _drop_add(path: list[int], checker: _Checker) -> list[int]:
     """Drop one visited vertex and refill; return the first trade that gains reward."""
     problem = checker.problem
-    d = problem.distances
-    interior = np.array(path[1:-1])
-    if interior.size == 0:
+    if len(path) <= 2:
         return path
-    rewards = problem.rewards
-    saving = d[path[:-2], interior] + d[interior, path[2:]] - d[path[:-2], path[2:]]
-    base = _reward(path, rewards)
+    base = problem.path_reward(path)
     # Least reward per saved length first: those are the vertices worth trading away.
-    for k in np.argsort(rewards[interior] / np.maximum(saving, 1e-12), kind='stable'):
+    ratios = drop_ratios(path, problem.distances, problem.rewards)
+    for k in np.argsort(ratios, kind='stable'):
         dropped = path[:k + 1] + path[k + 2:]
         refilled = _fill(dropped, checker)
-        if _reward(refilled, rewards) > base + 1e-12:
+        if problem.path_reward(refilled) > base + 1e-12:
             return refilled
     return path
+
+
+def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray) -> np.ndarray:
+    """Reward per length saved by dropping each interior vertex of ``path``: shape (m - 1,)."""
+    path = np.asarray(path)
+    before, inner, after = path[:-2], path[1:-1], path[2:]
+    saving = distances[before, inner] + distances[inner, after] - distances[before, after]
+    return rewards[inner] / np.maximum(saving, 1e-12)
 
 
 def _perturb(path: list[int], checker: _Checker, generator: torch.Generator) -> list[int]:

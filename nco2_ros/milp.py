@@ -31,6 +31,7 @@ import numpy as np
 import scipy.sparse
 import torch
 
+from nco2_ros.local_search import drop_ratios
 from nco2_ros.problem import Problem
 from nco2_ros.stop import FirstOf, MaxRuntime, Progress, StoppingCriterion
 
@@ -288,10 +289,7 @@ def _saa_feasible(path, problem, model, arc_costs, budgets, allowed) -> list[int
             return internal
         if len(internal) <= 2:
             return None
-        inner = np.array(internal[1:-1])
-        saving = (d[internal[:-2], inner] + d[inner, internal[2:]]
-                  - d[internal[:-2], internal[2:]])
-        drop = int(np.argmin(rewards[inner] / np.maximum(saving, 1e-12))) + 1
+        drop = int(np.argmin(drop_ratios(internal, d, rewards))) + 1
         internal = internal[:drop] + internal[drop + 1:]
 
 
