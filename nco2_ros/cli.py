@@ -138,6 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'failure_method': result.failure_method,
         'failure_stderr': result.failure_stderr,
         'meets_pf': result.meets_pf,
+        'least_risk': result.stats.least_risk,
         'time_s': result.runtime,
         't_model': result.stats.t_model,
         't_as': result.stats.t_as,

@@ -39,6 +39,15 @@ class CostModel(abc.ABC):
         """
         return None
 
+    def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """
+        Per-edge ``(shift, mean, variance)`` of the cost, or None without a closed form.
+
+        ``shift`` is a lower bound of the cost (0 when unknown); the least-risk
+        search ranks paths with these (see ``nco2_ros.safest``).
+        """
+        return None
+
 
 @dataclass(frozen=True)
 class ShiftedExponentialCost(CostModel):
@@ -65,6 +74,10 @@ class ShiftedExponentialCost(CostModel):
         unit = uniform.neg_().log1p_().neg_()
         # Exp(rate = 1 / ((1 - kappa) d)) == (1 - kappa) d * Exp(1); zero-length edges cost 0.
         return distances.unsqueeze(-1) * (self.kappa + (1.0 - self.kappa) * unit)
+
+    def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...]:
+        distances = np.asarray(distances, dtype=np.float64)
+        return self.kappa * distances, distances, ((1.0 - self.kappa) * distances) ** 2
 
     def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float:
         distances = np.asarray(path_distances, dtype=np.float64)

@@ -27,6 +27,7 @@ import torch
 
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability, FailureEstimate
+from nco2_ros.safest import least_risk_path
 from nco2_ros.stop import MaxIterations, Progress, StoppingCriterion
 
 # Exact checks per insertion step: beyond the first few screened candidates the
@@ -49,6 +50,9 @@ class LocalSearchResult:
     failure: FailureEstimate  # the check that admitted the path (exact, or fresh Monte Carlo)
     descents: int  # local-search descents (the first one plus restarts)
     exact_checks: int
+    # Where the search started: 'initial', 'direct', or 'least_risk' when the direct
+    # edge broke P_f (the path then breaks P_f only if even the safest path found does).
+    origin: str = 'direct'
 
 
 class _Checker:
@@ -98,16 +102,22 @@ def local_search(
     ``stop`` counts descents (default: one, which is deterministic given the
     generator); each later descent starts from the previous local optimum with a
     random share of its vertices dropped and a few random vertices inserted.
-    A path that breaks ``P_f`` is never returned: if even the direct path breaks
-    it, that path comes back as is.
+    When ``initial`` is missing or breaks ``P_f`` and so does the direct path, the
+    search starts from the least-risk path (:func:`nco2_ros.safest.least_risk_path`).
+    A path that breaks ``P_f`` is returned only when even that one breaks it.
     """
     params = params or LocalSearchParams()
     stop = stop or MaxIterations(1)
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     checker = _Checker(problem, params, generator)
-    best = list(initial) if initial is not None else [problem.start, problem.goal]
-    if not checker.feasible(best):
-        best = [problem.start, problem.goal]
+    best, origin = [problem.start, problem.goal], 'direct'
+    if initial is not None and checker.feasible(list(initial)):
+        best, origin = list(initial), 'initial'
+    elif not checker.feasible(best):
+        # Paths through sites can be safer than the direct edge: start from the safest.
+        safest = least_risk_path(problem, generator, evaluation_samples=params.evaluation_samples,
+                                 known=checker.failures)
+        best, origin = list(safest.path), 'least_risk'
     started = time.perf_counter()
     descents = 0
     current = best
@@ -116,6 +126,9 @@ def local_search(
             current = _descend(current, checker)
             if problem.path_reward(current) > problem.path_reward(best) + 1e-12:
                 best = current
+        else:
+            # Dropping vertices can make a path riskier: restart from the best instead.
+            current = best
         descents += 1
         if stop(Progress(descents, time.perf_counter() - started)):
             break
@@ -124,7 +137,7 @@ def local_search(
         current = _perturb(current, checker, generator)
     return LocalSearchResult(
         path=tuple(best), reward=problem.path_reward(best), failure=checker.failure(best),
-        descents=descents, exact_checks=len(checker.failures),
+        descents=descents, exact_checks=len(checker.failures), origin=origin,
     )
 
 

@@ -283,14 +283,25 @@ def _saa_feasible(path, problem, model, arc_costs, budgets, allowed) -> list[int
     internal = _internal(path, model)
     rewards = problem.rewards[model.original]
     d = problem.distances[np.ix_(model.original, model.original)]
-    while True:
-        costs = arc_costs[_arc_index(internal, model)].sum(0)  # shape: (Q,)
-        if int((costs > budgets).sum()) <= allowed:
-            return internal
+
+    def violations(path):
+        return int((arc_costs[_arc_index(path, model)].sum(0) > budgets).sum())
+
+    violated = violations(internal)
+    while violated > allowed:
         if len(internal) <= 2:
             return None
-        drop = int(np.argmin(drop_ratios(internal, d, rewards))) + 1
-        internal = internal[:drop] + internal[drop + 1:]
+        # Cheapest reward per saved length first, but dropping a vertex can make a path
+        # riskier (one long edge instead of two short ones): take the first drop that
+        # does not add violations, else the one that adds fewest.
+        drops = []
+        for k in np.argsort(drop_ratios(internal, d, rewards), kind='stable') + 1:
+            shorter = internal[:k] + internal[k + 1:]
+            drops.append((violations(shorter), shorter))
+            if drops[-1][0] <= violated:
+                break
+        violated, internal = min(drops, key=lambda item: item[0])
+    return internal
 
 
 def _column_values(internal, model, arc_costs, budgets, q) -> np.ndarray:

@@ -23,7 +23,8 @@ class BestFeasible:
 
     Offered paths are re-evaluated (exactly, or by fresh Monte Carlo) in order of
     decreasing reward until one passes, so a path that passed the in-walk SAA check only
-    by luck is never kept.  The direct start-goal path is the fallback.
+    by luck is never kept.  Without any, :attr:`best` is the direct start-goal path
+    (``solve`` then searches for the least-risk path).
     """
 
     def __init__(self, problem: Problem, generator: torch.Generator, evaluation_samples: int):

@@ -16,12 +16,14 @@ from nco2_ros.milp import MilpOutcome, MilpParams, solve_milp
 from nco2_ros.model import HeatmapModel, load_model
 from nco2_ros.problem import Problem
 from nco2_ros.risk import EVALUATION_SAMPLES, failure_probability
+from nco2_ros.safest import least_risk_path
 from nco2_ros.search import active_search, BestFeasible
 from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 from nco2_ros.walk import construct, ProblemBatch
 
 METHODS = ('nco2', 'baseline', 'local', 'milp')
 MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
+LEAST_RISK_SECONDS = 0.5  # bound on the least-risk search when nothing meets p_f
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,9 @@ class SolveStats:
     t_path: float = 0.0  # seconds constructing paths (Algorithm 1) outside active search
     t_eval: float = 0.0  # seconds re-evaluating failure probabilities (within the above)
     milp: MilpOutcome | None = None  # milp: bound, gap, status, times to first/best solution
+    # The method found no path within p_f and the least-risk search ran: the path is
+    # the safest found, or a local-search improvement of it when that one meets p_f.
+    least_risk: bool = False
 
 
 @dataclass(frozen=True)
@@ -77,8 +82,13 @@ class Result:
     """
     The best path found whose independently evaluated failure meets ``p_f``.
 
-    When no constructed path meets it, ``path`` is the direct start-goal edge
-    and ``meets_pf`` is False.  ``milp`` is the exception: its path meets the
+    When the method finds no path within ``p_f``, the least-risk search
+    (:func:`nco2_ros.safest.least_risk_path`) looks for a safer way to the goal
+    than the direct edge; a path it finds within ``p_f`` is improved by one
+    local-search descent, otherwise ``path`` is the safest path found and
+    ``meets_pf`` is False (``stats.least_risk`` says the search ran).  The
+    direct edge is returned only when nothing safer was found.  ``milp`` is the
+    exception: its path meets the
     chance constraint on the SAA samples only and is returned as the solver
     found it, with its exact failure (``meets_pf`` False when it breaks ``p_f``).
     """
@@ -116,7 +126,8 @@ def solve(
     Candidate paths are re-evaluated in order of decreasing reward with the exact
     failure probability (or 10,000 fresh Monte Carlo samples) and the best one
     within ``p_f`` over all iterations is kept, so a path that passed the in-walk
-    SAA check only by luck is never returned.
+    SAA check only by luck is never returned.  When nothing meets ``p_f``, the
+    least-risk search runs for at most ``LEAST_RISK_SECONDS`` (see :class:`Result`).
     """
     params = params or SolveParams()
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
@@ -128,7 +139,12 @@ def solve(
         iterations, t_model, t_as, t_path = _baseline(problem, params, stop, generator, incumbent)
     else:
         iterations, t_model, t_as, t_path = _nco2(problem, params, stop, generator, incumbent)
-    chosen = incumbent.best
+    chosen, estimate, meets_pf, least_risk = (incumbent.best, incumbent.estimate(incumbent.best),
+                                              incumbent.meets_pf, False)
+    if not meets_pf:
+        least_risk = True
+        chosen, estimate = _least_risk(problem, params, generator, incumbent.evaluated)
+        meets_pf = estimate.probability <= problem.p_f
     walks = iterations if params.method == 'baseline' else iterations + 1
     stats = SolveStats(
         iterations=iterations,
@@ -139,9 +155,20 @@ def solve(
         t_as=t_as,
         t_path=t_path,
         t_eval=incumbent.eval_time,
+        least_risk=least_risk,
     )
-    return _result(problem, params, chosen, incumbent.estimate(chosen), incumbent.meets_pf,
-                   started, stats)
+    return _result(problem, params, chosen, estimate, meets_pf, started, stats)
+
+
+def _least_risk(problem, params, generator, known):
+    safest = least_risk_path(problem, generator, MaxRuntime(LEAST_RISK_SECONDS),
+                             candidates=list(known), known=known,
+                             evaluation_samples=params.evaluation_samples)
+    if safest.failure.probability > problem.p_f:
+        return safest.path, safest.failure
+    local = LocalSearchParams(evaluation_samples=params.evaluation_samples)
+    improved = local_search(problem, local, None, generator, initial=safest.path)
+    return improved.path, improved.failure
 
 
 def _result(problem, params, path, estimate, meets_pf, started, stats) -> Result:
@@ -168,13 +195,13 @@ def _search(problem, params, stop, generator, started) -> Result:
         outcome = solve_milp(problem, MilpParams(params.milp_samples, params.milp_alpha),
                              stop or MaxRuntime(MILP_DEFAULT_TIME_LIMIT), generator,
                              warm_start=found.path if params.milp_warm_start else None)
-        path = outcome.path or (problem.start, problem.goal)
+        path = outcome.path or found.path
         tick = time.perf_counter()
         estimate = failure_probability(problem, path, generator, params.evaluation_samples)
         t_eval = time.perf_counter() - tick
     stats = SolveStats(iterations=found.descents, unique_paths=found.exact_checks,
                        evaluated_paths=found.exact_checks, t_path=t_local, t_eval=t_eval,
-                       milp=outcome)
+                       milp=outcome, least_risk=found.origin == 'least_risk')
     return _result(problem, params, path, estimate, estimate.probability <= problem.p_f,
                    started, stats)
 
