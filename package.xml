@@ -25,6 +25,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <!-- launch/planner.launch.py only -->
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

@@ -18,3 +18,9 @@
     goal_x: 0.0                    # m: goal (depot) while no goal_pose arrived, sites' frame
     goal_y: 0.0                    # m
     seed: 0                        # random seed of every plan, [0, 2^31 - 1]
+    distance_source: euclidean     # map: geodesics on the `map` topic (refused until one arrives)
+    robot_radius: 0.3              # m: map obstacles are inflated by this, [0, 10]
+    occupied_threshold: 65         # map cells with occupancy >= this (0..100) are obstacles
+    unknown_is_free: false         # drive through unknown (-1) map cells
+    snap_tolerance: 0.5            # m: points inside obstacles move this far at most, [0, 10]
+    max_map_cells: 4000000         # larger maps are refused

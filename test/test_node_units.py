@@ -156,7 +156,7 @@ def test_problem_has_robot_first_sites_then_goal():
     assert problem.num_vertices == 5 and (problem.start, problem.goal) == (0, 4)
     assert problem.rewards.tolist() == [0.0, 1.0, 1.0, 1.0, 0.0]
     assert problem.budget.tolist() == [10.0, 11.0]
-    assert request().path_keys((0, 3, 1, 4)) == [('s', 2), ('s', 0)]
+    assert request().layout().path_keys((0, 3, 1, 4)) == [('s', 2), ('s', 0)]
 
 
 def test_nco2_falls_back_to_baseline_when_the_model_cannot_load(tmp_path):

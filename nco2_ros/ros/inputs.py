@@ -1,5 +1,5 @@
 """
-Incoming messages to planner data: sample sites, energy, poses.
+Incoming messages to planner data: sample sites, energy, poses, the map.
 
 Every function here is pure or works on a small state object, so the checks of
 bad input are unit-testable without a running node.  Problems are reported as
@@ -16,6 +16,8 @@ from typing import Sequence
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 from visualization_msgs.msg import Marker
+
+from nco2_ros.grid import MapError, OccupancyMap
 
 SiteKey = tuple[str, int]  # (ns, id): a marker's identity, as RViz keys them
 Point = tuple[float, float, float]
@@ -159,3 +161,22 @@ def pose_point(message: PoseStamped, source: str) -> tuple[str, Point]:
     if not all(math.isfinite(v) for v in point):
         raise InputError(f'{source} has a non-finite position {point}')
     return message.header.frame_id, point
+
+
+def occupancy_map(message) -> OccupancyMap:
+    """Turn a ``nav_msgs/OccupancyGrid`` into the library's map (InputError if unusable)."""
+    info = message.info
+    origin = info.origin
+    orientation = origin.orientation
+    # Rotated maps would need a transform of every point: refused, as by most of Nav2.
+    if abs(orientation.x) + abs(orientation.y) + abs(orientation.z) > 1e-6:
+        raise InputError('map: a rotated origin (yaw != 0) is not supported')
+    if not message.header.frame_id:
+        raise InputError('map: empty header.frame_id')
+    try:
+        return OccupancyMap.from_flat(
+            np.asarray(message.data, dtype=np.int8), int(info.width), int(info.height),
+            float(info.resolution), (float(origin.position.x), float(origin.position.y)),
+            message.header.frame_id)
+    except MapError as error:
+        raise InputError(f'map: {error}') from None

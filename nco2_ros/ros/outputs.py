@@ -53,11 +53,14 @@ def path_message(frame: str, stamp: Time, points: Sequence[Point]) -> Path:
     return message
 
 
-def plan_markers(frame: str, stamp: Time, points: Sequence[Point]) -> MarkerArray:
+def plan_markers(frame: str, stamp: Time, points: Sequence[Point],
+                 route: Sequence[Point] | None = None) -> MarkerArray:
     """
-    Draw a plan for RViz: the path line, a numbered sphere per site, the goal.
+    Draw a plan for RViz: the route line, a numbered sphere per site, the goal.
 
-    The first marker deletes the previous plan's markers, whose number may differ.
+    ``points`` are the plan's vertices (robot, sites, goal); ``route`` the line to
+    draw (default: straight through the vertices).  The first marker deletes the
+    previous plan's markers, whose number may differ.
     """
     header = Header(frame_id=frame, stamp=stamp)
     markers = [Marker(header=header, action=Marker.DELETEALL)]
@@ -65,7 +68,7 @@ def plan_markers(frame: str, stamp: Time, points: Sequence[Point]) -> MarkerArra
     line.pose.orientation.w = 1.0
     line.scale.x = 0.15
     line.color = ColorRGBA(r=0.1, g=0.4, b=0.9, a=1.0)
-    line.points = [PointMsg(x=p[0], y=p[1], z=p[2]) for p in points]
+    line.points = [PointMsg(x=p[0], y=p[1], z=p[2]) for p in (route or points)]
     markers.append(line)
     for order, point in enumerate(points[1:-1], start=1):
         sphere = Marker(header=header, ns='plan_sites', id=order, type=Marker.SPHERE)

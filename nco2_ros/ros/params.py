@@ -15,7 +15,11 @@ from typing import Mapping
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from nco2_ros.grid import GridSettings
+
 METHODS = ('nco2', 'baseline')
+DISTANCE_SOURCES = ('euclidean', 'map')
+CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES}
 MAX_SEED = 2 ** 31 - 1
 
 
@@ -23,7 +27,7 @@ MAX_SEED = 2 ** 31 - 1
 class Spec:
     """One parameter: default (its type is the parameter's type) and admissible values."""
 
-    default: float | int | str
+    default: float | int | str | bool
     description: str
     low: float | int | None = None
     high: float | int | None = None
@@ -72,6 +76,17 @@ PARAMETERS: dict[str, Spec] = {
                    -1.0e6, 1.0e6, unit='m'),
     'seed': Spec(0, 'random seed of every plan: same data, same seed, same first plan',
                  0, MAX_SEED),
+    'distance_source': Spec('euclidean', 'map: drivable (geodesic) distances and routes on the '
+                            'map topic, plans refused until a map arrives; euclidean: straight '
+                            'lines'),
+    'robot_radius': Spec(0.3, 'map: obstacles are inflated by this radius', 0.0, 10.0, unit='m'),
+    'occupied_threshold': Spec(65, 'map: cells with occupancy >= this (0..100) are obstacles',
+                               1, 100),
+    'unknown_is_free': Spec(False, 'map: drive through unknown (-1) cells'),
+    'snap_tolerance': Spec(0.5, 'map: a robot, site or depot inside an obstacle moves to the '
+                           'nearest drivable cell within this distance, else it is unreachable',
+                           0.0, 10.0, unit='m'),
+    'max_map_cells': Spec(4_000_000, 'map: larger maps are refused', 1, 100_000_000),
 }
 
 
@@ -80,15 +95,17 @@ def descriptor(name: str) -> ParameterDescriptor:
     spec = PARAMETERS[name]
     text = spec.description + (f' [{spec.unit}]' if spec.unit else '')
     result = ParameterDescriptor(name=name, description=text)
-    if isinstance(spec.default, float):
+    if isinstance(spec.default, bool):
+        pass
+    elif isinstance(spec.default, float):
         result.floating_point_range = [
             FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
     elif isinstance(spec.default, int):
         result.integer_range = [IntegerRange(from_value=spec.low, to_value=spec.high, step=1)]
     if spec.open_low or spec.open_high:
         result.additional_constraints = f'in {spec.range_text()}'
-    elif name == 'method':
-        result.additional_constraints = 'one of: ' + ', '.join(METHODS)
+    elif name in CHOICES:
+        result.additional_constraints = 'one of: ' + ', '.join(CHOICES[name])
     elif name == 'model_path':
         result.additional_constraints = 'empty or an existing file'
     return result
@@ -99,8 +116,11 @@ def validate(name: str, value: object) -> str | None:
     spec = PARAMETERS.get(name)
     if spec is None:
         return f'{name} is not a parameter of the planner'
-    if name == 'method':
-        return None if value in METHODS else f'method must be one of {METHODS}, got {value!r}'
+    if name in CHOICES:
+        return None if value in CHOICES[name] else \
+            f'{name} must be one of {CHOICES[name]}, got {value!r}'
+    if isinstance(spec.default, bool):
+        return None if isinstance(value, bool) else f'{name} must be true or false, got {value!r}'
     if name == 'model_path':
         if not isinstance(value, str):
             return f'model_path must be a string, got {value!r}'
@@ -139,6 +159,12 @@ class Settings:
     goal_x: float
     goal_y: float
     seed: int
+    distance_source: str
+    robot_radius: float
+    occupied_threshold: int
+    unknown_is_free: bool
+    snap_tolerance: float
+    max_map_cells: int
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, object]) -> Settings:
@@ -153,6 +179,12 @@ class Settings:
     @classmethod
     def defaults(cls) -> Settings:
         return cls.from_mapping({})
+
+    @property
+    def grid(self) -> GridSettings:
+        """How the map becomes drivable space."""
+        return GridSettings(self.occupied_threshold, self.unknown_is_free, self.robot_radius,
+                            self.snap_tolerance, self.max_map_cells)
 
     @property
     def refines(self) -> bool:

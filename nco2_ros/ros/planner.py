@@ -16,7 +16,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import OccupancyGrid, Path
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -29,12 +29,14 @@ from std_srvs.srv import Trigger
 import torch
 from visualization_msgs.msg import MarkerArray
 
-from nco2_ros.ros.inputs import energy_samples, InputError, key_text, pose_point, SiteTable
+from nco2_ros.grid import GeodesicCache, OccupancyMap
+from nco2_ros.ros.inputs import (energy_samples, InputError, key_text, occupancy_map, pose_point,
+                                 SiteTable)
 from nco2_ros.ros.outputs import (ERROR, OK, path_message, plan_markers, status_message,
                                   WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
-from nco2_ros.ros.planning import (Plan, plan_first, plan_refined, PlanRequest, time_left,
-                                   warm_up)
+from nco2_ros.ros.planning import (Layout, Plan, plan_first, plan_refined, PlanRefused,
+                                   PlanRequest, time_left, warm_up)
 
 NODE_NAME = 'nco2_planner'
 
@@ -58,6 +60,7 @@ class Job:
     triggers: list[tuple[str, float]]  # (source, monotonic receipt time), oldest first
     counts: dict[str, object]
     request: PlanRequest | None = None
+    layout: Layout | None = None
     refusal: str = ''
     issues: list[str] = field(default_factory=list)
 
@@ -77,6 +80,9 @@ class PlannerNode(Node):
         self._robot: tuple[str, tuple[float, float, float]] | None = None
         self._goal: tuple[str, tuple[float, float, float]] | None = None
         self._energy: np.ndarray | None = None
+        self._map: OccupancyMap | None = None
+        self._map_warned = False
+        self._geodesics = GeodesicCache()  # used by the planning thread only
         self._budget_updates = 0
         self._pending: list[tuple[str, float]] = []
         self._issues: list[str] = []
@@ -93,6 +99,7 @@ class PlannerNode(Node):
         self.add_post_set_parameters_callback(self._parameters_changed)
 
         self._path_pub = self.create_publisher(Path, 'planned_path', LATCHED)
+        self._waypoints_pub = self.create_publisher(Path, 'planned_waypoints', LATCHED)
         self._markers_pub = self.create_publisher(MarkerArray, 'planned_sites', LATCHED)
         self._status_pub = self.create_publisher(DiagnosticArray, 'plan_status', STATUS_QOS)
         self.create_subscription(MarkerArray, 'sample_sites', self._on_sites, SITES_QOS)
@@ -102,6 +109,7 @@ class PlannerNode(Node):
                                  BUDGET_QOS)
         self.create_subscription(PoseStamped, 'robot_pose', self._on_robot_pose, POSE_QOS)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal_pose, GOAL_QOS)
+        self.create_subscription(OccupancyGrid, 'map', self._on_map, LATCHED)
         self.create_service(Trigger, '~/replan', self._on_replan)
         self._worker = threading.Thread(target=self._work, name='nco2_planning', daemon=True)
         self._worker.start()
@@ -188,6 +196,21 @@ class PlannerNode(Node):
         with self._wake:
             self._goal = goal
 
+    def _on_map(self, message: OccupancyGrid) -> None:
+        try:
+            received = occupancy_map(message)
+        except InputError as error:
+            self._input_problem(f'{error}; map ignored, the previous one stays', shapes_plans=True)
+            return
+        with self._wake:
+            self._map = received
+            if self._settings.distance_source != 'map' and not self._map_warned:
+                self._map_warned = True
+                self.get_logger().warning('a map arrived but distance_source is euclidean: '
+                                          'plans use straight lines')
+            if self._energy is not None and self._settings.distance_source == 'map':
+                self._trigger('map')
+
     def _on_replan(self, request: Trigger.Request, response: Trigger.Response):
         with self._wake:
             if self._energy is None:
@@ -265,7 +288,7 @@ class PlannerNode(Node):
             goal = self._goal[1] if self._goal is not None else (
                 settings.goal_x, settings.goal_y, 0.0)
             job.request = PlanRequest(self._robot[0], self._robot[1], goal, sites,
-                                      self._energy, settings)
+                                      self._energy, settings, self._map)
         return job
 
     def _run(self, job: Job) -> None:
@@ -274,7 +297,10 @@ class PlannerNode(Node):
             job.issues.append(f'{len(job.triggers)} triggers coalesced into this plan')
         if job.request is not None:
             try:
-                problem = job.request.problem()
+                job.layout = job.request.layout(self._geodesics)
+                problem = job.layout.problem(job.request)
+            except PlanRefused as error:
+                job.refusal, job.request = str(error), None
             except ValueError as error:
                 job.refusal, job.request = f'the data form no valid problem: {error}', None
         if job.request is None:
@@ -287,7 +313,7 @@ class PlannerNode(Node):
         self._log_fallback(first)
         result = first.result
         if not result.meets_pf:
-            reason = (f'goal unreachable within P_f: even the direct path fails with '
+            reason = (f'goal unreachable within P_f: even the safest path found fails with '
                       f'probability {result.failure:.3g} > P_f = {settings.p_f:g}; '
                       'the last plan stays')
             self._warn(reason)
@@ -312,11 +338,14 @@ class PlannerNode(Node):
                                  published=False)
 
     def _publish_plan(self, job: Job, plan: Plan) -> None:
-        request = job.request
-        points = [request.points()[v] for v in plan.result.path]
+        request, layout, path = job.request, job.layout, plan.result.path
+        route = layout.route(path)
         stamp = self.get_clock().now().to_msg()
-        self._path_pub.publish(path_message(request.frame, stamp, points))
-        self._markers_pub.publish(plan_markers(request.frame, stamp, points))
+        self._path_pub.publish(path_message(request.frame, stamp, route))
+        self._waypoints_pub.publish(path_message(request.frame, stamp, layout.stops(path)))
+        self._markers_pub.publish(plan_markers(request.frame, stamp,
+                                               [layout.points[v] for v in path], route))
+        points = [layout.points[v] for v in path]
         reason = '; '.join(job.issues)
         self._publish_status(job, WARN if reason else OK, plan.stage, reason, plan)
         result = plan.result
@@ -338,6 +367,12 @@ class PlannerNode(Node):
         if job.request is not None:
             budget = job.request.budget
             values.update({'budget_samples': budget.size, 'budget_mean_m': float(budget.mean())})
+        values['distance_source'] = settings.distance_source
+        if job.layout is not None:
+            values['sites_unreachable'] = len(job.layout.unreachable)
+            values['unreachable_sites'] = ' '.join(key_text(k) for k in job.layout.unreachable)
+            if job.layout.notes:
+                values['map_notes'] = '; '.join(job.layout.notes)
         if plan is not None:
             result = plan.result
             values.update({
@@ -345,7 +380,8 @@ class PlannerNode(Node):
                 'expected_reward': result.reward, 'failure_probability': result.failure,
                 'failure_method': result.failure_method, 'failure_stderr': result.failure_stderr,
                 'meets_p_f': result.meets_pf, 'sites_planned': len(result.path) - 2,
-                'plan_sites': ' '.join(key_text(k) for k in job.request.path_keys(result.path)),
+                'plan_sites': ' '.join(key_text(k) for k in job.layout.path_keys(result.path)),
+                'route_length_m': float(job.layout.problem_length(result.path)),
                 'planning_time_s': result.runtime,
             })
         values['latency_s'] = time.monotonic() - job.triggered

@@ -1,9 +1,11 @@
 """
 One replan: a snapshot of the node's data becomes a Problem, a first and a refined plan.
 
-Vertex 0 is the robot, then the unvisited sites sorted by ``(ns, id)``, the last
-vertex is the goal; both end vertices have reward 0.  The first plan is fast
-(one baseline walk, or the network's heatmap without active search); the
+Vertex 0 is the robot, then the unvisited (and, on a map, reachable) sites sorted
+by ``(ns, id)``, the last vertex is the goal; both end vertices have reward 0.
+Edge lengths are straight lines, or with ``distance_source: map`` the drivable
+geodesics of the latest map (``nco2_ros.grid``; fields of sites and goal cached).
+The first plan is fast (one baseline walk, or the network's heatmap without active search); the
 refined one searches until ``planning_time_limit`` after the trigger, and stops
 early when newer data arrives.
 """
@@ -11,6 +13,7 @@ early when newer data arrives.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 import threading
 import time
 
@@ -18,6 +21,8 @@ import numpy as np
 
 from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, Result,
                       ShiftedExponentialCost, solve, SolveParams)
+from nco2_ros.grid import GeodesicCache, Geodesics, MapError, OccupancyMap
+from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.params import Settings
 from nco2_ros.stop import Progress
@@ -33,6 +38,7 @@ class PlanRequest:
     sites: tuple[tuple[SiteKey, Point, float], ...]  # unvisited: key, position, reward
     energy: np.ndarray  # remaining-energy samples
     settings: Settings
+    occupancy_map: OccupancyMap | None = None  # the latest map, when one arrived
 
     @property
     def budget(self) -> np.ndarray:
@@ -44,18 +50,117 @@ class PlanRequest:
         return [self.start, *(point for _, point, _ in self.sites), self.goal]
 
     def problem(self) -> Problem:
+        """Build the SOPCC instance of :meth:`layout` (ValueError if the data form none)."""
+        return self.layout().problem(self)
+
+    def layout(self, cache: GeodesicCache | None = None) -> Layout:
+        """
+        The SOPCC graph: straight lines, or drivable distances on the map.
+
+        Raises PlanRefused when the data form no graph (no map yet, the map in
+        another frame, a robot or depot that cannot be placed or joined).
+        """
+        if self.settings.distance_source == 'euclidean':
+            points = np.asarray(self.points(), dtype=np.float64)[:, :2]
+            # Distances that overflow become inf, which Problem refuses with a clear message.
+            with np.errstate(over='ignore'):
+                distances = euclidean_distances(points)
+            return Layout(self.sites, (), self.points(), distances, None, ())
+        if self.occupancy_map is None:
+            raise PlanRefused('distance_source is map but no map has been received yet')
+        if self.occupancy_map.frame_id != self.frame:
+            raise PlanRefused(f'mixed frames: map in {self.occupancy_map.frame_id!r}, robot_pose '
+                              f'in {self.frame!r} (no transforms are used)')
+        cache = cache if cache is not None else GeodesicCache()
+        try:
+            grid = cache.grid(self.occupancy_map, self.settings.grid)
+        except MapError as error:
+            raise PlanRefused(f'map unusable: {error}') from None
+        targets = [*(point for _, point, _ in self.sites), self.goal]
+        geodesics = cache.geodesics(grid, self.start, targets)
+        robot, goal = geodesics.joints[0], geodesics.joints[-1]
+        for label, joint in (('robot', robot), ('depot', goal)):
+            if not joint.reachable:
+                raise PlanRefused(f'{label} cannot be placed on the map: {joint.note}')
+        distances = geodesics.distances
+        last = len(targets)
+        if not math.isfinite(distances[0, last]):
+            raise PlanRefused('the depot is not reachable from the robot on the map')
+        keep = [m for m in range(1, last) if math.isfinite(distances[0, m])
+                and math.isfinite(distances[m, last])]
+        unreachable = tuple(self.sites[m - 1][0] for m in range(1, last) if m not in keep)
+        vertices = [0, *keep, last]
+        notes = tuple(f'{label} {joint.note}' for label, joint in (('robot', robot),
+                                                                   ('depot', goal)) if joint.note)
+        positions = [(*geodesics.joints[v].position, 0.0) for v in vertices]
+        return Layout(tuple(self.sites[m - 1] for m in keep), unreachable, positions,
+                      distances[np.ix_(vertices, vertices)], geodesics, notes, vertices)
+
+
+class PlanRefused(ValueError):
+    """The data form no planning graph; the text says why."""
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """
+    The graph of one plan: its vertices (robot, reachable sites, goal) and how to drive them.
+
+    With a map, ``geodesics`` holds the routes and ``indices`` maps each vertex
+    to its point in ``geodesics``; sites the map makes unreachable are left out
+    and listed in ``unreachable``.
+    """
+
+    sites: tuple[tuple[SiteKey, Point, float], ...]
+    unreachable: tuple[SiteKey, ...]
+    points: list[Point]  # vertex positions (drivable ones with a map)
+    distances: np.ndarray  # shape: (n, n)
+    geodesics: Geodesics | None
+    notes: tuple[str, ...]  # e.g. a robot snapped out of an obstacle
+    indices: list[int] | None = None
+
+    def problem(self, request: PlanRequest) -> Problem:
         """Build the SOPCC instance (ValueError if the data cannot form one)."""
-        points = np.asarray(self.points(), dtype=np.float64)
         rewards = np.concatenate([[0.0], [reward for _, _, reward in self.sites], [0.0]])
-        # Distances that overflow become inf, which Problem refuses with a clear message.
-        with np.errstate(over='ignore'):
-            return Problem.from_coordinates(
-                points[:, :2], rewards, start=0, goal=len(points) - 1, budget=self.budget,
-                p_f=self.settings.p_f, cost_model=ShiftedExponentialCost(self.settings.kappa))
+        settings = request.settings
+        return Problem(self.distances, rewards, start=0, goal=len(rewards) - 1,
+                       budget=request.budget, p_f=settings.p_f,
+                       cost_model=ShiftedExponentialCost(settings.kappa))
 
     def path_keys(self, path: tuple[int, ...]) -> list[SiteKey]:
         """Return the site keys of a path's inner vertices, in visiting order."""
         return [self.sites[v - 1][0] for v in path[1:-1]]
+
+    def problem_length(self, path: tuple[int, ...]) -> float:
+        """Length of the path on this graph (the route's length with a map)."""
+        return float(sum(self.distances[a, b] for a, b in zip(path[:-1], path[1:])))
+
+    def stops(self, path: tuple[int, ...]) -> list[Point]:
+        """The sites in visiting order, then the goal (not the robot's own position)."""
+        return [self.points[v] for v in path[1:]]
+
+    def route(self, path: tuple[int, ...]) -> list[Point]:
+        """
+        Return the poses to drive: the vertices, or with a map the drivable legs.
+
+        Map routes are resampled every lattice step, so a follower gets dense poses.
+        """
+        if self.geodesics is None:
+            return [self.points[v] for v in path]
+        spacing = self.geodesics.grid.block * self.geodesics.grid.resolution
+        legs = [self.geodesics.route(self.indices[a], self.indices[b])
+                for a, b in zip(path[:-1], path[1:])]
+        route = [legs[0][:1]] + [densify(leg, spacing)[1:] for leg in legs]
+        return [(float(x), float(y), 0.0) for x, y in np.vstack(route)]
+
+
+def densify(polyline: np.ndarray, spacing: float) -> np.ndarray:
+    """Insert points along each segment so that none is longer than ``spacing``."""
+    pieces = [polyline[:1]]
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        count = max(1, math.ceil(float(np.hypot(*(b - a))) / spacing))
+        pieces.append(a + (b - a) * (np.arange(1, count + 1) / count)[:, None])
+    return np.vstack(pieces)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,157 @@
+"""Drivable distances on occupancy grids: geodesics, routes, snapping, map files, bad maps."""
+
+import numpy as np
+import pytest
+
+from nco2_ros import Problem, solve, SolveParams
+from nco2_ros.generate import orchard_map, orchard_sites
+import nco2_ros.grid as grid_module
+from nco2_ros.grid import (DrivableGrid, GeodesicCache, geodesics, GridSettings, MapError,
+                           OccupancyMap, polyline_length)
+
+SETTINGS = GridSettings(robot_radius=0.3)
+
+
+@pytest.fixture(scope='module')
+def orchard():
+    occupancy_map, alleys = orchard_map(30.0, 24.0, 0.1, 4.0, 0.6, 3.0)
+    sites = orchard_sites(alleys, 10, 24.0, 3.0, seed=0)
+    points = np.vstack([[1.0, 1.0], sites, [1.0, 1.5]])
+    return occupancy_map, points
+
+
+def blocked_cells_touched(grid, polyline):
+    """Count the sample points along the route that fall in a blocked (inflated) cell."""
+    touched = 0
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        count = max(2, int(np.hypot(*(b - a)) / (grid.resolution / 20)))
+        for t in np.linspace(0.0, 1.0, count):
+            cell = grid.cell_of(a + t * (b - a))
+            touched += cell is None or not grid.free[cell]
+    return touched
+
+
+def test_straight_line_plan_breaks_pf_on_the_ground_where_the_map_plan_meets_it(orchard):
+    occupancy_map, points = orchard
+    drivable = geodesics(DrivableGrid(occupancy_map, SETTINGS), points).distances
+    rewards = np.concatenate([[0.0], np.ones(len(points) - 2), [0.0]])
+    goal = len(points) - 1
+    straight = Problem.from_coordinates(points, rewards, 0, goal, 60.0, 0.1)
+    on_map = Problem(drivable, rewards, 0, goal, 60.0, 0.1)
+    straight_plan = solve(straight, SolveParams(method='local'))
+    assert straight_plan.meets_pf
+    ground = on_map.cost_model.exceedance(on_map.path_distances(straight_plan.path), 60.0)
+    assert ground > 0.2  # the straight-line plan is several times riskier than P_f
+    map_plan = solve(on_map, SolveParams(method='local'))
+    assert map_plan.meets_pf and map_plan.failure <= 0.1
+    assert map_plan.reward >= 2.0
+
+
+def test_routes_stay_in_free_space_and_match_the_fine_grid_geodesic(orchard, monkeypatch):
+    occupancy_map, points = orchard
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    coarse = geodesics(grid, points)
+    for a in range(len(points)):
+        for b in range(len(points)):
+            if a == b:
+                continue
+            route = coarse.route(a, b)
+            assert np.allclose(route[0], points[a]) and np.allclose(route[-1], points[b])
+            assert polyline_length(route) == pytest.approx(coarse.distances[a, b], rel=1e-9)
+            assert blocked_cells_touched(grid, route) == 0
+    # The lattice of this small map is the cell grid itself; force 2 x 2 blocks and compare.
+    monkeypatch.setattr(grid_module, 'LATTICE_NODES', grid.num_nodes // 4 + 1)
+    blocky = DrivableGrid(occupancy_map, SETTINGS)
+    assert blocky.block == 2
+    approx = geodesics(blocky, points)
+    legs = ~np.eye(len(points), dtype=bool)
+    relative = np.abs(approx.distances - coarse.distances)[legs] / coarse.distances[legs]
+    assert relative.max() <= 0.02
+    for a, b in ((0, 3), (4, 7), (9, 11)):
+        assert blocked_cells_touched(blocky, approx.route(a, b)) == 0
+
+
+def test_geodesic_is_longer_than_the_straight_line_across_rows(orchard):
+    occupancy_map, _ = orchard
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    # Two points in neighbouring alleys, mid-row: the robot must go round the headland.
+    found = geodesics(grid, [[6.0, 12.0], [10.0, 12.0]]).distances[0, 1]
+    assert 4.0 * 3 < found < 4.0 + 2 * 9.0 + 1.0
+
+
+def test_points_in_obstacles_snap_or_are_unreachable(orchard):
+    occupancy_map, _ = orchard
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    position, note = grid.snap([4.0, 12.0])  # on a tree row, 0.6 m from drivable space
+    assert position is None and 'inside an obstacle' in note
+    wide = DrivableGrid(occupancy_map, GridSettings(robot_radius=0.3, snap_tolerance=1.0))
+    position, note = wide.snap([4.0, 12.0])
+    assert position is not None and 'snapped' in note and wide.free[wide.cell_of(position)]
+    assert grid.snap([-5.0, 0.0]) == (None, 'outside the map')
+    found = geodesics(grid, [[1.0, 1.0], [4.0, 12.0], [2.0, 2.0]])
+    assert np.isinf(found.distances[1]).all() and np.isinf(found.distances[:, 1]).all()
+    assert np.isfinite(found.distances[0, 2])
+
+
+def test_disconnected_regions_are_unreachable_not_finite():
+    occupancy = np.zeros((40, 60), dtype=np.int8)
+    occupancy[:, 28:32] = 100  # a wall from edge to edge
+    grid = DrivableGrid(OccupancyMap(occupancy, 0.1, (0.0, 0.0)), GridSettings())
+    found = geodesics(grid, [[1.0, 2.0], [5.0, 2.0], [1.5, 3.0]])
+    assert np.isinf(found.distances[0, 1]) and np.isfinite(found.distances[0, 2])
+
+
+def test_unknown_cells_are_blocked_unless_unknown_is_free():
+    occupancy = np.zeros((20, 60), dtype=np.int8)
+    occupancy[:, 20:40] = -1
+    occupancy_map = OccupancyMap(occupancy, 0.1, (0.0, 0.0))
+    points = [[0.5, 1.0], [5.5, 1.0]]
+    assert np.isinf(geodesics(DrivableGrid(occupancy_map), points).distances[0, 1])
+    free = DrivableGrid(occupancy_map, GridSettings(unknown_is_free=True))
+    assert geodesics(free, points).distances[0, 1] == pytest.approx(5.0, abs=0.2)
+
+
+def test_map_server_files_round_trip(tmp_path, orchard):
+    occupancy_map, _ = orchard
+    path = occupancy_map.save(tmp_path / 'orchard.yaml')
+    loaded = OccupancyMap.load(path)
+    assert loaded.resolution == occupancy_map.resolution and loaded.origin == (0.0, 0.0)
+    assert np.array_equal(loaded.occupancy, occupancy_map.occupancy)
+    (tmp_path / 'rotated.yaml').write_text(
+        'image: orchard.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.5]\n')
+    with pytest.raises(MapError, match='rotated'):
+        OccupancyMap.load(tmp_path / 'rotated.yaml')
+    (tmp_path / 'missing.yaml').write_text('image: none.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n')
+    with pytest.raises(MapError, match='cannot read'):
+        OccupancyMap.load(tmp_path / 'missing.yaml')
+
+
+@pytest.mark.parametrize('build, message', [
+    (lambda: OccupancyMap(np.zeros((2, 2), np.int8), 0.0, (0.0, 0.0)), 'resolution'),
+    (lambda: OccupancyMap(np.zeros((2, 2), np.int8), float('nan'), (0.0, 0.0)), 'resolution'),
+    (lambda: OccupancyMap(np.zeros((2, 2), np.int8), 0.1, (float('inf'), 0.0)), 'origin'),
+    (lambda: OccupancyMap.from_flat([0] * 5, 2, 2, 0.1, (0.0, 0.0)), 'width x height'),
+    (lambda: OccupancyMap(np.full((2, 2), 101), 0.1, (0.0, 0.0)), 'occupancy values'),
+    (lambda: DrivableGrid(OccupancyMap(np.full((4, 4), 100, np.int8), 0.1, (0.0, 0.0))),
+     'every cell'),
+    (lambda: DrivableGrid(OccupancyMap(np.zeros((4, 4), np.int8), 0.1, (0.0, 0.0)),
+                          GridSettings(max_cells=10)), 'max_map_cells'),
+])
+def test_bad_maps_are_refused_with_a_reason(build, message):
+    with pytest.raises(MapError, match=message):
+        build()
+
+
+def test_cache_computes_each_site_field_once(orchard):
+    occupancy_map, points = orchard
+    cache = GeodesicCache()
+    grid = cache.grid(occupancy_map, SETTINGS)
+    first = cache.geodesics(grid, points[0], points[1:])
+    assert cache.computed == len(points) - 1
+    moved = cache.geodesics(grid, points[0] + [0.5, 0.3], points[1:])
+    assert cache.computed == len(points) - 1  # only the robot moved: no new search
+    direct = geodesics(grid, np.vstack([points[0] + [0.5, 0.3], points[1:]]))
+    assert np.allclose(moved.distances, direct.distances)
+    assert first.distances[0, 1] != moved.distances[0, 1]
+    assert cache.grid(occupancy_map, SETTINGS) is grid
+    assert cache.grid(occupancy_map, GridSettings(robot_radius=0.2)) is not grid
