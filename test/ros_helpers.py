@@ -41,7 +41,7 @@ PLANNER = Path(sys.executable).with_name('planner')
 DOMAIN_ID = 10 + os.getpid() % 90
 WAIT = 60.0  # seconds for any single expected answer; generous for a loaded machine
 OUTPUTS = {'/planned_path': (PathMsg, LATCHED), '/plan_status': (DiagnosticArray, STATUS_QOS),
-           '/planned_sites': (MarkerArray, LATCHED)}
+           '/planned_sites': (MarkerArray, LATCHED), '/planned_waypoints': (PathMsg, LATCHED)}
 
 
 def make_bags():
