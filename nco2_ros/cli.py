@@ -1,4 +1,4 @@
-"""``nco2-solve``: plan one SOPCC instance from a TSPLIB file."""
+"""``nco2-solve``: plan one SOPCC instance from a TSPLIB file, or from sites on a map."""
 
 from __future__ import annotations
 
@@ -11,9 +11,11 @@ from typing import NoReturn, Sequence
 import numpy as np
 
 from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.grid import DrivableGrid, GridSettings, map_instance, MapInstance, OccupancyMap
 from nco2_ros.solve import METHODS, solve, SolveParams
 from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
-from nco2_ros.tsplib import benchmark_rewards, read_rewards, read_tour, read_tsplib
+from nco2_ros.tsplib import (benchmark_rewards, read_rewards, read_tour, read_tsplib,
+                             TsplibInstance)
 
 PROG = 'nco2-solve'
 
@@ -29,9 +31,25 @@ def _parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog=PROG,
         description='Solve a Stochastic Orienteering Problem with Chance Constraints on a '
-                    'TSPLIB graph and print the path, its reward and failure probability.',
+                    'TSPLIB graph, or on sites of an occupancy map with drivable distances, '
+                    'and print the path, its reward and failure probability.',
     )
-    parser.add_argument('--tsplib', required=True, type=Path, help='TSPLIB .tsp file')
+    graph = parser.add_mutually_exclusive_group(required=True)
+    graph.add_argument('--tsplib', type=Path, help='TSPLIB .tsp file')
+    graph.add_argument('--map', type=Path,
+                       help='map_server map (YAML + PGM); needs --sites; distances are the '
+                            'drivable geodesics')
+    parser.add_argument('--sites', type=Path,
+                        help='--map: one point per line, "x y" or "x y reward" in meters in '
+                             'the map frame (start and goal are rows, see --start/--goal)')
+    parser.add_argument('--robot-radius', type=float, default=0.3,
+                        help='--map: obstacles are inflated by this many meters')
+    parser.add_argument('--occupied-threshold', type=int, default=65,
+                        help='--map: cells with occupancy >= this (0..100) are obstacles')
+    parser.add_argument('--unknown-is-free', action='store_true',
+                        help='--map: drive through unknown cells')
+    parser.add_argument('--snap-tolerance', type=float, default=0.5,
+                        help='--map: meters a point inside an obstacle may move to free space')
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument('--budget', type=float,
                         help='travel budget (default: half the optimal tour of a .opt.tour '
@@ -39,7 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     budget.add_argument('--budget-samples', type=Path,
                         help='file of budget samples (one number per line): uncertain energy')
     parser.add_argument('--pf', type=float, default=0.1, help='failure bound P_f in (0, 1)')
-    parser.add_argument('--start', type=int, default=0, help='start vertex (0-based)')
+    parser.add_argument('--start', type=int, default=0,
+                        help='start vertex (0-based; --map: row of --sites)')
     parser.add_argument('--goal', type=int, help='goal vertex (0-based; default: last)')
     rewards = parser.add_mutually_exclusive_group()
     rewards.add_argument('--rewards-seed', type=int, default=0,
@@ -77,7 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _budget(args: argparse.Namespace, tsp: Path, instance) -> np.ndarray | float:
+def _budget(args: argparse.Namespace,
+            instance: TsplibInstance | None = None) -> np.ndarray | float:
     if args.budget is not None:
         return args.budget
     if args.budget_samples is not None:
@@ -85,9 +105,10 @@ def _budget(args: argparse.Namespace, tsp: Path, instance) -> np.ndarray | float
             return np.loadtxt(args.budget_samples, dtype=np.float64, ndmin=1, comments='#')
         except ValueError as error:
             raise ValueError(f'{args.budget_samples}: budget samples must be numbers ({error})')
-    tour_file = tsp.with_suffix('.opt.tour')
+    tour_file = args.tsplib.with_suffix('.opt.tour')
     if not tour_file.exists():
-        raise ValueError(f'--budget is required: no {tour_file.name} beside {tsp} to derive it')
+        raise ValueError(f'--budget is required: no {tour_file.name} beside {args.tsplib} to '
+                         'derive it')
     return float(instance.tour_length(read_tour(tour_file)) // 2)
 
 
@@ -100,17 +121,53 @@ def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
     return FirstOf(*rules) if rules else None
 
 
+def _map_instance(args: argparse.Namespace) -> MapInstance:
+    if args.sites is None:
+        raise ValueError('--map needs --sites')
+    if args.budget is None and args.budget_samples is None:
+        raise ValueError('--map needs --budget or --budget-samples')
+    try:
+        table = np.loadtxt(args.sites, dtype=np.float64, ndmin=2, comments='#', delimiter=None)
+    except ValueError as error:
+        raise ValueError(f'{args.sites}: sites must be rows of numbers ({error})') from None
+    if table.shape[1] not in (2, 3) or len(table) < 2:
+        raise ValueError(f'{args.sites}: expected at least 2 rows of "x y" or "x y reward"')
+    n = len(table)
+    if args.rewards_file is not None:
+        rewards = read_rewards(args.rewards_file, n)
+    elif table.shape[1] == 3:
+        rewards = table[:, 2]
+    else:
+        rewards = benchmark_rewards(n, args.rewards_seed)
+    goal = n - 1 if args.goal is None else args.goal
+    for flag, index in (('--start', args.start), ('--goal', goal)):
+        if not 0 <= index < n:
+            raise ValueError(f'{flag} {index} is not a row of {args.sites} (0..{n - 1})')
+    rewards = np.array(rewards, dtype=np.float64)
+    rewards[[args.start, goal]] = 0.0  # the paper's convention: ends carry no reward
+    grid = DrivableGrid(OccupancyMap.load(args.map), GridSettings(
+        args.occupied_threshold, args.unknown_is_free, args.robot_radius, args.snap_tolerance))
+    instance = map_instance(grid, table[:, :2], rewards, args.start, goal, _budget(args),
+                            args.pf, ShiftedExponentialCost(args.kappa))
+    return instance
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    instance = None
     try:
-        instance = read_tsplib(args.tsplib)
-        n = instance.num_vertices
-        rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
-                   else benchmark_rewards(n, args.rewards_seed))
-        problem = instance.to_problem(
-            rewards, _budget(args, args.tsplib, instance), args.pf, start=args.start,
-            goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa),
-        )
+        if args.map is not None:
+            instance = _map_instance(args)
+            problem, n = instance.problem, len(instance.geodesics.joints)
+        else:
+            tsp = read_tsplib(args.tsplib)
+            n = tsp.num_vertices
+            rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
+                       else benchmark_rewards(n, args.rewards_seed))
+            problem = tsp.to_problem(
+                rewards, _budget(args, tsp), args.pf, start=args.start,
+                goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa),
+            )
         params = SolveParams(
             method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
             greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
@@ -132,7 +189,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         'goal': problem.goal,
         'method': result.method,
         'seed': args.seed,
-        'path': list(result.path),
+        'path': ([instance.vertices[v] for v in result.path] if instance is not None
+                 else list(result.path)),
         'reward': result.reward,
         'failure': result.failure,
         'failure_method': result.failure_method,
@@ -148,17 +206,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         'unique_paths': result.stats.unique_paths,
         'evaluated_paths': result.stats.evaluated_paths,
     }
+    if instance is not None:
+        route = instance.route(result.path)
+        summary.update(start=instance.vertices[problem.start],
+                       goal=instance.vertices[problem.goal], unreachable=instance.unreachable,
+                       route_length_m=float(problem.path_distances(result.path).sum()),
+                       route=np.round(route, 4).tolist())
     milp = result.stats.milp
     if milp is not None:
         summary.update(milp_status=milp.status, milp_bound=milp.bound, milp_gap=milp.gap,
                        milp_t_first=milp.t_first, milp_t_best=milp.t_best,
                        milp_violated_samples=milp.violated_samples)
     if args.plot is not None:
-        from nco2_ros.plotting import plot_path  # matplotlib only when asked for
+        from nco2_ros.plotting import plot_path, plot_route  # matplotlib only when asked for
 
-        title = (f'{problem.name}: {result.method}  R = {result.reward:.2f}  '
+        title = (f'{problem.name or args.map.name}: {result.method}  R = {result.reward:.2f}  '
                  f'F = {100 * result.failure:.1f}% (P_f = {100 * problem.p_f:.0f}%)')
-        summary['plot'] = str(plot_path(problem, result.path, args.plot, title))
+        if instance is None:
+            summary['plot'] = str(plot_path(problem, result.path, args.plot, title))
+        else:
+            summary['plot'] = str(plot_route(instance, result.path, args.plot, title))
     if args.json:
         print(json.dumps(summary))
     else:

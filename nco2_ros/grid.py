@@ -42,6 +42,8 @@ import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 import yaml
 
+from nco2_ros.problem import Problem
+
 LATTICE_NODES = 80_000  # target drivable lattice size on large maps
 _CONNECTOR_REACH = 2  # lattice steps around a point that its connectors may reach
 SHORT_LEG = 2.0  # meters: points this close are joined straight when nothing is in between
@@ -507,6 +509,60 @@ def simplify(polyline: np.ndarray) -> np.ndarray:
     return polyline[keep]
 
 
+def densify(polyline: np.ndarray, spacing: float) -> np.ndarray:
+    """Insert points along each segment so that none is longer than ``spacing``."""
+    pieces = [polyline[:1]]
+    for a, b in zip(polyline[:-1], polyline[1:]):
+        count = max(1, math.ceil(float(np.hypot(*(b - a))) / spacing))
+        pieces.append(a + (b - a) * (np.arange(1, count + 1) / count)[:, None])
+    return np.vstack(pieces)
+
+
 def polyline_length(polyline: np.ndarray) -> float:
     """Length of a polyline ``(k, 2)`` in meters."""
     return float(np.hypot(*np.diff(polyline, axis=0).T).sum()) if len(polyline) > 1 else 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class MapInstance:
+    """A SOPCC instance on drivable distances, with the points the map leaves out."""
+
+    problem: Problem
+    points: np.ndarray  # shape: (n, 2), the points as given (before snapping)
+    vertices: list[int]  # the point each problem vertex stands for
+    unreachable: list[int]  # points with no drivable way from the start or on to the goal
+    geodesics: Geodesics
+
+    def route(self, path) -> np.ndarray:
+        """The drivable polyline of a problem path: shape (k, 2), joints where legs meet."""
+        legs = [self.geodesics.route(self.vertices[a], self.vertices[b])
+                for a, b in zip(path[:-1], path[1:])]
+        return np.vstack([legs[0][:1], *(leg[1:] for leg in legs)])
+
+
+def map_instance(grid: DrivableGrid, points, rewards, start: int, goal: int, budget, p_f: float,
+                 cost_model=None, found: Geodesics | None = None,
+                 names: tuple[str, str] = ('start', 'goal')) -> MapInstance:
+    """
+    Build the SOPCC instance of points on a map (MapError if start or goal cannot be used).
+
+    Points the map makes unreachable (cannot be placed, or no drivable way from
+    the start or on to the goal) are left out and listed, never given a finite cost.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    found = found if found is not None else geodesics(grid, points)
+    distances = found.distances
+    for label, index in zip(names, (start, goal)):
+        if not found.joints[index].reachable:
+            raise MapError(f'the {label} cannot be placed on the map: {found.joints[index].note}')
+    if not math.isfinite(distances[start, goal]):
+        raise MapError(f'the {names[1]} is not reachable from the {names[0]} on the map')
+    others = [v for v in range(len(distances)) if v not in (start, goal)]
+    kept = [v for v in others if math.isfinite(distances[start, v])
+            and math.isfinite(distances[v, goal])]
+    vertices = [start, *kept] + ([] if goal == start else [goal])
+    rewards = np.asarray(rewards, dtype=np.float64)[vertices]
+    problem = Problem(distances[np.ix_(vertices, vertices)], rewards, 0,
+                      0 if goal == start else len(vertices) - 1, budget, p_f,
+                      **({} if cost_model is None else {'cost_model': cost_model}))
+    return MapInstance(problem, points, vertices, [v for v in others if v not in kept], found)

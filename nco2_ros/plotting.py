@@ -43,3 +43,48 @@ def draw_path(axes, problem: Problem, path: Sequence[int], title: str) -> None:
     axes.scatter(*xy[problem.goal], s=90, c='green', marker='s', zorder=4, label='goal')
     axes.set_aspect('equal', adjustable='datalim')
     axes.set_title(title)
+
+
+def draw_map(axes, grid) -> None:
+    """Draw a drivable grid: obstacles black, inflation grey, free space white."""
+    occupancy_map = grid.map
+    height, width = occupancy_map.shape
+    shade = np.where(grid.free, 1.0, 0.75)
+    shade[occupancy_map.occupancy >= grid.settings.occupied_threshold] = 0.0
+    x0, y0 = occupancy_map.origin
+    size = occupancy_map.resolution
+    extent = (x0, x0 + width * size, y0, y0 + height * size)
+    axes.imshow(shade, origin='lower', extent=extent, cmap='gray', vmin=0.0, vmax=1.0,
+                interpolation='nearest', zorder=0)
+
+
+def plot_route(instance, path: Sequence[int], output: str | Path, title: str = '') -> Path:
+    """Draw the map, every point (size ~ reward), the drivable route and its stops to a PNG."""
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    found = instance.geodesics
+    figure, axes = plt.subplots(figsize=(8, 7), dpi=120)
+    draw_map(axes, found.grid)
+    placed = np.array([j.position if j.position is not None else point
+                       for j, point in zip(found.joints, instance.points)])
+    problem = instance.problem
+    axes.scatter(placed[:, 0], placed[:, 1], s=12, c='0.5', zorder=1, label='site')
+    if instance.unreachable:
+        axes.scatter(placed[instance.unreachable, 0], placed[instance.unreachable, 1], s=40,
+                     c='tab:red', marker='x', zorder=2, label='unreachable')
+    route = instance.route(path)
+    axes.plot(route[:, 0], route[:, 1], '-', color='tab:blue', lw=1.4, zorder=3,
+              label='drivable route')
+    stops = placed[[instance.vertices[v] for v in path[1:-1]]]
+    axes.scatter(stops[:, 0], stops[:, 1], s=30, c='tab:blue', zorder=4, label='visited')
+    axes.scatter(*placed[instance.vertices[problem.start]], s=90, c='red', zorder=5,
+                 label='start')
+    axes.scatter(*placed[instance.vertices[problem.goal]], s=90, c='green', marker='s',
+                 zorder=5, label='goal')
+    axes.set_aspect('equal')
+    axes.set_title(title, fontsize=9)
+    axes.legend(loc='upper left', fontsize=7, bbox_to_anchor=(1.01, 1.0))
+    figure.tight_layout()
+    figure.savefig(output)
+    plt.close(figure)
+    return output

@@ -4,6 +4,7 @@ from pathlib import Path
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from nco2_ros.cli import main
@@ -108,3 +109,50 @@ def test_installed_console_script(tsplib_dir):
     )
     assert completed.returncode == 0, completed.stderr
     assert json.loads(completed.stdout)['meets_pf'] is True
+
+
+def write_map_case(folder):
+    from nco2_ros.generate import orchard_map, orchard_sites
+
+    occupancy_map, alleys = orchard_map(30.0, 24.0, 0.1, 4.0, 0.6, 3.0)
+    map_file = occupancy_map.save(folder / 'orchard.yaml')
+    sites = orchard_sites(alleys, 8, 24.0, 3.0, seed=0)
+    rows = [[1.0, 1.0, 0.0], *([x, y, 1.0] for x, y in sites), [4.0, 12.0, 1.0],
+            [1.0, 1.5, 0.0]]
+    sites_file = folder / 'sites.txt'
+    sites_file.write_text('# x y reward\n' + '\n'.join(' '.join(map(str, r)) for r in rows))
+    return map_file, sites_file
+
+
+def test_plans_on_a_map_with_drivable_distances(capsys, tmp_path):
+    map_file, sites_file = write_map_case(tmp_path)
+    png = tmp_path / 'route.png'
+    code, out, _ = run(capsys, '--map', map_file, '--sites', sites_file, '--budget', 80,
+                       '--method', 'local', '--json', '--plot', png)
+    assert code == 0
+    result = json.loads(out)
+    assert result['unreachable'] == [9]  # the point on a tree row
+    assert result['path'][0] == 0 and result['path'][-1] == 10 and 9 not in result['path']
+    assert result['meets_pf'] and result['failure'] <= 0.1 and result['reward'] >= 1.0
+    route = np.array(result['route'])
+    assert np.allclose(route[0], [1.0, 1.0]) and np.allclose(route[-1], [1.0, 1.5])
+    assert np.hypot(*np.diff(route, axis=0).T).sum() == pytest.approx(
+        result['route_length_m'], rel=1e-6)
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize('extra, message', [
+    ([], '--map needs --budget'),
+    (['--budget', '50', '--goal', '99'], '--goal 99 is not a row'),
+])
+def test_map_errors_are_one_line(capsys, tmp_path, extra, message):
+    map_file, sites_file = write_map_case(tmp_path)
+    code, _, err = run(capsys, '--map', map_file, '--sites', sites_file, *extra)
+    assert code == 2 and message in err and err.count('\n') == 1
+
+
+def test_map_and_tsplib_are_exclusive(capsys, tmp_path, tsplib_dir):
+    map_file, _ = write_map_case(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        main(['--map', str(map_file), '--tsplib', str(tsplib_dir / 'berlin52.tsp')])
+    assert exit_info.value.code == 2

@@ -298,7 +298,7 @@ class PlannerNode(Node):
         if job.request is not None:
             try:
                 job.layout = job.request.layout(self._geodesics)
-                problem = job.layout.problem(job.request)
+                problem = job.layout.problem
             except PlanRefused as error:
                 job.refusal, job.request = str(error), None
             except ValueError as error:
@@ -381,7 +381,7 @@ class PlannerNode(Node):
                 'failure_method': result.failure_method, 'failure_stderr': result.failure_stderr,
                 'meets_p_f': result.meets_pf, 'sites_planned': len(result.path) - 2,
                 'plan_sites': ' '.join(key_text(k) for k in job.layout.path_keys(result.path)),
-                'route_length_m': float(job.layout.problem_length(result.path)),
+                'route_length_m': float(job.layout.path_length(result.path)),
                 'planning_time_s': result.runtime,
             })
         values['latency_s'] = time.monotonic() - job.triggered

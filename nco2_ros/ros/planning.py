@@ -13,7 +13,6 @@ early when newer data arrives.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 import threading
 import time
 
@@ -21,7 +20,8 @@ import numpy as np
 
 from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, Result,
                       ShiftedExponentialCost, solve, SolveParams)
-from nco2_ros.grid import GeodesicCache, Geodesics, MapError, OccupancyMap
+from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
+                           OccupancyMap)
 from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.params import Settings
@@ -51,21 +51,27 @@ class PlanRequest:
 
     def problem(self) -> Problem:
         """Build the SOPCC instance of :meth:`layout` (ValueError if the data form none)."""
-        return self.layout().problem(self)
+        return self.layout().problem
 
     def layout(self, cache: GeodesicCache | None = None) -> Layout:
         """
         The SOPCC graph: straight lines, or drivable distances on the map.
 
         Raises PlanRefused when the data form no graph (no map yet, the map in
-        another frame, a robot or depot that cannot be placed or joined).
+        another frame, a robot or depot that cannot be placed or joined), and
+        ValueError when they form no valid problem.
         """
-        if self.settings.distance_source == 'euclidean':
+        settings = self.settings
+        rewards = np.concatenate([[0.0], [reward for _, _, reward in self.sites], [0.0]])
+        cost_model = ShiftedExponentialCost(settings.kappa)
+        goal = len(rewards) - 1
+        if settings.distance_source == 'euclidean':
             points = np.asarray(self.points(), dtype=np.float64)[:, :2]
             # Distances that overflow become inf, which Problem refuses with a clear message.
             with np.errstate(over='ignore'):
-                distances = euclidean_distances(points)
-            return Layout(self.sites, (), self.points(), distances, None, ())
+                problem = Problem(euclidean_distances(points), rewards, 0, goal, self.budget,
+                                  settings.p_f, cost_model)
+            return Layout(self.sites, (), self.points(), problem)
         if self.occupancy_map is None:
             raise PlanRefused('distance_source is map but no map has been received yet')
         if self.occupancy_map.frame_id != self.frame:
@@ -73,28 +79,19 @@ class PlanRequest:
                               f'in {self.frame!r} (no transforms are used)')
         cache = cache if cache is not None else GeodesicCache()
         try:
-            grid = cache.grid(self.occupancy_map, self.settings.grid)
+            grid = cache.grid(self.occupancy_map, settings.grid)
+            points = np.asarray(self.points(), dtype=np.float64)[:, :2]
+            found = cache.geodesics(grid, points[0], points[1:])
+            instance = map_instance(grid, points, rewards, 0, goal, self.budget, settings.p_f,
+                                    cost_model, found, names=('robot', 'depot'))
         except MapError as error:
-            raise PlanRefused(f'map unusable: {error}') from None
-        targets = [*(point for _, point, _ in self.sites), self.goal]
-        geodesics = cache.geodesics(grid, self.start, targets)
-        robot, goal = geodesics.joints[0], geodesics.joints[-1]
-        for label, joint in (('robot', robot), ('depot', goal)):
-            if not joint.reachable:
-                raise PlanRefused(f'{label} cannot be placed on the map: {joint.note}')
-        distances = geodesics.distances
-        last = len(targets)
-        if not math.isfinite(distances[0, last]):
-            raise PlanRefused('the depot is not reachable from the robot on the map')
-        keep = [m for m in range(1, last) if math.isfinite(distances[0, m])
-                and math.isfinite(distances[m, last])]
-        unreachable = tuple(self.sites[m - 1][0] for m in range(1, last) if m not in keep)
-        vertices = [0, *keep, last]
-        notes = tuple(f'{label} {joint.note}' for label, joint in (('robot', robot),
-                                                                   ('depot', goal)) if joint.note)
-        positions = [(*geodesics.joints[v].position, 0.0) for v in vertices]
-        return Layout(tuple(self.sites[m - 1] for m in keep), unreachable, positions,
-                      distances[np.ix_(vertices, vertices)], geodesics, notes, vertices)
+            raise PlanRefused(f'map: {error}') from None
+        notes = tuple(f'{label} {joint.note}' for label, joint in (
+            ('robot', found.joints[0]), ('depot', found.joints[-1])) if joint.note)
+        positions = [(*found.joints[v].position, 0.0) for v in instance.vertices]
+        return Layout(tuple(self.sites[v - 1] for v in instance.vertices[1:-1]),
+                      tuple(self.sites[v - 1][0] for v in instance.unreachable), positions,
+                      instance.problem, instance, notes)
 
 
 class PlanRefused(ValueError):
@@ -106,34 +103,24 @@ class Layout:
     """
     The graph of one plan: its vertices (robot, reachable sites, goal) and how to drive them.
 
-    With a map, ``geodesics`` holds the routes and ``indices`` maps each vertex
-    to its point in ``geodesics``; sites the map makes unreachable are left out
-    and listed in ``unreachable``.
+    With a map, ``instance`` holds the drivable routes; sites the map makes
+    unreachable are left out and listed in ``unreachable``.
     """
 
     sites: tuple[tuple[SiteKey, Point, float], ...]
     unreachable: tuple[SiteKey, ...]
     points: list[Point]  # vertex positions (drivable ones with a map)
-    distances: np.ndarray  # shape: (n, n)
-    geodesics: Geodesics | None
-    notes: tuple[str, ...]  # e.g. a robot snapped out of an obstacle
-    indices: list[int] | None = None
-
-    def problem(self, request: PlanRequest) -> Problem:
-        """Build the SOPCC instance (ValueError if the data cannot form one)."""
-        rewards = np.concatenate([[0.0], [reward for _, _, reward in self.sites], [0.0]])
-        settings = request.settings
-        return Problem(self.distances, rewards, start=0, goal=len(rewards) - 1,
-                       budget=request.budget, p_f=settings.p_f,
-                       cost_model=ShiftedExponentialCost(settings.kappa))
+    problem: Problem
+    instance: MapInstance | None = None
+    notes: tuple[str, ...] = ()  # e.g. a robot snapped out of an obstacle
 
     def path_keys(self, path: tuple[int, ...]) -> list[SiteKey]:
         """Return the site keys of a path's inner vertices, in visiting order."""
         return [self.sites[v - 1][0] for v in path[1:-1]]
 
-    def problem_length(self, path: tuple[int, ...]) -> float:
+    def path_length(self, path: tuple[int, ...]) -> float:
         """Length of the path on this graph (the route's length with a map)."""
-        return float(sum(self.distances[a, b] for a, b in zip(path[:-1], path[1:])))
+        return float(self.problem.path_distances(path).sum())
 
     def stops(self, path: tuple[int, ...]) -> list[Point]:
         """The sites in visiting order, then the goal (not the robot's own position)."""
@@ -145,22 +132,11 @@ class Layout:
 
         Map routes are resampled every lattice step, so a follower gets dense poses.
         """
-        if self.geodesics is None:
+        if self.instance is None:
             return [self.points[v] for v in path]
-        spacing = self.geodesics.grid.block * self.geodesics.grid.resolution
-        legs = [self.geodesics.route(self.indices[a], self.indices[b])
-                for a, b in zip(path[:-1], path[1:])]
-        route = [legs[0][:1]] + [densify(leg, spacing)[1:] for leg in legs]
-        return [(float(x), float(y), 0.0) for x, y in np.vstack(route)]
-
-
-def densify(polyline: np.ndarray, spacing: float) -> np.ndarray:
-    """Insert points along each segment so that none is longer than ``spacing``."""
-    pieces = [polyline[:1]]
-    for a, b in zip(polyline[:-1], polyline[1:]):
-        count = max(1, math.ceil(float(np.hypot(*(b - a))) / spacing))
-        pieces.append(a + (b - a) * (np.arange(1, count + 1) / count)[:, None])
-    return np.vstack(pieces)
+        grid = self.instance.geodesics.grid
+        dense = densify(self.instance.route(path), grid.block * grid.resolution)
+        return [(float(x), float(y), 0.0) for x, y in dense]
 
 
 @dataclass(frozen=True)
