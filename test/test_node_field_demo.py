@@ -9,8 +9,11 @@ import pytest
 from ros_helpers import REPO, ros_environment, WAIT
 import torch
 
+from nco2_ros import ShiftedExponentialCost
+from nco2_ros.grid import DrivableGrid, GridSettings
 from nco2_ros.ros.bags import read_bag
-from nco2_ros.ros.field_demo import orchard, plot_field, POSE_PERIOD, scenario, UPDATE_PERIOD
+from nco2_ros.ros.field_demo import (orchard, PARAMETERS, plot_field, POSE_PERIOD, scenario,
+                                     UPDATE_PERIOD)
 from nco2_ros.ros.outputs import status_values
 
 
@@ -28,7 +31,8 @@ def test_the_scenario_robot_drives_planned_paths_back_to_the_depot(one_thread, t
     assert len(field.sites) == 50
     messages = scenario(field, seed=0)
     assert messages == sorted(messages, key=lambda m: m.stamp_ns)
-    sites, goal = messages[:2]
+    grid, sites, goal = messages[:3]
+    assert grid.topic == '/map' and grid.qos.durability.name == 'TRANSIENT_LOCAL'
     assert sites.topic == '/sample_sites' and len(sites.message.markers) == 50
     assert sites.qos.durability.name == 'TRANSIENT_LOCAL'
     assert (goal.message.pose.position.x, goal.message.pose.position.y) == field.depot
@@ -45,6 +49,11 @@ def test_the_scenario_robot_drives_planned_paths_back_to_the_depot(one_thread, t
     assert len(budgets) >= len(poses) * POSE_PERIOD / UPDATE_PERIOD
     assert budgets[-1] < budgets[0]
     driven = np.array([(m.message.pose.position.x, m.message.pose.position.y) for m in poses])
+    # The robot drives the drivable routes: never through a (inflated) tree row.
+    free = DrivableGrid(field.map, GridSettings(robot_radius=0.3))
+    for a, b in zip(driven[:-1], driven[1:]):
+        for t in np.linspace(0.0, 1.0, 6):
+            assert free.free[free.cell_of(a + t * (b - a))]
     png = plot_field(field, driven, driven, None, {0, 1}, 'test', tmp_path / 'plan.png')
     assert png.stat().st_size > 10_000
 
@@ -66,4 +75,30 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     paths = [m.message for m in recorded if m.topic == '/planned_path']
     assert published and len(paths) == len(published)
     assert all(float(s['failure_probability']) <= float(s['p_f']) for s in published)
-    assert read_bag(out / 'scenario')[0].topic == '/sample_sites'
+    # Independently: each published route's legs, stop to stop, meet P_f exactly with the
+    # budget samples of the update that triggered it.
+    scenario_bag = read_bag(out / 'scenario')
+    assert scenario_bag[0].topic == '/map'
+    energies = [np.array(m.message.data) for m in scenario_bag if m.topic == '/budget_samples']
+    waypoints = [m.message for m in recorded if m.topic == '/planned_waypoints']
+    assert len(waypoints) == len(paths)
+    cost = ShiftedExponentialCost(0.5)
+    for route, stops, status in zip(paths, waypoints, published):
+        legs = leg_lengths(route, stops)
+        budget = energies[int(status['budget_updates']) - 1] / PARAMETERS['energy_per_meter']
+        assert sum(legs) == pytest.approx(float(status['route_length_m']), rel=1e-4)
+        assert cost.exceedance(np.array(legs), budget) <= float(status['p_f']) + 1e-9
+
+
+def leg_lengths(route, stops):
+    """Cut a dense route at its stops; return the driven length of each leg."""
+    points = np.array([(p.pose.position.x, p.pose.position.y) for p in route.poses])
+    targets = [np.array((p.pose.position.x, p.pose.position.y)) for p in stops.poses]
+    legs, length, k = [], 0.0, 0
+    for a, b in zip(points[:-1], points[1:]):
+        length += float(np.hypot(*(b - a)))
+        if k < len(targets) and np.allclose(b, targets[k], atol=1e-6):
+            legs.append(length)
+            length, k = 0.0, k + 1
+    assert k == len(targets)
+    return legs

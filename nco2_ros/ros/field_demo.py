@@ -1,11 +1,13 @@
 """
 The bundled field scenario, end to end: ``python -m nco2_ros.ros.field_demo --out out/field``.
 
-An orchard (rows of trees, soil-sample sites in the alleys, a depot) becomes a
-rosbag2 (mcap) bag: the sites (latched), the depot as ``goal_pose``, robot
+An orchard (tree rows as obstacles on an occupancy map, open headlands,
+soil-sample sites in the alleys, a depot west of the rows) becomes a rosbag2
+(mcap) bag: the map and the sites (latched), the depot as ``goal_pose``, robot
 poses at 2 Hz and battery estimates as ``budget_samples`` every 5 s.  The robot
-in the bag drives the plans the planner library makes from the same data and
-spends energy drawn from the cost model, so its poses follow planned paths.
+in the bag drives the drivable routes the planner library makes from the same
+data (round the headlands, never through a row) and spends energy drawn from
+the cost model on the distance it actually drives.
 
 The runner starts the ``planner`` executable, replays the bag into it (sped up
 by ``--rate``), records ``planned_path``, ``plan_status`` and ``planned_sites``
@@ -31,7 +33,7 @@ import time
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path as PathMsg
+from nav_msgs.msg import OccupancyGrid, Path as PathMsg
 import numpy as np
 import rclpy
 from rclpy.context import Context
@@ -43,6 +45,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
 from nco2_ros import ShiftedExponentialCost
+from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.ros.bags import BagMessage, read_bag, Recorder, Replayer, wait_until, write_bag
 from nco2_ros.ros.outputs import status_values
 from nco2_ros.ros.params import Settings
@@ -57,17 +60,22 @@ UPDATE_PERIOD = 5.0  # s between battery estimates
 ESTIMATE_SPREAD = 0.02  # relative standard deviation of the battery estimate
 # The planner's parameters for this field: energy in Wh, 0.05 Wh per meter.
 PARAMETERS = {'energy_per_meter': 0.05, 'p_f': 0.1, 'arrival_radius': 0.5,
-              'planning_time_limit': 1.0, 'active_search_iterations': 50, 'seed': 0}
+              'planning_time_limit': 1.0, 'active_search_iterations': 50, 'seed': 0,
+              'distance_source': 'map', 'robot_radius': 0.3}
+MAP_RESOLUTION = 0.1  # m per cell
+ROW_WIDTH = 1.0  # m: canopy width of a tree row, an obstacle on the map
+HEADLAND = 6.0  # m of open ground beyond both ends of the rows
 INITIAL_ENERGY = 8.5  # Wh: about 170 m
 
 
 @dataclass(frozen=True)
 class Orchard:
-    """Tree positions, sample sites ``(id, x, y, reward)`` and the depot."""
+    """Tree positions, the map, sample sites ``(id, x, y, reward)`` and the depot."""
 
     trees: np.ndarray  # shape: (T, 2)
     sites: list[tuple[int, float, float, float]]
     depot: tuple[float, float]
+    map: OccupancyMap
 
 
 def orchard(seed: int = 0, rows: int = 6, spacing: float = 6.0, length: float = 40.0,
@@ -83,7 +91,36 @@ def orchard(seed: int = 0, rows: int = 6, spacing: float = 6.0, length: float = 
             # Richer soil towards the far end of the field: worth the detour.
             reward = rng.uniform(0.3, 1.0) + 0.8 * (y / length) ** 2
             sites.append((len(sites), round(x, 2), round(float(y), 2), round(reward, 2)))
-    return Orchard(trees, sites, (-5.0, length / 2.0))
+    return Orchard(trees, sites, (-5.0, length / 2.0), orchard_map(rows, spacing, length))
+
+
+def orchard_map(rows: int, spacing: float, length: float) -> OccupancyMap:
+    """Rows of canopy ``ROW_WIDTH`` wide as obstacles, ``HEADLAND`` m open at both ends."""
+    origin = (-10.0, -HEADLAND)
+    width = (rows - 1) * spacing + 5.0 - origin[0]
+    height = length + 2 * HEADLAND
+    cells = np.zeros((round(height / MAP_RESOLUTION), round(width / MAP_RESOLUTION)), np.int8)
+    y0, y1 = (round((y - origin[1]) / MAP_RESOLUTION) for y in (0.0, length))
+    for r in range(rows):
+        x0, x1 = (round((r * spacing + side * ROW_WIDTH / 2 - origin[0]) / MAP_RESOLUTION)
+                  for side in (-1, 1))
+        cells[y0:y1 + 1, x0:x1] = 100
+    return OccupancyMap(cells, MAP_RESOLUTION, origin, FRAME)
+
+
+def map_message(occupancy_map: OccupancyMap, ns: int) -> OccupancyGrid:
+    """The map as map_server publishes it."""
+    height, width = occupancy_map.shape
+    message = OccupancyGrid()
+    message.header.frame_id = occupancy_map.frame_id
+    message.header.stamp = _stamp(ns)
+    message.info.map_load_time = _stamp(ns)
+    message.info.resolution = occupancy_map.resolution
+    message.info.width, message.info.height = width, height
+    message.info.origin.position.x, message.info.origin.position.y = occupancy_map.origin
+    message.info.origin.orientation.w = 1.0
+    message.data = occupancy_map.occupancy.ravel().tolist()
+    return message
 
 
 def _stamp(ns: int) -> Time:
@@ -105,10 +142,10 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
     Simulate the mission and return its messages.
 
     Every battery estimate replans as the planner node's first plan would
-    (``nco2`` falls back to ``baseline`` without weights), the robot heads for
-    the next vertex of the plan at ``SPEED``, each leg costs
-    ``kappa d + Exp((1 - kappa) d)`` meters' worth of energy, and the mission
-    ends back at the depot (or when the battery is empty).
+    (``nco2`` falls back to ``baseline`` without weights), the robot drives the
+    plan's drivable route at ``SPEED``, each leg (stop to stop, ``d`` m along the
+    route) costs ``kappa d + Exp((1 - kappa) d)`` meters' worth of energy, and
+    the mission ends back at the depot (or when the battery is empty).
     """
     settings = Settings.from_mapping({**PARAMETERS, 'method': method})
     rng = np.random.default_rng(seed)
@@ -126,13 +163,15 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
         marker.scale.z = 0.2
         marker.color.r, marker.color.g, marker.color.a = 0.6, 0.4, 1.0
         markers.append(marker)
-    messages = [BagMessage('/sample_sites', EPOCH_NS, MarkerArray(markers=markers), LATCHED),
+    messages = [BagMessage('/map', EPOCH_NS - 1, map_message(field.map, EPOCH_NS), LATCHED),
+                BagMessage('/sample_sites', EPOCH_NS, MarkerArray(markers=markers), LATCHED),
                 BagMessage('/goal_pose', EPOCH_NS + 1, _pose(*field.depot, EPOCH_NS), GOAL_QOS)]
+    cache = GeodesicCache()
     position = np.array(field.depot)
     energy = INITIAL_ENERGY
     visited: set[int] = set()
     target: np.ndarray | None = None
-    waypoints: list[np.ndarray] = []
+    waypoints: list[tuple[np.ndarray, float]] = []  # route points, energy per meter to them
     per_meter = settings.energy_per_meter
     step = SPEED * POSE_PERIOD
     for tick in range(int(max_time / POSE_PERIOD) + 1):
@@ -153,39 +192,61 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
             sites = tuple((('soil', i), (x, y, 0.0), r) for i, x, y, r in field.sites
                           if i not in visited)
             request = PlanRequest(FRAME, (*position, 0.0), (*field.depot, 0.0), sites,
-                                  np.clip(estimate, 1e-6, None), settings)
-            path = plan_first(request.problem(), settings).result.path
-            waypoints = [np.array(request.points()[v][:2]) for v in path[1:]]
+                                  np.clip(estimate, 1e-6, None), settings, field.map)
+            layout = request.layout(cache)
+            path = plan_first(layout.problem, settings).result.path
+            waypoints = _drive(layout, path, cost, generator, per_meter)
             target = None
         # Drive POSE_PERIOD seconds along the waypoints, paying each leg's drawn cost.
         left = step
         while left > 1e-12 and (waypoints or target is not None) and energy > 0.0:
             if target is None:
-                target = waypoints.pop(0)
-                length = max(float(np.linalg.norm(target - position)), 1e-9)
-                drawn = cost.sample(torch.tensor([length], dtype=torch.float64), 1, generator)
-                leg_factor = float(drawn[0, 0]) / length
+                target, spend = waypoints.pop(0)
             gap = float(np.linalg.norm(target - position))
             move = min(gap, left)
             if gap > 0.0:
                 position = position + (target - position) * (move / gap)
-            energy -= move * leg_factor * per_meter
+            energy -= move * spend
             left -= move
             if move >= gap - 1e-12:
                 position, target = target.copy(), None
     return messages
 
 
+def _drive(layout, path, cost, generator, per_meter) -> list[tuple[np.ndarray, float]]:
+    """
+    Return the route points of a plan with the energy per meter of the leg each lies on.
+
+    Each leg's cost is drawn once from the cost model for its drivable length,
+    and spread evenly along the leg.
+    """
+    waypoints = []
+    for a, b in zip(path[:-1], path[1:]):
+        length = max(float(layout.problem.distances[a, b]), 1e-9)
+        drawn = cost.sample(torch.tensor([length], dtype=torch.float64), 1, generator)
+        spend = float(drawn[0, 0]) / length * per_meter
+        leg = layout.route((a, b)) if layout.instance is not None else [layout.points[b]]
+        waypoints += [(np.array(point[:2]), spend) for point in leg[1:]]
+    return waypoints
+
+
 def plot_field(field: Orchard, driven: np.ndarray, first: np.ndarray | None,
                last: np.ndarray | None, visited: set[int], title: str, output: Path) -> Path:
-    """Draw trees, sites (size ~ reward, visited filled), the driven track and two plans."""
+    """Draw the map, sites (size ~ reward, visited filled), the driven track and two routes."""
     import matplotlib
     matplotlib.use('Agg')  # files only; never needs a display
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(figsize=(8, 7), dpi=120)
+    occupancy_map = field.map
+    height, width = occupancy_map.shape
+    x0, y0 = occupancy_map.origin
+    size = occupancy_map.resolution
+    axes.imshow(np.where(occupancy_map.occupancy >= 65, 0.55, 1.0), origin='lower',
+                extent=(x0, x0 + width * size, y0, y0 + height * size), cmap='Greens_r',
+                vmin=0.0, vmax=1.0, interpolation='nearest', zorder=0)
     axes.scatter(field.trees[:, 0], field.trees[:, 1], s=30, c='forestgreen', marker='^',
-                 alpha=0.5, label='trees')
+                 alpha=0.5, label='trees (rows are obstacles on the map)')
     xy = np.array([(x, y) for _, x, y, _ in field.sites])
     sizes = 20 + 60 * np.array([r for *_, r in field.sites])
     done = np.array([i in visited for i, *_ in field.sites])
@@ -195,9 +256,11 @@ def plot_field(field: Orchard, driven: np.ndarray, first: np.ndarray | None,
     axes.plot(driven[:, 0], driven[:, 1], '-', c='tab:orange', lw=3.0, alpha=0.6,
               label='driven')
     if first is not None:
-        axes.plot(first[:, 0], first[:, 1], '--', c='tab:blue', lw=1.2, label='first plan')
+        axes.plot(first[:, 0], first[:, 1], '--', c='tab:blue', lw=1.2,
+                  label='first planned route')
     if last is not None:
-        axes.plot(last[:, 0], last[:, 1], '-', c='tab:purple', lw=1.6, label='last plan')
+        axes.plot(last[:, 0], last[:, 1], '-', c='tab:purple', lw=1.6,
+                  label='last planned route')
     axes.scatter(*field.depot, s=120, c='red', marker='s', label='depot', zorder=5)
     axes.set_aspect('equal', adjustable='datalim')
     axes.set_xlabel('x [m]')
@@ -231,7 +294,7 @@ class Run:
         self.replayer = Replayer(self.node, messages)
         self.recorder = Recorder(self.node, {
             '/planned_path': (PathMsg, LATCHED), '/plan_status': (DiagnosticArray, STATUS_QOS),
-            '/planned_sites': (MarkerArray, LATCHED)})
+            '/planned_sites': (MarkerArray, LATCHED), '/planned_waypoints': (PathMsg, LATCHED)})
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
