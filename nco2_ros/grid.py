@@ -439,13 +439,14 @@ def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | Non
     # block centres, which matters on short legs.
     reach = max(SHORT_LEG, 2 * _CONNECTOR_REACH * grid.block * grid.resolution)
     direct = set()
-    for i, j in zip(*np.triu_indices(n, 1)):
-        a, b = joints[i].position, joints[j].position
-        if a is None or b is None or not (joints[i].reachable and joints[j].reachable):
-            continue
-        straight = float(np.hypot(*(b - a)))
-        if straight <= reach and straight < distances[i, j] and grid._box_free(a, b):
-            distances[i, j] = distances[j, i] = straight
+    positions = np.array([joint.position if joint.reachable else (np.nan, np.nan)
+                          for joint in joints])  # shape: (n, 2)
+    straight = np.hypot(*(positions[:, None, :] - positions[None, :, :]).transpose(2, 0, 1))
+    with np.errstate(invalid='ignore'):
+        near = np.triu((straight <= reach) & (straight < distances), 1)
+    for i, j in zip(*np.nonzero(near)):
+        if grid._box_free(positions[i], positions[j]):
+            distances[i, j] = distances[j, i] = straight[i, j]
             direct |= {(int(i), int(j)), (int(j), int(i))}
     np.fill_diagonal(distances, [0.0 if joint.reachable else np.inf for joint in joints])
     return Geodesics(grid, joints, fields, distances, frozenset(direct))
@@ -460,7 +461,7 @@ class GeodesicCache:
     fields of the sites and the goal by lookups).
     """
 
-    def __init__(self, max_fields: int = 2000):
+    def __init__(self, max_fields: int = 500):  # ~1 MB a field at LATTICE_NODES
         self.max_fields = max_fields
         self._key: tuple | None = None
         self._grid: DrivableGrid | None = None
@@ -492,21 +493,19 @@ class GeodesicCache:
 
 
 def simplify(polyline: np.ndarray) -> np.ndarray:
-    """Drop vertices where the route goes straight on (the length stays the same)."""
+    """Drop repeated points and vertices where the route goes straight on (same length)."""
+    if len(polyline) <= 2:
+        return polyline
+    moved = np.any(np.diff(polyline, axis=0) != 0.0, axis=1)
+    polyline = polyline[np.concatenate([[True], moved])]
     if len(polyline) <= 2:
         return polyline
     steps = np.diff(polyline, axis=0)
-    keep = [0]
-    for i in range(1, len(polyline) - 1):
-        before, after = steps[i - 1], steps[i]
-        if not np.any(before) or not np.any(after):
-            continue  # a repeated point
-        cross = before[0] * after[1] - before[1] * after[0]
-        scale = np.hypot(*before) * np.hypot(*after)
-        if abs(cross) > 1e-9 * scale or before @ after <= 0.0:
-            keep.append(i)
-    keep.append(len(polyline) - 1)
-    return polyline[keep]
+    before, after = steps[:-1], steps[1:]
+    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    scale = np.hypot(*before.T) * np.hypot(*after.T)
+    turns = (np.abs(cross) > 1e-9 * scale) | ((before * after).sum(1) <= 0.0)
+    return polyline[np.concatenate([[True], turns, [True]])]
 
 
 def densify(polyline: np.ndarray, spacing: float) -> np.ndarray:

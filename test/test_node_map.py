@@ -114,8 +114,8 @@ def test_map_plans_follow_drivable_routes_within_pf(graph, orchard):
                       for p in field.latest('/planned_path').poses])
     assert np.allclose(route[0], ROBOT)
     for a, b in zip(route[:-1], route[1:]):
-        assert np.hypot(*(b - a)) <= grid.block * grid.resolution + 1e-9  # dense poses
-        for t in np.linspace(0.0, 1.0, 8):
+        assert np.hypot(*(b - a)) <= 0.5 + 1e-9  # route_resolution
+        for t in np.linspace(0.0, 1.0, 40):
             assert grid.free[grid.cell_of(a + t * (b - a))]
     yaw = [2 * math.atan2(p.pose.orientation.z, p.pose.orientation.w)
            for p in field.latest('/planned_path').poses]

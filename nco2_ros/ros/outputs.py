@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point as PointMsg, Pose, PoseStamped, Quaternion
+from geometry_msgs.msg import Point as PointMsg, PoseStamped, Quaternion
 from nav_msgs.msg import Path
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
@@ -46,10 +46,15 @@ def path_message(frame: str, stamp: Time, points: Sequence[Point]) -> Path:
     """Build the nav_msgs/Path through ``points``, each pose facing the next."""
     header = Header(frame_id=frame, stamp=stamp)
     message = Path(header=header)
+    poses = []
     for point, yaw in zip(points, headings(points)):
-        pose = Pose(orientation=yaw_quaternion(yaw))
-        pose.position.x, pose.position.y, pose.position.z = point
-        message.poses.append(PoseStamped(header=header, pose=pose))
+        # Filled in place: building sub-messages first costs twice as much (long routes).
+        stamped = PoseStamped(header=header)
+        position, orientation = stamped.pose.position, stamped.pose.orientation
+        position.x, position.y, position.z = point
+        orientation.z, orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+        poses.append(stamped)
+    message.poses = poses
     return message
 
 

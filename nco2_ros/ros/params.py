@@ -87,6 +87,9 @@ PARAMETERS: dict[str, Spec] = {
                            'nearest drivable cell within this distance, else it is unreachable',
                            0.0, 10.0, unit='m'),
     'max_map_cells': Spec(4_000_000, 'map: larger maps are refused', 1, 100_000_000),
+    'route_resolution': Spec(0.5, 'map: most distance between consecutive poses of '
+                             'planned_path (every turn of the route is a pose too)',
+                             0.01, 10.0, unit='m'),
 }
 
 
@@ -165,6 +168,7 @@ class Settings:
     unknown_is_free: bool
     snap_tolerance: float
     max_map_cells: int
+    route_resolution: float
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, object]) -> Settings:

@@ -126,16 +126,15 @@ class Layout:
         """The sites in visiting order, then the goal (not the robot's own position)."""
         return [self.points[v] for v in path[1:]]
 
-    def route(self, path: tuple[int, ...]) -> list[Point]:
+    def route(self, path: tuple[int, ...], spacing: float = 0.5) -> list[Point]:
         """
         Return the poses to drive: the vertices, or with a map the drivable legs.
 
-        Map routes are resampled every lattice step, so a follower gets dense poses.
+        Map routes keep every turn and get a pose at least every ``spacing`` meters.
         """
         if self.instance is None:
             return [self.points[v] for v in path]
-        grid = self.instance.geodesics.grid
-        dense = densify(self.instance.route(path), grid.block * grid.resolution)
+        dense = densify(self.instance.route(path), spacing)
         return [(float(x), float(y), 0.0) for x, y in dense]
 
 

@@ -1,0 +1,236 @@
+"""
+Planning on a map: geodesic distance cost (library) and the node's latency with a map.
+
+Library: time to build the drivable grid and the distance fields of M points on
+orchard maps of several sizes (0.1 m cells), and of a robot that moved (lookups
+into cached fields).  Node: the ``planner`` executable with ``distance_source:
+map`` on a 60 m x 50 m orchard at 0.1 m with 50 sites: the first plan after the
+map arrives and after site-set changes (target <= 1 s after the trigger), then
+budget updates with a moving robot (target: first path p95 <= 50 ms).
+
+    .venv/bin/python benchmarks/map_geodesics.py [--updates 30] [--parts library,node]
+"""
+
+import argparse
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from unittest.mock import patch
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid, Path as PathMsg
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+from tqdm import tqdm
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nco2_ros.generate import orchard_map, orchard_sites
+import nco2_ros.grid as grid_module
+from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings
+from nco2_ros.ros.bags import Recorder, wait_until
+from nco2_ros.ros.field_demo import map_message
+from nco2_ros.ros.outputs import status_values
+from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS, STATUS_QOS
+
+TIMEOUT = 60.0
+SETTINGS = GridSettings(robot_radius=0.3)
+HEADLAND = 5.0
+ROBOT = (2.0, 2.0)
+DEPOT = (1.0, 1.0)
+
+
+def field(width, height, sites, seed=0):
+    occupancy_map, alleys = orchard_map(width, height, 0.1, 4.0, 0.6, HEADLAND)
+    return occupancy_map, orchard_sites(alleys, sites, height, HEADLAND, seed)
+
+
+def best_of(repeats, run):
+    times = []
+    for _ in range(repeats):
+        tick = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - tick)
+    return min(times)
+
+
+def library(repeats=3):
+    print('distance computation (best of 3): grid = inflation + lattice; fields = one Dijkstra '
+          'per point (SciPy); robot row = lookups into cached fields; leg error = largest '
+          'relative difference to the full cell grid over 13 points')
+    print(f'{"map":>14s} {"cells":>9s} {"step":>5s} {"nodes":>7s} {"points":>6s} '
+          f'{"grid s":>7s} {"fields s":>8s} {"per point ms":>12s} {"robot row ms":>12s} '
+          f'{"leg error":>9s}')
+    cases = [((30.0, 25.0), 50), ((60.0, 50.0), 50), ((120.0, 100.0), 50),
+             ((60.0, 50.0), 25), ((60.0, 50.0), 100), ((60.0, 50.0), 200)]
+    for (width, height), count in tqdm(cases, desc='library', leave=False):
+        occupancy_map, sites = field(width, height, count)
+        grid = DrivableGrid(occupancy_map, SETTINGS)
+        t_grid = best_of(repeats, lambda: DrivableGrid(occupancy_map, SETTINGS))
+        targets = np.vstack([sites, [DEPOT]])
+        t_fields = best_of(repeats, lambda: GeodesicCache().geodesics(grid, ROBOT, targets))
+        cache = GeodesicCache()
+        cache.geodesics(grid, ROBOT, targets)
+        moves = iter(np.random.default_rng(0).uniform(-0.5, 0.5, size=(100, 2)))
+        t_robot = best_of(repeats, lambda: cache.geodesics(grid, ROBOT + next(moves), targets))
+        tqdm.write(f'{width:5.0f} x {height:3.0f} m {occupancy_map.occupancy.size:9d} '
+                   f'{grid.block:5d} {grid.num_nodes:7d} {count + 1:6d} {t_grid:7.3f} '
+                   f'{t_fields:8.3f} {t_fields / (count + 1) * 1e3:12.1f} '
+                   f'{t_robot * 1e3:12.2f} {leg_error(occupancy_map, grid, targets):9.2%}')
+
+
+def leg_error(occupancy_map, grid, targets, count=12):
+    """Largest relative difference of legs between the lattice and the full cell grid."""
+    points = np.vstack([ROBOT, targets[:count]])
+    if grid.block == 1:
+        return 0.0
+    lattice = geodesics(grid, points).distances
+    with patch.object(grid_module, 'LATTICE_NODES', 10 ** 12):
+        cells = geodesics(DrivableGrid(occupancy_map, SETTINGS), points).distances
+    legs = ~np.eye(len(points), dtype=bool)
+    return float((np.abs(lattice - cells)[legs] / cells[legs]).max())
+
+
+def markers(sites, ns):
+    items = [Marker(ns=ns, action=Marker.DELETEALL)]
+    items[0].header.frame_id = 'map'
+    for i, (x, y) in enumerate(sites):
+        marker = Marker(ns=ns, id=i, text='1.0')
+        marker.header.frame_id = 'map'
+        marker.pose.position.x, marker.pose.position.y = float(x), float(y)
+        items.append(marker)
+    return MarkerArray(markers=items)
+
+
+def percentiles(values):
+    values = np.asarray(values) * 1e3
+    return (f'median {np.median(values):6.1f} ms  p95 {np.percentile(values, 95):6.1f} ms  '
+            f'max {values.max():6.1f} ms')
+
+
+def node(updates):
+    log_dir = Path(tempfile.mkdtemp(prefix='map_geodesics_'))
+    domain = 10 + os.getpid() % 90
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir),
+           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_LOG_DIR',
+                                           'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    overrides = ['distance_source:=map', 'robot_radius:=0.3', f'goal_x:={DEPOT[0]}',
+                 f'goal_y:={DEPOT[1]}', 'energy_per_meter:=1.0']
+    log = open(log_dir / 'planner.log', 'w')
+    process = subprocess.Popen(
+        [str(Path(sys.executable).with_name('planner')), '--ros-args',
+         *(arg for o in overrides for arg in ('-p', o))],
+        env=env, stdout=log, stderr=subprocess.STDOUT)
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    tester = Node('map_geodesics', context=context)
+    recorder = Recorder(tester, {'/planned_path': (PathMsg, LATCHED),
+                                 '/plan_status': (DiagnosticArray, STATUS_QOS)})
+    map_pub = tester.create_publisher(OccupancyGrid, 'map', LATCHED)
+    sites_pub = tester.create_publisher(MarkerArray, 'sample_sites', SITES_QOS)
+    pose_pub = tester.create_publisher(PoseStamped, 'robot_pose', POSE_QOS)
+    budget_pub = tester.create_publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(tester)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    rng = np.random.default_rng(1)
+    occupancy_map, sites = field(60.0, 50.0, 50)
+    pose = PoseStamped()
+    pose.header.frame_id = 'map'
+    pose.pose.position.x, pose.pose.position.y = ROBOT
+
+    def settled(predicate):
+        return next((s for r in recorder.received('/plan_status')
+                     if predicate(s := status_values(r.message))), None)
+
+    def planned_after(sent, paths_before, update, trigger='budget_samples'):
+        """Seconds to the first path, once the plan of ``update`` has settled."""
+        done = wait_until(lambda: settled(lambda s: s['budget_updates'] == str(update) and s[
+            'trigger'] == trigger and s['stage'] in ('refined', 'failed')), TIMEOUT)
+        assert done, f'no plan for update {update}; see {log_dir / "planner.log"}'
+        return recorder.received('/planned_path')[paths_before].monotonic - sent
+
+    try:
+        publishers = (map_pub, sites_pub, pose_pub, budget_pub)
+        if not wait_until(lambda: recorder.matched() and all(
+                p.get_subscription_count() for p in publishers), TIMEOUT):
+            print(f'planner did not come up, see {log_dir / "planner.log"}')
+            return 1
+        sites_pub.publish(markers(sites, 'site'))
+        tester.create_timer(0.1, lambda: pose_pub.publish(pose))
+        time.sleep(1.0)
+        budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
+        assert wait_until(lambda: settled(lambda s: s['stage'] == 'refused'), TIMEOUT)
+        message = map_message(occupancy_map, 0)
+        paths_before = len(recorder.received('/planned_path'))
+        sent = time.monotonic()
+        map_pub.publish(message)
+        after_map = [planned_after(sent, paths_before, 1, 'map')]
+        update = 1
+        after_sites = []
+        for change in tqdm(range(3), desc='site-set changes', leave=False):
+            sites_pub.publish(markers(orchard_sites(
+                np.arange(2.0, 60.0, 4.0), 50, 50.0, HEADLAND, seed=10 + change), 'site'))
+            time.sleep(0.3)
+            update += 1
+            paths_before = len(recorder.received('/planned_path'))
+            sent = time.monotonic()
+            budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
+            after_sites.append(planned_after(sent, paths_before, update))
+        first = []
+        for _ in tqdm(range(updates), desc='budget updates', leave=False):
+            pose.pose.position.x += float(rng.uniform(0.0, 0.5))
+            time.sleep(0.25)
+            update += 1
+            paths_before = len(recorder.received('/planned_path'))
+            sent = time.monotonic()
+            budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
+            first.append(planned_after(sent, paths_before, update))
+        status = settled(lambda s: s['stage'] == 'first' and s['budget_updates'] == str(update))
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            process.wait(timeout=TIMEOUT)
+        executor.shutdown()
+        tester.destroy_node()
+        rclpy.try_shutdown(context=context)
+    print(f'node: 60 x 50 m orchard at 0.1 m ({occupancy_map.occupancy.size} cells), 50 sites, '
+          f'method {status["method"]}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
+    print(f'map arrives -> first path:           {after_map[0] * 1e3:7.1f} ms   '
+          '(target <= 1000 ms)')
+    print(f'site-set change -> first path (x3):  '
+          f'{", ".join(f"{t * 1e3:.1f}" for t in after_sites)} ms   (target <= 1000 ms)')
+    print(f'budget update, robot moved -> first path ({updates}): {percentiles(first)}   '
+          '(target p95 <= 50 ms)')
+    print(f'last plan: {status["sites_planned"]} sites, route {status["route_length_m"]} m, '
+          f'failure {status["failure_probability"]} <= P_f {status["p_f"]}')
+    return 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--updates', type=int, default=30)
+    parser.add_argument('--parts', default='library,node')
+    args = parser.parse_args()
+    if args.updates < 20:
+        parser.error('--updates must be >= 20 for a p95')
+    parts = set(args.parts.split(','))
+    if 'library' in parts:
+        library()
+    if 'node' in parts:
+        return node(args.updates)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
