@@ -533,7 +533,7 @@ class MapInstance:
     geodesics: Geodesics
 
     def route(self, path) -> np.ndarray:
-        """The drivable polyline of a problem path: shape (k, 2), joints where legs meet."""
+        """Return the drivable polyline of a problem path: shape (k, 2)."""
         legs = [self.geodesics.route(self.vertices[a], self.vertices[b])
                 for a, b in zip(path[:-1], path[1:])]
         return np.vstack([legs[0][:1], *(leg[1:] for leg in legs)])

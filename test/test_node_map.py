@@ -176,3 +176,20 @@ def test_bad_maps_are_refused_and_the_last_plan_stays(graph, orchard):
     status = field.budget(55.0)
     assert status['stage'] == 'refused' and 'every cell' in status['reason']
     assert len(field.recorder.received('/planned_path')) == plans + 1  # only the good map planned
+
+
+def test_robot_inside_an_obstacle_snaps_or_is_refused(graph, orchard):
+    occupancy_map, sites = orchard
+    field = Field(graph)
+    field.sites.publish(site_markers(sites))
+    field.map.publish(grid_message(occupancy_map))
+    field.pose.publish(pose(4.0, 12.0))  # in the middle of a 0.6 m tree row (+ 0.3 m radius)
+    time.sleep(0.3)
+    status = field.budget(60.0)
+    assert status['stage'] == 'refused' and 'robot cannot be placed' in status['reason']
+    field.pose.publish(pose(4.45, 12.0))  # inside the inflated row, 0.1 m from free space
+    time.sleep(0.3)
+    status = field.budget(60.0)
+    assert status['stage'] == 'first' and 'robot snapped' in status['map_notes']
+    start = field.latest('/planned_path').poses[0].pose.position
+    assert math.hypot(start.x - 4.45, start.y - 12.0) <= 0.5

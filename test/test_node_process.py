@@ -73,7 +73,8 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
     messages = read_bag(recorded)
     paths = [m.message for m in messages if m.topic == '/planned_path']
     assert paths[:len(replay.plans)] == [path for path, _ in replay.plans]
-    assert {m.topic for m in messages} == {'/planned_path', '/plan_status', '/planned_sites'}
+    assert {m.topic for m in messages} == {'/planned_path', '/plan_status', '/planned_sites',
+                                           '/planned_waypoints'}
     assert (recorded / 'metadata.yaml').read_text().count('storage_identifier: mcap') == 1
 
 

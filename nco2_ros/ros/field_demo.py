@@ -109,7 +109,7 @@ def orchard_map(rows: int, spacing: float, length: float) -> OccupancyMap:
 
 
 def map_message(occupancy_map: OccupancyMap, ns: int) -> OccupancyGrid:
-    """The map as map_server publishes it."""
+    """Build the map message as map_server publishes it."""
     height, width = occupancy_map.shape
     message = OccupancyGrid()
     message.header.frame_id = occupancy_map.frame_id

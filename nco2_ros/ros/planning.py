@@ -55,7 +55,7 @@ class PlanRequest:
 
     def layout(self, cache: GeodesicCache | None = None) -> Layout:
         """
-        The SOPCC graph: straight lines, or drivable distances on the map.
+        Build the SOPCC graph: straight lines, or drivable distances on the map.
 
         Raises PlanRefused when the data form no graph (no map yet, the map in
         another frame, a robot or depot that cannot be placed or joined), and
@@ -123,7 +123,7 @@ class Layout:
         return float(self.problem.path_distances(path).sum())
 
     def stops(self, path: tuple[int, ...]) -> list[Point]:
-        """The sites in visiting order, then the goal (not the robot's own position)."""
+        """Return the sites in visiting order, then the goal (not the robot's own position)."""
         return [self.points[v] for v in path[1:]]
 
     def route(self, path: tuple[int, ...], spacing: float = 0.5) -> list[Point]:
