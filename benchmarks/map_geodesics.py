@@ -13,15 +13,12 @@ budget updates with a moving robot (target: first path p95 <= 50 ms).
 
 import argparse
 import os
-from pathlib import Path
-import signal
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from unittest.mock import patch
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path as PathMsg
@@ -34,15 +31,15 @@ from std_msgs.msg import Float64MultiArray
 from tqdm import tqdm
 from visualization_msgs.msg import Marker, MarkerArray
 
+from planner_process import percentiles, PlannerProcess, TIMEOUT
+
 from nco2_ros.generate import orchard_map, orchard_sites
 import nco2_ros.grid as grid_module
 from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings
 from nco2_ros.ros.bags import Recorder, wait_until
-from nco2_ros.ros.field_demo import map_message
-from nco2_ros.ros.outputs import status_values
+from nco2_ros.ros.outputs import occupancy_grid_message, status_values
 from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS, STATUS_QOS
 
-TIMEOUT = 60.0
 SETTINGS = GridSettings(robot_radius=0.3)
 HEADLAND = 5.0
 ROBOT = (2.0, 2.0)
@@ -111,26 +108,11 @@ def markers(sites, ns):
     return MarkerArray(markers=items)
 
 
-def percentiles(values):
-    values = np.asarray(values) * 1e3
-    return (f'median {np.median(values):6.1f} ms  p95 {np.percentile(values, 95):6.1f} ms  '
-            f'max {values.max():6.1f} ms')
-
-
 def node(updates):
-    log_dir = Path(tempfile.mkdtemp(prefix='map_geodesics_'))
-    domain = 10 + os.getpid() % 90
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_LOG_DIR',
-                                           'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     overrides = ['distance_source:=map', 'robot_radius:=0.3', f'goal_x:={DEPOT[0]}',
                  f'goal_y:={DEPOT[1]}', 'energy_per_meter:=1.0']
-    log = open(log_dir / 'planner.log', 'w')
-    process = subprocess.Popen(
-        [str(Path(sys.executable).with_name('planner')), '--ros-args',
-         *(arg for o in overrides for arg in ('-p', o))],
-        env=env, stdout=log, stderr=subprocess.STDOUT)
+    planner = PlannerProcess(overrides, 'map_geodesics_')
+    domain, log_dir = planner.domain, planner.log_dir
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     tester = Node('map_geodesics', context=context)
@@ -171,36 +153,35 @@ def node(updates):
         time.sleep(1.0)
         budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
         assert wait_until(lambda: settled(lambda s: s['stage'] == 'refused'), TIMEOUT)
-        message = map_message(occupancy_map, 0)
+        message = occupancy_grid_message(occupancy_map, Time())
         paths_before = len(recorder.received('/planned_path'))
         sent = time.monotonic()
         map_pub.publish(message)
         after_map = [planned_after(sent, paths_before, 1, 'map')]
         update = 1
+
+        def budget_update():
+            nonlocal update
+            update += 1
+            paths_before = len(recorder.received('/planned_path'))
+            sent = time.monotonic()
+            budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
+            return planned_after(sent, paths_before, update)
+
         after_sites = []
         for change in tqdm(range(3), desc='site-set changes', leave=False):
             sites_pub.publish(markers(orchard_sites(
                 np.arange(2.0, 60.0, 4.0), 50, 50.0, HEADLAND, seed=10 + change), 'site'))
             time.sleep(0.3)
-            update += 1
-            paths_before = len(recorder.received('/planned_path'))
-            sent = time.monotonic()
-            budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
-            after_sites.append(planned_after(sent, paths_before, update))
+            after_sites.append(budget_update())
         first = []
         for _ in tqdm(range(updates), desc='budget updates', leave=False):
             pose.pose.position.x += float(rng.uniform(0.0, 0.5))
             time.sleep(0.25)
-            update += 1
-            paths_before = len(recorder.received('/planned_path'))
-            sent = time.monotonic()
-            budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
-            first.append(planned_after(sent, paths_before, update))
+            first.append(budget_update())
         status = settled(lambda s: s['stage'] == 'first' and s['budget_updates'] == str(update))
     finally:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-            process.wait(timeout=TIMEOUT)
+        planner.stop()
         executor.shutdown()
         tester.destroy_node()
         rclpy.try_shutdown(context=context)

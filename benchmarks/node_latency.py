@@ -13,11 +13,7 @@ first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 
 import argparse
 import os
-from pathlib import Path
-import signal
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 
@@ -32,17 +28,11 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
+from planner_process import percentiles, PlannerProcess, TIMEOUT
+
 from nco2_ros.ros.bags import Recorder, wait_until
 from nco2_ros.ros.outputs import status_values
 from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, STATUS_QOS
-
-TIMEOUT = 60.0
-
-
-def percentiles(values):
-    values = np.asarray(values) * 1e3
-    return (f'median {np.median(values):6.1f} ms  p95 {np.percentile(values, 95):6.1f} ms  '
-            f'max {values.max():6.1f} ms')
 
 
 def main() -> int:
@@ -57,19 +47,10 @@ def main() -> int:
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
 
-    log_dir = Path(tempfile.mkdtemp(prefix='node_latency_'))
-    domain = 10 + os.getpid() % 90
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_LOG_DIR': str(log_dir),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_LOG_DIR',
-                                           'ROS_AUTOMATIC_DISCOVERY_RANGE')})
-    planner = Path(sys.executable).with_name('planner')
-    log = open(log_dir / 'planner.log', 'w')
     overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}']
     overrides += [f'model_path:={args.model_path}'] if args.model_path else []
-    process = subprocess.Popen(
-        [str(planner), '--ros-args', *(arg for o in overrides for arg in ('-p', o))],
-        env=env, stdout=log, stderr=subprocess.STDOUT)
+    planner = PlannerProcess(overrides, 'node_latency_')
+    domain, log_dir = planner.domain, planner.log_dir
 
     context = Context()
     rclpy.init(context=context, domain_id=domain)
@@ -122,9 +103,7 @@ def main() -> int:
             planning.append(float(status_values(status('first').message)['planning_time_s']))
         method = status_values(status('first').message)['method']
     finally:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-            process.wait(timeout=TIMEOUT)
+        planner.stop()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -3,6 +3,7 @@
 import math
 import time
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 import numpy as np
@@ -15,6 +16,7 @@ from nco2_ros import Problem, ShiftedExponentialCost
 from nco2_ros.generate import orchard_map, orchard_sites
 from nco2_ros.grid import DrivableGrid, geodesics, GridSettings, OccupancyMap, polyline_length
 from nco2_ros.ros.bags import wait_until
+from nco2_ros.ros.outputs import occupancy_grid_message
 from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
 
 PARAMETERS = {'distance_source': 'map', 'robot_radius': 0.3, 'p_f': 0.1,
@@ -31,14 +33,8 @@ def graph(tmp_path):
 
 
 def grid_message(occupancy_map, frame='map'):
-    height, width = occupancy_map.shape
-    message = OccupancyGrid()
+    message = occupancy_grid_message(occupancy_map, Time())
     message.header.frame_id = frame
-    message.info.resolution = occupancy_map.resolution
-    message.info.width, message.info.height = width, height
-    message.info.origin.position.x, message.info.origin.position.y = occupancy_map.origin
-    message.info.origin.orientation.w = 1.0
-    message.data = occupancy_map.occupancy.ravel().tolist()
     return message
 
 

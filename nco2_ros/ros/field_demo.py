@@ -33,7 +33,7 @@ import time
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import OccupancyGrid, Path as PathMsg
+from nav_msgs.msg import Path as PathMsg
 import numpy as np
 import rclpy
 from rclpy.context import Context
@@ -47,7 +47,7 @@ import yaml
 from nco2_ros import ShiftedExponentialCost
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.ros.bags import BagMessage, read_bag, Recorder, Replayer, wait_until, write_bag
-from nco2_ros.ros.outputs import status_values
+from nco2_ros.ros.outputs import occupancy_grid_message, status_values
 from nco2_ros.ros.params import Settings
 from nco2_ros.ros.planner import BUDGET_QOS, GOAL_QOS, LATCHED, POSE_QOS, STATUS_QOS
 from nco2_ros.ros.planning import plan_first, PlanRequest
@@ -108,21 +108,6 @@ def orchard_map(rows: int, spacing: float, length: float) -> OccupancyMap:
     return OccupancyMap(cells, MAP_RESOLUTION, origin, FRAME)
 
 
-def map_message(occupancy_map: OccupancyMap, ns: int) -> OccupancyGrid:
-    """Build the map message as map_server publishes it."""
-    height, width = occupancy_map.shape
-    message = OccupancyGrid()
-    message.header.frame_id = occupancy_map.frame_id
-    message.header.stamp = _stamp(ns)
-    message.info.map_load_time = _stamp(ns)
-    message.info.resolution = occupancy_map.resolution
-    message.info.width, message.info.height = width, height
-    message.info.origin.position.x, message.info.origin.position.y = occupancy_map.origin
-    message.info.origin.orientation.w = 1.0
-    message.data = occupancy_map.occupancy.ravel().tolist()
-    return message
-
-
 def _stamp(ns: int) -> Time:
     return Time(sec=ns // 10 ** 9, nanosec=ns % 10 ** 9)
 
@@ -163,7 +148,8 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
         marker.scale.z = 0.2
         marker.color.r, marker.color.g, marker.color.a = 0.6, 0.4, 1.0
         markers.append(marker)
-    messages = [BagMessage('/map', EPOCH_NS - 1, map_message(field.map, EPOCH_NS), LATCHED),
+    messages = [BagMessage('/map', EPOCH_NS - 1,
+                           occupancy_grid_message(field.map, _stamp(EPOCH_NS)), LATCHED),
                 BagMessage('/sample_sites', EPOCH_NS, MarkerArray(markers=markers), LATCHED),
                 BagMessage('/goal_pose', EPOCH_NS + 1, _pose(*field.depot, EPOCH_NS), GOAL_QOS)]
     cache = GeodesicCache()

@@ -1,4 +1,4 @@
-"""Planner data to outgoing messages: the path, its RViz markers and the status."""
+"""Planner data to outgoing messages: the path, its RViz markers, the status, maps."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ from typing import Mapping, Sequence
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point as PointMsg, PoseStamped, Quaternion
-from nav_msgs.msg import Path
+from nav_msgs.msg import OccupancyGrid, Path
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from nco2_ros.grid import OccupancyMap
 from nco2_ros.ros.inputs import Point
 
 OK = DiagnosticStatus.OK
@@ -55,6 +56,20 @@ def path_message(frame: str, stamp: Time, points: Sequence[Point]) -> Path:
         orientation.z, orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
         poses.append(stamped)
     message.poses = poses
+    return message
+
+
+def occupancy_grid_message(occupancy_map: OccupancyMap, stamp: Time) -> OccupancyGrid:
+    """Build the ``nav_msgs/OccupancyGrid`` of a map, as map_server publishes it."""
+    height, width = occupancy_map.shape
+    message = OccupancyGrid()
+    message.header.frame_id = occupancy_map.frame_id
+    message.header.stamp = message.info.map_load_time = stamp
+    message.info.resolution = occupancy_map.resolution
+    message.info.width, message.info.height = width, height
+    message.info.origin.position.x, message.info.origin.position.y = occupancy_map.origin
+    message.info.origin.orientation.w = 1.0
+    message.data = occupancy_map.occupancy.ravel().tolist()
     return message
 
 
