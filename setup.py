@@ -26,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'nco2-solve = nco2_ros.cli:main',
+            'nco2-mission = nco2_ros.mission_cli:main',
             'nco2-train = nco2_ros.train_cli:main',
             'nco2-plot-training = nco2_ros.train_cli:plot_main',
             'planner = nco2_ros.ros.planner:main',

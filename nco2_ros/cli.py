@@ -12,6 +12,7 @@ import numpy as np
 
 from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.grid import DrivableGrid, GridSettings, map_instance, MapInstance, OccupancyMap
+from nco2_ros.problem import Problem
 from nco2_ros.solve import METHODS, solve, SolveParams
 from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
 from nco2_ros.tsplib import (benchmark_rewards, read_rewards, read_tour, read_tsplib,
@@ -121,6 +122,16 @@ def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
     return FirstOf(*rules) if rules else None
 
 
+def tsplib_problem(args: argparse.Namespace) -> Problem:
+    """The problem the TSPLIB options describe (``--tsplib``, budget, rewards, ends, kappa)."""
+    tsp = read_tsplib(args.tsplib)
+    n = tsp.num_vertices
+    rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
+               else benchmark_rewards(n, args.rewards_seed))
+    return tsp.to_problem(rewards, _budget(args, tsp), args.pf, start=args.start,
+                          goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa))
+
+
 def _map_instance(args: argparse.Namespace) -> MapInstance:
     if args.sites is None:
         raise ValueError('--map needs --sites')
@@ -160,14 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             instance = _map_instance(args)
             problem, n = instance.problem, len(instance.geodesics.joints)
         else:
-            tsp = read_tsplib(args.tsplib)
-            n = tsp.num_vertices
-            rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
-                       else benchmark_rewards(n, args.rewards_seed))
-            problem = tsp.to_problem(
-                rewards, _budget(args, tsp), args.pf, start=args.start,
-                goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa),
-            )
+            problem = tsplib_problem(args)
+            n = problem.num_vertices
         params = SolveParams(
             method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
             greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,

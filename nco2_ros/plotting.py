@@ -88,3 +88,27 @@ def plot_route(instance, path: Sequence[int], output: str | Path, title: str = '
     figure.savefig(output)
     plt.close(figure)
     return output
+
+
+def plot_missions(summaries, p_f: float, output: str | Path, title: str = '') -> Path:
+    """Draw the reward distribution per policy and each failure rate against ``P_f``."""
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    figure, (rewards, failures) = plt.subplots(1, 2, figsize=(11, 4.5), dpi=120)
+    names = [summary.policy for summary in summaries]
+    rewards.boxplot([[o.reward for o in summary.outcomes] for summary in summaries],
+                    tick_labels=names, showmeans=True)
+    rewards.set_ylabel('reward collected per mission')
+    rates = np.array([summary.failure_rate for summary in summaries])
+    low = rates - np.array([summary.failure_wilson_lo for summary in summaries])
+    high = np.array([summary.failure_wilson_hi for summary in summaries]) - rates
+    failures.bar(names, rates, yerr=[low, high], capsize=6, color='tab:blue', alpha=0.7,
+                 label='mission failure (95% Wilson)')
+    failures.axhline(p_f, color='tab:red', ls='--', label=f'P_f = {p_f:g}')
+    failures.set_ylabel('share of missions that ran out of energy')
+    failures.legend(fontsize=8)
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    figure.savefig(output)
+    plt.close(figure)
+    return output

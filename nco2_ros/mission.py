@@ -1,0 +1,309 @@
+"""
+Closed-loop missions: the robot follows a plan, travel costs are realized, it may replan.
+
+A mission starts at the problem's start with a true budget (the scalar budget,
+or one of the budget samples drawn at random: the energy the robot really has).
+At each vertex it reaches, the policy decides the rest of the path; every leg's
+cost is drawn from the cost model; the mission fails as soon as the spent
+energy exceeds the budget, and ends at the goal otherwise.  Mission ``m`` sees
+the same realized edge costs (and, with ``estimate_noise``, the same estimator
+errors) whatever policy runs: common random numbers make policies comparable
+mission by mission.
+
+Policies:
+
+- ``plan-once``: plan at the start, follow that path.
+- ``replan``: plan again at every vertex on the residual problem with the
+  chance constraint ``P_f`` re-imposed (what the node did before ``risk_policy``).
+- ``replan:K``: the same at every K-th vertex only.
+- ``risk-budget``: plan again at every vertex, but account for the *mission's*
+  risk instead of re-imposing ``P_f``.  The first plan gets the allowance
+  ``A_0 = P_f``.  A decision with allowance ``A`` picks a plan of failure
+  ``F <= A`` (the rest of the old plan when nothing collects more); its next
+  leg alone fails with probability ``q``.  If the robot survives that leg, the
+  next allowance is ``(A - F) / (1 - q)`` (the unused allowance) plus
+  ``s (F - q) / (1 - q) + (1 - s) F_rest``, where ``F_rest`` is the failure of
+  the rest of the plan given what the leg really cost and ``s`` is
+  ``risk_smoothing`` (default 0).  Averaged over the leg (failing branches count
+  1), the next allowance equals ``A``: the allowance is a martingale, it is 1
+  once the mission failed and at least 0 when it ends at the goal, so the
+  mission fails with probability at most ``A_0 = P_f``.  With ``s = 0`` the rest
+  of the old plan always fits the allowance, so the robot is never forced to cut
+  sites after an unlucky leg (the bound then holds whenever the first plan
+  meets ``P_f``); unlike ``replan``, an unlucky leg raises the allowance and a
+  lucky one lowers it.
+
+Budget samples are conditioned on survival: once ``s`` is spent, samples at or
+below ``s`` are impossible and the residual samples are ``B_i - s`` for the rest.
+With ``estimate_noise`` the planner sees instead what a battery estimator would
+publish: samples around a noisy estimate of the remaining energy.
+
+Shapes: N vertices, M missions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.stats
+import torch
+
+from nco2_ros.problem import Problem
+from nco2_ros.risk import failure_probability
+from nco2_ros.solve import solve, SolveParams
+from nco2_ros.stop import StoppingCriterion
+
+POLICIES = ('plan-once', 'replan', 'risk-budget')
+DEFAULT_POLICY = 'risk-budget'
+_SMALLEST_PF = 1e-9  # Problem needs p_f > 0; an allowance of 0 admits only risk-free plans
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """How missions are simulated and planned."""
+
+    params: SolveParams = field(default_factory=SolveParams)
+    stop: StoppingCriterion | None = None  # per decision
+    estimate_noise: float = 0.0  # relative sd of the battery estimate (0: exact residual)
+    estimate_samples: int = 20  # budget samples an estimator publishes
+    # risk-budget: how much of the allowance is the plan's expected failure (1) rather
+    # than its rest's realized one (0); any value in [0, 1] keeps the bound.
+    risk_smoothing: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):
+            raise ValueError(f'estimate_noise must be in [0, 1), got {self.estimate_noise!r}')
+        if not 0.0 <= self.risk_smoothing <= 1.0:
+            raise ValueError(f'risk_smoothing must be in [0, 1], got {self.risk_smoothing!r}')
+        if self.estimate_samples < 1:
+            raise ValueError(f'estimate_samples must be >= 1, got {self.estimate_samples}')
+
+
+def parse_policy(name: str) -> tuple[str, int]:
+    """Return ``(kind, every)`` for a policy name; ValueError names the valid ones."""
+    if name.startswith('replan:'):
+        try:
+            every = int(name.split(':', 1)[1])
+        except ValueError:
+            every = 0
+        if every < 1:
+            raise ValueError(f'policy {name!r}: replan:K needs an integer K >= 1')
+        return 'replan', every
+    if name not in POLICIES:
+        raise ValueError(f'policy must be one of {", ".join(POLICIES)} or replan:K, '
+                         f'got {name!r}')
+    return name, 1
+
+
+@dataclass(frozen=True)
+class MissionOutcome:
+    """One mission under one policy."""
+
+    failed: bool
+    reward: float  # collected before the end (a failed mission keeps what it collected)
+    spent: float
+    budget: float  # the true budget
+    decisions: int
+    visited: tuple[int, ...]
+    first_failure: float  # the first plan's failure probability
+    decision_time: float = field(compare=False)  # seconds, summed (a clock, not an outcome)
+
+
+@dataclass(frozen=True)
+class PolicySummary:
+    """Missions of one policy, summarized."""
+
+    policy: str
+    missions: int
+    failures: int
+    failure_rate: float
+    failure_wilson_lo: float
+    failure_wilson_hi: float
+    reward_mean: float
+    reward_zero_on_fail_mean: float
+    decisions_mean: float
+    decision_time_mean: float  # seconds per decision
+    outcomes: tuple[MissionOutcome, ...]
+
+    def as_dict(self) -> dict[str, object]:
+        values = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        values.pop('outcomes')
+        return values
+
+
+class _World:
+    """One mission's randomness: its true budget, edge costs and estimator errors."""
+
+    def __init__(self, problem: Problem, seed: int, mission: int, settings: MissionSettings):
+        rng = np.random.default_rng([seed, mission])
+        n = problem.num_vertices
+        self.budget = float(problem.budget[rng.integers(problem.budget.size)])
+        generator = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
+        distances = torch.from_numpy(np.array(problem.distances))
+        # shape: (N, N): the cost the robot pays the first time it drives i -> j
+        self.costs = problem.cost_model.sample(distances, 1, generator)[..., 0].numpy()
+        self.noise = rng.standard_normal((n + 1, settings.estimate_samples + 1))
+        self.solver_seed = int(rng.integers(2 ** 31))
+
+
+def simulate(problem: Problem, policy: str, missions: int, seed: int = 0,
+             settings: MissionSettings | None = None,
+             progress: Callable[[int], None] | None = None) -> PolicySummary:
+    """Run ``missions`` missions of ``policy`` on ``problem``; mission m is the same world."""
+    settings = settings or MissionSettings()
+    parse_policy(policy)
+    if missions < 1:
+        raise ValueError(f'missions must be >= 1, got {missions}')
+    outcomes = []
+    for m in range(missions):
+        outcomes.append(run_mission(problem, policy, _World(problem, seed, m, settings),
+                                    settings))
+        if progress is not None:
+            progress(1)
+    return summarize(policy, outcomes)
+
+
+def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
+    count = len(outcomes)
+    failures = sum(o.failed for o in outcomes)
+    interval = scipy.stats.binomtest(failures, count).proportion_ci(method='wilson')
+    decisions = sum(o.decisions for o in outcomes)
+    return PolicySummary(
+        policy=policy, missions=count, failures=failures, failure_rate=failures / count,
+        failure_wilson_lo=float(interval.low), failure_wilson_hi=float(interval.high),
+        reward_mean=float(np.mean([o.reward for o in outcomes])),
+        reward_zero_on_fail_mean=float(np.mean([0.0 if o.failed else o.reward
+                                                for o in outcomes])),
+        decisions_mean=decisions / count,
+        decision_time_mean=sum(o.decision_time for o in outcomes) / max(decisions, 1),
+        outcomes=tuple(outcomes))
+
+
+def run_mission(problem: Problem, policy: str, world: _World,
+                settings: MissionSettings) -> MissionOutcome:
+    """Drive one mission; see the module docstring for the policies."""
+    kind, every = parse_policy(policy)
+    here, spent, reward = problem.start, 0.0, 0.0
+    visited = [problem.start]
+    decisions, decision_time = 0, 0.0
+    plan: list[int] = []  # the rest of the followed plan, from ``here`` to the goal
+    carry = (0.0, 0.0)  # (unused allowance, plan failure given survival) after a decision
+    first_failure = math.nan
+    step = 0
+    while True:
+        decide = not plan or (kind != 'plan-once' and step % every == 0)
+        if decide:
+            budget = _residual_budget(problem, spent, world, decisions, settings)
+            if budget is None:
+                break  # the estimator says nothing is left: the robot stops where it is
+            tick = time.perf_counter()
+            plan, carry, failure = _decide(problem, kind, here, visited, plan, budget, carry,
+                                           world.solver_seed + decisions, settings)
+            decision_time += time.perf_counter() - tick
+            if decisions == 0:
+                first_failure = failure
+            decisions += 1
+        if len(plan) < 2:
+            break
+        following = plan[1]
+        spent += float(world.costs[here, following])
+        if spent > world.budget:
+            return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
+                                  first_failure, decision_time)
+        here = following
+        plan = plan[1:]
+        step += 1
+        visited.append(here)
+        reward += float(problem.rewards[here])  # R(P) counts every vertex but the start
+        if here == problem.goal:
+            break
+    return MissionOutcome(False, reward, spent, world.budget, decisions, tuple(visited),
+                          first_failure, decision_time)
+
+
+def _residual_budget(problem, spent, world, decision, settings) -> np.ndarray | None:
+    """The budget samples the planner sees after ``spent``: survival-conditioned, or estimated."""
+    if settings.estimate_noise > 0.0:
+        # A battery estimator: a noisy estimate of what is left, and its own spread.
+        noise = world.noise[min(decision, len(world.noise) - 1)]
+        estimate = (world.budget - spent) * (1.0 + settings.estimate_noise * noise[0])
+        samples = estimate * (1.0 + settings.estimate_noise * noise[1:])
+        samples = samples[samples > 0.0]
+    else:
+        samples = problem.budget[problem.budget > spent] - spent
+    return samples if samples.size else None
+
+
+def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
+    """
+    Plan the rest of the mission from ``here``.
+
+    Returns ``(plan, carry, failure)``: ``carry`` is the allowance ``risk-budget``
+    hands to the surviving branches of the next leg, ``failure`` the chosen
+    plan's conditional failure probability.
+    """
+    vertices = _residual_vertices(problem, here, visited)
+    index = {v: k for k, v in enumerate(vertices)}
+    generator = torch.Generator().manual_seed(seed)
+
+    def failure_of(residual, path):
+        return failure_probability(residual, path, generator,
+                                   settings.params.evaluation_samples).probability
+
+    allowance = problem.p_f
+    rest = None
+    if kind == 'risk-budget' and plan:
+        rest = tuple(index[v] for v in plan)
+        rest_failure = failure_of(_residual_problem(problem, vertices, budget, problem.p_f),
+                                  rest)
+        slack, expected = carry
+        smoothing = settings.risk_smoothing
+        allowance = slack + smoothing * expected + (1.0 - smoothing) * rest_failure
+    residual = _residual_problem(problem, vertices, budget,
+                                 min(max(allowance, _SMALLEST_PF), 1.0 - _SMALLEST_PF))
+    result = solve(residual, settings.params, settings.stop, seed=seed)
+    chosen, failure = result.path, result.failure
+    if rest is not None and rest_failure <= allowance + 1e-12 and not (
+            result.meets_pf and result.reward > residual.path_reward(rest) + 1e-9):
+        # The rest of the old plan fits the allowance: keep it unless the new plan
+        # collects more within it.
+        chosen, failure = rest, rest_failure
+    if kind != 'risk-budget' or len(chosen) < 2:
+        return [vertices[v] for v in chosen], (0.0, 0.0), failure
+    # The next leg alone fails with probability q, which ends the mission.  The
+    # surviving branches get the unused allowance (allowance - failure) / (1 - q)
+    # plus a blend of the plan's failure given survival, (failure - q) / (1 - q),
+    # and its rest's failure as it will then be: in expectation over the leg the
+    # allowance stays what it was (a martingale), see the module docstring.
+    leg = failure_of(residual, (0, chosen[1]))
+    survive = max(1.0 - leg, 1e-12)
+    carry = (max(allowance - failure, 0.0) / survive, max(failure - leg, 0.0) / survive)
+    return [vertices[v] for v in chosen], carry, failure
+
+
+def _rest_reward(problem: Problem, plan: Sequence[int]) -> float:
+    return float(problem.rewards[list(plan[1:-1])].sum())
+
+
+def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:
+    """``here``, the unvisited vertices, the goal: the residual problem's vertex order."""
+    seen = set(visited)
+    inner = [v for v in range(problem.num_vertices)
+             if v not in seen and v not in (here, problem.goal)]
+    return [here, *inner, problem.goal]
+
+
+def _residual_problem(problem: Problem, vertices: list[int], budget, p_f: float) -> Problem:
+    picked = np.asarray(vertices)
+    rewards = problem.rewards[picked].copy()
+    rewards[0] = 0.0
+    loop = vertices[0] == vertices[-1]
+    if loop:
+        picked, rewards = picked[:-1], rewards[:-1]
+    return Problem(problem.distances[np.ix_(picked, picked)], rewards, 0,
+                   0 if loop else len(picked) - 1, budget, p_f, problem.cost_model,
+                   name=problem.name)

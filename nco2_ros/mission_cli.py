@@ -1,0 +1,138 @@
+"""``nco2-mission``: simulate closed-loop missions of planning policies on a TSPLIB graph."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+import sys
+from typing import Sequence
+
+from tqdm import tqdm
+
+from nco2_ros.cli import OneLineParser, tsplib_problem
+from nco2_ros.stop import MaxIterations
+
+PROG = 'nco2-mission'
+COLUMNS = ('policy', 'missions', 'failures', 'failure_rate', 'failure_wilson_lo',
+           'failure_wilson_hi', 'reward_mean', 'reward_zero_on_fail_mean', 'decisions_mean',
+           'decision_time_mean')
+
+
+def _parser() -> OneLineParser:
+    parser = OneLineParser(prog=PROG, description=(
+        'Run N missions per policy: the robot follows its plan, edge costs are realized '
+        '(the same ones for every policy), it replans as the policy says; print failure '
+        'rates (95% Wilson interval), rewards and decision times.'))
+    parser.add_argument('--tsplib', required=True, type=Path, help='TSPLIB .tsp file')
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument('--budget', type=float, help='travel budget (default: half the '
+                        'optimal tour of a .opt.tour file beside the .tsp)')
+    budget.add_argument('--budget-samples', type=Path,
+                        help='budget samples, one per line: each mission draws its true '
+                             'budget from them')
+    parser.add_argument('--pf', type=float, default=0.1, help='failure bound P_f in (0, 1)')
+    parser.add_argument('--start', type=int, default=0, help='start vertex (0-based)')
+    parser.add_argument('--goal', type=int, help='goal vertex (0-based; default: last)')
+    rewards = parser.add_mutually_exclusive_group()
+    rewards.add_argument('--rewards-seed', type=int, default=0,
+                         help='rewards = numpy.random.default_rng(SEED).random(N)')
+    rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
+    parser.add_argument('--kappa', type=float, default=0.5, help='deterministic cost share')
+    parser.add_argument('--method', choices=('nco2', 'baseline', 'local'), default='nco2',
+                        help='planner at every decision')
+    parser.add_argument('--policy', default='plan-once,replan,risk-budget',
+                        help='comma-separated: plan-once, replan, replan:K (every K-th '
+                             'vertex), risk-budget (default of the node)')
+    parser.add_argument('--missions', type=int, default=200, help='missions per policy')
+    parser.add_argument('--seed', type=int, default=0, help='mission seed (same seed, same '
+                        'worlds)')
+    parser.add_argument('--estimate-noise', type=float, default=0.0,
+                        help='relative sd of the battery estimate the planner sees (0: the '
+                             'exact residual)')
+    parser.add_argument('--risk-smoothing', type=float, default=0.0,
+                        help='risk-budget: share of the allowance taken from the plan\'s '
+                             'expected failure rather than its rest\'s realized one, [0, 1]')
+    parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
+    parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
+    parser.add_argument('--csv', type=Path, help='write one row per policy here')
+    parser.add_argument('--markdown', type=Path, help='write a Markdown table here')
+    parser.add_argument('--plot', type=Path, help='PNG: reward distribution, failure vs P_f')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from nco2_ros.mission import (DEFAULT_POLICY, MissionSettings, parse_policy,
+                                  simulate)  # heavy imports after the argument checks
+    from nco2_ros.solve import SolveParams
+
+    try:
+        policies = [name.strip() for name in args.policy.split(',') if name.strip()]
+        if not policies:
+            raise ValueError('--policy names no policy')
+        for name in policies:
+            parse_policy(name)
+        if args.missions < 1:
+            raise ValueError(f'--missions must be >= 1, got {args.missions}')
+        problem = tsplib_problem(args)
+        settings = MissionSettings(
+            params=SolveParams(method=args.method, num_rollouts=args.rollouts,
+                               num_samples=args.samples),
+            stop=MaxIterations(1), estimate_noise=args.estimate_noise,
+            risk_smoothing=args.risk_smoothing)
+    except (OSError, ValueError) as error:
+        print(f'{PROG}: error: {str(error).replace("estimate_noise", "--estimate-noise")}',
+              file=sys.stderr)
+        return 2
+    summaries = []
+    with tqdm(total=len(policies) * args.missions, desc='missions', unit='mission',
+              file=sys.stderr, disable=None) as bar:
+        for name in policies:
+            bar.set_postfix_str(name)
+            summaries.append(simulate(problem, name, args.missions, args.seed, settings,
+                                      progress=bar.update))
+    rows = [summary.as_dict() for summary in summaries]
+    if args.csv is not None:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.csv, 'w', newline='') as handle:
+            writer = csv.DictWriter(handle, COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+    if args.markdown is not None:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(markdown(problem, args, rows))
+    if args.plot is not None:
+        from nco2_ros.plotting import plot_missions  # matplotlib only when asked for
+
+        plot_missions(summaries, problem.p_f, args.plot,
+                      f'{problem.name}: {args.method}, {args.missions} missions per policy')
+    if args.json:
+        print(json.dumps({
+            'instance': problem.name, 'p_f': problem.p_f, 'method': args.method,
+            'budget': float(problem.budget[0]) if problem.budget.size == 1
+            else problem.budget.tolist(), 'seed': args.seed,
+            'estimate_noise': args.estimate_noise, 'default_policy': DEFAULT_POLICY,
+            'policies': {row['policy']: row for row in rows}}))
+    else:
+        print(markdown(problem, args, rows), end='')
+    return 0
+
+
+def markdown(problem, args, rows) -> str:
+    lines = [f'{problem.name}, P_f {problem.p_f:g}, method {args.method}, seed {args.seed}, '
+             f'estimate noise {args.estimate_noise:g}', '',
+             '| policy | missions | failure (95% Wilson) | reward | reward, failed = 0 | '
+             'decisions | ms / decision |', '|---|---|---|---|---|---|---|']
+    for row in rows:
+        lines.append(
+            f'| {row["policy"]} | {row["missions"]} | {row["failure_rate"]:.3f} '
+            f'[{row["failure_wilson_lo"]:.3f}, {row["failure_wilson_hi"]:.3f}] | '
+            f'{row["reward_mean"]:.2f} | {row["reward_zero_on_fail_mean"]:.2f} | '
+            f'{row["decisions_mean"]:.1f} | {row["decision_time_mean"] * 1e3:.1f} |')
+    return '\n'.join(lines) + '\n'
+
+
+if __name__ == '__main__':
+    sys.exit(main())

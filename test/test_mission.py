@@ -1,0 +1,98 @@
+"""Closed-loop missions: common random numbers, risk accounting, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from nco2_ros import Problem, SolveParams
+from nco2_ros.mission import MissionSettings, parse_policy, simulate
+from nco2_ros.mission_cli import main
+
+LOCAL = MissionSettings(params=SolveParams(method='local'))
+
+
+def small_problem(seed=0, n=12, budget=2.2, p_f=0.1):
+    rng = np.random.default_rng(seed)
+    points = rng.random((n, 2))
+    return Problem.from_coordinates(points, rng.random(n), 0, n - 1, budget, p_f)
+
+
+def test_policies_see_the_same_worlds_and_runs_repeat():
+    problem = small_problem()
+    once = simulate(problem, 'plan-once', 30, seed=4, settings=LOCAL)
+    again = simulate(problem, 'plan-once', 30, seed=4, settings=LOCAL)
+    budget = simulate(problem, 'risk-budget', 30, seed=4, settings=LOCAL)
+    assert once.outcomes == again.outcomes
+    # Same first decision (the same first plan) and the same true budget, mission by mission.
+    for a, b in zip(once.outcomes, budget.outcomes):
+        assert a.budget == b.budget and a.first_failure == b.first_failure
+    for outcome in once.outcomes:
+        assert outcome.decisions == 1 and outcome.visited[0] == problem.start
+        assert outcome.reward == pytest.approx(problem.path_reward(outcome.visited))
+        assert outcome.failed == (outcome.spent > outcome.budget)
+        assert outcome.failed or outcome.visited[-1] == problem.goal
+
+
+def test_risk_budget_keeps_the_mission_within_pf_and_collects_at_least_plan_once():
+    problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
+    once = simulate(problem, 'plan-once', 300, seed=0, settings=LOCAL)
+    budget = simulate(problem, 'risk-budget', 300, seed=0, settings=LOCAL)
+    replan = simulate(problem, 'replan', 300, seed=0, settings=LOCAL)
+    assert once.failure_wilson_lo <= 0.1 and budget.failure_wilson_lo <= 0.1
+    assert budget.reward_mean >= 0.99 * once.reward_mean
+    assert budget.decisions_mean > 1 and replan.decisions_mean > 1
+    assert 0.0 <= budget.failure_wilson_lo <= budget.failure_rate <= budget.failure_wilson_hi
+
+
+def test_replan_every_k_vertices_and_noisy_estimates():
+    problem = small_problem(seed=2)
+    every_two = simulate(problem, 'replan:2', 20, seed=1, settings=LOCAL)
+    every_one = simulate(problem, 'replan', 20, seed=1, settings=LOCAL)
+    assert every_two.decisions_mean < every_one.decisions_mean
+    noisy = MissionSettings(params=SolveParams(method='local'), estimate_noise=0.05)
+    summary = simulate(problem, 'risk-budget', 20, seed=1, settings=noisy)
+    assert summary.missions == 20 and np.isfinite(summary.reward_mean)
+
+
+def test_budget_samples_are_conditioned_on_survival():
+    problem = Problem.from_coordinates(small_problem().coordinates, small_problem().rewards,
+                                       0, 11, np.linspace(1.8, 2.6, 9), 0.1)
+    summary = simulate(problem, 'risk-budget', 20, seed=0, settings=LOCAL)
+    assert {o.budget for o in summary.outcomes} <= set(problem.budget.tolist())
+
+
+@pytest.mark.parametrize('name', ['replan:0', 'replan:x', 'sometimes'])
+def test_unknown_policies_are_refused(name):
+    with pytest.raises(ValueError, match='policy'):
+        parse_policy(name)
+
+
+def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
+    code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', '--method',
+                 'local', '--missions', '4', '--policy', 'plan-once,risk-budget', '--json',
+                 '--csv', str(tmp_path / 'm.csv'), '--markdown', str(tmp_path / 'm.md'),
+                 '--plot', str(tmp_path / 'm.png')])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result['default_policy'] == 'risk-budget'
+    assert set(result['policies']) == {'plan-once', 'risk-budget'}
+    for row in result['policies'].values():
+        assert row['missions'] == 4
+        for key in ('failure_rate', 'failure_wilson_hi', 'reward_mean',
+                    'reward_zero_on_fail_mean', 'decision_time_mean'):
+            assert key in row
+    assert (tmp_path / 'm.csv').read_text().startswith('policy,missions')
+    assert '| risk-budget | 4 |' in (tmp_path / 'm.md').read_text()
+    assert (tmp_path / 'm.png').stat().st_size > 10_000
+
+
+@pytest.mark.parametrize('extra, message', [
+    (['--policy', 'often'], 'policy must be one of'),
+    (['--missions', '0'], '--missions must be >= 1'),
+    (['--estimate-noise', '2'], '--estimate-noise must be in'),
+])
+def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
+    code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and err.count('\n') == 1
