@@ -24,4 +24,6 @@
     unknown_is_free: false         # drive through unknown (-1) map cells
     snap_tolerance: 0.5            # m: points inside obstacles move this far at most, [0, 10]
     max_map_cells: 4000000         # larger maps are refused
+    risk_policy: mission           # mission: risk accounted over replans | per_plan: P_f each
+    max_plan_risk: 0.25            # mission: cap of any plan's failure probability, (0, 1]
     route_resolution: 0.5          # m: most spacing of planned_path poses on a map, [0.01, 10]

@@ -73,10 +73,13 @@ class MissionSettings:
     # risk-budget: how much of the allowance is the plan's expected failure (1) rather
     # than its rest's realized one (0); any value in [0, 1] keeps the bound.
     risk_smoothing: float = 0.0
+    max_allowance: float = 1.0  # risk-budget: cap of any plan's failure (lowers the bound)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):
             raise ValueError(f'estimate_noise must be in [0, 1), got {self.estimate_noise!r}')
+        if not 0.0 < self.max_allowance <= 1.0:
+            raise ValueError(f'max_allowance must be in (0, 1], got {self.max_allowance!r}')
         if not 0.0 <= self.risk_smoothing <= 1.0:
             raise ValueError(f'risk_smoothing must be in [0, 1], got {self.risk_smoothing!r}')
         if self.estimate_samples < 1:
@@ -262,7 +265,8 @@ def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
                                   rest)
         slack, expected = carry
         smoothing = settings.risk_smoothing
-        allowance = slack + smoothing * expected + (1.0 - smoothing) * rest_failure
+        allowance = min(slack + smoothing * expected + (1.0 - smoothing) * rest_failure,
+                        max(settings.max_allowance, problem.p_f))
     residual = _residual_problem(problem, vertices, budget,
                                  min(max(allowance, _SMALLEST_PF), 1.0 - _SMALLEST_PF))
     result = solve(residual, settings.params, settings.stop, seed=seed)

@@ -139,6 +139,7 @@ class Tracker:
         self.visited: set[str] = set()
         self.poses: list[tuple[tuple[float, float], frozenset[str]]] = []
         self.energies: list[np.ndarray] = []
+        self.allowances: list[float] = []  # the failure bound of every checked plan
         self.goal = (float(parameters.get('goal_x', 0.0)), float(parameters.get('goal_y', 0.0)))
         self.frame = 'map'
 
@@ -214,7 +215,10 @@ class Tracker:
             cost_model=ShiftedExponentialCost(self.kappa))
         failure = failure_probability(problem, tuple(range(len(points))),
                                       torch.Generator()).probability
-        assert failure <= self.p_f + 1e-12
+        # risk_policy mission: a plan may use the mission's allowance (P_f for the first one).
+        bound = float(status.get('risk_allowance', self.p_f))
+        assert failure <= bound * (1 + 1e-5) + 1e-12
+        self.allowances.append(bound)
         assert math.isclose(failure, float(status['failure_probability']), rel_tol=1e-4,
                             abs_tol=1e-9)
         return failure

@@ -96,3 +96,15 @@ def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
     code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', *extra])
     err = capsys.readouterr().err
     assert code == 2 and message in err and err.count('\n') == 1
+
+
+def test_benchmark_quick_mode_runs():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / 'benchmarks' / 'missions.py'
+    done = subprocess.run([sys.executable, str(script), '--quick'], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert '| random20_pf0.1 | 0.1 | risk-budget (nco2) |' in done.stdout

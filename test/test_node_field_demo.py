@@ -74,20 +74,30 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     published = [s for s in statuses if s['published'] == 'true']
     paths = [m.message for m in recorded if m.topic == '/planned_path']
     assert published and len(paths) == len(published)
-    assert all(float(s['failure_probability']) <= float(s['p_f']) for s in published)
+    # risk_policy mission: the first plan within P_f, each later one within the allowance.
+    assert float(published[0]['risk_allowance']) == float(published[0]['p_f'])
+    assert all(float(s['failure_probability']) <= float(s['risk_allowance']) * (1 + 1e-5)
+               for s in published)
+    assert all(float(s['risk_allowance']) <= 0.25 + 1e-9 for s in published)
     # Independently: each published route's legs, stop to stop, meet P_f exactly with the
     # budget samples of the update that triggered it.
     scenario_bag = read_bag(out / 'scenario')
     assert scenario_bag[0].topic == '/map'
     energies = [np.array(m.message.data) for m in scenario_bag if m.topic == '/budget_samples']
-    waypoints = [m.message for m in recorded if m.topic == '/planned_waypoints']
-    assert len(waypoints) == len(paths)
+    # A plan's route and stops share a stamp; the demo may stop between the two of its last.
+    stops_of = {(m.message.header.stamp.sec, m.message.header.stamp.nanosec): m.message
+                for m in recorded if m.topic == '/planned_waypoints'}
+    assert len(stops_of) >= len(paths) - 1
     cost = ShiftedExponentialCost(0.5)
-    for route, stops, status in zip(paths, waypoints, published):
+    for route, status in zip(paths, published):
+        stops = stops_of.get((route.header.stamp.sec, route.header.stamp.nanosec))
+        if stops is None:
+            continue
         legs = leg_lengths(route, stops)
         budget = energies[int(status['budget_updates']) - 1] / PARAMETERS['energy_per_meter']
         assert sum(legs) == pytest.approx(float(status['route_length_m']), rel=1e-4)
-        assert cost.exceedance(np.array(legs), budget) <= float(status['p_f']) + 1e-9
+        assert cost.exceedance(np.array(legs), budget) <= float(
+            status['risk_allowance']) * (1 + 1e-5) + 1e-9
 
 
 def leg_lengths(route, stops):

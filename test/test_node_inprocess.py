@@ -42,7 +42,8 @@ def start(graph, name, overrides):
 
 
 def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
-    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY}
+    # per_plan: every plan on its own meets P_f (the mission policy is tested below).
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': 'per_plan'}
     items, recorder, replayer, _ = start(graph, 'replan', parameters)
     replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()
@@ -57,8 +58,26 @@ def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
     assert any(int(status['sites_planned']) > 0 for _, status in replay.plans)
 
 
+def test_mission_risk_policy_carries_the_allowance_across_replans(graph):
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY}
+    items, recorder, replayer, _ = start(graph, 'replan', parameters)
+    tracker = Tracker(parameters)
+    replay = replay_lockstep(replayer, recorder, items, tracker)
+    replay.assert_expected()
+    statuses_ = [status for _, status in replay.plans]
+    assert all(status['risk_policy'] == 'mission' for status in statuses_)
+    # The first plan of the mission gets P_f; later ones the rest of the plan followed
+    # (given the newer, lower energy) plus what earlier plans left unused.
+    assert float(statuses_[0]['risk_allowance']) == parameters['p_f']
+    assert any(float(s['risk_allowance']) != parameters['p_f'] for s in statuses_[1:])
+    for before, after in zip(statuses_, statuses_[1:]):
+        assert float(after['risk_allowance']) >= float(before['risk_unused']) - 1e-6
+    assert all(f <= a * (1 + 1e-5) for f, a in zip(replay.failures, tracker.allowances))
+
+
 def test_bad_input_is_answered_with_reasons_and_never_an_unsafe_plan(graph):
-    parameters = {**make_bags().PARAMETERS['bad_input'], **FIRST_ONLY}
+    # per_plan: the bag's energies are test values, not a mission that spends them.
+    parameters = {**make_bags().PARAMETERS['bad_input'], **FIRST_ONLY, 'risk_policy': 'per_plan'}
     items, recorder, replayer, _ = start(graph, 'bad_input', parameters)
     replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()

@@ -58,7 +58,9 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
         updates = [i for i, _ in items if i.topic in ('/budget_samples', '/remaining_energy')]
         assert len(firsts) == len(updates)
         assert int(firsts[0]['sites_known']) == 30  # the latched sites arrived
-        assert max(replay.failures) <= 0.08
+        # risk_policy mission (the config's): the first plan within P_f, later ones within
+        # the mission's allowance (checked by the tracker).
+        assert replay.failures[0] <= 0.08 and tracker.allowances[0] == 0.08
 
         client = graph.tester.create_client(Trigger, f'{NAMESPACE}/nco2_planner/replan')
         response = graph.call(client, Trigger.Request())

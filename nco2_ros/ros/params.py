@@ -19,7 +19,8 @@ from nco2_ros.grid import GridSettings
 
 METHODS = ('nco2', 'baseline')
 DISTANCE_SOURCES = ('euclidean', 'map')
-CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES}
+RISK_POLICIES = ('mission', 'per_plan')
+CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES, 'risk_policy': RISK_POLICIES}
 MAX_SEED = 2 ** 31 - 1
 
 
@@ -87,6 +88,12 @@ PARAMETERS: dict[str, Spec] = {
                            'nearest drivable cell within this distance, else it is unreachable',
                            0.0, 10.0, unit='m'),
     'max_map_cells': Spec(4_000_000, 'map: larger maps are refused', 1, 100_000_000),
+    'risk_policy': Spec('mission', 'mission: a replan may be as risky as the rest of the plan '
+                        'being followed (plus what earlier plans left unused), so the whole '
+                        'mission stays within P_f; per_plan: every plan meets P_f on its own'),
+    'max_plan_risk': Spec(0.25, 'risk_policy mission: no plan may fail with a higher '
+                          'probability than this (or P_f, if higher)', 0.0, 1.0,
+                          open_low=True),
     'route_resolution': Spec(0.5, 'map: most distance between consecutive poses of '
                              'planned_path (every turn of the route is a pose too)',
                              0.01, 10.0, unit='m'),
@@ -168,6 +175,8 @@ class Settings:
     unknown_is_free: bool
     snap_tolerance: float
     max_map_cells: int
+    risk_policy: str
+    max_plan_risk: float
     route_resolution: float
 
     @classmethod

@@ -36,8 +36,9 @@ from nco2_ros.ros.inputs import (energy_samples, InputError, key_text, occupancy
 from nco2_ros.ros.outputs import (ERROR, OK, path_message, plan_markers, status_message,
                                   WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
-from nco2_ros.ros.planning import (Layout, Plan, plan_first, plan_refined, PlanRefused,
-                                   PlanRequest, time_left, warm_up)
+from nco2_ros.ros.planning import (keep_rest, Layout, MissionRisk, Plan, plan_first,
+                                   plan_refined, PlanRefused, PlanRequest, time_left, warm_up,
+                                   with_allowance)
 
 NODE_NAME = 'nco2_planner'
 
@@ -62,6 +63,7 @@ class Job:
     counts: dict[str, object]
     request: PlanRequest | None = None
     layout: Layout | None = None
+    allowance: float | None = None  # the plan's failure bound (P_f, or the mission's allowance)
     refusal: str = ''
     issues: list[str] = field(default_factory=list)
 
@@ -84,6 +86,7 @@ class PlannerNode(Node):
         self._map: OccupancyMap | None = None
         self._map_warned = False
         self._geodesics = GeodesicCache()  # used by the planning thread only
+        self._risk = MissionRisk()  # likewise
         self._budget_updates = 0
         self._pending: list[tuple[str, float]] = []
         self._issues: list[str] = []
@@ -314,12 +317,19 @@ class PlannerNode(Node):
             return
         request = job.request
         settings = request.settings
-        first = plan_first(problem, settings)
+        rest = None
+        job.allowance = settings.p_f
+        if settings.risk_policy == 'mission':
+            job.allowance, rest = self._risk.allowance(request, job.layout)
+            problem = with_allowance(problem, job.allowance)
+        first = keep_rest(plan_first(problem, settings), problem, rest)
         self._log_fallback(first)
         result = first.result
         if not result.meets_pf:
+            bound = ('P_f' if settings.risk_policy == 'per_plan'
+                     else 'the mission\'s risk allowance')
             reason = (f'goal unreachable within P_f: even the safest path found fails with '
-                      f'probability {result.failure:.3g} > P_f = {settings.p_f:g}; '
+                      f'probability {result.failure:.3g} > {bound} = {problem.p_f:.3g}; '
                       'the last plan stays')
             self._warn(reason)
             self._publish_status(job, ERROR, 'failed', reason, first)
@@ -344,6 +354,7 @@ class PlannerNode(Node):
 
     def _publish_plan(self, job: Job, plan: Plan) -> None:
         request, layout, path = job.request, job.layout, plan.result.path
+        self._risk.follow(request, layout, plan.result, job.allowance)
         route = layout.route(path, request.settings.route_resolution)
         stamp = self.get_clock().now().to_msg()
         self._path_pub.publish(path_message(request.frame, stamp, route))
@@ -373,6 +384,11 @@ class PlannerNode(Node):
             budget = job.request.budget
             values.update({'budget_samples': budget.size, 'budget_mean_m': float(budget.mean())})
         values['distance_source'] = settings.distance_source
+        values['risk_policy'] = settings.risk_policy
+        if job.allowance is not None:
+            values['risk_allowance'] = job.allowance
+            if plan is not None:
+                values['risk_unused'] = max(job.allowance - plan.result.failure, 0.0)
         if job.layout is not None:
             values['sites_unreachable'] = len(job.layout.unreachable)
             values['unreachable_sites'] = ' '.join(key_text(k) for k in job.layout.unreachable)

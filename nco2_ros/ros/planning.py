@@ -12,7 +12,9 @@ early when newer data arrives.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+import math
 import threading
 import time
 
@@ -136,6 +138,80 @@ class Layout:
             return [self.points[v] for v in path]
         dense = densify(self.instance.route(path), spacing)
         return [(float(x), float(y), 0.0) for x, y in dense]
+
+
+class MissionRisk:
+    """
+    The mission's risk allowance across replans (``risk_policy: mission``).
+
+    The library's ``risk-budget`` policy (``nco2_ros.mission``, with
+    ``risk_smoothing`` 0) as the node can run it: a plan may be as risky as the
+    rest of the plan being followed, given the latest energy estimate, plus
+    what the plans before left unused; the rest itself is kept unless a plan
+    collects more within that.  Between energy updates the robot may be
+    anywhere on a leg, so the failure of the leg in progress is not credited
+    back (which only makes the allowance smaller).  A new mission starts (the
+    allowance is ``P_f`` again) when nothing has been planned yet, ``P_f``
+    changed, the energy rose by more than ``RECHARGE`` (a charged or swapped
+    battery) or the robot is back at the depot with no sites left in its plan.
+    The allowance never exceeds ``max_plan_risk`` (an estimate revised sharply
+    down would otherwise let the robot follow a plan that is likely to fail);
+    capping only lowers it, so the mission's bound still holds.
+    """
+
+    RECHARGE = 0.05  # relative rise of the mean energy read as a recharge
+
+    def __init__(self) -> None:
+        self.followed: tuple[SiteKey, ...] | None = None  # the stops of the plan followed
+        self.slack = 0.0  # allowance the followed plan left unused
+        self.p_f: float | None = None
+        self.energy: float | None = None
+
+    def allowance(self, request: PlanRequest, layout: Layout) -> tuple[float, tuple | None]:
+        """Return the allowance for this plan and the rest of the followed plan, if any."""
+        settings = request.settings
+        energy = float(request.energy.mean())
+        at_depot = math.dist(request.start[:2], request.goal[:2]) <= settings.arrival_radius
+        if (self.followed is None or self.p_f != settings.p_f
+                or energy > (1.0 + self.RECHARGE) * self.energy
+                or (not self.followed and at_depot)):
+            self.followed, self.slack = None, 0.0
+            return settings.p_f, None
+        vertex = {key: v for v, (key, _, _) in enumerate(layout.sites, start=1)}
+        goal = layout.problem.num_vertices - 1
+        rest = (0, *(vertex[key] for key in self.followed if key in vertex), goal)
+        failure = layout.problem.cost_model.exceedance(
+            layout.problem.path_distances(rest), layout.problem.budget)
+        return min(self.slack + failure, max(settings.max_plan_risk, settings.p_f)), rest
+
+    def follow(self, request: PlanRequest, layout: Layout, result: Result,
+               allowance: float) -> None:
+        """Record the plan just published."""
+        self.followed = tuple(layout.path_keys(result.path))
+        self.slack = max(allowance - result.failure, 0.0)
+        self.p_f = request.settings.p_f
+        self.energy = float(request.energy.mean())
+
+
+def with_allowance(problem: Problem, allowance: float) -> Problem:
+    """Return the same problem with ``p_f`` = the allowance (clamped into (0, 1))."""
+    return dataclasses.replace(problem, p_f=min(max(allowance, 1e-9), 1.0 - 1e-9))
+
+
+def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
+    """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
+    if rest is None:
+        return plan
+    failure = problem.cost_model.exceedance(problem.path_distances(rest), problem.budget)
+    if failure is None or failure > problem.p_f:
+        return plan
+    result = plan.result
+    if result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9:
+        return plan
+    kept = dataclasses.replace(result, path=rest, reward=problem.path_reward(rest),
+                               failure=failure, failure_method='exact', failure_stderr=0.0,
+                               meets_pf=True)
+    return Plan(kept, plan.stage, plan.method, plan.fallback)
 
 
 @dataclass(frozen=True)

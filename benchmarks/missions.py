@@ -1,0 +1,150 @@
+"""
+Closed-loop missions of record: does replanning pay, and does the mission stay within P_f?
+
+Cases: random graphs of the paper's distribution (N = 20, 50, 100; B 2; P_f 0.05
+and 0.1), berlin52 / st70 / eil101 with the paper's budgets (P_f 0.1) and the
+bundled orchard field on its map (drivable distances).  Policies: plan once
+with nco2 and with local search, replanning at every vertex with P_f re-imposed
+(``replan``), and the node's ``risk-budget``; all with common random numbers
+(mission m of every policy sees the same costs and budget).  Missions seeds
+start at 1000, away from the seeds the policy was tried on (0-3).  Every
+finished (case, policy) goes to ``records.jsonl`` at once; a rerun skips them.
+
+    .venv/bin/python benchmarks/missions.py [--missions 1000] [--cases ...] [--quick]
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from nco2_ros import SolveParams
+from nco2_ros.generate import random_problem
+from nco2_ros.grid import DrivableGrid, GridSettings, map_instance
+from nco2_ros.mission import MissionSettings, simulate
+from nco2_ros.ros.field_demo import INITIAL_ENERGY, orchard, PARAMETERS
+from nco2_ros.stop import MaxIterations
+from nco2_ros.tsplib import benchmark_rewards, read_tsplib
+
+SHARED = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'tsplib'
+OUT = Path(__file__).resolve().parent / 'results' / 'missions'
+PAPER_BUDGETS = {'berlin52': 3771, 'st70': 337, 'eil101': 314}
+POLICIES = (('plan-once', 'nco2'), ('plan-once', 'local'), ('replan', 'nco2'),
+            ('risk-budget', 'nco2'))
+SEED = 1000
+
+
+def cases():
+    """Every case of record: name -> a function building its problem."""
+    table = {}
+    for n in (20, 50, 100):
+        for p_f in (0.05, 0.1):
+            table[f'random{n}_pf{p_f:g}'] = (
+                lambda n=n, p_f=p_f: _random(n, p_f))
+    for name, budget in PAPER_BUDGETS.items():
+        table[f'{name}_pf0.1'] = lambda name=name, budget=budget: read_tsplib(
+            SHARED / f'{name}.tsp').to_problem(
+                benchmark_rewards(read_tsplib(SHARED / f'{name}.tsp').num_vertices, 0),
+                budget, 0.1)
+    table['orchard_pf0.1'] = _orchard
+    return table
+
+
+def _random(n, p_f):
+    problem = random_problem(n, np.random.default_rng([SEED, n]), budget=2.0, p_f=p_f)
+    if problem.start == problem.goal:  # a path, as in the other cases
+        problem = random_problem(n, np.random.default_rng([SEED, n, 1]), budget=2.0, p_f=p_f)
+    return problem
+
+
+def _orchard():
+    field = orchard(0)
+    grid = DrivableGrid(field.map, GridSettings(robot_radius=PARAMETERS['robot_radius']))
+    points = np.array([field.depot, *((x, y) for _, x, y, _ in field.sites), field.depot])
+    rewards = np.array([0.0, *(r for *_, r in field.sites), 0.0])
+    budget = INITIAL_ENERGY / PARAMETERS['energy_per_meter']
+    return map_instance(grid, points[:-1], rewards[:-1], 0, 0, budget, PARAMETERS['p_f']).problem
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--missions', type=int, default=1000)
+    parser.add_argument('--cases', default='', help='comma-separated case names (default all)')
+    parser.add_argument('--out', type=Path, default=OUT)
+    parser.add_argument('--quick', action='store_true', help='one small case, 5 missions')
+    parser.add_argument('--estimate-noise', type=float, default=0.0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    table = cases()
+    names = [n for n in args.cases.split(',') if n] or list(table)
+    if args.quick:
+        names, args.missions = ['random20_pf0.1'], 5
+    unknown = set(names) - set(table)
+    if unknown:
+        parser.error(f'unknown cases: {", ".join(sorted(unknown))}')
+    args.out.mkdir(parents=True, exist_ok=True)
+    records = args.out / 'records.jsonl'
+    done = {}
+    if records.exists():
+        for line in records.read_text().splitlines():
+            row = json.loads(line)
+            done[(row['case'], row['policy'], row['method'], row['missions'],
+                  row['estimate_noise'])] = row
+    units = [(case, policy, method) for case in names for policy, method in POLICIES]
+    with tqdm(total=len(units), desc='cases x policies') as bar:
+        for case, policy, method in units:
+            key = (case, policy, method, args.missions, args.estimate_noise)
+            if key not in done:
+                problem = table[case]()
+                settings = MissionSettings(params=SolveParams(method=method),
+                                           stop=MaxIterations(1),
+                                           estimate_noise=args.estimate_noise)
+                tick = time.perf_counter()
+                summary = simulate(problem, policy, args.missions, SEED, settings)
+                row = {'case': case, 'policy': policy, 'method': method,
+                       'estimate_noise': args.estimate_noise, 'p_f': problem.p_f,
+                       'seconds': time.perf_counter() - tick, **summary.as_dict()}
+                row['policy'], row['missions'] = policy, args.missions
+                done[key] = row
+                if not args.quick:
+                    with open(records, 'a') as handle:
+                        handle.write(json.dumps(row) + '\n')
+            bar.update()
+    print(report([done[(c, p, m, args.missions, args.estimate_noise)] for c, p, m in units],
+                 names))
+    return 0
+
+
+def report(rows, names) -> str:
+    lines = ['| case | P_f | policy | failure (95% Wilson) | reward | reward, failed = 0 | '
+             'ms / decision | vs plan-once nco2 |', '|---|---|---|---|---|---|---|---|']
+    ratios = []
+    for case in names:
+        of_case = [r for r in rows if r['case'] == case]
+        base = next(r for r in of_case if r['policy'] == 'plan-once' and r['method'] == 'nco2')
+        for row in of_case:
+            ratio = row['reward_mean'] / base['reward_mean'] if base['reward_mean'] else math.nan
+            if row['policy'] == 'risk-budget':
+                ratios.append(ratio)
+            lines.append(
+                f'| {case} | {row["p_f"]:g} | {row["policy"]} ({row["method"]}) | '
+                f'{row["failure_rate"]:.3f} [{row["failure_wilson_lo"]:.3f}, '
+                f'{row["failure_wilson_hi"]:.3f}] | {row["reward_mean"]:.3f} | '
+                f'{row["reward_zero_on_fail_mean"]:.3f} | '
+                f'{row["decision_time_mean"] * 1e3:.1f} | {ratio:.3f} |')
+    finite = [r for r in ratios if math.isfinite(r) and r > 0]
+    if finite:
+        lines.append('')
+        lines.append(f'risk-budget / plan-once (nco2), geometric mean over {len(finite)} cases: '
+                     f'{math.exp(np.mean(np.log(finite))):.3f}; min {min(finite):.3f}')
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
