@@ -63,11 +63,12 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     out = tmp_path / 'field'
     completed = subprocess.run(
         [sys.executable, '-m', 'nco2_ros.ros.field_demo', '--out', str(out), '--rate', '40',
-         '--method', 'baseline'], cwd=REPO, env=env, capture_output=True, text=True,
-        timeout=10 * WAIT)
+         '--method', 'baseline', '--missions', '3'], cwd=REPO, env=env, capture_output=True,
+        text=True, timeout=10 * WAIT)
     assert completed.returncode == 0, completed.stdout + completed.stderr
     lines = completed.stdout.splitlines()
     assert any(' first ' in line and 'latency' in line for line in lines), completed.stdout
+    assert any(line.split()[:3] == ['risk-budget', 'mission', 'failure'] for line in lines)
     assert (out / 'field_plan.png').stat().st_size > 10_000
     recorded = read_bag(out / 'plans')
     statuses = [status_values(m.message) for m in recorded if m.topic == '/plan_status']

@@ -390,6 +390,30 @@ def summarize(run: Run, field: Orchard, messages: list[BagMessage], out: Path) -
     return bool(latencies) and len(latencies) <= len(run.sent)
 
 
+def repeated_missions(field: Orchard, method: str, missions: int, seed: int) -> None:
+    """Print mission failure and reward of plan-once and risk-budget on the field's map."""
+    from nco2_ros.grid import DrivableGrid, GridSettings, map_instance
+    from nco2_ros.mission import MissionSettings, simulate
+    from nco2_ros.solve import SolveParams
+    from nco2_ros.stop import MaxIterations
+
+    grid = DrivableGrid(field.map, GridSettings(robot_radius=PARAMETERS['robot_radius']))
+    points = np.array([field.depot, *((x, y) for _, x, y, _ in field.sites)])
+    rewards = np.array([0.0, *(r for *_, r in field.sites)])
+    problem = map_instance(grid, points, rewards, 0, 0,
+                           INITIAL_ENERGY / PARAMETERS['energy_per_meter'],
+                           PARAMETERS['p_f']).problem
+    settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1))
+    print(f'{missions} simulated missions per policy on the field (drivable distances, '
+          f'{method}, true energy {INITIAL_ENERGY} Wh):', flush=True)
+    for policy in ('plan-once', 'risk-budget'):
+        summary = simulate(problem, policy, missions, seed, settings)
+        print(f'  {policy:11s}  mission failure {summary.failure_rate:.3f} (95% Wilson '
+              f'{summary.failure_wilson_lo:.3f}-{summary.failure_wilson_hi:.3f}, P_f '
+              f'{problem.p_f:g})  reward {summary.reward_mean:.2f}  '
+              f'{summary.decisions_mean:.1f} decisions', flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='field_demo', description=__doc__.split('\n')[1])
     parser.add_argument('--out', type=Path, default=Path('out/field'), help='output folder')
@@ -398,6 +422,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--rate', type=float, default=5.0, help='replay speed-up (default 5)')
     parser.add_argument('--seed', type=int, default=0, help='field and mission seed')
     parser.add_argument('--method', choices=('nco2', 'baseline'), default='nco2')
+    parser.add_argument('--missions', type=int, default=50,
+                        help='then simulate this many missions per policy on the field '
+                             '(plan once vs the node\'s risk-budget policy); 0: skip')
     parser.add_argument('--domain-id', type=int, default=10 + os.getpid() % 90,
                         help='DDS domain of the run (default: from the process id)')
     args = parser.parse_args(argv)
@@ -428,6 +455,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         code = run.stop()
     planned = summarize(run, field, messages, args.out)
+    if args.missions > 0:
+        repeated_missions(field, args.method, args.missions, args.seed)
     if code != 0:
         # Seen once in CI after a complete run (the plans were all there): report, don't fail.
         print(f'warning: the planner exited with status {code} after SIGINT; see '
