@@ -217,8 +217,15 @@ class Tracker:
                                       torch.Generator()).probability
         # risk_policy mission: a plan may use the mission's allowance (P_f for the first one).
         bound = float(status.get('risk_allowance', self.p_f))
-        assert failure <= bound * (1 + 1e-5) + 1e-12
-        self.allowances.append(bound)
+        if status['stage'] == 'failed':
+            # Return to depot: nothing meets the bound; the route home is the least risky
+            # found, never riskier than the direct way.
+            assert 'return to depot' in status['reason']
+            direct = failure_probability(problem, (0, len(points) - 1), torch.Generator())
+            assert failure > bound and failure <= direct.probability + 1e-12
+        else:
+            assert failure <= bound * (1 + 1e-5) + 1e-12
+            self.allowances.append(bound)
         assert math.isclose(failure, float(status['failure_probability']), rel_tol=1e-4,
                             abs_tol=1e-9)
         return failure

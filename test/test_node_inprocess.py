@@ -83,11 +83,14 @@ def test_bad_input_is_answered_with_reasons_and_never_an_unsafe_plan(graph):
     replay.assert_expected()
     stages = [s['stage'] for s in answers(recorder)]
     assert stages.count('failed') == 2 and stages.count('refused') == 3
-    # Only the two good updates were planned; every plan is checked by replay_lockstep.
-    assert len(replay.plans) == 2
-    assert max(replay.failures) <= parameters['p_f']
+    # Two good updates were planned, and two with too little energy sent the robot home;
+    # every published plan is checked by replay_lockstep.
+    planned = [(f, s) for f, (_, s) in zip(replay.failures, replay.plans)]
+    assert [s['stage'] for _, s in planned].count('first') == 2
+    assert max(f for f, s in planned if s['stage'] == 'first') <= parameters['p_f']
     failed = [s for s in answers(recorder) if s['stage'] == 'failed']
-    assert all(s['published'] == 'false' and float(s['failure_probability']) > 0.1
+    assert all(s['published'] == 'true' and float(s['failure_probability']) > 0.1
+               and 'return to depot' in s['reason'] and s['sites_planned'] == '0'
                for s in failed)
 
 

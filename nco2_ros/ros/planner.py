@@ -328,11 +328,11 @@ class PlannerNode(Node):
         if not result.meets_pf:
             bound = ('P_f' if settings.risk_policy == 'per_plan'
                      else 'the mission\'s risk allowance')
-            reason = (f'goal unreachable within P_f: even the safest path found fails with '
-                      f'probability {result.failure:.3g} > {bound} = {problem.p_f:.3g}; '
-                      'the last plan stays')
+            # A stale plan would keep the robot sampling: head home along the safest way.
+            reason = (f'return to depot: no plan within {bound} = {problem.p_f:.3g}; the '
+                      f'least-risk route home fails with probability {result.failure:.3g}')
             self._warn(reason)
-            self._publish_status(job, ERROR, 'failed', reason, first)
+            self._publish_plan(job, first, level=ERROR, stage='failed', reason=reason)
             return
         self._publish_plan(job, first)
         if not settings.refines or self._interrupt.is_set():
@@ -352,7 +352,8 @@ class PlannerNode(Node):
             self._publish_status(job, OK, 'refined', 'no better path found', refined,
                                  published=False)
 
-    def _publish_plan(self, job: Job, plan: Plan) -> None:
+    def _publish_plan(self, job: Job, plan: Plan, level: bytes | None = None,
+                      stage: str | None = None, reason: str = '') -> None:
         request, layout, path = job.request, job.layout, plan.result.path
         self._risk.follow(request, layout, plan.result, job.allowance)
         route = layout.route(path, request.settings.route_resolution)
@@ -362,9 +363,14 @@ class PlannerNode(Node):
         self._markers_pub.publish(plan_markers(request.frame, stamp,
                                                [layout.points[v] for v in path], route))
         points = [layout.points[v] for v in path]
-        reason = '; '.join(job.issues)
-        self._publish_status(job, WARN if reason else OK, plan.stage, reason, plan)
+        issues = '; '.join(job.issues)
+        if level is None:
+            level = WARN if issues else OK
+        self._publish_status(job, level, stage or plan.stage,
+                             '; '.join(filter(None, [reason, issues])), plan, published=True)
         result = plan.result
+        if stage == 'failed':
+            return
         self.get_logger().info(
             f'plan {job.seq} ({plan.stage}, {plan.method}): {len(points) - 2} sites, reward '
             f'{result.reward:.3f}, failure {result.failure:.4f} ({result.failure_method}) '
@@ -407,7 +413,7 @@ class PlannerNode(Node):
             })
         values['latency_s'] = time.monotonic() - job.triggered
         summary = reason
-        if values['published']:
+        if values['published'] and stage != 'failed':
             summary = '; '.join(filter(None, [
                 f'{stage} plan: {values["sites_planned"]} sites, reward '
                 f'{values["expected_reward"]:.3f}, failure {values["failure_probability"]:.4f}'
