@@ -1,5 +1,5 @@
 """
-Closed-loop missions of record: does replanning pay, and does the mission stay within P_f?
+Closed-loop missions of record: what replanning pays, and whether missions stay within P_f.
 
 Cases: random graphs of the paper's distribution (N = 20, 50, 100; B 2; P_f 0.05
 and 0.1), berlin52 / st70 / eil101 with the paper's budgets (P_f 0.1) and the

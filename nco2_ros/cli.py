@@ -123,7 +123,7 @@ def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
 
 
 def tsplib_problem(args: argparse.Namespace) -> Problem:
-    """The problem the TSPLIB options describe (``--tsplib``, budget, rewards, ends, kappa)."""
+    """Build the problem the TSPLIB options describe (file, budget, rewards, ends, kappa)."""
     tsp = read_tsplib(args.tsplib)
     n = tsp.num_vertices
     rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None

@@ -229,7 +229,7 @@ def run_mission(problem: Problem, policy: str, world: _World,
 
 
 def _residual_budget(problem, spent, world, decision, settings) -> np.ndarray | None:
-    """The budget samples the planner sees after ``spent``: survival-conditioned, or estimated."""
+    """Return the budget samples the planner sees after ``spent`` (conditioned or estimated)."""
     if settings.estimate_noise > 0.0:
         # A battery estimator: a noisy estimate of what is left, and its own spread.
         noise = world.noise[min(decision, len(world.noise) - 1)]
@@ -294,7 +294,7 @@ def _rest_reward(problem: Problem, plan: Sequence[int]) -> float:
 
 
 def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:
-    """``here``, the unvisited vertices, the goal: the residual problem's vertex order."""
+    """Return ``here``, the unvisited vertices and the goal: the residual vertex order."""
     seen = set(visited)
     inner = [v for v in range(problem.num_vertices)
              if v not in seen and v not in (here, problem.goal)]
