@@ -24,9 +24,8 @@ from dataclasses import dataclass
 import math
 import os
 import time
-from typing import Sequence
+from typing import Sequence, TYPE_CHECKING
 
-import highspy
 import numpy as np
 import scipy.sparse
 import torch
@@ -34,6 +33,18 @@ import torch
 from nco2_ros.local_search import drop_ratios
 from nco2_ros.problem import Problem
 from nco2_ros.stop import FirstOf, MaxRuntime, Progress, StoppingCriterion
+
+if TYPE_CHECKING:
+    import highspy
+
+
+def _highspy():
+    """Import HiGHS on first use: the planner node and the other methods run without it."""
+    try:
+        import highspy
+    except ImportError:
+        raise ValueError('method milp needs HiGHS: pip install highspy==1.15.1') from None
+    return highspy
 
 
 @dataclass(frozen=True)
@@ -104,6 +115,7 @@ def solve_milp(
     (a path) is handed to HiGHS when it meets the SAA constraint; otherwise the
     lowest-ratio vertices are dropped from it until it does.
     """
+    highspy = _highspy()
     started = time.perf_counter()
     model = _Model(problem)
     alpha = problem.p_f if params.alpha is None else params.alpha
@@ -202,6 +214,7 @@ def _big_m(model: _Model, arc_costs: np.ndarray, budgets: np.ndarray) -> np.ndar
 
 
 def _lp(problem, model, arc_costs, budgets, big_m, allowed, generator) -> highspy.HighsLp:
+    highspy = _highspy()
     a, q = arc_costs.shape
     m = model.num_interior
     arcs = np.arange(a)

@@ -33,3 +33,25 @@ def test_importing_the_library_loads_no_ros_module():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == '[]'
+
+
+def test_the_node_and_the_other_methods_run_without_highspy():
+    import subprocess
+    import sys
+
+    # A None entry in sys.modules makes `import highspy` fail as if it were not installed.
+    code = ('import sys; sys.modules["highspy"] = None\n'
+            'import nco2_ros.ros.planner\n'
+            'from nco2_ros import Problem, solve, SolveParams\n'
+            'p = Problem.from_coordinates([[0, 0], [1, 0], [2, 0]], [0, 1, 0], 0, 2, 9.0, 0.1)\n'
+            'for method in ("baseline", "nco2", "local"):\n'
+            '    assert solve(p, SolveParams(method=method)).meets_pf\n'
+            'try:\n'
+            '    solve(p, SolveParams(method="milp"))\n'
+            'except ValueError as error:\n'
+            '    assert "highspy" in str(error)\n'
+            'else:\n'
+            '    raise AssertionError("milp ran without highspy")\n')
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
