@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 import sys
 from typing import NoReturn, Sequence
@@ -82,6 +83,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='sample from softmax of the heuristic instead of greedy arg-max')
     parser.add_argument('--iterations', type=int, default=1,
                         help='baseline: walks of --rollouts paths, fresh samples each; '
+                             'nco2 without --as-iters: walks from the predicted heatmap; '
                              'local: descents (later ones restart from perturbed paths)')
     parser.add_argument('--time-limit', type=float,
                         help='stop after this many seconds (milp default: 60)')
@@ -114,9 +116,16 @@ def _budget(args: argparse.Namespace,
 
 
 def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
-    # nco2 runs --as-iters iterations of active search; milp has only a time limit.
-    iterations = (MaxIterations(args.iterations) if args.method in ('baseline', 'local')
-                  else None)
+    if args.iterations < 1:
+        raise ValueError(f'--iterations must be >= 1, got {args.iterations}')
+    if args.time_limit is not None and not (math.isfinite(args.time_limit)
+                                            and args.time_limit >= 0):
+        raise ValueError(f'--time-limit must be finite and >= 0, got {args.time_limit}')
+    # nco2 with --as-iters runs that many active-search iterations (--time-limit may end
+    # them sooner); without, --iterations counts its walks.  milp has only a time limit.
+    counted = (args.method in ('baseline', 'local')
+               or (args.method == 'nco2' and args.as_iters == 0))
+    iterations = MaxIterations(args.iterations) if counted else None
     runtime = MaxRuntime(args.time_limit) if args.time_limit is not None else None
     rules = [rule for rule in (iterations, runtime) if rule is not None]
     return FirstOf(*rules) if rules else None

@@ -117,7 +117,8 @@ def solve(
     ``num_rollouts`` paths greedily with the paper's baseline heuristic; ``stop``
     (default: one iteration) ends the loop.  ``nco2``: the network predicts the
     heatmap once, active search fine-tunes it for ``active_search_iterations``
-    (``stop`` may end it earlier), then ``num_rollouts`` paths are sampled.
+    (``stop`` may end it earlier), then ``num_rollouts`` paths are sampled; without
+    active search, ``stop`` counts such walks (default: one).
     ``local``: insertion, 2-opt and drop/add local search; ``stop`` counts descents
     (default one; more are restarts from perturbed paths).  ``milp``: the SAA-MILP
     with ``milp_samples`` samples, solved by HiGHS from a ``local`` warm start until
@@ -137,15 +138,18 @@ def solve(
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     if params.method == 'baseline':
         iterations, t_model, t_as, t_path = _baseline(problem, params, stop, generator, incumbent)
+        walks = iterations
     else:
-        iterations, t_model, t_as, t_path = _nco2(problem, params, stop, generator, incumbent)
+        iterations, walks, t_model, t_as, t_path = _nco2(problem, params, stop, generator,
+                                                         incumbent)
+        iterations = iterations or walks
     chosen, estimate, meets_pf, least_risk = (incumbent.best, incumbent.estimate(incumbent.best),
                                               incumbent.meets_pf, False)
     if not meets_pf:
         least_risk = True
         chosen, estimate = _least_risk(problem, params, generator, incumbent.evaluated)
         meets_pf = estimate.probability <= problem.p_f
-    walks = iterations if params.method == 'baseline' else iterations + 1
+    walks += iterations if params.method == 'nco2' and params.active_search_iterations else 0
     stats = SolveStats(
         iterations=iterations,
         rollouts=walks * params.num_rollouts,
@@ -238,8 +242,15 @@ def _nco2(problem, params, stop, generator, incumbent):
         )
     t_as = time.perf_counter() - tick
     tick = time.perf_counter()
-    incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator))
-    return iterations, t_model, t_as, time.perf_counter() - tick
+    walks = 0
+    while True:
+        # Without active search the stopping rule counts walks from the predicted heatmap.
+        incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator))
+        walks += 1
+        if (stop is None or params.active_search_iterations > 0
+                or stop(Progress(walks, time.perf_counter() - tick))):
+            break
+    return iterations, walks, t_model, t_as, time.perf_counter() - tick
 
 
 @functools.lru_cache(maxsize=4)

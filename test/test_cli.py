@@ -156,3 +156,19 @@ def test_map_and_tsplib_are_exclusive(capsys, tmp_path, tsplib_dir):
     with pytest.raises(SystemExit) as exit_info:
         main(['--map', str(map_file), '--tsplib', str(tsplib_dir / 'berlin52.tsp')])
     assert exit_info.value.code == 2
+
+
+def test_iterations_count_nco2_walks_without_active_search(capsys, tsplib_dir):
+    code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
+                       '--iterations', 3, '--json')
+    assert code == 0
+    result = json.loads(out)
+    assert result['iterations'] == 3 and result['rollouts'] == 300
+
+
+@pytest.mark.parametrize('extra, flag', [(['--iterations', '0'], '--iterations'),
+                                         (['--time-limit', '-1'], '--time-limit')])
+def test_stopping_rule_errors_name_the_flag(capsys, tsplib_dir, extra, flag):
+    code, _, err = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
+                       *extra)
+    assert code == 2 and flag in err and err.count('\n') == 1

@@ -144,3 +144,15 @@ def test_nco2_uses_the_shipped_weights_by_default():
     problem = random_problem(40, seed=8, budget=2.0, p_f=0.05)
     result = solve(problem, SolveParams(method='nco2'), seed=0)
     assert result.meets_pf and result.reward > 0
+
+
+def test_every_method_honours_a_time_limit():
+    from nco2_ros.generate import random_problem
+
+    problem = random_problem(60, 3, budget=2.5, p_f=0.1)
+    for method in ('baseline', 'nco2', 'local'):
+        # Iteration counts far beyond what 0.3 s allows: only the time limit can end them.
+        params = SolveParams(method=method)
+        result = solve(problem, params, FirstOf(MaxIterations(10 ** 6), MaxRuntime(0.3)))
+        assert result.runtime < 3.0, method
+        assert result.stats.iterations > 1, method
