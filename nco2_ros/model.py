@@ -152,7 +152,8 @@ def load_model(path: str | Path | None = None) -> HeatmapModel:
     """
     Load a model saved by :func:`save_model` (default: the shipped weights).
 
-    Raises ValueError naming the file when it is missing or not a valid model file.
+    Raises ValueError naming the file when it is missing, not a valid model file, or
+    holds tensors of the wrong shape or with NaN / inf values.
     """
     path = Path(path) if path is not None else DEFAULT_WEIGHTS
     if not path.is_file():
@@ -163,5 +164,11 @@ def load_model(path: str | Path | None = None) -> HeatmapModel:
         model.load_state_dict(saved['state_dict'])
     except Exception as error:  # torch raises many types for a corrupt file
         raise ValueError(f'cannot load model weights from {path}: {error}') from None
+    # load_state_dict checks names and shapes; a diverged training run leaves NaN or inf.
+    broken = [name for name, tensor in model.state_dict().items()
+              if tensor.is_floating_point() and not torch.isfinite(tensor).all()]
+    if broken:
+        raise ValueError(f'model weights in {path} are not finite: {", ".join(broken[:3])}'
+                         + (f' and {len(broken) - 3} more' if len(broken) > 3 else ''))
     model.eval()
     return model

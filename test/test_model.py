@@ -4,7 +4,8 @@ import torch
 
 from nco2_ros.generate import random_problems
 from nco2_ros.losses import objective_loss, population_loss, reinforce_baseline_loss
-from nco2_ros.model import features, HeatmapModel, initialize, load_model, save_model
+from nco2_ros.model import (features, HeatmapModel, initialize, load_model, ModelConfig,
+                            save_model)
 from nco2_ros.walk import construct, ProblemBatch
 
 
@@ -79,6 +80,21 @@ def test_missing_or_corrupt_weights_name_the_file(tmp_path):
     corrupt.write_bytes(b'not a torch file')
     with pytest.raises(ValueError, match='cannot load model weights from .*corrupt.pt'):
         load_model(corrupt)
+
+
+def test_weights_with_nan_or_wrong_shapes_are_refused(tmp_path):
+    model = HeatmapModel(ModelConfig())
+    with torch.no_grad():
+        next(model.parameters()).fill_(float('nan'))
+    with pytest.raises(ValueError, match='not finite'):
+        load_model(save_model(model, tmp_path / 'nan.pt'))
+    saved = torch.load(save_model(HeatmapModel(ModelConfig()), tmp_path / 'ok.pt'),
+                       weights_only=True)
+    name = next(iter(saved['state_dict']))
+    saved['state_dict'][name] = torch.zeros(3, 1)
+    torch.save(saved, tmp_path / 'shape.pt')
+    with pytest.raises(ValueError, match='cannot load model weights from .*shape.pt'):
+        load_model(tmp_path / 'shape.pt')
 
 
 def test_shipped_weights_load():

@@ -168,6 +168,22 @@ def test_nco2_falls_back_to_baseline_when_the_model_cannot_load(tmp_path):
     assert plan.result.meets_pf
 
 
+def test_nco2_falls_back_to_baseline_when_the_weights_are_not_finite(tmp_path):
+    import torch
+
+    from nco2_ros.model import HeatmapModel, ModelConfig, save_model
+
+    model = HeatmapModel(ModelConfig())
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.fill_(float('nan'))
+    weights = save_model(model, tmp_path / 'nan.pt')
+    settings = Settings.from_mapping({'method': 'nco2', 'model_path': str(weights)})
+    plan = plan_first(request(settings).problem(), settings)
+    assert plan.method == 'baseline' and 'not finite' in plan.fallback
+    assert plan.result.meets_pf and len(plan.result.path) > 2  # sites, not the direct path
+
+
 def test_refinement_stops_when_newer_data_waits():
     settings = Settings.from_mapping({'method': 'baseline', 'active_search_iterations': 1000})
     interrupt = threading.Event()
