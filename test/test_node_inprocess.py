@@ -207,3 +207,16 @@ def test_nco2_plans_first_and_refined_with_a_model_file(graph, tmp_path):
     first, refined = [s for s in statuses(recorder) if s['stage'] in ('first', 'refined')]
     assert (first['method'], refined['method']) == ('nco2', 'nco2')
     assert first['fallback'] == refined['fallback'] == ''
+
+
+def test_a_burst_of_replan_calls_is_answered_call_by_call(graph):
+    from rclpy.qos import QoSProfile
+
+    graph.planner({'active_search_iterations': 0})
+    # A client's responses queue on its side: it needs a history as deep as its burst.
+    client = graph.tester.create_client(Trigger, '/nco2_planner/replan',
+                                        qos_profile=QoSProfile(depth=1000))
+    assert client.wait_for_service(timeout_sec=WAIT)
+    futures = [client.call_async(Trigger.Request()) for _ in range(200)]
+    assert wait_until(lambda: all(f.done() for f in futures), WAIT)
+    assert all(not f.result().success and 'no budget' in f.result().message for f in futures)

@@ -52,6 +52,9 @@ BUDGET_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 GOAL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 POSE_QOS = qos_profile_sensor_data
+# Requests queue here until the executor takes them: the default depth of 10 dropped most of
+# a burst of asynchronous calls (10 answers to 200).
+SERVICE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @dataclass
@@ -114,7 +117,7 @@ class PlannerNode(Node):
         self.create_subscription(PoseStamped, 'robot_pose', self._on_robot_pose, POSE_QOS)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal_pose, GOAL_QOS)
         self.create_subscription(OccupancyGrid, 'map', self._on_map, LATCHED)
-        self.create_service(Trigger, '~/replan', self._on_replan)
+        self.create_service(Trigger, '~/replan', self._on_replan, qos_profile=SERVICE_QOS)
         self._worker = threading.Thread(target=self._work, name='nco2_planning', daemon=True)
         self._worker.start()
         method = self._settings.method
