@@ -220,3 +220,17 @@ def test_a_burst_of_replan_calls_is_answered_call_by_call(graph):
     futures = [client.call_async(Trigger.Request()) for _ in range(200)]
     assert wait_until(lambda: all(f.done() for f in futures), WAIT)
     assert all(not f.result().success and 'no budget' in f.result().message for f in futures)
+
+
+def test_input_problems_are_counted_and_capped_in_the_next_status(graph):
+    planner = graph.planner({'active_search_iterations': 0})
+    for _ in range(3000):
+        planner._input_problem('sample_sites: a marker has a non-finite position',
+                               shapes_plans=True)
+    for k in range(20):
+        planner._input_problem(f'sample_sites: problem {k}', shapes_plans=True)
+    with planner._wake:
+        job = planner._take_job()
+    reason = '; '.join(job.issues)
+    assert 'non-finite position (x3000)' in reason and '13 more input problems' in reason
+    assert len(reason) < 1000

@@ -55,6 +55,7 @@ POSE_QOS = qos_profile_sensor_data
 # Requests queue here until the executor takes them: the default depth of 10 dropped most of
 # a burst of asynchronous calls (10 answers to 200).
 SERVICE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+MAX_REASONS = 8  # distinct input problems repeated in a plan's status (each with its count)
 
 
 @dataclass
@@ -92,7 +93,8 @@ class PlannerNode(Node):
         self._risk = MissionRisk()  # likewise
         self._budget_updates = 0
         self._pending: list[tuple[str, float]] = []
-        self._issues: list[str] = []
+        self._issues: dict[str, int] = {}  # input problems for the next plan: text -> count
+        self._issues_dropped = 0
         self._seq = 0
         self._stopping = False
         self._fallbacks_logged: set[str] = set()
@@ -240,7 +242,10 @@ class PlannerNode(Node):
         self._warn(reason)
         with self._wake:
             if shapes_plans:
-                self._issues.append(reason)
+                if reason in self._issues or len(self._issues) < MAX_REASONS:
+                    self._issues[reason] = self._issues.get(reason, 0) + 1
+                else:
+                    self._issues_dropped += 1
             values = {'stage': 'input', 'seq': self._seq, 'published': False,
                       'budget_updates': self._budget_updates, 'reason': reason}
         self._status_pub.publish(status_message(
@@ -278,8 +283,12 @@ class PlannerNode(Node):
         sites = self._sites.unvisited(settings.default_reward)
         counts = {'sites_known': len(self._sites.sites), 'sites_visited': len(self._sites.visited),
                   'sites_unvisited': len(sites), 'budget_updates': self._budget_updates}
-        job = Job(self._seq, self._pending, counts, issues=self._issues)
-        self._pending, self._issues = [], []
+        issues = [text if count == 1 else f'{text} (x{count})'
+                  for text, count in self._issues.items()]
+        if self._issues_dropped:
+            issues.append(f'{self._issues_dropped} more input problems')
+        job = Job(self._seq, self._pending, counts, issues=issues)
+        self._pending, self._issues, self._issues_dropped = [], {}, 0
         self._interrupt.clear()
         frame = self._sites.frame
         if self._robot is None:
