@@ -111,7 +111,11 @@ def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
     if means.size == 0:
         return np.where(t < 0.0, 1.0, 0.0)
     tail = np.ones_like(t)
-    positive = t > 0.0
+    # Chernoff with theta = 1 / (2 mean_max): Pr[sum > t] <= 2^m exp(-t / (2 mean_max)),
+    # below 1e-300 past this t; a huge budget must not reach the matrix exponential.
+    negligible = 2.0 * means.max() * (means.size * math.log(2.0) + 700.0)
+    tail[t > negligible] = 0.0
+    positive = (t > 0.0) & (t <= negligible)
     if not positive.any():
         return tail
     values, inverse = np.unique(t[positive], return_inverse=True)

@@ -67,7 +67,9 @@ class _Checker:
         self.costs = problem.cost_model.sample(
             distances, params.num_samples, generator).to(torch.float32).numpy()
         draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
-        self.budget = problem.budget[draw.numpy()].astype(np.float32)  # shape: (S,)
+        # float32 like the costs; a budget beyond its range is as good as unlimited.
+        self.budget = np.minimum(problem.budget[draw.numpy()],
+                                 np.finfo(np.float32).max).astype(np.float32)  # shape: (S,)
         self.threshold = params.screen_factor * problem.p_f
         self.failures: dict[tuple[int, ...], FailureEstimate] = {}
 

@@ -110,13 +110,15 @@ class ProblemBatch:
         sizes = {p.num_vertices for p in problems}
         if len(sizes) != 1:
             raise ValueError(f'a batch needs problems of one size, got sizes {sorted(sizes)}')
+        scaled = [_float32_range(p) for p in problems]
         costs = torch.stack([
-            p.cost_model.sample(torch.tensor(p.distances, dtype=_FLOAT), num_samples, generator)
-            for p in problems
+            p.cost_model.sample(torch.tensor(distances, dtype=_FLOAT), num_samples, generator)
+            for p, (distances, _, _) in zip(problems, scaled)
         ])
-        budgets = torch.stack([_budget_samples(p, num_samples, generator) for p in problems])
+        budgets = torch.stack([_budget_samples(budget, num_samples, generator)
+                               for _, budget, _ in scaled])
         return cls.from_tensors(
-            rewards=torch.tensor(np.stack([p.rewards for p in problems]), dtype=_FLOAT),
+            rewards=torch.tensor(np.stack([rewards for *_, rewards in scaled]), dtype=_FLOAT),
             start=torch.tensor([p.start for p in problems]),
             goal=torch.tensor([p.goal for p in problems]),
             p_f=torch.tensor([p.p_f for p in problems], dtype=torch.float64),
@@ -366,10 +368,34 @@ def _thread_pool() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix='nco2-walk')
 
 
+# A budget this many times the sum of all edge lengths is never exceeded in practice
+# (shifted exponential: Pr < exp(-1e6)); larger ones are cut to it before float32.
+_BUDGET_CAP = 1e6
+_FLOAT32_SAFE = 1e30  # larger magnitudes are rescaled before the walk's float32 tensors
+
+
+def _float32_range(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return distances, budget and rewards the walk can hold in float32 unchanged in meaning.
+
+    Paths, SAA checks and reward rankings are invariant to scaling lengths and budget
+    together and rewards alone; only values beyond the float32 range are touched (the
+    exact failure checks use the problem itself).
+    """
+    distances, rewards = problem.distances, problem.rewards
+    budget = np.minimum(problem.budget, _BUDGET_CAP * (float(distances.sum()) + 1.0))
+    length_scale = max(float(distances.max()), float(budget.max()))
+    if length_scale > _FLOAT32_SAFE:
+        distances, budget = distances / length_scale, budget / length_scale
+    if float(rewards.max()) > _FLOAT32_SAFE:
+        rewards = rewards / float(rewards.max())
+    return distances, budget, rewards
+
+
 def _budget_samples(
-    problem: Problem, num_samples: int, generator: torch.Generator
+    budget: np.ndarray, num_samples: int, generator: torch.Generator
 ) -> torch.Tensor:
-    budget = torch.tensor(problem.budget, dtype=_FLOAT)
+    budget = torch.tensor(budget, dtype=_FLOAT)
     if budget.numel() == 1:
         return budget.expand(num_samples).clone()
     if budget.numel() == num_samples:

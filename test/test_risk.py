@@ -121,3 +121,11 @@ def test_score_penalizes_only_the_excess_over_p_f():
     reward = torch.tensor([10.0, 10.0, 10.0])
     failure = torch.tensor([0.05, 0.1, 0.3])
     assert score(reward, failure, 0.1).tolist() == pytest.approx([10.0, 10.0, 8.0])
+
+
+def test_tail_of_a_huge_budget_is_zero_without_overflow():
+    from nco2_ros.costs import hypoexponential_tail
+
+    with np.errstate(all='raise'):
+        tail = hypoexponential_tail(np.array([3.0, 1.0, 2.0]), np.array([1e300, 1e5, 1.0]))
+    assert tail[0] == 0.0 and tail[1] == 0.0 and 0.0 < tail[2] < 1.0

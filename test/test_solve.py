@@ -156,3 +156,15 @@ def test_every_method_honours_a_time_limit():
         result = solve(problem, params, FirstOf(MaxIterations(10 ** 6), MaxRuntime(0.3)))
         assert result.runtime < 3.0, method
         assert result.stats.iterations > 1, method
+
+
+@pytest.mark.parametrize('budget, reward', [(1e300, 1.0), (40.0, 1e300), (1e38, 1e300)])
+@pytest.mark.parametrize('method', ['baseline', 'nco2', 'local'])
+def test_huge_budgets_and_rewards_plan_sites(budget, reward, method):
+    # float32 inside the walk and the local search's screen: beyond its range values are
+    # rescaled or capped, never left to overflow into a plan without sites.
+    points = np.random.default_rng(0).random((12, 2)) * 10.0
+    problem = Problem.from_coordinates(points, np.r_[0.0, np.full(10, reward), 0.0], 0, 11,
+                                       budget, 0.1)
+    result = solve(problem, SolveParams(method=method))
+    assert result.meets_pf and len(result.path) - 2 >= (10 if budget > 1e30 else 5)
