@@ -184,6 +184,17 @@ def test_nco2_falls_back_to_baseline_when_the_weights_are_not_finite(tmp_path):
     assert plan.result.meets_pf and len(plan.result.path) > 2  # sites, not the direct path
 
 
+@pytest.mark.parametrize('energy, energy_per_meter, reward', [
+    (1e300, 1.0, 1.0), (20.0, 1e-300, 1.0), (20.0, 1.0, 1e300)])
+def test_huge_budgets_and_rewards_are_planned_not_emptied(energy, energy_per_meter, reward):
+    settings = Settings.from_mapping({'energy_per_meter': energy_per_meter})
+    entries = tuple(((('s', i), (float(i + 1), 0.0, 0.0), reward)) for i in range(3))
+    request = PlanRequest('map', (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), entries,
+                          np.array([energy]), settings)
+    plan = plan_first(request.problem(), settings)
+    assert plan.result.meets_pf and len(plan.result.path) == 5  # all three sites
+
+
 def test_refinement_stops_when_newer_data_waits():
     settings = Settings.from_mapping({'method': 'baseline', 'active_search_iterations': 1000})
     interrupt = threading.Event()
