@@ -32,7 +32,8 @@
   <!-- torch and numba have no rosdep keys on every platform: requirements.txt pins them. -->
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <!-- highspy (SAA-MILP baseline, nco2-solve only) has no rosdep key: pip, requirements.txt. -->
+  <!-- pip-only (no rosdep key; pinned in requirements.txt): highspy (SAA-MILP baseline,
+       imported on first use), rosbags (bag I/O of the field demo and the tests) -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

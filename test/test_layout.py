@@ -1,11 +1,12 @@
-"""The algorithm never imports ROS: only nco2_ros/ros/ may."""
+"""The algorithm never imports ROS (only nco2_ros/ros/ may); every import is declared."""
 
 import ast
 from pathlib import Path
 import subprocess
 import sys
 
-PACKAGE = Path(__file__).resolve().parents[1] / 'nco2_ros'
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = REPO / 'nco2_ros'
 ROS_MODULES = ('rclpy', 'rosidl', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'std_srvs',
                'diagnostic_msgs', 'visualization_msgs', 'sensor_msgs', 'ament_index_python')
 
@@ -36,9 +37,6 @@ def test_importing_the_library_loads_no_ros_module():
 
 
 def test_the_node_and_the_other_methods_run_without_highspy():
-    import subprocess
-    import sys
-
     # A None entry in sys.modules makes `import highspy` fail as if it were not installed.
     code = ('import sys; sys.modules["highspy"] = None\n'
             'import nco2_ros.ros.planner\n'
@@ -55,3 +53,31 @@ def test_the_node_and_the_other_methods_run_without_highspy():
     done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+# Python module -> rosdep key, where the two names differ.
+ROSDEP_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'scipy': 'python3-scipy',
+               'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm', 'PIL': 'python3-pil',
+               'torch': 'python3-torch', 'numba': 'python3-numba'}
+
+
+def test_every_runtime_import_is_declared_in_package_xml():
+    import re
+    import xml.etree.ElementTree as ElementTree
+
+    imported = set()
+    for source in (REPO / 'nco2_ros').rglob('*.py'):
+        for node in ast.walk(ast.parse(source.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {alias.name.split('.')[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                imported.add(node.module.split('.')[0])
+    third_party = {m for m in imported if m not in sys.stdlib_module_names and m != 'nco2_ros'}
+    text = (REPO / 'package.xml').read_text()
+    declared = {e.text for e in ElementTree.fromstring(text).iter('exec_depend')}
+    pip_only = set(re.search(r'pip-only[^:]*:(.*?)-->', text, re.S).group(1).replace(
+        ',', ' ').split()) & third_party
+    missing = {m for m in third_party - pip_only if ROSDEP_KEYS.get(m, m) not in declared}
+    assert not missing, f'imported but not in package.xml: {sorted(missing)}'
+    requirements = (REPO / 'requirements.txt').read_text()
+    assert all(re.search(rf'^{name}==', requirements, re.M) for name in pip_only)
