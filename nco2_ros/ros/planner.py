@@ -386,7 +386,8 @@ class PlannerNode(Node):
         self.get_logger().info(
             f'plan {job.seq} ({plan.stage}, {plan.method}): {len(points) - 2} sites, reward '
             f'{result.reward:.3f}, failure {result.failure:.4f} ({result.failure_method}) '
-            f'<= P_f {request.settings.p_f:g}, {result.runtime * 1e3:.0f} ms')
+            f'<= {job.allowance:.3g} ({request.settings.risk_policy}), '
+            f'{result.runtime * 1e3:.0f} ms')
 
     def _publish_status(self, job: Job, level: bytes, stage: str, reason: str,
                         plan: Plan | None = None, published: bool | None = None) -> None:
