@@ -334,7 +334,8 @@ class Run:
                 print(f't {t:6.1f} s  {s["stage"]:7s}  sites {s["sites_planned"]:>2s} of '
                       f'{s["sites_unvisited"]:>2s} left  reward '
                       f'{float(s["expected_reward"]):5.2f}  failure '
-                      f'{float(s["failure_probability"]):.4f} <= {s["p_f"]} '
+                      f'{float(s["failure_probability"]):.4f} <= '
+                      f'{float(s.get("risk_allowance", s["p_f"])):.3g} '
                       f'({s["failure_method"]})  latency '
                       f'{self.latency(item.monotonic, s) * 1e3:5.0f} ms  [{s["method"]}]',
                       flush=True)
