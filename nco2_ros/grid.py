@@ -47,7 +47,6 @@ from nco2_ros.problem import Problem
 LATTICE_NODES = 80_000  # target drivable lattice size on large maps
 _CONNECTOR_REACH = 2  # lattice steps around a point that its connectors may reach
 SHORT_LEG = 2.0  # meters: points this close are joined straight when nothing is in between
-_NO_PREDECESSOR = -9999  # SciPy's marker in predecessor arrays
 
 
 class MapError(ValueError):
@@ -395,10 +394,6 @@ class Geodesics:
     fields: list[SourceField | None]  # one per point, or None where only routes *from* it matter
     distances: np.ndarray  # shape: (n, n), inf where unreachable
     direct: frozenset[tuple[int, int]] = frozenset()  # pairs joined by one straight segment
-
-    @property
-    def positions(self) -> list[np.ndarray | None]:
-        return [joint.position for joint in self.joints]
 
     def route(self, a: int, b: int) -> np.ndarray:
         """Simplified polyline from point ``a`` to point ``b`` (b must have a field)."""

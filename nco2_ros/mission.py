@@ -289,10 +289,6 @@ def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
     return [vertices[v] for v in chosen], carry, failure
 
 
-def _rest_reward(problem: Problem, plan: Sequence[int]) -> float:
-    return float(problem.rewards[list(plan[1:-1])].sum())
-
-
 def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:
     """Return ``here``, the unvisited vertices and the goal: the residual vertex order."""
     seen = set(visited)

@@ -136,20 +136,15 @@ def solve(
     if params.method in ('local', 'milp'):
         return _search(problem, params, stop, generator, started)
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
-    if params.method == 'baseline':
-        iterations, t_model, t_as, t_path = _baseline(problem, params, stop, generator, incumbent)
-        walks = iterations
-    else:
-        iterations, walks, t_model, t_as, t_path = _nco2(problem, params, stop, generator,
-                                                         incumbent)
-        iterations = iterations or walks
+    search = _baseline if params.method == 'baseline' else _nco2
+    iterations, walks, t_model, t_as, t_path = search(problem, params, stop, generator,
+                                                      incumbent)
     chosen, estimate, meets_pf, least_risk = (incumbent.best, incumbent.estimate(incumbent.best),
                                               incumbent.meets_pf, False)
     if not meets_pf:
         least_risk = True
         chosen, estimate = _least_risk(problem, params, generator, incumbent.evaluated)
         meets_pf = estimate.probability <= problem.p_f
-    walks += iterations if params.method == 'nco2' and params.active_search_iterations else 0
     stats = SolveStats(
         iterations=iterations,
         rollouts=walks * params.num_rollouts,
@@ -221,7 +216,7 @@ def _baseline(problem, params, stop, generator, incumbent):
                                   greedy=params.greedy))
         iterations += 1
         if stop(Progress(iterations, time.perf_counter() - started)):
-            return iterations, 0.0, 0.0, time.perf_counter() - started
+            return iterations, iterations, 0.0, 0.0, time.perf_counter() - started
 
 
 def _nco2(problem, params, stop, generator, incumbent):
@@ -250,7 +245,8 @@ def _nco2(problem, params, stop, generator, incumbent):
         if (stop is None or params.active_search_iterations > 0
                 or stop(Progress(walks, time.perf_counter() - tick))):
             break
-    return iterations, walks, t_model, t_as, time.perf_counter() - tick
+    # iterations: active-search steps, or the walks when there was none; every step walks once.
+    return iterations or walks, iterations + walks, t_model, t_as, time.perf_counter() - tick
 
 
 @functools.lru_cache(maxsize=4)
