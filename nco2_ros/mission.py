@@ -43,6 +43,7 @@ Shapes: N vertices, M missions.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 import time
@@ -54,7 +55,7 @@ import torch
 
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
-from nco2_ros.solve import solve, SolveParams
+from nco2_ros.solve import Result, solve, SolveParams
 from nco2_ros.stop import StoppingCriterion
 
 POLICIES = ('plan-once', 'replan', 'risk-budget')
@@ -258,23 +259,19 @@ def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
                                    settings.params.evaluation_samples).probability
 
     allowance = problem.p_f
+    residual = _residual_problem(problem, vertices, budget, problem.p_f)
     rest = None
     if kind == 'risk-budget' and plan:
         rest = tuple(index[v] for v in plan)
-        rest_failure = failure_of(_residual_problem(problem, vertices, budget, problem.p_f),
-                                  rest)
+        rest_failure = failure_of(residual, rest)
         slack, expected = carry
         smoothing = settings.risk_smoothing
         allowance = min(slack + smoothing * expected + (1.0 - smoothing) * rest_failure,
                         max(settings.max_allowance, problem.p_f))
-    residual = _residual_problem(problem, vertices, budget,
-                                 min(max(allowance, _SMALLEST_PF), 1.0 - _SMALLEST_PF))
+        residual = with_allowance(residual, allowance)
     result = solve(residual, settings.params, settings.stop, seed=seed)
     chosen, failure = result.path, result.failure
-    if rest is not None and rest_failure <= allowance + 1e-12 and not (
-            result.meets_pf and result.reward > residual.path_reward(rest) + 1e-9):
-        # The rest of the old plan fits the allowance: keep it unless the new plan
-        # collects more within it.
+    if rest is not None and keeps_rest(residual, result, rest, rest_failure):
         chosen, failure = rest, rest_failure
     if kind != 'risk-budget' or len(chosen) < 2:
         return [vertices[v] for v in chosen], (0.0, 0.0), failure
@@ -287,6 +284,24 @@ def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
     survive = max(1.0 - leg, 1e-12)
     carry = (max(allowance - failure, 0.0) / survive, max(failure - leg, 0.0) / survive)
     return [vertices[v] for v in chosen], carry, failure
+
+
+def with_allowance(problem: Problem, allowance: float) -> Problem:
+    """Return the same problem with ``p_f`` = the allowance (clamped into (0, 1))."""
+    return dataclasses.replace(problem, p_f=min(max(allowance, _SMALLEST_PF),
+                                                1.0 - _SMALLEST_PF))
+
+
+def keeps_rest(problem: Problem, result: Result, rest: Sequence[int],
+               rest_failure: float) -> bool:
+    """
+    Whether to keep following the rest of the plan rather than take ``result``.
+
+    The rest is kept when it fits the allowance (``problem.p_f``) and the new plan
+    does not collect more within it, so a replan never trades reward for nothing.
+    """
+    return rest_failure <= problem.p_f + 1e-12 and not (
+        result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9)
 
 
 def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:

@@ -31,14 +31,14 @@ import torch
 from visualization_msgs.msg import MarkerArray
 
 from nco2_ros.grid import GeodesicCache, OccupancyMap
+from nco2_ros.mission import with_allowance
 from nco2_ros.ros.inputs import (energy_samples, InputError, key_text, occupancy_map, pose_point,
                                  SiteTable)
 from nco2_ros.ros.outputs import (ERROR, OK, path_message, plan_markers, status_message,
                                   WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planning import (keep_rest, Layout, MissionRisk, Plan, plan_first,
-                                   plan_refined, PlanRefused, PlanRequest, time_left, warm_up,
-                                   with_allowance)
+                                   plan_refined, PlanRefused, PlanRequest, time_left, warm_up)
 
 NODE_NAME = 'nco2_planner'
 

@@ -24,6 +24,7 @@ from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, Result,
                       ShiftedExponentialCost, solve, SolveParams)
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
+from nco2_ros.mission import keeps_rest
 from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.params import Settings
@@ -193,20 +194,13 @@ class MissionRisk:
         self.energy = float(request.energy.mean())
 
 
-def with_allowance(problem: Problem, allowance: float) -> Problem:
-    """Return the same problem with ``p_f`` = the allowance (clamped into (0, 1))."""
-    return dataclasses.replace(problem, p_f=min(max(allowance, 1e-9), 1.0 - 1e-9))
-
-
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
     """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
     if rest is None:
         return plan
     failure = problem.cost_model.exceedance(problem.path_distances(rest), problem.budget)
-    if failure is None or failure > problem.p_f:
-        return plan
     result = plan.result
-    if result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9:
+    if not keeps_rest(problem, result, rest, failure):
         return plan
     kept = dataclasses.replace(result, path=rest, reward=problem.path_reward(rest),
                                failure=failure, failure_method='exact', failure_stderr=0.0,
