@@ -26,9 +26,8 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.generate import random_problem
-from nco2_ros.grid import DrivableGrid, GridSettings, map_instance
 from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.ros.field_demo import INITIAL_ENERGY, orchard, PARAMETERS
+from nco2_ros.ros.field_demo import field_problem, orchard
 from nco2_ros.stop import MaxIterations
 from nco2_ros.tsplib import benchmark_rewards, read_tsplib
 
@@ -52,7 +51,7 @@ def cases():
             SHARED / f'{name}.tsp').to_problem(
                 benchmark_rewards(read_tsplib(SHARED / f'{name}.tsp').num_vertices, 0),
                 budget, 0.1)
-    table['orchard_pf0.1'] = _orchard
+    table['orchard_pf0.1'] = lambda: field_problem(orchard(0))
     return table
 
 
@@ -61,15 +60,6 @@ def _random(n, p_f):
     if problem.start == problem.goal:  # a path, as in the other cases
         problem = random_problem(n, np.random.default_rng([SEED, n, 1]), budget=2.0, p_f=p_f)
     return problem
-
-
-def _orchard():
-    field = orchard(0)
-    grid = DrivableGrid(field.map, GridSettings(robot_radius=PARAMETERS['robot_radius']))
-    points = np.array([field.depot, *((x, y) for _, x, y, _ in field.sites), field.depot])
-    rewards = np.array([0.0, *(r for *_, r in field.sites), 0.0])
-    budget = INITIAL_ENERGY / PARAMETERS['energy_per_meter']
-    return map_instance(grid, points[:-1], rewards[:-1], 0, 0, budget, PARAMETERS['p_f']).problem
 
 
 def main() -> int:

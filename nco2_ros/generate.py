@@ -63,26 +63,26 @@ def random_problems(
 
 def orchard_map(width: float = 60.0, height: float = 50.0, resolution: float = 0.1,
                 row_spacing: float = 4.0, row_width: float = 0.6, headland: float = 5.0,
-                frame_id: str = 'map'):
+                frame_id: str = 'map', origin: tuple[float, float] = (0.0, 0.0)):
     """
-    Return an orchard map and the x of its alley centres.
+    Return an orchard map and the x of its alley centres (world coordinates).
 
-    Tree rows (occupied strips ``row_width`` wide, every ``row_spacing`` m) run
-    along y between headlands of ``headland`` m at the bottom and top, where the
-    robot can change alleys.
+    Tree rows (occupied strips ``row_width`` wide, every ``row_spacing`` m from the
+    map's west edge at ``origin``) run along y between headlands of ``headland`` m
+    at the bottom and top, where the robot can change alleys.
     """
     from nco2_ros.grid import OccupancyMap  # the grid module reads images; load it on demand
 
     columns, rows = round(width / resolution), round(height / resolution)
     occupancy = np.zeros((rows, columns), dtype=np.int8)
     low, high = round(headland / resolution), rows - round(headland / resolution)
-    tree_x = np.arange(row_spacing, width - row_spacing / 2, row_spacing)
+    tree_x = np.arange(row_spacing, width - row_spacing / 2, row_spacing)  # from the west edge
     for x in tree_x:
         first = round((x - row_width / 2) / resolution)
         occupancy[low:high, first:first + max(1, round(row_width / resolution))] = 100
     alleys = np.concatenate([[tree_x[0] / 2], (tree_x[:-1] + tree_x[1:]) / 2,
                              [(tree_x[-1] + width) / 2]])
-    return OccupancyMap(occupancy, resolution, (0.0, 0.0), frame_id), alleys
+    return OccupancyMap(occupancy, resolution, origin, frame_id), alleys + origin[0]
 
 
 def orchard_sites(alleys: np.ndarray, count: int, height: float, headland: float,

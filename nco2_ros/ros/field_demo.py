@@ -44,8 +44,8 @@ import torch
 from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
-from nco2_ros import ShiftedExponentialCost
-from nco2_ros.grid import GeodesicCache, OccupancyMap
+from nco2_ros import generate, Problem, ShiftedExponentialCost
+from nco2_ros.grid import DrivableGrid, GeodesicCache, GridSettings, map_instance, OccupancyMap
 from nco2_ros.ros.bags import BagMessage, read_bag, Recorder, Replayer, wait_until, write_bag
 from nco2_ros.ros.outputs import occupancy_grid_message, status_values
 from nco2_ros.ros.params import Settings
@@ -95,17 +95,22 @@ def orchard(seed: int = 0, rows: int = 6, spacing: float = 6.0, length: float = 
 
 
 def orchard_map(rows: int, spacing: float, length: float) -> OccupancyMap:
-    """Rows of canopy ``ROW_WIDTH`` wide as obstacles, ``HEADLAND`` m open at both ends."""
-    origin = (-10.0, -HEADLAND)
-    width = (rows - 1) * spacing + 5.0 - origin[0]
-    height = length + 2 * HEADLAND
-    cells = np.zeros((round(height / MAP_RESOLUTION), round(width / MAP_RESOLUTION)), np.int8)
-    y0, y1 = (round((y - origin[1]) / MAP_RESOLUTION) for y in (0.0, length))
-    for r in range(rows):
-        x0, x1 = (round((r * spacing + side * ROW_WIDTH / 2 - origin[0]) / MAP_RESOLUTION)
-                  for side in (-1, 1))
-        cells[y0:y1 + 1, x0:x1] = 100
-    return OccupancyMap(cells, MAP_RESOLUTION, origin, FRAME)
+    """Rows of canopy ``ROW_WIDTH`` wide as obstacles at x = 0, spacing, ..., open headlands."""
+    # The map's west edge one spacing before the first row puts the rows at x = 0, spacing, ...
+    occupancy_map, _ = generate.orchard_map(
+        rows * spacing + 5.0, length + 2 * HEADLAND, MAP_RESOLUTION, spacing, ROW_WIDTH,
+        HEADLAND, FRAME, origin=(-spacing, -HEADLAND))
+    return occupancy_map
+
+
+def field_problem(field: Orchard) -> Problem:
+    """The field as a SOPCC loop from the depot on drivable distances, with the demo's energy."""
+    grid = DrivableGrid(field.map, GridSettings(robot_radius=PARAMETERS['robot_radius']))
+    points = np.array([field.depot, *((x, y) for _, x, y, _ in field.sites)])
+    rewards = np.array([0.0, *(r for *_, r in field.sites)])
+    return map_instance(grid, points, rewards, 0, 0,
+                        INITIAL_ENERGY / PARAMETERS['energy_per_meter'],
+                        PARAMETERS['p_f']).problem
 
 
 def _stamp(ns: int) -> Time:
@@ -393,17 +398,11 @@ def summarize(run: Run, field: Orchard, messages: list[BagMessage], out: Path) -
 
 def repeated_missions(field: Orchard, method: str, missions: int, seed: int) -> None:
     """Print mission failure and reward of plan-once and risk-budget on the field's map."""
-    from nco2_ros.grid import DrivableGrid, GridSettings, map_instance
     from nco2_ros.mission import MissionSettings, simulate
     from nco2_ros.solve import SolveParams
     from nco2_ros.stop import MaxIterations
 
-    grid = DrivableGrid(field.map, GridSettings(robot_radius=PARAMETERS['robot_radius']))
-    points = np.array([field.depot, *((x, y) for _, x, y, _ in field.sites)])
-    rewards = np.array([0.0, *(r for *_, r in field.sites)])
-    problem = map_instance(grid, points, rewards, 0, 0,
-                           INITIAL_ENERGY / PARAMETERS['energy_per_meter'],
-                           PARAMETERS['p_f']).problem
+    problem = field_problem(field)
     settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1))
     print(f'{missions} simulated missions per policy on the field (drivable distances, '
           f'{method}, true energy {INITIAL_ENERGY} Wh):', flush=True)
