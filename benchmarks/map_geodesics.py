@@ -14,31 +14,25 @@ budget updates with a moving robot (target: first path p95 <= 50 ms).
 import argparse
 import os
 import sys
-import threading
 import time
 from unittest.mock import patch
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import OccupancyGrid, Path as PathMsg
+from nav_msgs.msg import OccupancyGrid
 import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from tqdm import tqdm
 from visualization_msgs.msg import Marker, MarkerArray
 
-from planner_process import percentiles, PlannerProcess, TIMEOUT
+from planner_process import Bench, percentiles, TIMEOUT
 
 from nco2_ros.generate import orchard_map, orchard_sites
 import nco2_ros.grid as grid_module
 from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings
-from nco2_ros.ros.bags import Recorder, wait_until
+from nco2_ros.ros.bags import wait_until
 from nco2_ros.ros.outputs import occupancy_grid_message, status_values
-from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS, STATUS_QOS
+from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
 
 SETTINGS = GridSettings(robot_radius=0.3)
 HEADLAND = 5.0
@@ -111,20 +105,12 @@ def markers(sites, ns):
 def node(updates):
     overrides = ['distance_source:=map', 'robot_radius:=0.3', f'goal_x:={DEPOT[0]}',
                  f'goal_y:={DEPOT[1]}', 'energy_per_meter:=1.0']
-    planner = PlannerProcess(overrides, 'map_geodesics_')
-    domain, log_dir = planner.domain, planner.log_dir
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    tester = Node('map_geodesics', context=context)
-    recorder = Recorder(tester, {'/planned_path': (PathMsg, LATCHED),
-                                 '/plan_status': (DiagnosticArray, STATUS_QOS)})
-    map_pub = tester.create_publisher(OccupancyGrid, 'map', LATCHED)
-    sites_pub = tester.create_publisher(MarkerArray, 'sample_sites', SITES_QOS)
-    pose_pub = tester.create_publisher(PoseStamped, 'robot_pose', POSE_QOS)
-    budget_pub = tester.create_publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(tester)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    bench = Bench(overrides, 'map_geodesics')
+    log_dir, tester, recorder = bench.log_dir, bench.node, bench.recorder
+    map_pub = bench.publisher(OccupancyGrid, 'map', LATCHED)
+    sites_pub = bench.publisher(MarkerArray, 'sample_sites', SITES_QOS)
+    pose_pub = bench.publisher(PoseStamped, 'robot_pose', POSE_QOS)
+    budget_pub = bench.publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
     rng = np.random.default_rng(1)
     occupancy_map, sites = field(60.0, 50.0, 50)
     pose = PoseStamped()
@@ -143,9 +129,7 @@ def node(updates):
         return recorder.received('/planned_path')[paths_before].monotonic - sent
 
     try:
-        publishers = (map_pub, sites_pub, pose_pub, budget_pub)
-        if not wait_until(lambda: recorder.matched() and all(
-                p.get_subscription_count() for p in publishers), TIMEOUT):
+        if not wait_until(bench.connected, TIMEOUT):
             print(f'planner did not come up, see {log_dir / "planner.log"}')
             return 1
         sites_pub.publish(markers(sites, 'site'))
@@ -174,17 +158,16 @@ def node(updates):
                 np.arange(2.0, 60.0, 4.0), 50, 50.0, HEADLAND, seed=10 + change), 'site'))
             time.sleep(0.3)
             after_sites.append(budget_update())
-        first = []
+        first, solving = [], []
         for _ in tqdm(range(updates), desc='budget updates', leave=False):
             pose.pose.position.x += float(rng.uniform(0.0, 0.5))
             time.sleep(0.25)
             first.append(budget_update())
+            solving.append(float(settled(lambda s: s['stage'] == 'first' and s[
+                'budget_updates'] == str(update))['planning_time_s']))
         status = settled(lambda s: s['stage'] == 'first' and s['budget_updates'] == str(update))
     finally:
-        planner.stop()
-        executor.shutdown()
-        tester.destroy_node()
-        rclpy.try_shutdown(context=context)
+        bench.close()
     print(f'node: 60 x 50 m orchard at 0.1 m ({occupancy_map.occupancy.size} cells), 50 sites, '
           f'method {status["method"]}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
     print(f'map arrives -> first path:           {after_map[0] * 1e3:7.1f} ms   '
@@ -193,8 +176,10 @@ def node(updates):
           f'{", ".join(f"{t * 1e3:.1f}" for t in after_sites)} ms   (target <= 1000 ms)')
     print(f'budget update, robot moved -> first path ({updates}): {percentiles(first)}   '
           '(target p95 <= 50 ms)')
+    print(f'  of which first solve:               {percentiles(solving)}')
     print(f'last plan: {status["sites_planned"]} sites, route {status["route_length_m"]} m, '
-          f'failure {status["failure_probability"]} <= P_f {status["p_f"]}')
+          f'failure {status["failure_probability"]} <= {status["risk_allowance"]} '
+          f'(risk_policy {status["risk_policy"]}, P_f {status["p_f"]})')
     return 0
 
 

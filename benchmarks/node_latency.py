@@ -14,25 +14,18 @@ first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 import argparse
 import os
 import sys
-import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path as PathMsg
 import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from planner_process import percentiles, PlannerProcess, TIMEOUT
+from planner_process import Bench, percentiles, TIMEOUT
 
-from nco2_ros.ros.bags import Recorder, wait_until
+from nco2_ros.ros.bags import wait_until
 from nco2_ros.ros.outputs import status_values
-from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, STATUS_QOS
+from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS
 
 
 def main() -> int:
@@ -49,25 +42,14 @@ def main() -> int:
 
     overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}']
     overrides += [f'model_path:={args.model_path}'] if args.model_path else []
-    planner = PlannerProcess(overrides, 'node_latency_')
-    domain, log_dir = planner.domain, planner.log_dir
-
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = Node('node_latency', context=context)
-    recorder = Recorder(node, {'/planned_path': (PathMsg, LATCHED),
-                               '/plan_status': (DiagnosticArray, STATUS_QOS)})
-    sites_pub = node.create_publisher(MarkerArray, 'sample_sites', LATCHED)
-    pose_pub = node.create_publisher(PoseStamped, 'robot_pose', POSE_QOS)
-    budget_pub = node.create_publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    bench = Bench(overrides, 'node_latency')
+    log_dir, node, recorder = bench.log_dir, bench.node, bench.recorder
+    sites_pub = bench.publisher(MarkerArray, 'sample_sites', LATCHED)
+    pose_pub = bench.publisher(PoseStamped, 'robot_pose', POSE_QOS)
+    budget_pub = bench.publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
     rng = np.random.default_rng(0)
     try:
-        publishers = (sites_pub, pose_pub, budget_pub)
-        if not wait_until(lambda: recorder.matched() and all(
-                p.get_subscription_count() for p in publishers), TIMEOUT):
+        if not wait_until(bench.connected, TIMEOUT):
             print(f'planner did not come up, see {log_dir / "planner.log"}')
             return 1
         markers = []
@@ -103,10 +85,7 @@ def main() -> int:
             planning.append(float(status_values(status('first').message)['planning_time_s']))
         method = status_values(status('first').message)['method']
     finally:
-        planner.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        bench.close()
     print(f'{args.updates} budget updates, {args.sites} sites, {args.samples} budget samples, '
           f'method {args.method} (ran: {method}), planning_time_limit '
           f'{args.planning_time_limit:g} s, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')

@@ -1,4 +1,4 @@
-"""What the node benchmarks share: the planner executable on its own DDS domain, percentiles."""
+"""What the node benchmarks share: the planner process and a tester node on their DDS domain."""
 
 import os
 from pathlib import Path
@@ -6,8 +6,18 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Path as PathMsg
 import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from nco2_ros.ros.bags import Recorder
+from nco2_ros.ros.planner import LATCHED, STATUS_QOS
 
 TIMEOUT = 60.0
 
@@ -34,6 +44,38 @@ class PlannerProcess:
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGINT)
             self.process.wait(timeout=TIMEOUT)
+
+
+class Bench:
+    """The planner process and a spinning tester node that records its paths and statuses."""
+
+    def __init__(self, overrides: list[str], name: str) -> None:
+        self.planner = PlannerProcess(overrides, f'{name}_')
+        self.log_dir = self.planner.log_dir
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=self.planner.domain)
+        self.node = Node(name, context=self.context)
+        self.recorder = Recorder(self.node, {'/planned_path': (PathMsg, LATCHED),
+                                             '/plan_status': (DiagnosticArray, STATUS_QOS)})
+        self.publishers = []
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def publisher(self, kind, topic: str, qos):
+        self.publishers.append(self.node.create_publisher(kind, topic, qos))
+        return self.publishers[-1]
+
+    def connected(self) -> bool:
+        """Whether the planner subscribes to every publisher and publishes what is recorded."""
+        return self.recorder.matched() and all(
+            p.get_subscription_count() for p in self.publishers)
+
+    def close(self) -> None:
+        self.planner.stop()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 def percentiles(values) -> str:
