@@ -104,7 +104,7 @@ def orchard_map(rows: int, spacing: float, length: float) -> OccupancyMap:
 
 
 def field_problem(field: Orchard) -> Problem:
-    """Return the field as a SOPCC loop from the depot on drivable distances, with the demo's energy."""
+    """Return the field as a loop from the depot on drivable distances, with the demo energy."""
     grid = DrivableGrid(field.map, GridSettings(robot_radius=PARAMETERS['robot_radius']))
     points = np.array([field.depot, *((x, y) for _, x, y, _ in field.sites)])
     rewards = np.array([0.0, *(r for *_, r in field.sites)])
