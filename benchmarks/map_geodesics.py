@@ -31,7 +31,7 @@ from nco2_ros.generate import orchard_map, orchard_sites
 import nco2_ros.grid as grid_module
 from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings
 from nco2_ros.ros.bags import wait_until
-from nco2_ros.ros.outputs import occupancy_grid_message, status_values
+from nco2_ros.ros.outputs import occupancy_grid_message
 from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
 
 SETTINGS = GridSettings(robot_radius=0.3)
@@ -118,15 +118,17 @@ def node(updates):
     pose.pose.position.x, pose.pose.position.y = ROBOT
 
     def settled(predicate):
-        return next((s for r in recorder.received('/plan_status')
-                     if predicate(s := status_values(r.message))), None)
+        # Polled every 20 ms while the tester's executor waits for the GIL: parse each once.
+        return next((s for _, s in bench.statuses() if predicate(s)), None)
 
     def planned_after(sent, paths_before, update, trigger='budget_samples'):
-        """Seconds to the first path, once the plan of ``update`` has settled."""
+        """Seconds to the first path (serialized, then as a message) once the plan settled."""
         done = wait_until(lambda: settled(lambda s: s['budget_updates'] == str(update) and s[
             'trigger'] == trigger and s['stage'] in ('refined', 'failed')), TIMEOUT)
         assert done, f'no plan for update {update}; see {log_dir / "planner.log"}'
-        return recorder.received('/planned_path')[paths_before].monotonic - sent
+        arrived = bench.path_arrivals()[paths_before]
+        converted = recorder.received('/planned_path')[paths_before].monotonic
+        return arrived - sent, converted - sent
 
     try:
         if not wait_until(bench.connected, TIMEOUT):
@@ -138,7 +140,7 @@ def node(updates):
         budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
         assert wait_until(lambda: settled(lambda s: s['stage'] == 'refused'), TIMEOUT)
         message = occupancy_grid_message(occupancy_map, Time())
-        paths_before = len(recorder.received('/planned_path'))
+        paths_before = len(bench.path_arrivals())
         sent = time.monotonic()
         map_pub.publish(message)
         after_map = [planned_after(sent, paths_before, 1, 'map')]
@@ -147,7 +149,7 @@ def node(updates):
         def budget_update():
             nonlocal update
             update += 1
-            paths_before = len(recorder.received('/planned_path'))
+            paths_before = len(bench.path_arrivals())
             sent = time.monotonic()
             budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
             return planned_after(sent, paths_before, update)
@@ -170,12 +172,16 @@ def node(updates):
         bench.close()
     print(f'node: 60 x 50 m orchard at 0.1 m ({occupancy_map.occupancy.size} cells), 50 sites, '
           f'method {status["method"]}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
-    print(f'map arrives -> first path:           {after_map[0] * 1e3:7.1f} ms   '
-          '(target <= 1000 ms)')
+    print('first path = arrival of the serialized path at a subscriber (in brackets: after '
+          'this Python tester turned it into a message)')
+    print(f'map arrives -> first path:           {after_map[0][0] * 1e3:7.1f} ms   '
+          f'[{after_map[0][1] * 1e3:.1f}]   (target <= 1000 ms)')
     print(f'site-set change -> first path (x3):  '
-          f'{", ".join(f"{t * 1e3:.1f}" for t in after_sites)} ms   (target <= 1000 ms)')
-    print(f'budget update, robot moved -> first path ({updates}): {percentiles(first)}   '
-          '(target p95 <= 50 ms)')
+          f'{", ".join(f"{t * 1e3:.1f}" for t, _ in after_sites)} ms   [' +
+          ', '.join(f'{t * 1e3:.1f}' for _, t in after_sites) + ']   (target <= 1000 ms)')
+    print(f'budget update, robot moved -> first path ({updates}): '
+          f'{percentiles([t for t, _ in first])}   (target p95 <= 50 ms)')
+    print(f'  as a message in this tester:        {percentiles([t for _, t in first])}')
     print(f'  of which first solve:               {percentiles(solving)}')
     print(f'last plan: {status["sites_planned"]} sites, route {status["route_length_m"]} m, '
           f'failure {status["failure_probability"]} <= {status["risk_allowance"]} '

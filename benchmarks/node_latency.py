@@ -43,7 +43,7 @@ def main() -> int:
     overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}']
     overrides += [f'model_path:={args.model_path}'] if args.model_path else []
     bench = Bench(overrides, 'node_latency')
-    log_dir, node, recorder = bench.log_dir, bench.node, bench.recorder
+    log_dir, node = bench.log_dir, bench.node
     sites_pub = bench.publisher(MarkerArray, 'sample_sites', LATCHED)
     pose_pub = bench.publisher(PoseStamped, 'robot_pose', POSE_QOS)
     budget_pub = bench.publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
@@ -67,20 +67,18 @@ def main() -> int:
         first, refined, planning = [], [], []
         for update in range(1, args.updates + 1):
             budget = rng.normal(150.0, 5.0, size=args.samples)
-            paths_before = len(recorder.received('/planned_path'))
+            paths_before = len(bench.path_arrivals())
             sent = time.monotonic()
             budget_pub.publish(Float64MultiArray(data=budget.tolist()))
 
             def status(stage):
-                return next((r for r in recorder.received('/plan_status')
-                             if (s := status_values(r.message))['stage'] == stage
+                return next((r for r, s in bench.statuses() if s['stage'] == stage
                              and s['budget_updates'] == str(update)), None)
 
             if not wait_until(lambda: status('refined') or status('failed'), TIMEOUT):
                 print(f'no plan for update {update}, see {log_dir / "planner.log"}')
                 return 1
-            path = recorder.received('/planned_path')[paths_before]
-            first.append(path.monotonic - sent)
+            first.append(bench.path_arrivals()[paths_before] - sent)
             refined.append(status('refined').monotonic - sent)
             planning.append(float(status_values(status('first').message)['planning_time_s']))
         method = status_values(status('first').message)['method']

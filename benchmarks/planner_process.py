@@ -7,6 +7,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path as PathMsg
@@ -16,7 +17,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from nco2_ros.ros.bags import Recorder
+from nco2_ros.ros.bags import Received, Recorder
+from nco2_ros.ros.outputs import status_values
 from nco2_ros.ros.planner import LATCHED, STATUS_QOS
 
 TIMEOUT = 60.0
@@ -55,12 +57,36 @@ class Bench:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.planner.domain)
         self.node = Node(name, context=self.context)
+        # Arrival of the serialized path, what any subscriber gets first: this Python
+        # tester's conversion into message objects (about 4 ms for 277 poses) is its own cost.
+        # Created before the recorder, whose callbacks the executor runs after this one.
+        self._lock = threading.Lock()
+        self._path_arrivals: list[float] = []
+        self.node.create_subscription(PathMsg, '/planned_path', self._path_arrived, LATCHED,
+                                      raw=True)
         self.recorder = Recorder(self.node, {'/planned_path': (PathMsg, LATCHED),
                                              '/plan_status': (DiagnosticArray, STATUS_QOS)})
+        self._statuses: list[tuple[Received, dict[str, str]]] = []
         self.publishers = []
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def _path_arrived(self, _serialized: bytes) -> None:
+        arrived = time.monotonic()
+        with self._lock:
+            self._path_arrivals.append(arrived)
+
+    def path_arrivals(self) -> list[float]:
+        """Monotonic receipt times of the planned paths, serialized."""
+        with self._lock:
+            return list(self._path_arrivals)
+
+    def statuses(self) -> list[tuple[Received, dict[str, str]]]:
+        """The plan statuses received so far with their values, each parsed once."""
+        received = self.recorder.received('/plan_status')
+        self._statuses += [(r, status_values(r.message)) for r in received[len(self._statuses):]]
+        return self._statuses
 
     def publisher(self, kind, topic: str, qos):
         self.publishers.append(self.node.create_publisher(kind, topic, qos))
