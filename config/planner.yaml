@@ -11,11 +11,15 @@
     active_search_iterations: 50   # refined plan: AS iterations (nco2) / walks (baseline); 0: off
     planning_time_limit: 1.0       # s from a trigger to the refined plan, [0, 60]; 0: off
     model_path: ''                 # nco2 weights; empty: the shipped nco2_ros/weights/nco2_pop.pt
-    energy_per_meter: 1.0          # energy units per meter: budget [m] = energy / this, > 0
+    energy_per_meter: 1.0          # Wh/m, the unit of every energy input: budget [m] = energy / this
+    battery_capacity_wh: 0.0       # Wh: battery_status percentage x this when charge is NaN; 0: unknown
+    energy_uncertainty: 0.05       # battery_status: relative std of the energy, [0, 0.3]
+    battery_samples: 20            # battery_status: budget samples (normal quantiles), [1, 1000]
+    max_input_age: 0.0             # s: older pose/depot/battery stamps are refused; 0: off
     default_reward: 1.0            # reward of a site whose marker text is no number >= 0
     max_sites: 200                 # most unvisited sites planned over, [1, 1000]
     arrival_radius: 1.0            # m: a site this close to the robot counts as visited
-    goal_x: 0.0                    # m: goal (depot) while no goal_pose arrived, sites' frame
+    goal_x: 0.0                    # m: goal (depot) while no depot_pose arrived, sites' frame
     goal_y: 0.0                    # m
     seed: 0                        # random seed of every plan, [0, 2^31 - 1]
     distance_source: euclidean     # map: geodesics on the `map` topic (refused until one arrives)
@@ -26,4 +30,5 @@
     max_map_cells: 4000000         # larger maps are refused
     risk_policy: mission           # mission: risk accounted over replans | per_plan: P_f each
     max_plan_risk: 0.25            # mission: cap of any plan's failure probability, (0, 1]
+    autostart: true                # configure + activate at start; false: a lifecycle manager does
     route_resolution: 0.5          # m: most spacing of planned_path poses on a map, [0.01, 10]

@@ -163,7 +163,7 @@ class Tracker:
             if message.header.frame_id == self.frame:
                 self.poses.append((point, frozenset()))
                 self._arrive()
-        elif item.topic == '/goal_pose':
+        elif item.topic == '/depot_pose':
             point = (message.pose.position.x, message.pose.position.y)
             if all(map(math.isfinite, point)):
                 self.goal = point

@@ -48,7 +48,9 @@ def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
     replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()
     updates = [i for i, _ in items if i.topic in ('/budget_samples', '/remaining_energy')]
-    assert len(replay.plans) == len(updates) == 8
+    # One plan per energy update, and one for the changed site set.
+    assert len(replay.plans) == len(updates) + 1 == 9
+    assert [s['trigger'] for _, s in replay.plans].count('sample_sites') == 1
     assert all(status['stage'] == 'first' for _, status in replay.plans)
     assert max(replay.failures) <= parameters['p_f']
     # The robot drove over sites 3, 11 and 20; site 7 was deleted: none may be planned after.
@@ -82,11 +84,11 @@ def test_bad_input_is_answered_with_reasons_and_never_an_unsafe_plan(graph):
     replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()
     stages = [s['stage'] for s in answers(recorder)]
-    assert stages.count('failed') == 2 and stages.count('refused') == 3
-    # Two good updates were planned, and two with too little energy sent the robot home;
-    # every published plan is checked by replay_lockstep.
+    assert stages.count('failed') == 2 and stages.count('refused') == 5
+    # Two good updates and two site-set changes were planned, and two updates with too
+    # little energy sent the robot home; every published plan is checked by replay_lockstep.
     planned = [(f, s) for f, (_, s) in zip(replay.failures, replay.plans)]
-    assert [s['stage'] for _, s in planned].count('first') == 2
+    assert [s['stage'] for _, s in planned].count('first') == 4
     assert max(f for f, s in planned if s['stage'] == 'first') <= parameters['p_f']
     failed = [s for s in answers(recorder) if s['stage'] == 'failed']
     assert all(s['published'] == 'true' and float(s['failure_probability']) > 0.1

@@ -56,7 +56,7 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
         assert all(status['p_f'] == '0.08' for status in answers(recorder))
         firsts = [s for _, s in replay.plans if s['stage'] == 'first']
         updates = [i for i, _ in items if i.topic in ('/budget_samples', '/remaining_energy')]
-        assert len(firsts) == len(updates)
+        assert len(firsts) == len(updates) + 1  # and the changed site set
         assert int(firsts[0]['sites_known']) == 30  # the latched sites arrived
         # risk_policy mission (the config's): the first plan within P_f, later ones within
         # the mission's allowance (checked by the tracker).

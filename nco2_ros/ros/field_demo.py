@@ -3,7 +3,7 @@ The bundled field scenario, end to end: ``python -m nco2_ros.ros.field_demo --ou
 
 An orchard (tree rows as obstacles on an occupancy map, open headlands,
 soil-sample sites in the alleys, a depot west of the rows) becomes a rosbag2
-(mcap) bag: the map and the sites (latched), the depot as ``goal_pose``, robot
+(mcap) bag: the map and the sites (latched), the depot as ``depot_pose``, robot
 poses at 2 Hz and battery estimates as ``budget_samples`` every 5 s.  The robot
 in the bag drives the drivable routes the planner library makes from the same
 data (round the headlands, never through a row) and spends energy drawn from
@@ -49,7 +49,7 @@ from nco2_ros.grid import DrivableGrid, GeodesicCache, GridSettings, map_instanc
 from nco2_ros.ros.bags import BagMessage, read_bag, Recorder, Replayer, wait_until, write_bag
 from nco2_ros.ros.outputs import occupancy_grid_message, status_values
 from nco2_ros.ros.params import Settings
-from nco2_ros.ros.planner import BUDGET_QOS, GOAL_QOS, LATCHED, POSE_QOS, STATUS_QOS
+from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, LATCHED, POSE_QOS, STATUS_QOS
 from nco2_ros.ros.planning import plan_first, PlanRequest
 
 FRAME = 'map'
@@ -156,7 +156,7 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
     messages = [BagMessage('/map', EPOCH_NS - 1,
                            occupancy_grid_message(field.map, _stamp(EPOCH_NS)), LATCHED),
                 BagMessage('/sample_sites', EPOCH_NS, MarkerArray(markers=markers), LATCHED),
-                BagMessage('/goal_pose', EPOCH_NS + 1, _pose(*field.depot, EPOCH_NS), GOAL_QOS)]
+                BagMessage('/depot_pose', EPOCH_NS + 1, _pose(*field.depot, EPOCH_NS), DEPOT_QOS)]
     cache = GeodesicCache()
     position = np.array(field.depot)
     energy = INITIAL_ENERGY

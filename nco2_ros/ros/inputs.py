@@ -11,10 +11,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from statistics import NormalDist
 from typing import Sequence
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 import numpy as np
+from sensor_msgs.msg import BatteryState
 from visualization_msgs.msg import Marker
 
 from nco2_ros.grid import MapError, OccupancyMap
@@ -75,6 +78,7 @@ class SiteTable:
         foreign: dict[str, int] = {}
         bad_position: list[str] = []
         bad_action: list[str] = []
+        frameless: list[str] = []
         for marker in markers:
             key = (marker.ns, int(marker.id))
             if marker.action == Marker.DELETEALL:
@@ -84,6 +88,8 @@ class SiteTable:
                 self.visited.discard(key)
             elif marker.action != Marker.ADD:
                 bad_action.append(f'{key_text(key)} (action {marker.action})')
+            elif not marker.header.frame_id:
+                frameless.append(key_text(key))
             elif self.sites and marker.header.frame_id != self.frame:
                 foreign[marker.header.frame_id] = foreign.get(marker.header.frame_id, 0) + 1
             else:
@@ -109,6 +115,9 @@ class SiteTable:
         if bad_position:
             problems.append(f'{len(bad_position)} marker(s) with a non-finite position refused '
                             f'({_some(bad_position)})')
+        if frameless:
+            problems.append(f'{len(frameless)} marker(s) with an empty header.frame_id refused '
+                            f'({_some(frameless)})')
         if bad_action:
             problems.append(f'marker(s) with an unknown action ignored ({_some(bad_action)})')
         return problems
@@ -154,8 +163,71 @@ def energy_samples(values: Sequence[float], source: str) -> np.ndarray:
     return energy
 
 
+def battery_energy(message: BatteryState, capacity_wh: float) -> float:
+    """
+    Return the remaining energy in Wh of a ``sensor_msgs/BatteryState``.
+
+    ``charge`` (Ah) x ``voltage`` (V) when both are known (BatteryState uses
+    NaN for unknown fields), else ``percentage`` (0..1) x ``capacity_wh``.
+    """
+    if not message.present:
+        raise InputError('battery_status: present is false (no battery)')
+    charge, voltage, percentage = (float(message.charge), float(message.voltage),
+                                   float(message.percentage))
+    for name, value in (('charge', charge), ('voltage', voltage), ('percentage', percentage)):
+        if math.isinf(value) or value < 0.0:
+            raise InputError(f'battery_status: {name} is {value:g}')
+    if not math.isnan(percentage) and percentage > 1.0:
+        raise InputError(f'battery_status: percentage {percentage:g} > 1 (BatteryState '
+                         'percentage is 0..1)')
+    if not (math.isnan(charge) or math.isnan(voltage)):
+        return charge * voltage
+    if not math.isnan(percentage) and capacity_wh > 0.0:
+        return percentage * capacity_wh
+    unknown = ', '.join(name for name, value in (
+        ('charge', charge), ('voltage', voltage), ('percentage', percentage))
+        if math.isnan(value))
+    need = ('' if capacity_wh > 0.0 or math.isnan(percentage)
+            else '; set battery_capacity_wh to use percentage')
+    raise InputError(f'battery_status: energy unknown ({unknown} NaN){need}')
+
+
+def energy_spread(energy: float, relative_std: float, count: int) -> np.ndarray:
+    """
+    Return ``count`` budget samples of a normal energy estimate: its quantiles.
+
+    Evenly spaced quantiles (``(i + 0.5) / count``) instead of random draws:
+    the same message always gives the same samples, without sampling noise.
+    Energy <= 0 stays as it is, for :func:`energy_samples` to refuse.
+    """
+    if relative_std == 0.0 or count == 1 or energy <= 0.0:
+        return np.array([energy])
+    normal = NormalDist()
+    quantiles = np.array([normal.inv_cdf((i + 0.5) / count) for i in range(count)])
+    return energy * (1.0 + relative_std * quantiles)
+
+
+def input_age(stamp: Time, now_ns: int) -> float:
+    """Return how many seconds before ``now_ns`` a header stamp lies (negative: ahead)."""
+    return (now_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) * 1e-9
+
+
+def stale(stamp: Time, now_ns: int, max_age: float, source: str) -> str | None:
+    """Return why a message is too old for ``max_age`` seconds (0: no limit), or None."""
+    if max_age <= 0.0:
+        return None
+    age = input_age(stamp, now_ns)
+    if age <= max_age:
+        return None
+    if stamp.sec == 0 and stamp.nanosec == 0:
+        return f'stale input: {source} has no header stamp (max_input_age {max_age:g} s)'
+    return f'stale input: {source} is {age:.3g} s old, more than max_input_age {max_age:g} s'
+
+
 def pose_point(message: PoseStamped, source: str) -> tuple[str, Point]:
-    """Return the frame and position of a pose, or raise InputError if not finite."""
+    """Return the frame and position of a pose, or raise InputError if unusable."""
+    if not message.header.frame_id:
+        raise InputError(f'{source} has an empty header.frame_id')
     position = message.pose.position
     point = (float(position.x), float(position.y), float(position.z))
     if not all(math.isfinite(v) for v in point):

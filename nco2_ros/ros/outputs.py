@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import IntEnum
 import math
 from typing import Mapping, Sequence
 
@@ -18,6 +19,27 @@ from nco2_ros.ros.inputs import Point
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
+
+
+class ErrorCode(IntEnum):
+    """
+    Why a ``plan_status`` is not a plain success: its ``error_code`` (and ``error_name``).
+
+    In the spirit of Nav2's action error codes; the README has the table.
+    """
+
+    NONE = 0  # a plan was published (possibly with warnings in the reason)
+    UNKNOWN = 1  # an internal error; the reason holds it
+    NO_VALID_PATH = 2  # nothing meets the bound: returning to the depot on the least-risk route
+    NO_ENERGY = 3  # no budget_samples, remaining_energy or battery_status received yet
+    NO_POSE = 4  # no robot_pose received yet
+    STALE_INPUT = 5  # a header stamp older than max_input_age
+    MIXED_FRAMES = 6  # inputs in different frames (no transforms are used)
+    TOO_MANY_SITES = 7  # more unvisited sites than max_sites
+    NO_MAP = 8  # distance_source map and no map received yet
+    INVALID_MAP = 9  # the map is unusable, or the robot or depot cannot be placed on it
+    INVALID_INPUT = 10  # a message was refused or partly ignored (stage input)
+    INVALID_PROBLEM = 11  # the data form no valid problem (e.g. distances overflow)
 
 
 def headings(points: Sequence[Point]) -> list[float]:

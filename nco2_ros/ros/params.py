@@ -64,16 +64,28 @@ PARAMETERS: dict[str, Spec] = {
     'planning_time_limit': Spec(1.0, 'time from a trigger to the refined plan; '
                                 '0 publishes the first plan only', 0.0, 60.0, unit='s'),
     'model_path': Spec('', 'nco2 weights file; empty: the shipped nco2_ros/weights/nco2_pop.pt'),
-    'energy_per_meter': Spec(1.0, 'energy used per meter of travel: budget = energy / this',
-                             0.0, 1.0e6, open_low=True, unit='energy unit / m'),
+    'energy_per_meter': Spec(1.0, 'energy used per meter of travel, in the unit of every '
+                             'energy input (Wh; battery_status is converted to Wh): budget = '
+                             'energy / this', 0.0, 1.0e6, open_low=True, unit='Wh/m'),
+    'battery_capacity_wh': Spec(0.0, 'battery_status: full energy, for drivers that publish '
+                                'only percentage; 0: unknown (charge x voltage needed)',
+                                0.0, 1.0e7, unit='Wh'),
+    'energy_uncertainty': Spec(0.05, 'battery_status: relative standard deviation of the '
+                               'remaining energy; budget samples are its normal quantiles',
+                               0.0, 0.3),
+    'battery_samples': Spec(20, 'battery_status: budget samples made of one message', 1,
+                            1000),
+    'max_input_age': Spec(0.0, 'robot_pose, depot_pose and battery_status older than this '
+                          '(header stamp vs the node clock) are refused, and a plan whose '
+                          'robot pose is older; 0: off', 0.0, 3600.0, unit='s'),
     'default_reward': Spec(1.0, 'reward of a site whose marker text is not a number >= 0',
                            0.0, 1.0e6),
     'max_sites': Spec(200, 'most unvisited sites planned over; more are refused', 1, 1000),
     'arrival_radius': Spec(1.0, 'a site this close to the robot counts as visited',
                            0.0, 100.0, unit='m'),
-    'goal_x': Spec(0.0, 'goal (depot) x in the sites\' frame while no goal_pose arrived',
+    'goal_x': Spec(0.0, 'goal (depot) x in the sites\' frame while no depot_pose arrived',
                    -1.0e6, 1.0e6, unit='m'),
-    'goal_y': Spec(0.0, 'goal (depot) y in the sites\' frame while no goal_pose arrived',
+    'goal_y': Spec(0.0, 'goal (depot) y in the sites\' frame while no depot_pose arrived',
                    -1.0e6, 1.0e6, unit='m'),
     'seed': Spec(0, 'random seed of every plan: same data, same seed, same first plan',
                  0, MAX_SEED),
@@ -94,6 +106,8 @@ PARAMETERS: dict[str, Spec] = {
     'max_plan_risk': Spec(0.25, 'risk_policy mission: no plan may fail with a higher '
                           'probability than this (or P_f, if higher)', 0.0, 1.0,
                           open_low=True),
+    'autostart': Spec(True, 'configure and activate at start (lifecycle); false: wait for '
+                      'a lifecycle manager'),
     'route_resolution': Spec(0.5, 'map: most distance between consecutive poses of '
                              'planned_path (every turn of the route is a pose too)',
                              0.01, 10.0, unit='m'),
@@ -118,6 +132,7 @@ def descriptor(name: str) -> ParameterDescriptor:
         result.additional_constraints = 'one of: ' + ', '.join(CHOICES[name])
     elif name == 'model_path':
         result.additional_constraints = 'empty or an existing file'
+    result.read_only = name == 'autostart'  # it acts at start only
     return result
 
 
@@ -163,6 +178,10 @@ class Settings:
     planning_time_limit: float
     model_path: str
     energy_per_meter: float
+    battery_capacity_wh: float
+    energy_uncertainty: float
+    battery_samples: int
+    max_input_age: float
     default_reward: float
     max_sites: int
     arrival_radius: float
@@ -177,6 +196,7 @@ class Settings:
     max_map_cells: int
     risk_policy: str
     max_plan_risk: float
+    autostart: bool
     route_resolution: float
 
     @classmethod

@@ -1,10 +1,16 @@
 """
-The ``nco2_planner`` node: topic-driven replanning over the planner library.
+The ``nco2_planner`` lifecycle node: topic-driven replanning over the planner library.
 
 Callbacks only store the latest data and wake one planning thread, so the
-executor never waits for a plan.  Triggers (budget updates, ``~/replan``,
-parameter changes) that arrive while a plan runs coalesce into one follow-up
-plan on the newest data, and they cut a running refinement short.
+executor never waits for a plan.  Triggers (energy updates, ``~/replan``,
+parameter changes, a changed site set, depot or map, the input a refused plan
+waited for) that arrive while a plan runs coalesce into one follow-up plan on
+the newest data, and they cut a running refinement short.
+
+Lifecycle: configure creates the subscriptions, the service and the (lifecycle)
+publishers and warms the planner up; activate starts planning; deactivate stops
+it and keeps the data; cleanup drops both.  ``autostart`` (default true) runs
+configure and activate at start, so the node plans on its own.
 """
 
 from __future__ import annotations
@@ -23,8 +29,10 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 import torch
@@ -32,10 +40,10 @@ from visualization_msgs.msg import MarkerArray
 
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.mission import with_allowance
-from nco2_ros.ros.inputs import (energy_samples, InputError, key_text, occupancy_map, pose_point,
-                                 SiteTable)
-from nco2_ros.ros.outputs import (ERROR, OK, path_message, plan_markers, status_message,
-                                  WARN)
+from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
+                                 key_text, occupancy_map, pose_point, SiteTable, stale)
+from nco2_ros.ros.outputs import (ERROR, ErrorCode, OK, path_message, plan_markers,
+                                  status_message, WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planning import (keep_rest, Layout, MissionRisk, Plan, plan_first,
                                    plan_refined, PlanRefused, PlanRequest, time_left, warm_up)
@@ -49,7 +57,9 @@ SITES_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Reliable: every energy update triggers a replan and must not be lost.
 BUDGET_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-GOAL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+# Battery drivers publish a sensor stream; best effort accepts reliable publishers too.
+BATTERY_QOS = qos_profile_sensor_data
+DEPOT_QOS = LATCHED  # latched state: a late-starting planner still gets the depot
 STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 POSE_QOS = qos_profile_sensor_data
 # Requests queue here until the executor takes them: the default depth of 10 dropped most of
@@ -69,34 +79,32 @@ class Job:
     layout: Layout | None = None
     allowance: float | None = None  # the plan's failure bound (P_f, or the mission's allowance)
     refusal: str = ''
+    code: ErrorCode = ErrorCode.NONE
     issues: list[str] = field(default_factory=list)
 
     @property
     def triggered(self) -> float:
         return self.triggers[-1][1]
 
+    def refuse(self, code: ErrorCode, reason: str) -> None:
+        self.code, self.refusal, self.request = code, reason, None
 
-class PlannerNode(Node):
+
+class PlannerNode(LifecycleNode):
     """Plan reward-maximizing start-to-goal paths within P_f whenever the budget changes."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self._wake = threading.Condition()
         self._interrupt = threading.Event()
-        self._sites = SiteTable()
-        self._robot: tuple[str, tuple[float, float, float]] | None = None
-        self._goal: tuple[str, tuple[float, float, float]] | None = None
-        self._energy: np.ndarray | None = None
-        self._map: OccupancyMap | None = None
-        self._map_warned = False
-        self._geodesics = GeodesicCache()  # used by the planning thread only
-        self._risk = MissionRisk()  # likewise
-        self._budget_updates = 0
-        self._pending: list[tuple[str, float]] = []
-        self._issues: dict[str, int] = {}  # input problems for the next plan: text -> count
-        self._issues_dropped = 0
-        self._seq = 0
+        self._active = False
         self._stopping = False
+        self._worker: threading.Thread | None = None
+        self._subscriptions: list = []  # these, the service and the publishers: by configure
+        self._service = None
+        self._path_pub = self._waypoints_pub = self._markers_pub = self._status_pub = None
+        self._clear_data()
+        self._seq = 0
         self._fallbacks_logged: set[str] = set()
         self._warned: dict[str, float] = {}
 
@@ -106,31 +114,125 @@ class PlannerNode(Node):
             self.declare_parameter(name, spec.default, descriptor(name))
         self._settings = self._read_settings()
         self.add_post_set_parameters_callback(self._parameters_changed)
+        if self._settings.autostart:
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                self.trigger_activate()
+        else:
+            self.get_logger().info('unconfigured: waiting for a lifecycle manager')
 
-        self._path_pub = self.create_publisher(Path, 'planned_path', LATCHED)
-        self._waypoints_pub = self.create_publisher(Path, 'planned_waypoints', LATCHED)
-        self._markers_pub = self.create_publisher(MarkerArray, 'planned_sites', LATCHED)
-        self._status_pub = self.create_publisher(DiagnosticArray, 'plan_status', STATUS_QOS)
-        self.create_subscription(MarkerArray, 'sample_sites', self._on_sites, SITES_QOS)
-        self.create_subscription(Float64MultiArray, 'budget_samples',
-                                 self._on_budget_samples, BUDGET_QOS)
-        self.create_subscription(Float64, 'remaining_energy', self._on_remaining_energy,
-                                 BUDGET_QOS)
-        self.create_subscription(PoseStamped, 'robot_pose', self._on_robot_pose, POSE_QOS)
-        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal_pose, GOAL_QOS)
-        self.create_subscription(OccupancyGrid, 'map', self._on_map, LATCHED)
-        self.create_service(Trigger, '~/replan', self._on_replan, qos_profile=SERVICE_QOS)
+    def _clear_data(self) -> None:
+        """Forget every input (construction and cleanup)."""
+        self._sites = SiteTable()
+        self._robot: tuple[str, tuple[float, float, float]] | None = None
+        self._robot_stamp = None
+        self._goal: tuple[str, tuple[float, float, float]] | None = None
+        self._energy: np.ndarray | None = None
+        self._map: OccupancyMap | None = None
+        self._map_warned = False
+        self._geodesics = GeodesicCache()  # used by the planning thread only
+        self._risk = MissionRisk()  # likewise
+        self._budget_updates = 0
+        self._pending: list[tuple[str, float]] = []
+        self._waiting_for: str | None = None  # the input a refused plan lacked
+        self._issues: dict[str, int] = {}  # input problems for the next plan: text -> count
+        self._issues_dropped = 0
+
+    # Lifecycle.
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._settings = self._read_settings()
+        self._path_pub = self.create_lifecycle_publisher(Path, 'planned_path', LATCHED)
+        self._waypoints_pub = self.create_lifecycle_publisher(Path, 'planned_waypoints', LATCHED)
+        self._markers_pub = self.create_lifecycle_publisher(MarkerArray, 'planned_sites', LATCHED)
+        self._status_pub = self.create_lifecycle_publisher(DiagnosticArray, 'plan_status',
+                                                           STATUS_QOS)
+        # QoS overridable from parameters, e.g.
+        # qos_overrides./sample_sites.subscription.durability:=volatile
+        overridable = QoSOverridingOptions.with_default_policies()
+        inputs = [(MarkerArray, 'sample_sites', self._on_sites, SITES_QOS),
+                  (Float64MultiArray, 'budget_samples', self._on_budget_samples, BUDGET_QOS),
+                  (Float64, 'remaining_energy', self._on_remaining_energy, BUDGET_QOS),
+                  (BatteryState, 'battery_status', self._on_battery, BATTERY_QOS),
+                  (PoseStamped, 'robot_pose', self._on_robot_pose, POSE_QOS),
+                  (PoseStamped, 'depot_pose', self._on_depot_pose, DEPOT_QOS),
+                  (OccupancyGrid, 'map', self._on_map, LATCHED)]
+        self._subscriptions = [self.create_subscription(kind, topic, callback, qos,
+                                                        qos_overriding_options=overridable)
+                               for kind, topic, callback, qos in inputs]
+        self._service = self.create_service(Trigger, '~/replan', self._on_replan,
+                                            qos_profile=SERVICE_QOS)
+        try:
+            self._log_fallback(warm_up(self._settings))
+        except Exception as error:  # not fatal: a real plan reports its own failure
+            self.get_logger().warning(f'warm-up plan failed: {error!r}')
+        # Torch, the messages and the model are loaded now and live as long as the node:
+        # keeping them out of the collector cuts full collections, which a route of a
+        # few hundred poses triggers, from ~90 ms to ~10 ms (measured with 50 sites).
+        gc.freeze()
+        self._stopping = False
         self._worker = threading.Thread(target=self._work, name='nco2_planning', daemon=True)
         self._worker.start()
-        method = self._settings.method
-        self.get_logger().info(f'ready: method {method}, P_f {self._settings.p_f}')
+        self.get_logger().info(f'configured: method {self._settings.method}, '
+                               f'P_f {self._settings.p_f}')
+        return super().on_configure(state)
 
-    def destroy_node(self) -> None:
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)  # enables the publishers
+        with self._wake:
+            self._active = True
+            if self._energy is not None:
+                self._trigger('activate')
+        self.get_logger().info('active: planning')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        with self._wake:
+            self._active = False
+            self._interrupt.set()
+        self.get_logger().info('inactive: planning stopped, data kept')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        """Stop the planning thread; drop subscriptions, service, publishers and data."""
+        self._stop_worker()
+        for subscription in self._subscriptions:
+            self.destroy_subscription(subscription)
+        self._subscriptions = []
+        if self._service is not None:
+            self.destroy_service(self._service)
+            self._service = None
+        for name in ('_path_pub', '_waypoints_pub', '_markers_pub', '_status_pub'):
+            if getattr(self, name) is not None:
+                self.destroy_lifecycle_publisher(getattr(self, name))
+                setattr(self, name, None)
+        with self._wake:
+            self._active = False
+            self._clear_data()
+
+    def _stop_worker(self) -> None:
+        if self._worker is None:
+            return
         with self._wake:
             self._stopping = True
             self._interrupt.set()
             self._wake.notify_all()
         self._worker.join()
+        self._worker = None
+
+    def destroy_node(self) -> None:
+        self._stop_worker()
         super().destroy_node()
 
     # Parameters.
@@ -156,11 +258,18 @@ class PlannerNode(Node):
 
     # Inputs: store, check, wake the planning thread.
 
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
     def _on_sites(self, message: MarkerArray) -> None:
         with self._wake:
+            before = self._sites.unvisited(self._settings.default_reward)
             problems = self._sites.apply(message.markers)
             if self._robot is not None and self._robot[0] == self._sites.frame:
                 self._sites.mark_visited(self._robot[1], self._settings.arrival_radius)
+            if (self._energy is not None
+                    and self._sites.unvisited(self._settings.default_reward) != before):
+                self._trigger('sample_sites')
         for problem in problems:
             self._input_problem(f'sample_sites: {problem}', shapes_plans=True)
 
@@ -169,6 +278,22 @@ class PlannerNode(Node):
 
     def _on_remaining_energy(self, message: Float64) -> None:
         self._energy_update([message.data], 'remaining_energy')
+
+    def _on_battery(self, message: BatteryState) -> None:
+        settings = self._settings
+        reason = stale(message.header.stamp, self._now_ns(), settings.max_input_age,
+                       'battery_status')
+        if reason is not None:
+            self._input_problem(f'{reason}; update ignored, the last plan stays',
+                                code=ErrorCode.STALE_INPUT)
+            return
+        try:
+            energy = battery_energy(message, settings.battery_capacity_wh)
+        except InputError as error:
+            self._input_problem(f'{error}; update ignored, the last plan stays')
+            return
+        self._energy_update(energy_spread(energy, settings.energy_uncertainty,
+                                          settings.battery_samples), 'battery_status')
 
     def _energy_update(self, values, source: str) -> None:
         try:
@@ -181,35 +306,53 @@ class PlannerNode(Node):
             self._budget_updates += 1
             self._trigger(source)
 
-    def _on_robot_pose(self, message: PoseStamped) -> None:
+    def _pose(self, message: PoseStamped, source: str):
+        """Return the frame and point of a fresh, usable pose; else report why and None."""
+        reason = stale(message.header.stamp, self._now_ns(), self._settings.max_input_age,
+                       source)
+        if reason is not None:
+            self._input_problem(f'{reason}; pose ignored', code=ErrorCode.STALE_INPUT)
+            return None
         try:
-            frame, point = pose_point(message, 'robot_pose')
+            return pose_point(message, source)
         except InputError as error:
             self._input_problem(f'{error}; pose ignored')
+            return None
+
+    def _on_robot_pose(self, message: PoseStamped) -> None:
+        pose = self._pose(message, 'robot_pose')
+        if pose is None:
             return
+        frame, point = pose
         with self._wake:
-            self._robot = (frame, point)
+            self._robot = pose
+            self._robot_stamp = message.header.stamp
             reached = []
             if frame == self._sites.frame:
                 reached = self._sites.mark_visited(point, self._settings.arrival_radius)
+            if self._waiting_for == 'robot_pose':
+                self._waiting_for = None
+                self._trigger('robot_pose')
         if reached:
             names = ', '.join(key_text(key) for key in reached)
             self.get_logger().info(f'visited: {names}')
 
-    def _on_goal_pose(self, message: PoseStamped) -> None:
-        try:
-            goal = pose_point(message, 'goal_pose')
-        except InputError as error:
-            self._input_problem(f'{error}; goal ignored')
+    def _on_depot_pose(self, message: PoseStamped) -> None:
+        depot = self._pose(message, 'depot_pose')
+        if depot is None:
             return
         with self._wake:
-            self._goal = goal
+            changed = depot != self._goal
+            self._goal = depot
+            if changed and self._energy is not None:
+                self._trigger('depot_pose')
 
     def _on_map(self, message: OccupancyGrid) -> None:
         try:
             received = occupancy_map(message)
         except InputError as error:
-            self._input_problem(f'{error}; map ignored, the previous one stays', shapes_plans=True)
+            self._input_problem(f'{error}; map ignored, the previous one stays', shapes_plans=True,
+                                code=ErrorCode.INVALID_MAP)
             return
         with self._wake:
             self._map = received
@@ -222,9 +365,13 @@ class PlannerNode(Node):
 
     def _on_replan(self, request: Trigger.Request, response: Trigger.Response):
         with self._wake:
-            if self._energy is None:
+            if not self._active:
                 response.success = False
-                response.message = 'no budget yet: publish budget_samples or remaining_energy'
+                response.message = 'inactive: activate the node to plan'
+            elif self._energy is None:
+                response.success = False
+                response.message = ('no budget yet: publish budget_samples, remaining_energy '
+                                    'or battery_status')
             else:
                 self._trigger('replan_service')
                 response.success = True
@@ -234,10 +381,12 @@ class PlannerNode(Node):
     def _trigger(self, source: str) -> None:
         """Queue a replan (caller holds the lock); a running refinement stops early."""
         self._pending.append((source, time.monotonic()))
-        self._interrupt.set()
-        self._wake.notify_all()
+        if self._active:
+            self._interrupt.set()
+            self._wake.notify_all()
 
-    def _input_problem(self, reason: str, shapes_plans: bool = False) -> None:
+    def _input_problem(self, reason: str, shapes_plans: bool = False,
+                       code: ErrorCode = ErrorCode.INVALID_INPUT) -> None:
         """Warn and publish an ``input`` status; repeat it in the next plan's if it shapes it."""
         self._warn(reason)
         with self._wake:
@@ -247,24 +396,19 @@ class PlannerNode(Node):
                 else:
                     self._issues_dropped += 1
             values = {'stage': 'input', 'seq': self._seq, 'published': False,
-                      'budget_updates': self._budget_updates, 'reason': reason}
-        self._status_pub.publish(status_message(
-            self.get_clock().now().to_msg(), self._status_name(), WARN, reason, values))
+                      'budget_updates': self._budget_updates, 'reason': reason,
+                      'error_code': int(code), 'error_name': code.name}
+            publisher = self._status_pub  # None once cleaned up
+        if publisher is not None:
+            publisher.publish(status_message(
+                self.get_clock().now().to_msg(), self._status_name(), WARN, reason, values))
 
     # The planning thread.
 
     def _work(self) -> None:
-        try:
-            self._log_fallback(warm_up(self._settings))
-        except Exception as error:  # not fatal: a real plan reports its own failure
-            self.get_logger().warning(f'warm-up plan failed: {error!r}')
-        # Torch, the messages and the model are loaded now and live as long as the node:
-        # keeping them out of the collector cuts full collections, which a route of a
-        # few hundred poses triggers, from ~90 ms to ~10 ms (measured with 50 sites).
-        gc.freeze()
         while True:
             with self._wake:
-                self._wake.wait_for(lambda: self._pending or self._stopping)
+                self._wake.wait_for(lambda: (self._pending and self._active) or self._stopping)
                 if self._stopping:
                     return
                 job = self._take_job()
@@ -274,6 +418,7 @@ class PlannerNode(Node):
                 if self._stopping:
                     return
                 self.get_logger().error(f'plan {job.seq} failed: {error!r}')
+                job.code = ErrorCode.UNKNOWN
                 self._publish_status(job, ERROR, 'failed', f'internal error: {error!r}')
 
     def _take_job(self) -> Job:
@@ -291,19 +436,26 @@ class PlannerNode(Node):
         self._pending, self._issues, self._issues_dropped = [], {}, 0
         self._interrupt.clear()
         frame = self._sites.frame
+        old_pose = None if self._robot_stamp is None else stale(
+            self._robot_stamp, self._now_ns(), settings.max_input_age, 'robot_pose')
         if self._robot is None:
-            job.refusal = 'no robot_pose received yet'
+            job.refuse(ErrorCode.NO_POSE, 'no robot_pose received yet; planning when one '
+                       'arrives')
+            self._waiting_for = 'robot_pose'
+        elif old_pose is not None:
+            job.refuse(ErrorCode.STALE_INPUT, f'{old_pose}; planning when a new one arrives')
+            self._waiting_for = 'robot_pose'
         elif frame is not None and self._robot[0] != frame:
-            job.refusal = (f'mixed frames: robot_pose in {self._robot[0]!r}, sample_sites in '
-                           f'{frame!r} (no transforms are used)')
+            job.refuse(ErrorCode.MIXED_FRAMES, f'mixed frames: robot_pose in '
+                       f'{self._robot[0]!r}, sample_sites in {frame!r} (no transforms are used)')
         elif self._goal is not None and self._goal[0] != self._robot[0]:
-            job.refusal = (f'mixed frames: goal_pose in {self._goal[0]!r}, robot_pose in '
-                           f'{self._robot[0]!r} (no transforms are used)')
+            job.refuse(ErrorCode.MIXED_FRAMES, f'mixed frames: depot_pose in {self._goal[0]!r}, '
+                       f'robot_pose in {self._robot[0]!r} (no transforms are used)')
         elif len(sites) > settings.max_sites:
-            job.refusal = (f'{len(sites)} unvisited sites, more than max_sites = '
-                           f'{settings.max_sites}')
+            job.refuse(ErrorCode.TOO_MANY_SITES, f'{len(sites)} unvisited sites, more than '
+                       f'max_sites = {settings.max_sites}')
         elif self._energy is None:
-            job.refusal = 'no budget received yet'
+            job.refuse(ErrorCode.NO_ENERGY, 'no budget received yet')
         else:
             goal = self._goal[1] if self._goal is not None else (
                 settings.goal_x, settings.goal_y, 0.0)
@@ -320,9 +472,9 @@ class PlannerNode(Node):
                 job.layout = job.request.layout(self._geodesics)
                 problem = job.layout.problem
             except PlanRefused as error:
-                job.refusal, job.request = str(error), None
+                job.refuse(error.code, str(error))
             except ValueError as error:
-                job.refusal, job.request = f'the data form no valid problem: {error}', None
+                job.refuse(ErrorCode.INVALID_PROBLEM, f'the data form no valid problem: {error}')
         if job.request is None:
             self._warn(f'plan refused: {job.refusal}; the last plan stays')
             self._publish_status(job, WARN, 'refused', job.refusal)
@@ -344,6 +496,7 @@ class PlannerNode(Node):
             reason = (f'return to depot: no plan within {bound} = {problem.p_f:.3g}; the '
                       f'least-risk route home fails with probability {result.failure:.3g}')
             self._warn(reason)
+            job.code = ErrorCode.NO_VALID_PATH
             self._publish_plan(job, first, level=ERROR, stage='failed', reason=reason)
             return
         self._publish_plan(job, first)
@@ -366,6 +519,8 @@ class PlannerNode(Node):
 
     def _publish_plan(self, job: Job, plan: Plan, level: bytes | None = None,
                       stage: str | None = None, reason: str = '') -> None:
+        if not self._active:
+            return  # deactivated while planning: nothing is published, nothing followed
         request, layout, path = job.request, job.layout, plan.result.path
         self._risk.follow(request, layout, plan.result, job.allowance)
         route = layout.route(path, request.settings.route_resolution)
@@ -396,7 +551,8 @@ class PlannerNode(Node):
             'stage': stage, 'seq': job.seq, 'trigger': job.triggers[-1][0],
             'published': published if published is not None else (
                 plan is not None and stage in ('first', 'refined')),
-            'reason': reason, 'p_f': settings.p_f, 'method_requested': settings.method,
+            'reason': reason, 'error_code': int(job.code), 'error_name': job.code.name,
+            'p_f': settings.p_f, 'method_requested': settings.method,
             **job.counts, 'coalesced': len(job.triggers) - 1,
         }
         if job.request is not None:

@@ -27,6 +27,7 @@ from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapIn
 from nco2_ros.mission import keeps_rest
 from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
+from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import Settings
 from nco2_ros.stop import Progress
 
@@ -76,10 +77,12 @@ class PlanRequest:
                                   settings.p_f, cost_model)
             return Layout(self.sites, (), self.points(), problem)
         if self.occupancy_map is None:
-            raise PlanRefused('distance_source is map but no map has been received yet')
+            raise PlanRefused('distance_source is map but no map has been received yet',
+                              ErrorCode.NO_MAP)
         if self.occupancy_map.frame_id != self.frame:
             raise PlanRefused(f'mixed frames: map in {self.occupancy_map.frame_id!r}, robot_pose '
-                              f'in {self.frame!r} (no transforms are used)')
+                              f'in {self.frame!r} (no transforms are used)',
+                              ErrorCode.MIXED_FRAMES)
         cache = cache if cache is not None else GeodesicCache()
         try:
             grid = cache.grid(self.occupancy_map, settings.grid)
@@ -88,7 +91,7 @@ class PlanRequest:
             instance = map_instance(grid, points, rewards, 0, goal, self.budget, settings.p_f,
                                     cost_model, found, names=('robot', 'depot'))
         except MapError as error:
-            raise PlanRefused(f'map: {error}') from None
+            raise PlanRefused(f'map: {error}', ErrorCode.INVALID_MAP) from None
         notes = tuple(f'{label} {joint.note}' for label, joint in (
             ('robot', found.joints[0]), ('depot', found.joints[-1])) if joint.note)
         positions = [(*found.joints[v].position, 0.0) for v in instance.vertices]
@@ -98,7 +101,11 @@ class PlanRequest:
 
 
 class PlanRefused(ValueError):
-    """The data form no planning graph; the text says why."""
+    """The data form no planning graph; the text says why, ``code`` for machines."""
+
+    def __init__(self, reason: str, code: ErrorCode) -> None:
+        super().__init__(reason)
+        self.code = code
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,11 +6,11 @@ statuses the planner must answer it with (stage, a piece of the reason), so
 the tests take their expectations from the same place as the bag.  Bags are
 deterministic: running this again writes the same messages.
 
-- ``replan``: 30 sites (latched), a goal, 8 robot poses each followed by an
+- ``replan``: 30 sites (latched), a depot, 8 robot poses each followed by an
   energy update (``budget_samples`` and ``remaining_energy`` in turn), a site
-  update in between.  Planner parameters: ``energy_per_meter: 2.0``.
+  update in between (planned at once).  Planner parameters: ``energy_per_meter: 2.0``.
 - ``bad_input``: broken markers, NaN/inf/negative/empty energy, an
-  unreachable goal, mixed frames, too many sites (``max_sites: 25``), a site
+  unreachable goal, mixed frames, a frameless marker, too many sites (``max_sites: 25``), a site
   so far away that distances overflow.
 - ``burst``: 10 sites and 1000 ``budget_samples`` at 1 kHz.
 """
@@ -28,7 +28,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros.ros.bags import BagMessage, write_bag
-from nco2_ros.ros.planner import BUDGET_QOS, GOAL_QOS, LATCHED, POSE_QOS
+from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, LATCHED, POSE_QOS
 
 DATA = Path(__file__).resolve().parent
 EPOCH = 1_700_000_000  # header stamps: seconds since the epoch at bag time 0
@@ -85,8 +85,8 @@ class Bag:
     def robot(self, x, y, frame=FRAME) -> None:
         self.add('/robot_pose', pose(x, y, self.t, frame), POSE_QOS)
 
-    def goal(self, x, y) -> None:
-        self.add('/goal_pose', pose(x, y, self.t), GOAL_QOS)
+    def depot(self, x, y) -> None:
+        self.add('/depot_pose', pose(x, y, self.t), DEPOT_QOS)
 
     def samples(self, values, expect=(('first', ''),), dt=0.25) -> None:
         self.add('/budget_samples', Float64MultiArray(data=[float(v) for v in values]),
@@ -111,7 +111,7 @@ def build_replan() -> Bag:
     bag = Bag()
     sites = field_sites(30, seed=1)
     bag.sites([marker(('field', i), x, y, text, bag.t) for i, (x, y, text) in enumerate(sites)])
-    bag.goal(0.0, 0.0)
+    bag.depot(0.0, 0.0)
     rng = np.random.default_rng(2)
     # The robot drives over sites 3, 11 and 20 (they become visited) and back.
     route = [(0.0, 0.0), (2.0, 1.0), sites[3][:2], (5.0, -3.0), sites[11][:2],
@@ -122,10 +122,11 @@ def build_replan() -> Bag:
         energy -= 2.0 * 1.1 * float(np.hypot(here[0] - previous[0], here[1] - previous[1]))
         previous = here
         bag.robot(*here)
-        if k == 5:
+        if k == 5:  # a changed site set is planned at once
             bag.sites([marker(('field', 7), *sites[7][:2], '', bag.t, action=Marker.DELETE),
                        marker(('field', 8), *sites[8][:2], '5.0', bag.t),
-                       marker(('field', 30), -4.0, 6.0, '1.25', bag.t)])
+                       marker(('field', 30), -4.0, 6.0, '1.25', bag.t)],
+                      expect=[('first', '')])
         if k % 2 == 0:
             bag.samples(rng.normal(energy, 0.03 * energy, size=16).round(3))
         else:
@@ -158,16 +159,21 @@ def build_bad_input() -> Bag:
     bag.samples([80.0], expect=[('refused', 'mixed frames')])
     bag.robot(0.0, 0.0)
     extra = field_sites(10, seed=4)
-    bag.sites([marker(('extra', i), x, y, text, bag.t) for i, (x, y, text) in enumerate(extra)])
+    bag.sites([marker(('extra', i), x, y, text, bag.t) for i, (x, y, text) in enumerate(extra)],
+              expect=[('refused', 'more than max_sites')])
     bag.samples([80.0], expect=[('refused', 'more than max_sites')])
     bag.sites([marker(('extra', i), x, y, '', bag.t, action=Marker.DELETE)
-               for i, (x, y, _) in enumerate(extra)])
-    bag.add('/goal_pose', pose(float('inf'), 0.0, bag.t), GOAL_QOS,
-            expect=[('input', 'goal_pose has a non-finite position')])
+               for i, (x, y, _) in enumerate(extra)], expect=[('first', '')])
+    bag.add('/depot_pose', pose(float('inf'), 0.0, bag.t), DEPOT_QOS,
+            expect=[('input', 'depot_pose has a non-finite position')])
+    frameless = marker(('field', 0), 1.0, 1.0, '1', bag.t, frame='')
+    bag.sites([frameless], expect=[('input', 'empty header.frame_id')])
     # Finite, but its distances overflow to inf.
-    bag.sites([marker(('far', 0), 1e308, 0.0, '1', bag.t)])
+    bag.sites([marker(('far', 0), 1e308, 0.0, '1', bag.t)],
+              expect=[('refused', 'no valid problem')])
     bag.samples([80.0], expect=[('refused', 'no valid problem')])
-    bag.sites([marker(('far', 0), 0.0, 0.0, '', bag.t, action=Marker.DELETE)])
+    bag.sites([marker(('far', 0), 0.0, 0.0, '', bag.t, action=Marker.DELETE)],
+              expect=[('first', '')])
     bag.samples([60.0, 61.0], expect=[('first', '')])
     return bag
 

@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 5500000000
+    nanoseconds: 5750000000
   files:
   - duration:
-      nanoseconds: 5500000000
-    message_count: 23
+      nanoseconds: 5750000000
+    message_count: 24
     path: bad_input.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000000000000000
-  message_count: 23
+  message_count: 24
   relative_file_paths:
   - bad_input.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000000000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 6
+  - message_count: 7
     topic_metadata:
       name: /sample_sites
       offered_qos_profiles:
@@ -113,14 +113,14 @@ rosbag2_bagfile_information:
         RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a
   - message_count: 1
     topic_metadata:
-      name: /goal_pose
+      name: /depot_pose
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 0
           sec: 0
         depth: 1
-        durability: volatile
+        durability: transient_local
         history: keep_last
         lifespan:
           nsec: 0

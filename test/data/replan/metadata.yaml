@@ -44,14 +44,14 @@ rosbag2_bagfile_information:
         RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf
   - message_count: 1
     topic_metadata:
-      name: /goal_pose
+      name: /depot_pose
       offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 0
           sec: 0
         depth: 1
-        durability: volatile
+        durability: transient_local
         history: keep_last
         lifespan:
           nsec: 0
