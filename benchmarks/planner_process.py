@@ -83,7 +83,7 @@ class Bench:
             return list(self._path_arrivals)
 
     def statuses(self) -> list[tuple[Received, dict[str, str]]]:
-        """The plan statuses received so far with their values, each parsed once."""
+        """Return the plan statuses received so far with their values, each parsed once."""
         received = self.recorder.received('/plan_status')
         self._statuses += [(r, status_values(r.message)) for r in received[len(self._statuses):]]
         return self._statuses
