@@ -9,15 +9,17 @@ import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from ros_helpers import DATA, make_bags, REPO
+from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64
 from visualization_msgs.msg import Marker
 import yaml
 
 from nco2_ros.ros.bags import BagMessage, read_bag, write_bag
-from nco2_ros.ros.inputs import (energy_samples, InputError, MAX_BUDGET_SAMPLES, pose_point,
-                                 reward_from_text, SiteTable)
-from nco2_ros.ros.outputs import (headings, path_message, plan_markers, status_message,
-                                  status_values, WARN)
+from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
+                                 MAX_BUDGET_SAMPLES, pose_point, reward_from_text, SiteTable,
+                                 stale)
+from nco2_ros.ros.outputs import (ErrorCode, headings, path_message, plan_markers,
+                                  status_message, status_values, WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planner import LATCHED, POSE_QOS
 from nco2_ros.ros.planning import plan_first, plan_refined, PlanRequest
@@ -224,3 +226,68 @@ def test_committed_bags_are_what_the_script_writes_and_small():
         assert [repr(m.message) for m in committed] == [repr(m.message) for m in built]
     size = sum(f.stat().st_size for f in DATA.rglob('*') if f.is_file())
     assert size < 1_000_000
+
+
+NAN = float('nan')
+
+
+@pytest.mark.parametrize('fields, capacity, energy', [
+    ({'charge': 2.0, 'voltage': 24.0, 'percentage': 0.1}, 0.0, 48.0),  # charge x voltage first
+    ({'charge': 2.0, 'voltage': 24.0, 'percentage': NAN}, 500.0, 48.0),
+    ({'charge': NAN, 'voltage': 24.0, 'percentage': 0.25}, 400.0, 100.0),
+    ({'charge': 3.0, 'voltage': NAN, 'percentage': 0.5}, 100.0, 50.0),
+    ({'charge': NAN, 'voltage': NAN, 'percentage': 0.0}, 100.0, 0.0),
+])
+def test_battery_state_gives_watt_hours(fields, capacity, energy):
+    message = BatteryState(present=True, **fields)
+    assert battery_energy(message, capacity) == pytest.approx(energy)
+
+
+@pytest.mark.parametrize('fields, capacity, reason', [
+    ({'charge': NAN, 'voltage': NAN, 'percentage': NAN}, 100.0, 'energy unknown (charge, '
+     'voltage, percentage NaN)'),
+    ({'charge': NAN, 'voltage': 24.0, 'percentage': 0.5}, 0.0, 'set battery_capacity_wh'),
+    ({'charge': 2.0, 'voltage': 24.0, 'percentage': 50.0}, 0.0, 'percentage is 0..1'),
+    ({'charge': -1.0, 'voltage': 24.0, 'percentage': 0.5}, 0.0, 'charge is -1'),
+    ({'charge': float('inf'), 'voltage': 24.0, 'percentage': 0.5}, 0.0, 'charge is inf'),
+    ({'charge': 2.0, 'voltage': 24.0, 'percentage': 0.5, 'present': False}, 0.0, 'no battery'),
+])
+def test_unusable_battery_states_are_refused_with_a_reason(fields, capacity, reason):
+    message = BatteryState(**{'present': True, **fields})
+    with pytest.raises(InputError, match=reason.replace('(', r'\(').replace(')', r'\)')):
+        battery_energy(message, capacity)
+
+
+def test_energy_spread_is_reproducible_quantiles_around_the_estimate():
+    samples = energy_spread(100.0, 0.1, 20)
+    assert samples.size == 20 and np.all(np.diff(samples) > 0)
+    assert samples.mean() == pytest.approx(100.0)
+    assert 8.0 < samples.std() < 10.0  # quantiles of N(100, 10) fall a little short of 10
+    np.testing.assert_array_equal(samples, energy_spread(100.0, 0.1, 20))
+    assert energy_spread(100.0, 0.0, 20).tolist() == [100.0]
+    assert energy_spread(0.0, 0.1, 20).tolist() == [0.0]  # left for energy_samples to refuse
+    assert energy_spread(100.0, 0.3, 1000).min() > 0.0
+
+
+def test_stale_stamps_are_named_and_zero_max_age_is_off():
+    now = 1_000 * 10**9
+    assert stale(Time(sec=990), now, 0.0, 'robot_pose') is None
+    assert stale(Time(sec=999, nanosec=500_000_000), now, 1.0, 'robot_pose') is None
+    assert 'robot_pose is 10 s old' in stale(Time(sec=990), now, 1.0, 'robot_pose')
+    assert 'no header stamp' in stale(Time(), now, 1.0, 'battery_status')
+    assert stale(Time(sec=1_005), now, 1.0, 'robot_pose') is None  # ahead of this clock
+
+
+def test_frameless_poses_and_markers_are_refused():
+    message = PoseStamped()
+    with pytest.raises(InputError, match='empty header.frame_id'):
+        pose_point(message, 'robot_pose')
+    table = SiteTable()
+    problems = table.apply([marker('a', 0, 1.0, 1.0, frame='')])
+    assert not table.sites and 'empty header.frame_id' in problems[0]
+
+
+def test_every_error_code_is_in_the_readme_table():
+    readme = (REPO / 'README.md').read_text()
+    for code in ErrorCode:
+        assert f'| {int(code)} | `{code.name}` |' in readme, code

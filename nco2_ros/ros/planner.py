@@ -30,7 +30,8 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSPolicyKind, QoSProfile,
+                       ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -148,7 +149,8 @@ class PlannerNode(LifecycleNode):
                                                            STATUS_QOS)
         # QoS overridable from parameters, e.g.
         # qos_overrides./sample_sites.subscription.durability:=volatile
-        overridable = QoSOverridingOptions.with_default_policies()
+        overridable = QoSOverridingOptions([QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH,
+                                            QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY])
         inputs = [(MarkerArray, 'sample_sites', self._on_sites, SITES_QOS),
                   (Float64MultiArray, 'budget_samples', self._on_budget_samples, BUDGET_QOS),
                   (Float64, 'remaining_energy', self._on_remaining_energy, BUDGET_QOS),

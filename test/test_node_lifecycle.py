@@ -1,0 +1,260 @@
+"""
+The node as a Nav2 stack meets it.
+
+Lifecycle services, battery_status, depot_pose, stale and frameless inputs, QoS
+overrides, retried triggers, error codes.
+"""
+
+import time
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_helpers import answers, Graph, published_plans, statuses, WAIT
+from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nco2_ros.ros.bags import wait_until
+from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
+
+FIRST_ONLY = {'active_search_iterations': 0, 'method': 'baseline'}
+SITES = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0)]
+QUIET = 1.0  # seconds in which nothing may be answered
+
+
+@pytest.fixture
+def graph(tmp_path):
+    graph = Graph(tmp_path / 'log')
+    yield graph
+    graph.close()
+
+
+class Inputs:
+    """Publishers of the planner's inputs (in ``namespace``), matched before use."""
+
+    def __init__(self, graph, namespace='', sites_qos=SITES_QOS):
+        node = graph.tester
+        self.sites = node.create_publisher(MarkerArray, f'{namespace}/sample_sites', sites_qos)
+        self.pose = node.create_publisher(PoseStamped, f'{namespace}/robot_pose', POSE_QOS)
+        self.depot = node.create_publisher(PoseStamped, f'{namespace}/depot_pose', DEPOT_QOS)
+        self.budget = node.create_publisher(Float64MultiArray, f'{namespace}/budget_samples',
+                                            BUDGET_QOS)
+        self.battery = node.create_publisher(BatteryState, f'{namespace}/battery_status',
+                                             BUDGET_QOS)
+        self.clock = node.get_clock()
+
+    def matched(self, *publishers):
+        return all(p.get_subscription_count() > 0 for p in publishers)
+
+    def wait(self, *publishers):
+        assert wait_until(lambda: self.matched(*publishers), WAIT)
+        time.sleep(0.3)  # matched here does not yet mean matched at the planner's end
+
+    def send_sites(self, points=SITES, frame='map'):
+        markers = []
+        for i, (x, y) in enumerate(points):
+            marker = Marker(ns='site', id=i, text='1.0')
+            marker.header.frame_id = frame
+            marker.pose.position.x, marker.pose.position.y = x, y
+            markers.append(marker)
+        self.sites.publish(MarkerArray(markers=markers))
+
+    def stamped(self, x, y, frame='map', age=0.0):
+        message = PoseStamped()
+        message.header.frame_id = frame
+        now = self.clock.now().nanoseconds - int(age * 1e9)
+        message.header.stamp = Time(sec=now // 10**9, nanosec=now % 10**9)
+        message.pose.position.x, message.pose.position.y = x, y
+        message.pose.orientation.w = 1.0
+        return message
+
+    def send_pose(self, x=0.0, y=0.0, **kwargs):
+        for _ in range(3):  # best effort, as a pose stream is
+            self.pose.publish(self.stamped(x, y, **kwargs))
+            time.sleep(0.05)
+
+    def send_budget(self, *values):
+        self.budget.publish(Float64MultiArray(data=[float(v) for v in values]))
+
+
+def next_answer(recorder, count, stage=None):
+    """Wait for the answer after the first ``count``; return it."""
+    assert wait_until(lambda: len(answers(recorder)) > count, WAIT), answers(recorder)[count:]
+    answer = answers(recorder)[count]
+    if stage is not None:
+        assert answer['stage'] == stage, answer
+    return answer
+
+
+def silent(recorder, count):
+    time.sleep(QUIET)
+    return len(statuses(recorder)) == count
+
+
+def test_lifecycle_transitions_through_the_services(graph):
+    planner = graph.planner({**FIRST_ONLY, 'autostart': False})
+    tester = graph.tester
+    get_state = tester.create_client(GetState, '/nco2_planner/get_state')
+    change_state = tester.create_client(ChangeState, '/nco2_planner/change_state')
+
+    def state():
+        return graph.call(get_state, GetState.Request()).current_state.id
+
+    def transition(transition_id):
+        request = ChangeState.Request(transition=Transition(id=transition_id))
+        assert graph.call(change_state, request).success
+
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    services = [name for name, _ in planner.get_service_names_and_types_by_node(
+        'nco2_planner', '/')]
+    assert '/nco2_planner/get_state' in services and '/nco2_planner/replan' not in services
+
+    transition(Transition.TRANSITION_CONFIGURE)
+    assert state() == State.PRIMARY_STATE_INACTIVE
+    recorder = graph.recorder()
+    inputs = Inputs(graph)
+    inputs.wait(inputs.sites, inputs.pose, inputs.budget)
+    replan = tester.create_client(Trigger, '/nco2_planner/replan')
+    response = graph.call(replan, Trigger.Request())
+    assert not response.success and 'inactive' in response.message
+    inputs.send_sites()
+    inputs.send_pose()
+    inputs.send_budget(20.0, 21.0)
+    assert silent(recorder, 0), 'an inactive planner published'
+
+    # Activation plans on the data received while inactive.
+    transition(Transition.TRANSITION_ACTIVATE)
+    assert state() == State.PRIMARY_STATE_ACTIVE
+    answer = next_answer(recorder, 0, 'first')
+    assert answer['trigger'] == 'activate' and answer['coalesced'] == '1'
+    assert answer['sites_known'] == '3' and answer['error_name'] == 'NONE'
+    assert len(published_plans(recorder)) == 1
+
+    transition(Transition.TRANSITION_DEACTIVATE)
+    assert state() == State.PRIMARY_STATE_INACTIVE
+    count = len(statuses(recorder))
+    inputs.send_budget(15.0)
+    assert silent(recorder, count), 'a deactivated planner published'
+    count = len(answers(recorder))
+    transition(Transition.TRANSITION_ACTIVATE)
+    answer = next_answer(recorder, count, 'first')
+    assert answer['budget_mean_m'] == '15'  # the update received while inactive
+
+    transition(Transition.TRANSITION_DEACTIVATE)
+    transition(Transition.TRANSITION_CLEANUP)
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    transition(Transition.TRANSITION_CONFIGURE)
+    transition(Transition.TRANSITION_ACTIVATE)
+    response = graph.call(replan, Trigger.Request())
+    assert not response.success and 'no budget' in response.message  # cleanup forgot it
+    transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert state() == State.PRIMARY_STATE_FINALIZED
+
+
+def test_battery_status_is_turned_into_budget_samples(graph):
+    graph.planner({**FIRST_ONLY, 'battery_capacity_wh': 100.0, 'energy_uncertainty': 0.1,
+                   'battery_samples': 10, 'energy_per_meter': 0.5})
+    recorder = graph.recorder()
+    inputs = Inputs(graph)
+    inputs.wait(inputs.sites, inputs.pose, inputs.battery)
+    inputs.send_sites()
+    inputs.send_pose()
+    nan = float('nan')
+    # Percentage x capacity: 50 Wh at 0.5 Wh/m, 10 quantiles around 100 m.
+    inputs.battery.publish(BatteryState(present=True, percentage=0.5, charge=nan, voltage=nan))
+    answer = next_answer(recorder, 0, 'first')
+    assert answer['trigger'] == 'battery_status'
+    assert answer['budget_samples'] == '10' and float(answer['budget_mean_m']) == 100.0
+    # Charge x voltage wins over percentage: 2 Ah x 24 V = 48 Wh -> 96 m.
+    inputs.battery.publish(BatteryState(present=True, percentage=0.9, charge=2.0, voltage=24.0))
+    answer = next_answer(recorder, 1, 'first')
+    assert float(answer['budget_mean_m']) == pytest.approx(96.0)
+    inputs.battery.publish(BatteryState(present=True, percentage=nan, charge=nan, voltage=nan))
+    answer = next_answer(recorder, 2, 'input')
+    assert 'energy unknown' in answer['reason'] and answer['error_name'] == 'INVALID_INPUT'
+    assert answer['error_code'] == '10'
+
+
+def test_stale_and_frameless_inputs_are_refused_and_a_refused_plan_is_retried(graph):
+    graph.planner({**FIRST_ONLY, 'max_input_age': 1.5})
+    recorder = graph.recorder()
+    inputs = Inputs(graph)
+    inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
+    inputs.send_sites()
+    inputs.send_budget(20.0)
+    refused = next_answer(recorder, 0, 'refused')
+    assert refused['error_name'] == 'NO_POSE' and refused['error_code'] == '4'
+
+    inputs.pose.publish(inputs.stamped(0.0, 0.0, age=10.0))
+    answer = next_answer(recorder, 1, 'input')
+    assert answer['error_name'] == 'STALE_INPUT' and 'robot_pose is 10 s old' in answer['reason']
+    inputs.pose.publish(inputs.stamped(0.0, 0.0, frame=''))
+    answer = next_answer(recorder, 2, 'input')
+    assert 'empty header.frame_id' in answer['reason']
+    inputs.depot.publish(inputs.stamped(0.0, 0.0, frame=''))
+    assert 'depot_pose has an empty' in next_answer(recorder, 3, 'input')['reason']
+
+    # The plan refused for want of a pose runs when a usable one arrives.
+    inputs.pose.publish(inputs.stamped(0.0, 0.0))
+    answer = next_answer(recorder, 4, 'first')
+    assert answer['trigger'] == 'robot_pose' and answer['error_name'] == 'NONE'
+
+    # The pose ages while no new one comes: a replan is refused, then retried.
+    time.sleep(2.0)
+    inputs.send_budget(19.0)
+    answer = next_answer(recorder, 5, 'refused')
+    assert answer['error_name'] == 'STALE_INPUT' and 'robot_pose is' in answer['reason']
+    inputs.pose.publish(inputs.stamped(0.5, 0.0))
+    answer = next_answer(recorder, 6, 'first')
+    assert answer['trigger'] == 'robot_pose' and answer['budget_mean_m'] == '19'
+
+
+def test_a_changed_depot_or_site_set_is_planned_at_once(graph):
+    graph.planner(FIRST_ONLY)
+    recorder = graph.recorder()
+    inputs = Inputs(graph)
+    inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
+    inputs.send_sites()
+    inputs.send_pose()
+    inputs.send_budget(20.0)
+    next_answer(recorder, 0, 'first')
+    inputs.depot.publish(inputs.stamped(1.0, 1.0))
+    answer = next_answer(recorder, 1, 'first')
+    assert answer['trigger'] == 'depot_pose'
+    path, _ = published_plans(recorder)[-1]
+    assert (path.poses[-1].pose.position.x, path.poses[-1].pose.position.y) == (1.0, 1.0)
+    count = len(statuses(recorder))
+    inputs.depot.publish(inputs.stamped(1.0, 1.0))
+    inputs.send_sites()  # the same depot and the same sites: nothing to replan
+    assert silent(recorder, count)
+    inputs.send_sites([(4.0, 0.0), *SITES[1:]])  # a site moved
+    answer = next_answer(recorder, 2, 'first')
+    assert answer['trigger'] == 'sample_sites'
+    path, _ = published_plans(recorder)[-1]
+    assert (4.0, 0.0) in [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+
+
+def test_qos_overrides_let_a_volatile_sites_publisher_through(graph):
+    volatile = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    graph.planner(FIRST_ONLY, namespace='/plain')
+    graph.planner({**FIRST_ONLY,
+                   'qos_overrides./fixed/sample_sites.subscription.durability': 'volatile'},
+                  namespace='/fixed')
+    plain = Inputs(graph, '/plain', sites_qos=volatile)
+    fixed = Inputs(graph, '/fixed', sites_qos=volatile)
+    fixed.wait(fixed.sites, fixed.pose, fixed.budget)
+    # The default transient-local subscription and a volatile publisher never match.
+    plain.wait(plain.pose, plain.budget)
+    assert plain.sites.get_subscription_count() == 0
+    recorder = graph.recorder('/fixed')
+    fixed.send_sites()
+    fixed.send_pose()
+    fixed.send_budget(20.0)
+    answer = next_answer(recorder, 0, 'first')
+    assert answer['sites_known'] == '3'
