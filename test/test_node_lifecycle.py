@@ -97,10 +97,12 @@ def silent(recorder, count):
 
 
 def test_lifecycle_transitions_through_the_services(graph):
-    planner = graph.planner({**FIRST_ONLY, 'autostart': False})
+    # A namespace of its own: a planner process of an earlier test may still be leaving.
+    ns = '/lifecycle'
+    planner = graph.planner({**FIRST_ONLY, 'autostart': False}, namespace=ns)
     tester = graph.tester
-    get_state = tester.create_client(GetState, '/nco2_planner/get_state')
-    change_state = tester.create_client(ChangeState, '/nco2_planner/change_state')
+    get_state = tester.create_client(GetState, f'{ns}/nco2_planner/get_state')
+    change_state = tester.create_client(ChangeState, f'{ns}/nco2_planner/change_state')
 
     def state():
         return graph.call(get_state, GetState.Request()).current_state.id
@@ -111,15 +113,16 @@ def test_lifecycle_transitions_through_the_services(graph):
 
     assert state() == State.PRIMARY_STATE_UNCONFIGURED
     services = [name for name, _ in planner.get_service_names_and_types_by_node(
-        'nco2_planner', '/')]
-    assert '/nco2_planner/get_state' in services and '/nco2_planner/replan' not in services
+        'nco2_planner', ns)]
+    assert f'{ns}/nco2_planner/get_state' in services
+    assert f'{ns}/nco2_planner/replan' not in services
 
     transition(Transition.TRANSITION_CONFIGURE)
     assert state() == State.PRIMARY_STATE_INACTIVE
-    recorder = graph.recorder()
-    inputs = Inputs(graph)
+    recorder = graph.recorder(ns)
+    inputs = Inputs(graph, ns)
     inputs.wait(inputs.sites, inputs.pose, inputs.budget)
-    replan = tester.create_client(Trigger, '/nco2_planner/replan')
+    replan = tester.create_client(Trigger, f'{ns}/nco2_planner/replan')
     response = graph.call(replan, Trigger.Request())
     assert not response.success and 'inactive' in response.message
     inputs.send_sites()
@@ -158,9 +161,9 @@ def test_lifecycle_transitions_through_the_services(graph):
 
 def test_battery_status_is_turned_into_budget_samples(graph):
     graph.planner({**FIRST_ONLY, 'battery_capacity_wh': 100.0, 'energy_uncertainty': 0.1,
-                   'battery_samples': 10, 'energy_per_meter': 0.5})
-    recorder = graph.recorder()
-    inputs = Inputs(graph)
+                   'battery_samples': 10, 'energy_per_meter': 0.5}, namespace='/battery')
+    recorder = graph.recorder('/battery')
+    inputs = Inputs(graph, '/battery')
     inputs.wait(inputs.sites, inputs.pose, inputs.battery)
     inputs.send_sites()
     inputs.send_pose()
@@ -181,9 +184,9 @@ def test_battery_status_is_turned_into_budget_samples(graph):
 
 
 def test_stale_and_frameless_inputs_are_refused_and_a_refused_plan_is_retried(graph):
-    graph.planner({**FIRST_ONLY, 'max_input_age': 1.5})
-    recorder = graph.recorder()
-    inputs = Inputs(graph)
+    graph.planner({**FIRST_ONLY, 'max_input_age': 1.5}, namespace='/stale')
+    recorder = graph.recorder('/stale')
+    inputs = Inputs(graph, '/stale')
     inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
     inputs.send_sites()
     inputs.send_budget(20.0)
@@ -215,9 +218,9 @@ def test_stale_and_frameless_inputs_are_refused_and_a_refused_plan_is_retried(gr
 
 
 def test_a_changed_depot_or_site_set_is_planned_at_once(graph):
-    graph.planner(FIRST_ONLY)
-    recorder = graph.recorder()
-    inputs = Inputs(graph)
+    graph.planner(FIRST_ONLY, namespace='/changes')
+    recorder = graph.recorder('/changes')
+    inputs = Inputs(graph, '/changes')
     inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
     inputs.send_sites()
     inputs.send_pose()
