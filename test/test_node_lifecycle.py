@@ -173,6 +173,7 @@ def test_battery_status_is_turned_into_budget_samples(graph):
     answer = next_answer(recorder, 0, 'first')
     assert answer['trigger'] == 'battery_status'
     assert answer['budget_samples'] == '10' and float(answer['budget_mean_m']) == 100.0
+    assert float(answer['energy_mean_wh']) == 50.0
     # Charge x voltage wins over percentage: 2 Ah x 24 V = 48 Wh -> 96 m.
     inputs.battery.publish(BatteryState(present=True, percentage=0.9, charge=2.0, voltage=24.0))
     answer = next_answer(recorder, 1, 'first')

@@ -559,7 +559,8 @@ class PlannerNode(LifecycleNode):
         }
         if job.request is not None:
             budget = job.request.budget
-            values.update({'budget_samples': budget.size, 'budget_mean_m': float(budget.mean())})
+            values.update({'budget_samples': budget.size, 'budget_mean_m': float(budget.mean()),
+                           'energy_mean_wh': float(job.request.energy.mean())})
         values['distance_source'] = settings.distance_source
         values['risk_policy'] = settings.risk_policy
         if job.allowance is not None:
