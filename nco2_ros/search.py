@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 
 import torch
+from torch.optim.adamw import adamw
 
 from nco2_ros.losses import objective_loss
 from nco2_ros.problem import Problem
@@ -93,7 +94,7 @@ def active_search(
     (1, N, N) and the number of iterations run.
     """
     tuned = heatmap.detach().clone().requires_grad_(True)
-    optimizer = torch.optim.AdamW([tuned], lr=lr)
+    optimizer = AdamW(tuned, lr=lr)
     started = time.perf_counter()
     iterations = 0
     while True:
@@ -101,9 +102,35 @@ def active_search(
         if incumbent is not None:
             incumbent.offer(rollouts)
         loss, _ = objective_loss(objective, rollouts, tuned, batch.p_f)
-        optimizer.zero_grad()
+        tuned.grad = None
         loss.backward()
         optimizer.step()
         iterations += 1
         if stop(Progress(iterations, time.perf_counter() - started)):
             return tuned.detach(), iterations
+
+
+class AdamW:
+    """
+    ``torch.optim.AdamW`` on one tensor, through torch's own functional update.
+
+    Constructing a ``torch.optim.Optimizer`` imports ``torch._dynamo`` (1.4-1.7 s in
+    a fresh process here), which every one-shot solve with active search paid.
+    The functional form runs the same arithmetic with AdamW's defaults (tested
+    against the class) without that import.
+    """
+
+    def __init__(self, param: torch.Tensor, lr: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8, weight_decay: float = 0.01) -> None:
+        self.param, self.lr, self.betas, self.eps = param, lr, betas, eps
+        self.weight_decay = weight_decay
+        self.exp_avg = torch.zeros_like(param, memory_format=torch.preserve_format)
+        self.exp_avg_sq = torch.zeros_like(param, memory_format=torch.preserve_format)
+        self.steps = torch.tensor(0.0)
+
+    @torch.no_grad()
+    def step(self) -> None:
+        adamw([self.param], [self.param.grad], [self.exp_avg], [self.exp_avg_sq], [],
+              [self.steps], foreach=False, amsgrad=False, beta1=self.betas[0],
+              beta2=self.betas[1], lr=self.lr, weight_decay=self.weight_decay, eps=self.eps,
+              maximize=False)

@@ -1,3 +1,6 @@
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from reference import brute_force_optimum, simple_paths
@@ -168,3 +171,31 @@ def test_huge_budgets_and_rewards_plan_sites(budget, reward, method):
                                        budget, 0.1)
     result = solve(problem, SolveParams(method=method))
     assert result.meets_pf and len(result.path) - 2 >= (10 if budget > 1e30 else 5)
+
+
+def test_active_search_steps_exactly_like_torch_adamw():
+    from nco2_ros.search import AdamW
+    start = torch.randn(4, 6, generator=torch.Generator().manual_seed(0))
+    mine, theirs = start.clone().requires_grad_(True), start.clone().requires_grad_(True)
+    ours, reference = AdamW(mine, lr=0.1), torch.optim.AdamW([theirs], lr=0.1)
+    for _ in range(25):
+        mine.grad = None
+        reference.zero_grad()
+        for tensor in (mine, theirs):
+            ((tensor ** 3).sum() + tensor.sin().sum()).backward()
+        ours.step()
+        reference.step()
+    assert torch.equal(mine, theirs)
+
+
+def test_a_fresh_solve_with_active_search_does_not_import_the_compiler_stack():
+    # torch.optim.Optimizer imports torch._dynamo (1.4-1.7 s in a fresh process).
+    code = ('import sys; from nco2_ros import Problem, solve, SolveParams, MaxIterations; '
+            'p = Problem.from_coordinates([[0, 0], [1, 0], [1, 1], [0, 1]], [0, 1, 1, 0], '
+            'start=0, goal=3, budget=5.0, p_f=0.1); '
+            'solve(p, SolveParams(method="nco2", active_search_iterations=3), '
+            'MaxIterations(3), seed=0); '
+            'print("torch._dynamo" in sys.modules)')
+    output = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            check=True).stdout
+    assert output.strip().splitlines()[-1] == 'False'
