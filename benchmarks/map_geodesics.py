@@ -117,14 +117,15 @@ def node(updates):
     pose.header.frame_id = 'map'
     pose.pose.position.x, pose.pose.position.y = ROBOT
 
-    def settled(predicate):
+    def settled(predicate, start=0):
         # Polled every 20 ms while the tester's executor waits for the GIL: parse each once.
-        return next((s for _, s in bench.statuses() if predicate(s)), None)
+        return next((s for _, s in bench.statuses()[start:] if predicate(s)), None)
 
     def planned_after(sent, paths_before, update, trigger='budget_samples'):
         """Seconds to the first path (serialized, then as a message) once the plan settled."""
+        start = len(bench.statuses())
         done = wait_until(lambda: settled(lambda s: s['budget_updates'] == str(update) and s[
-            'trigger'] == trigger and s['stage'] in ('refined', 'failed')), TIMEOUT)
+            'trigger'] == trigger and s['stage'] in ('refined', 'failed'), start), TIMEOUT)
         assert done, f'no plan for update {update}; see {log_dir / "planner.log"}'
         arrived = bench.path_arrivals()[paths_before]
         converted = recorder.received('/planned_path')[paths_before].monotonic
@@ -156,10 +157,12 @@ def node(updates):
 
         after_sites = []
         for change in tqdm(range(3), desc='site-set changes', leave=False):
+            # A changed site set is planned at once (trigger sample_sites).
+            paths_before = len(bench.path_arrivals())
+            sent = time.monotonic()
             sites_pub.publish(markers(orchard_sites(
                 np.arange(2.0, 60.0, 4.0), 50, 50.0, HEADLAND, seed=10 + change), 'site'))
-            time.sleep(0.3)
-            after_sites.append(budget_update())
+            after_sites.append(planned_after(sent, paths_before, update, 'sample_sites'))
         first, solving = [], []
         for _ in tqdm(range(updates), desc='budget updates', leave=False):
             pose.pose.position.x += float(rng.uniform(0.0, 0.5))
