@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 import sys
 from typing import Sequence
@@ -19,7 +20,8 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'train.yaml
 def main(argv: Sequence[str] | None = None) -> int:
     parser = OneLineParser(prog='nco2-train', description=(
         'Train the N(CO)^2 heatmap model with REINFORCE (Algorithm 2); writes checkpoint.pt, '
-        'log.csv, baseline.json and model.pt into --out.'))
+        'log.csv, baseline.json and model.pt into --out. Data-parallel when started by '
+        'torchrun --nproc-per-node K (gloo): K x batch_size graphs per step.'))
     parser.add_argument('--config', type=Path, required=True,
                         help=f'YAML training config (the paper\'s setup: {DEFAULT_CONFIG.name})')
     parser.add_argument('--seed', type=int, required=True, help='random seed of the run')
@@ -46,7 +48,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         print(f'nco2-train: error: {error}', file=sys.stderr)
         return 2
-    print(f'weights: {weights}')
+    if int(os.environ.get('RANK', '0')) == 0:  # torchrun: one line, not one per rank
+        print(f'weights: {weights}')
     return 0
 
 

@@ -1,6 +1,13 @@
 """
 RL pre-training of the heatmap model (Algorithm 2) and its evaluation during training.
 
+Data-parallel under ``torchrun`` (``torch.distributed``, gloo: the model and the
+walk run on CPU): every rank draws its own graphs, DistributedDataParallel
+averages the gradients, so one step learns from ``world_size x batch_size``
+graphs; rank 0 evaluates, logs and writes checkpoints (with every rank's random
+streams, so resume continues each of them).  Rank 0 of a run draws exactly what
+a single-process run of the same seed draws.
+
 Shapes: B instances per step, K paths per instance, N vertices, S cost samples.
 """
 
@@ -17,6 +24,8 @@ from typing import Sequence
 
 import numpy as np
 import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 import yaml
 
@@ -24,7 +33,7 @@ from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.generate import random_problems
 from nco2_ros.heuristics import baseline_heatmap
 from nco2_ros.losses import objective_loss, OBJECTIVES
-from nco2_ros.model import HeatmapModel, initialize, ModelConfig, save_model
+from nco2_ros.model import features, HeatmapModel, initialize, ModelConfig, save_model
 from nco2_ros.walk import construct, ProblemBatch
 
 EVAL_SEED = 12345  # cost samples and path sampling of the evaluation: the same every epoch
@@ -122,12 +131,43 @@ def train(config: TrainConfig, seed: int, out_dir: str | Path, resume: bool = Fa
 
     ``out_dir`` receives ``checkpoint.pt`` after every epoch (model, optimizer and RNG
     states: ``resume`` continues from it), ``log.csv`` (one row per epoch), ``baseline.json``
-    (the baseline heuristic on the evaluation datasets) and ``model.pt``.
+    (the baseline heuristic on the evaluation datasets) and ``model.pt``.  Started by
+    ``torchrun`` (``WORLD_SIZE`` > 1), it trains data-parallel (see the module docstring).
     """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    rank, world_size, joined = _join_process_group()
+    lead = rank == 0
+    try:
+        return _train(config, seed, Path(out_dir), resume, progress and lead, rank, world_size)
+    finally:
+        if joined:
+            dist.destroy_process_group()
+
+
+def _join_process_group() -> tuple[int, int, bool]:
+    """Return (rank, world size, whether this call joined the group) from torchrun's env."""
+    world_size = int(os.environ.get('WORLD_SIZE', '1'))
+    if world_size == 1:
+        return 0, 1, False
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size(), False
+    dist.init_process_group(backend='gloo')  # env:// from torchrun
+    return dist.get_rank(), dist.get_world_size(), True
+
+
+def _rank_streams(seed: int, rank: int) -> tuple[torch.Generator, np.random.Generator]:
+    """Random streams of a rank > 0: its own graphs and samples, derived from the seed."""
+    sequence = np.random.SeedSequence([seed, rank])
+    torch_seed = int(sequence.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+    return torch.Generator().manual_seed(torch_seed), np.random.default_rng(sequence)
+
+
+def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress: bool,
+           rank: int, world_size: int) -> Path:
+    lead = rank == 0
     checkpoint_path = out_dir / 'checkpoint.pt'
     log_path = out_dir / 'log.csv'
+    if lead:
+        out_dir.mkdir(parents=True, exist_ok=True)
     model = HeatmapModel(config.model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
                                   weight_decay=config.weight_decay)
@@ -140,25 +180,41 @@ def train(config: TrainConfig, seed: int, out_dir: str | Path, resume: bool = Fa
         if ({**state['config'], 'epochs': 0} != {**asdict(config), 'epochs': 0}
                 or state['seed'] != seed):
             raise ValueError(f'{checkpoint_path} was written with another config or seed')
+        if state.get('world_size', 1) != world_size:
+            raise ValueError(f'{checkpoint_path} was written by {state.get("world_size", 1)} '
+                             f'ranks, not {world_size}: its random streams cannot continue')
         model.load_state_dict(state['model'])
         optimizer.load_state_dict(state['optimizer'])
-        generator.set_state(state['torch_rng'])
-        rng.bit_generator.state = state['numpy_rng']
+        torch_state, numpy_state = state['rank_rngs'][rank] if world_size > 1 else (
+            state['torch_rng'], state['numpy_rng'])
+        generator.set_state(torch_state)
+        rng.bit_generator.state = numpy_state
         start_epoch, elapsed = state['epoch'], state['elapsed']
     else:
-        log_path.unlink(missing_ok=True)  # a fresh run must not append to an old log
-        initialize(model, generator)
+        if lead:
+            log_path.unlink(missing_ok=True)  # a fresh run must not append to an old log
+        initialize(model, generator)  # the same weights on every rank
+        if rank > 0:
+            generator, rng = _rank_streams(seed, rank)
+    # Static graph: the last layer's node update never reaches the heatmap, so its
+    # parameters get no gradient, the same ones every step.
+    trained = (DistributedDataParallel(model, static_graph=True) if world_size > 1
+               else model)
 
-    (out_dir / 'run.json').write_text(json.dumps(
-        {'objective': config.objective, 'seed': seed, 'config': asdict(config)}, indent=1))
-    sets = evaluation_sets()
-    baseline_path = out_dir / 'baseline.json'
-    if not baseline_path.exists():
-        baseline_path.write_text(json.dumps(evaluate_baseline(sets, config.eval_rollouts)))
-    columns = ['epoch', 'steps', 'elapsed_s', 'loss', 'train_best_score'] + [s.name for s in sets]
-    if not log_path.exists():
-        with log_path.open('w', newline='') as handle:
-            csv.writer(handle).writerow(columns)
+    sets = ()
+    if lead:
+        (out_dir / 'run.json').write_text(json.dumps(
+            {'objective': config.objective, 'seed': seed, 'world_size': world_size,
+             'config': asdict(config)}, indent=1))
+        sets = evaluation_sets()
+        baseline_path = out_dir / 'baseline.json'
+        if not baseline_path.exists():
+            baseline_path.write_text(json.dumps(evaluate_baseline(sets, config.eval_rollouts)))
+        columns = ['epoch', 'steps', 'elapsed_s', 'loss', 'train_best_score'] + [
+            s.name for s in sets]
+        if not log_path.exists():
+            with log_path.open('w', newline='') as handle:
+                csv.writer(handle).writerow(columns)
 
     total_steps = config.epochs * config.steps_per_epoch
     bar = tqdm(total=total_steps, initial=start_epoch * config.steps_per_epoch,
@@ -170,17 +226,23 @@ def train(config: TrainConfig, seed: int, out_dir: str | Path, resume: bool = Fa
         for _ in range(config.steps_per_epoch):
             problems = random_problems(config.batch_size, config.num_vertices, rng)
             batch = ProblemBatch.from_problems(problems, config.num_samples, generator)
-            heatmap = model.heatmap(batch)
+            heatmap = trained(*features(batch))  # (B, N, N)
             rollouts = construct(batch, heatmap, config.num_rollouts, generator)
             loss, scores = objective_loss(config.objective, rollouts, heatmap, batch.p_f)
             optimizer.zero_grad()
-            loss.backward()
+            loss.backward()  # with DDP: gradients averaged over the ranks
             torch.nn.utils.clip_grad_value_(model.parameters(), config.grad_clip_value)
             optimizer.step()
             losses.append(loss.item())
             best_scores.append(float(scores.max(-1).values.mean()))
             bar.update()
             bar.set_postfix(score=f'{best_scores[-1]:.3f}')
+        streams = [(generator.get_state(), rng.bit_generator.state)]
+        if world_size > 1:
+            streams = [None] * world_size
+            dist.all_gather_object(streams, (generator.get_state(), rng.bit_generator.state))
+        if not lead:
+            continue
         model.eval()
         results = evaluate(model, sets, config.eval_rollouts)
         elapsed += time.perf_counter() - tick
@@ -192,12 +254,18 @@ def train(config: TrainConfig, seed: int, out_dir: str | Path, resume: bool = Fa
         _atomic_save({
             'epoch': epoch + 1, 'elapsed': elapsed, 'seed': seed, 'config': asdict(config),
             'model': model.state_dict(), 'optimizer': optimizer.state_dict(),
-            'torch_rng': generator.get_state(), 'numpy_rng': rng.bit_generator.state,
+            'torch_rng': streams[0][0], 'numpy_rng': streams[0][1],
+            'world_size': world_size, 'rank_rngs': streams,
         }, checkpoint_path)
     bar.close()
-    return save_model(model, out_dir / 'model.pt', objective=config.objective, seed=seed,
-                      epochs=config.epochs, train_seconds=round(elapsed, 1),
-                      config=asdict(config))
+    weights = out_dir / 'model.pt'
+    if lead:
+        save_model(model, weights, objective=config.objective, seed=seed,
+                   epochs=config.epochs, train_seconds=round(elapsed, 1),
+                   config=asdict(config), world_size=world_size)
+    if world_size > 1:
+        dist.barrier()  # model.pt exists on return, on every rank
+    return weights
 
 
 def _atomic_save(state: dict, path: Path) -> None:

@@ -1,4 +1,6 @@
 import csv
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -83,3 +85,37 @@ def test_best_feasible_falls_back_to_the_direct_path():
                                        p_f=0.05)
     incumbent = BestFeasible(problem, torch.Generator(), 1000)
     assert not incumbent.meets_pf and incumbent.best == (0, 2)
+
+
+def torchrun(tmp_path, out, epochs, ranks=2, resume=False):
+    config = tmp_path / 'tiny.yaml'
+    config.write_text('\n'.join(f'{k}: {v}' for k, v in TINY.items()) + f'\nepochs: {epochs}\n')
+    command = [sys.executable, '-m', 'torch.distributed.run', '--standalone',
+               f'--nproc-per-node={ranks}', '-m', 'nco2_ros.train_cli', '--config', str(config),
+               '--seed', '3', '--out', str(out)] + (['--resume'] if resume else [])
+    return subprocess.run(command, capture_output=True, text=True, timeout=300)
+
+
+def test_two_ranks_train_data_parallel_and_resume_exactly(tmp_path):
+    straight = torchrun(tmp_path, tmp_path / 'a', epochs=2)
+    assert straight.returncode == 0, straight.stderr
+    assert straight.stdout.count('weights:') == 1
+    assert torchrun(tmp_path, tmp_path / 'b', epochs=1).returncode == 0
+    resumed = torchrun(tmp_path, tmp_path / 'b', epochs=2, resume=True)
+    assert resumed.returncode == 0, resumed.stderr
+    for p, q in zip(load_model(tmp_path / 'a' / 'model.pt').parameters(),
+                    load_model(tmp_path / 'b' / 'model.pt').parameters()):
+        assert torch.equal(p, q)
+    state = torch.load(tmp_path / 'b' / 'checkpoint.pt', weights_only=False)
+    assert state['world_size'] == 2 and state['epoch'] == 2
+    (torch_0, numpy_0), (torch_1, numpy_1) = state['rank_rngs']
+    assert not torch.equal(torch_0, torch_1) and numpy_0 != numpy_1  # graphs of their own
+    rows = list(csv.DictReader((tmp_path / 'b' / 'log.csv').open()))
+    assert [r['epoch'] for r in rows] == ['1', '2']
+    # The averaged gradients of two ranks' graphs are not one rank's.
+    alone = train(TrainConfig(epochs=2, **TINY), seed=3, out_dir=tmp_path / 'c', progress=False)
+    assert any(not torch.equal(p, q) for p, q in zip(
+        load_model(alone).parameters(), load_model(tmp_path / 'a' / 'model.pt').parameters()))
+    with pytest.raises(ValueError, match='written by 2 ranks, not 1'):
+        train(TrainConfig(epochs=3, **TINY), seed=3, out_dir=tmp_path / 'b', resume=True,
+              progress=False)
