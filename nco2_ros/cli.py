@@ -71,7 +71,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--method', choices=METHODS, default='nco2',
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
                              'hand-made heuristic; local: insertion + 2-opt + drop/add local '
-                             'search; milp: SAA-MILP with HiGHS (set --time-limit)')
+                             'search; milp: SAA-MILP with HiGHS (set --time-limit); guided: '
+                             'one heatmap walk, then iterated local search from its best path '
+                             '(--iterations descents)')
     parser.add_argument('--as-iters', type=int, default=0,
                         help='nco2: active-search iterations (paper: 50 below 200 nodes, '
                              '100 above)')
@@ -123,7 +125,7 @@ def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
         raise ValueError(f'--time-limit must be finite and >= 0, got {args.time_limit}')
     # nco2 with --as-iters runs that many active-search iterations (--time-limit may end
     # them sooner); without, --iterations counts its walks.  milp has only a time limit.
-    counted = (args.method in ('baseline', 'local')
+    counted = (args.method in ('baseline', 'local', 'guided')
                or (args.method == 'nco2' and args.as_iters == 0))
     iterations = MaxIterations(args.iterations) if counted else None
     runtime = MaxRuntime(args.time_limit) if args.time_limit is not None else None

@@ -97,9 +97,14 @@ def local_search(
     stop: StoppingCriterion | None = None,
     generator: torch.Generator | None = None,
     initial: tuple[int, ...] | None = None,
+    insertion_weights: np.ndarray | None = None,
 ) -> LocalSearchResult:
     """
     Improve ``initial`` (default: the direct start-goal path) until ``stop``.
+
+    ``insertion_weights`` (shape (N,), >= 0) make the vertices a restart inserts
+    random in proportion to them (default: uniform), e.g. how often a learned
+    heatmap's walks visit each vertex.
 
     ``stop`` counts descents (default: one, which is deterministic given the
     generator); each later descent starts from the previous local optimum with a
@@ -136,7 +141,7 @@ def local_search(
             break
         # Walk on from the latest local optimum, not the best: restarts from the best
         # tend to fall back into it.
-        current = _perturb(current, checker, generator)
+        current = _perturb(current, checker, generator, insertion_weights)
     return LocalSearchResult(
         path=tuple(best), reward=problem.path_reward(best), failure=checker.failure(best),
         descents=descents, exact_checks=len(checker.failures), origin=origin,
@@ -227,7 +232,8 @@ def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray)
     return rewards[inner] / np.maximum(saving, 1e-12)
 
 
-def _perturb(path: list[int], checker: _Checker, generator: torch.Generator) -> list[int]:
+def _perturb(path: list[int], checker: _Checker, generator: torch.Generator,
+             weights: np.ndarray | None = None) -> list[int]:
     """Drop a random share of the path, then insert random vertices where they fit."""
     interior = len(path) - 2
     if interior > 0:
@@ -239,7 +245,12 @@ def _perturb(path: list[int], checker: _Checker, generator: torch.Generator) -> 
     d = checker.problem.distances
     outside = np.setdiff1d(np.arange(len(d)), path)
     # Random rather than best-ratio vertices: the next descent starts somewhere new.
-    for vertex in outside[torch.randperm(outside.size, generator=generator).numpy()][:3]:
+    if weights is None or outside.size == 0 or weights[outside].sum() <= 0.0:
+        order = torch.randperm(outside.size, generator=generator).numpy()
+    else:
+        order = torch.multinomial(torch.from_numpy(weights[outside].astype(np.float64)),
+                                  outside.size, generator=generator).numpy()
+    for vertex in outside[order][:3]:
         added = d[path[:-1], vertex] + d[vertex, path[1:]] - d[path[:-1], path[1:]]
         k = int(added.argmin()) + 1
         candidate = path[:k] + [int(vertex)] + path[k:]

@@ -21,7 +21,7 @@ from nco2_ros.search import active_search, BestFeasible
 from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 from nco2_ros.walk import construct, ProblemBatch
 
-METHODS = ('nco2', 'baseline', 'local', 'milp')
+METHODS = ('nco2', 'baseline', 'local', 'milp', 'guided')
 MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
 LEAST_RISK_SECONDS = 0.5  # bound on the least-risk search when nothing meets p_f
 
@@ -135,6 +135,8 @@ def solve(
     started = time.perf_counter()
     if params.method in ('local', 'milp'):
         return _search(problem, params, stop, generator, started)
+    if params.method == 'guided':
+        return _guided(problem, params, stop, generator, started)
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     search = _baseline if params.method == 'baseline' else _nco2
     iterations, walks, t_model, t_as, t_path = search(problem, params, stop, generator,
@@ -252,3 +254,49 @@ def _nco2(problem, params, stop, generator, incumbent):
 @functools.lru_cache(maxsize=4)
 def _cached_model(path: str | None) -> HeatmapModel:
     return load_model(path)
+
+
+@dataclass(frozen=True)
+class _After:
+    """``stop`` with ``offset`` seconds already spent (the walk before a local search)."""
+
+    stop: StoppingCriterion
+    offset: float
+
+    def __call__(self, progress: Progress) -> bool:
+        return self.stop(Progress(progress.iterations, progress.elapsed + self.offset))
+
+
+def _guided(problem, params, stop, generator, started) -> Result:
+    """
+    Neural-guided local search: the heatmap's walk, then iterated local search from it.
+
+    One walk of ``num_rollouts`` paths from the network's heatmap gives the
+    first feasible path (as fast as ``nco2``'s first plan); iterated local
+    search improves it until ``stop`` (default: one descent), its restarts
+    inserting vertices in proportion to how often the walk visited them.
+    """
+    tick = time.perf_counter()
+    model = _cached_model(params.model_path)
+    batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
+    with torch.no_grad():
+        heatmap = model.heatmap(batch)
+    t_model = time.perf_counter() - tick
+    tick = time.perf_counter()
+    incumbent = BestFeasible(problem, generator, params.evaluation_samples)
+    rollouts = construct(batch, heatmap, params.num_rollouts, generator)
+    incumbent.offer(rollouts)
+    paths = rollouts.paths[0]  # shape: (K, N + 1), -1 after the goal
+    visits = torch.bincount(paths[paths >= 0], minlength=problem.num_vertices).double()
+    weights = (visits / params.num_rollouts + 1.0 / problem.num_vertices).numpy()
+    initial = incumbent.best if incumbent.meets_pf else None
+    rule = _After(stop, time.perf_counter() - started) if stop is not None else None
+    found = local_search(problem, LocalSearchParams(evaluation_samples=params.evaluation_samples),
+                         rule, generator, initial=initial, insertion_weights=weights)
+    stats = SolveStats(iterations=found.descents, rollouts=params.num_rollouts,
+                       unique_paths=len(incumbent.seen),
+                       evaluated_paths=len(incumbent.evaluated) + found.exact_checks,
+                       t_model=t_model, t_path=time.perf_counter() - tick,
+                       t_eval=incumbent.eval_time, least_risk=found.origin == 'least_risk')
+    return _result(problem, params, found.path, found.failure,
+                   found.failure.probability <= problem.p_f, started, stats)

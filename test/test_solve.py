@@ -199,3 +199,16 @@ def test_a_fresh_solve_with_active_search_does_not_import_the_compiler_stack():
     output = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                             check=True).stdout
     assert output.strip().splitlines()[-1] == 'False'
+
+
+def test_guided_walks_the_heatmap_then_searches_locally_within_pf():
+    problem = random_problem(30, seed=7, budget=2.0, p_f=0.1)
+    params = SolveParams(method='guided')
+    first = solve(problem, params, MaxIterations(3), seed=5)
+    again = solve(problem, params, MaxIterations(3), seed=5)
+    assert first.path == again.path and first.meets_pf and first.failure <= 0.1
+    assert first.stats.iterations == 3 and first.stats.rollouts == params.num_rollouts
+    walk_only = solve(problem, SolveParams(method='nco2'), MaxIterations(1), seed=5)
+    assert first.reward >= walk_only.reward - 1e-9  # the search starts from the walk's best
+    timed = solve(problem, params, MaxRuntime(0.3), seed=5)
+    assert timed.runtime < 0.3 + 0.5 and timed.meets_pf

@@ -1,0 +1,70 @@
+"""
+Neural-guided local search vs iterated local search at equal wall time, Table I rows.
+
+Both methods get the same ``MaxRuntime`` per row (about what N(CO)^2 + active
+search takes there, from ``benchmarks/results/paper_eval``), the paper's budgets,
+rewards seed 0, the same seeds; ``guided`` spends part of it on the network's
+heatmap and one walk.  Prints per row the mean reward of each, their ratio and
+the largest exact failure; then wins and the geometric-mean ratio (targets of
+issue 12: guided >= ILS on 12 of 12 rows, geometric mean >= 1.03).
+
+    .venv/bin/python benchmarks/guided_vs_ils.py [--seeds 3] [--scale 1.0]
+"""
+
+import argparse
+import math
+from pathlib import Path
+import sys
+
+import numpy as np
+from tqdm import tqdm
+import yaml
+
+from nco2_ros import MaxRuntime, read_tsplib, solve, SolveParams
+from nco2_ros.tsplib import benchmark_rewards
+
+REPO = Path(__file__).resolve().parents[1]
+TSPLIB = REPO.parent / 'shared' / 'data' / 'tsplib'
+PAPER = yaml.safe_load((REPO / 'config' / 'paper_tsplib.yaml').read_text())
+SECONDS = {'berlin52': 0.5, 'st70': 0.6, 'eil101': 1.0, 'ch150': 1.2, 'tsp225': 3.2,
+           'a280': 4.0}  # N(CO)^2 + AS on this machine (paper_eval/table.md), rounded
+SEED = 100  # solver seeds SEED, SEED + 1, ...: not the seeds the method was tried on
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--seeds', type=int, default=3)
+    parser.add_argument('--scale', type=float, default=1.0, help='multiply every time limit')
+    args = parser.parse_args()
+    rows = [(name, p_f) for name in SECONDS for p_f in (0.1, 0.05)]
+    units = [(name, p_f, method, SEED + k) for name, p_f in rows for method in ('guided', 'local')
+             for k in range(args.seeds)]
+    results: dict[tuple, list] = {}
+    for name, p_f, method, seed in tqdm(units, desc='solves'):
+        instance = read_tsplib(TSPLIB / f'{name}.tsp')
+        problem = instance.to_problem(benchmark_rewards(instance.num_vertices, 0),
+                                      PAPER['instances'][name]['budget'], p_f)
+        result = solve(problem, SolveParams(method=method),
+                       MaxRuntime(SECONDS[name] * args.scale), seed=seed)
+        assert result.meets_pf, (name, p_f, method, seed)
+        results.setdefault((name, p_f, method), []).append((result.reward, result.failure))
+    print(f'guided (heatmap walk + iterated local search) vs iterated local search, equal '
+          f'MaxRuntime, {args.seeds} seeds from {SEED}, rewards seed 0')
+    print(f'{"instance":>9s} {"P_f":>5s} {"s":>5s} {"guided":>8s} {"ILS":>8s} {"ratio":>6s} '
+          f'{"max F":>6s}')
+    ratios = []
+    for name, p_f in rows:
+        guided = np.mean([r for r, _ in results[name, p_f, 'guided']])
+        local = np.mean([r for r, _ in results[name, p_f, 'local']])
+        worst = max(f for method in ('guided', 'local') for _, f in results[name, p_f, method])
+        ratios.append(guided / local)
+        print(f'{name:>9s} {p_f:5.2f} {SECONDS[name] * args.scale:5.1f} {guided:8.2f} '
+              f'{local:8.2f} {ratios[-1]:6.3f} {worst:6.3f}')
+    wins = sum(r >= 1.0 for r in ratios)
+    geometric = math.exp(np.mean(np.log(ratios)))
+    print(f'guided >= ILS on {wins} of {len(rows)} rows; geometric-mean ratio {geometric:.3f}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
