@@ -30,7 +30,7 @@ from tqdm import tqdm
 import yaml
 
 from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
-from nco2_ros.generate import random_problems
+from nco2_ros.generate import FAMILIES, random_problems
 from nco2_ros.heuristics import baseline_heatmap
 from nco2_ros.losses import objective_loss, OBJECTIVES
 from nco2_ros.model import features, HeatmapModel, initialize, ModelConfig, save_model
@@ -54,11 +54,18 @@ class TrainConfig:
     weight_decay: float = 0.01  # AdamW's default
     grad_clip_value: float = 0.5
     eval_rollouts: int = 100
+    family: str = 'uniform'  # training graphs: a family of nco2_ros.generate
+    sizes: tuple[int, ...] = ()  # vertex counts drawn per step (a size mix); () = num_vertices
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
         if self.objective not in OBJECTIVES:
             raise ValueError(f'objective must be one of {", ".join(OBJECTIVES)}')
+        if self.family not in FAMILIES:
+            raise ValueError(f'family must be one of {", ".join(FAMILIES)}')
+        object.__setattr__(self, 'sizes', tuple(self.sizes))  # YAML gives a list
+        if any(isinstance(n, bool) or not isinstance(n, int) or n < 3 for n in self.sizes):
+            raise ValueError(f'sizes must be integers >= 3, got {list(self.sizes)}')
         for f in fields(self):
             value = getattr(self, f.name)
             if f.type == 'int' and (not isinstance(value, int) or value < 1):
@@ -224,7 +231,9 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
         losses, best_scores = [], []
         model.train()
         for _ in range(config.steps_per_epoch):
-            problems = random_problems(config.batch_size, config.num_vertices, rng)
+            size = (int(rng.choice(config.sizes)) if config.sizes  # one size per step: a batch
+                    else config.num_vertices)
+            problems = random_problems(config.batch_size, size, rng, family=config.family)
             batch = ProblemBatch.from_problems(problems, config.num_samples, generator)
             heatmap = trained(*features(batch))  # (B, N, N)
             rollouts = construct(batch, heatmap, config.num_rollouts, generator)

@@ -126,3 +126,32 @@ def test_random_problem_is_reproducible_from_its_seed():
     fixed = random_problem(20, seed=5, budget=2.0, p_f=0.05)
     assert fixed.budget[0] == 2.0 and fixed.p_f == 0.05
     np.testing.assert_array_equal(fixed.coordinates, a.coordinates)
+
+
+@pytest.mark.parametrize('family', ['clustered', 'rows'])
+def test_field_like_families_are_reproducible_unit_square_layouts(family):
+    first = random_problem(40, 11, family=family)
+    again = random_problem(40, 11, family=family)
+    assert np.array_equal(first.distances, again.distances)
+    assert first.start == 0 and first.goal == 39
+    assert first.rewards[0] == first.rewards[39] == 0.0
+    assert first.distances.max() <= 2 ** 0.5 + 1e-9
+
+
+def test_rows_put_sites_on_few_alleys_and_the_ends_on_the_headland():
+    from nco2_ros.generate import _rows
+    points, start, goal = _rows(60, np.random.default_rng(2))
+    alleys = np.unique(np.round(points[1:-1, 0], 1))
+    assert len(alleys) <= 8
+    assert points[[start, goal], 1].max() <= 0.05
+
+
+def test_mixed_draws_every_family():
+    problems = random_problems(30, 20, 6, family='mixed')
+    field_like = sum(p.start == 0 and p.goal == 19 and p.rewards[0] == 0 for p in problems)
+    assert 0 < field_like < 30
+
+
+def test_the_papers_family_draws_what_it_drew_before():
+    assert np.array_equal(random_problem(10, 5).distances,
+                          random_problem(10, 5, family='uniform').distances)

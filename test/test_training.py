@@ -119,3 +119,14 @@ def test_two_ranks_train_data_parallel_and_resume_exactly(tmp_path):
     with pytest.raises(ValueError, match='written by 2 ranks, not 1'):
         train(TrainConfig(epochs=3, **TINY), seed=3, out_dir=tmp_path / 'b', resume=True,
               progress=False)
+
+
+def test_training_on_a_mix_of_families_and_sizes(tmp_path):
+    config = TrainConfig(epochs=1, family='mixed', sizes=[8, 12], **TINY)
+    assert config.sizes == (8, 12)
+    weights = train(config, seed=4, out_dir=tmp_path / 'mix', progress=False)
+    assert load_model(weights).num_parameters() > 0
+    with pytest.raises(ValueError, match='family must be one of'):
+        TrainConfig(family='spiral')
+    with pytest.raises(ValueError, match='sizes must be integers >= 3'):
+        TrainConfig(sizes=[2])
