@@ -1,0 +1,83 @@
+"""
+Generated families (uniform, clustered, rows) x sizes: learned heatmaps vs the heuristics.
+
+Per family and size, ``--instances`` held-out graphs (seeds from 5000: never used
+for training or tuning; budget 2, P_f 0.1): the paper's baseline (best of 100
+greedy paths), nco2's first plan (one walk, no active search) with each model
+given by ``--models``, and ``guided`` vs iterated local search (``local``) at equal
+``MaxRuntime``.  Prints mean rewards, the geometric-mean ratios guided / ILS and
+nco2 / baseline, and the largest exact failure.
+
+    .venv/bin/python benchmarks/families.py [--models shipped,PATH] [--sizes 50,100,200]
+"""
+
+import argparse
+import math
+from pathlib import Path
+import sys
+
+import numpy as np
+from tqdm import tqdm
+
+from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
+from nco2_ros.generate import random_problem
+
+SEED = 5000
+FAMILIES = ('uniform', 'clustered', 'rows')
+SECONDS = {20: 0.3, 50: 0.5, 100: 1.0, 200: 3.0}
+
+
+def geometric(ratios) -> float:
+    return math.exp(float(np.mean(np.log(ratios))))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--models', default='shipped',
+                        help='comma-separated weights files; "shipped" is the default model')
+    parser.add_argument('--sizes', default='50,100,200')
+    parser.add_argument('--instances', type=int, default=10)
+    args = parser.parse_args()
+    models = {name: (None if name == 'shipped' else str(Path(name)))
+              for name in args.models.split(',')}
+    sizes = [int(n) for n in args.sizes.split(',')]
+    methods = ['baseline', *(f'nco2[{m}]' for m in models), 'guided', 'local']
+    rewards: dict[tuple, list[float]] = {}
+    worst = 0.0
+    units = [(f, n, k) for f in FAMILIES for n in sizes for k in range(args.instances)]
+    for family, n, k in tqdm(units, desc='instances'):
+        problem = random_problem(n, np.random.default_rng([SEED, n, k]), budget=2.0, p_f=0.1,
+                                 family=family)
+        runs = {'baseline': (SolveParams(method='baseline'), MaxIterations(1)),
+                'guided': (SolveParams(method='guided'), MaxRuntime(SECONDS[n])),
+                'local': (SolveParams(method='local'), MaxRuntime(SECONDS[n]))}
+        for name, path in models.items():
+            runs[f'nco2[{name}]'] = (SolveParams(method='nco2', model_path=path),
+                                     MaxIterations(1))
+        for method in methods:
+            params, stop = runs[method]
+            result = solve(problem, params, stop, seed=k)
+            worst = max(worst, result.failure)
+            rewards.setdefault((family, n, method), []).append(result.reward)
+    print(f'{args.instances} graphs per family and size (seeds from {SEED}), budget 2, P_f 0.1; '
+          'guided and local (ILS) at equal MaxRuntime ' +
+          ', '.join(f'{SECONDS[n]:g} s (N {n})' for n in sizes))
+    print(f'{"family":>10s} {"N":>4s} ' + ' '.join(f'{m:>16s}' for m in methods)
+          + f' {"guided/ILS":>10s}')
+    for family in FAMILIES:
+        for n in sizes:
+            means = [np.mean(rewards[family, n, m]) for m in methods]
+            ratio = geometric(np.array(rewards[family, n, 'guided'])
+                              / np.maximum(rewards[family, n, 'local'], 1e-9))
+            print(f'{family:>10s} {n:4d} ' + ' '.join(f'{v:16.3f}' for v in means)
+                  + f' {ratio:10.3f}')
+    for name in models:
+        below = sum(r < b - 1e-9 for key in rewards if key[2] == f'nco2[{name}]'
+                    for r, b in zip(rewards[key], rewards[key[0], key[1], 'baseline']))
+        print(f'nco2[{name}] first plan below the baseline on {below} of {len(units)} graphs')
+    print(f'largest exact failure of any returned path: {worst:.4f}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
