@@ -38,8 +38,8 @@ def main() -> int:
     parser.add_argument('--sizes', default='50,100,200')
     parser.add_argument('--instances', type=int, default=10)
     args = parser.parse_args()
-    models = {name: (None if name == 'shipped' else str(Path(name)))
-              for name in args.models.split(',')}
+    models = {(name if name == 'shipped' else Path(name).stem):
+              (None if name == 'shipped' else str(Path(name))) for name in args.models.split(',')}
     sizes = [int(n) for n in args.sizes.split(',')]
     methods = ['baseline', *(f'nco2[{m}]' for m in models), 'guided', 'local']
     rewards: dict[tuple, list[float]] = {}
@@ -71,10 +71,14 @@ def main() -> int:
                               / np.maximum(rewards[family, n, 'local'], 1e-9))
             print(f'{family:>10s} {n:4d} ' + ' '.join(f'{v:16.3f}' for v in means)
                   + f' {ratio:10.3f}')
-    for name in models:
-        below = sum(r < b - 1e-9 for key in rewards if key[2] == f'nco2[{name}]'
+    for family in FAMILIES:
+        per_size = [geometric(np.array(rewards[family, n, 'guided'])
+                              / np.maximum(rewards[family, n, 'local'], 1e-9)) for n in sizes]
+        print(f'{family}: guided / ILS, geometric mean over the sizes {geometric(per_size):.3f}')
+    for method in methods[1:]:
+        below = sum(r < b - 1e-9 for key in rewards if key[2] == method
                     for r, b in zip(rewards[key], rewards[key[0], key[1], 'baseline']))
-        print(f'nco2[{name}] first plan below the baseline on {below} of {len(units)} graphs')
+        print(f'{method} below the baseline on {below} of {len(units)} graphs')
     print(f'largest exact failure of any returned path: {worst:.4f}')
     return 0
 
