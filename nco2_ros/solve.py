@@ -271,10 +271,11 @@ def _guided(problem, params, stop, generator, started) -> Result:
     """
     Neural-guided local search: the heatmap's walk, then iterated local search from it.
 
-    One walk of ``num_rollouts`` paths from the network's heatmap gives the
-    first feasible path (as fast as ``nco2``'s first plan); iterated local
-    search improves it until ``stop`` (default: one descent), its restarts
-    inserting vertices in proportion to how often the walk visited them.
+    One walk of ``num_rollouts`` paths from the network's heatmap and one of
+    the paper's greedy heuristic on the same samples give the first feasible
+    path; iterated local search improves the better one until ``stop``
+    (default: one descent), its restarts inserting vertices in proportion to
+    how often the heatmap's walk visited them.
     """
     tick = time.perf_counter()
     model = _cached_model(params.model_path)
@@ -286,6 +287,10 @@ def _guided(problem, params, stop, generator, started) -> Result:
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     rollouts = construct(batch, heatmap, params.num_rollouts, generator)
     incumbent.offer(rollouts)
+    # The paper's heuristic on the same samples costs one more walk: the search starts
+    # from the better of the two, so it never ends below that heuristic's best path.
+    incumbent.offer(construct(batch, baseline_heatmap(batch.rewards, batch.costs),
+                              params.num_rollouts, generator, greedy=True))
     paths = rollouts.paths[0]  # shape: (K, N + 1), -1 after the goal
     visits = torch.bincount(paths[paths >= 0], minlength=problem.num_vertices).double()
     weights = (visits / params.num_rollouts + 1.0 / problem.num_vertices).numpy()
