@@ -222,12 +222,7 @@ def _baseline(problem, params, stop, generator, incumbent):
 
 
 def _nco2(problem, params, stop, generator, incumbent):
-    tick = time.perf_counter()
-    model = _cached_model(params.model_path)
-    batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
-    with torch.no_grad():
-        heatmap = model.heatmap(batch)
-    t_model = time.perf_counter() - tick
+    batch, heatmap, t_model = _predicted_heatmap(problem, params, generator)
     tick = time.perf_counter()
     iterations = 0
     if params.active_search_iterations > 0:
@@ -249,6 +244,16 @@ def _nco2(problem, params, stop, generator, incumbent):
             break
     # iterations: active-search steps, or the walks when there was none; every step walks once.
     return iterations or walks, iterations + walks, t_model, t_as, time.perf_counter() - tick
+
+
+def _predicted_heatmap(problem, params, generator):
+    """Sample the costs and predict the network's heatmap: (batch, heatmap, seconds)."""
+    tick = time.perf_counter()
+    model = _cached_model(params.model_path)
+    batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
+    with torch.no_grad():
+        heatmap = model.heatmap(batch)
+    return batch, heatmap, time.perf_counter() - tick
 
 
 @functools.lru_cache(maxsize=4)
@@ -277,12 +282,7 @@ def _guided(problem, params, stop, generator, started) -> Result:
     (default: one descent), its restarts inserting vertices in proportion to
     how often the heatmap's walk visited them.
     """
-    tick = time.perf_counter()
-    model = _cached_model(params.model_path)
-    batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
-    with torch.no_grad():
-        heatmap = model.heatmap(batch)
-    t_model = time.perf_counter() - tick
+    batch, heatmap, t_model = _predicted_heatmap(problem, params, generator)
     tick = time.perf_counter()
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     rollouts = construct(batch, heatmap, params.num_rollouts, generator)
