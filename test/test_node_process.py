@@ -50,7 +50,9 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
     try:
         assert wait_until(lambda: replayer.matched() and recorder.matched(), WAIT), (
             (tmp_path / 'planner.log').read_text())
-        time.sleep(0.5)  # matched here does not yet mean matched at the planner's end
+        # Matched here does not yet mean matched at the planner's end, where a volatile
+        # status published too early is lost: cross-process discovery can take 2-3 s.
+        time.sleep(3.0)
         replay = replay_lockstep(replayer, recorder, items[1:], tracker, refines=True)
         replay.assert_expected()
         assert all(status['p_f'] == '0.08' for status in answers(recorder))
