@@ -148,6 +148,9 @@ class Received:
     message: object
 
 
+RECORD_DEPTH = 100  # reader history of a Recorder's subscriptions
+
+
 class Recorder:
     """Record messages of topics (under a namespace), thread-safe, for checks and bags."""
 
@@ -155,9 +158,10 @@ class Recorder:
                  namespace: str = '') -> None:
         self._lock = threading.Lock()
         self._received: list[Received] = []
-        self._qos = {topic: qos for topic, (_, qos) in topics.items()}
+        self._qos = {topic: qos for topic, (_, qos) in topics.items()}  # as offered, for bags
         self.subscriptions = [
-            node.create_subscription(kind, qualified(namespace, topic), self._keeper(topic), qos)
+            node.create_subscription(kind, qualified(namespace, topic), self._keeper(topic),
+                                     _recording(qos))
             for topic, (kind, qos) in topics.items()]
 
     def _keeper(self, topic: str) -> Callable[[object], None]:
@@ -179,6 +183,17 @@ class Recorder:
         """Write everything received to a bag, stamped with the wall time of receipt."""
         return write_bag(path, (BagMessage(r.topic, r.stamp_ns, r.message, self._qos[r.topic])
                                 for r in self.received()))
+
+
+def _recording(qos: QoSProfile) -> QoSProfile:
+    """
+    Return the offered profile with a deep reader queue (matches any depth offered).
+
+    A depth-1 reader overwrites a latched topic's message when the next arrives
+    before the executor took it: back-to-back plans lost their waypoints so.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(qos.depth, RECORD_DEPTH),
+                      reliability=qos.reliability, durability=qos.durability)
 
 
 def wait_until(condition: Callable[[], bool], timeout: float, interval: float = 0.02) -> bool:
