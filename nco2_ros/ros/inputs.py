@@ -17,6 +17,7 @@ from typing import Sequence
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 import numpy as np
+from rclpy.time import Time as RosTime
 from sensor_msgs.msg import BatteryState
 from visualization_msgs.msg import Marker
 
@@ -207,16 +208,11 @@ def energy_spread(energy: float, relative_std: float, count: int) -> np.ndarray:
     return energy * (1.0 + relative_std * quantiles)
 
 
-def input_age(stamp: Time, now_ns: int) -> float:
-    """Return how many seconds before ``now_ns`` a header stamp lies (negative: ahead)."""
-    return (now_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) * 1e-9
-
-
 def stale(stamp: Time, now_ns: int, max_age: float, source: str) -> str | None:
     """Return why a message is too old for ``max_age`` seconds (0: no limit), or None."""
     if max_age <= 0.0:
         return None
-    age = input_age(stamp, now_ns)
+    age = (now_ns - RosTime.from_msg(stamp).nanoseconds) * 1e-9  # negative: ahead
     if age <= max_age:
         return None
     if stamp.sec == 0 and stamp.nanosec == 0:
