@@ -33,7 +33,8 @@ from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.generate import FAMILIES, random_problems
 from nco2_ros.heuristics import baseline_heatmap
 from nco2_ros.losses import objective_loss, OBJECTIVES
-from nco2_ros.model import features, HeatmapModel, initialize, ModelConfig, save_model
+from nco2_ros.model import (features, HeatmapModel, initialize, load_model, ModelConfig,
+                            save_model)
 from nco2_ros.walk import construct, ProblemBatch
 
 EVAL_SEED = 12345  # cost samples and path sampling of the evaluation: the same every epoch
@@ -56,6 +57,9 @@ class TrainConfig:
     eval_rollouts: int = 100
     family: str = 'uniform'  # training graphs: a family of nco2_ros.generate
     sizes: tuple[int, ...] = ()  # vertex counts drawn per step (a size mix); () = num_vertices
+    # Fine-tuning: start from these weights ('shipped': the package's model) instead of
+    # a fresh initialization; '' = fresh.
+    init_weights: str = ''
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
@@ -64,6 +68,9 @@ class TrainConfig:
         if self.family not in FAMILIES:
             raise ValueError(f'family must be one of {", ".join(FAMILIES)}')
         object.__setattr__(self, 'sizes', tuple(self.sizes))  # YAML gives a list
+        if not isinstance(self.init_weights, str):
+            raise ValueError(f"init_weights must be a path or 'shipped', "
+                             f"got {self.init_weights!r}")
         if any(isinstance(n, bool) or not isinstance(n, int) or n < 3 for n in self.sizes):
             raise ValueError(f'sizes must be integers >= 3, got {list(self.sizes)}')
         for f in fields(self):
@@ -201,6 +208,8 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
         if lead:
             log_path.unlink(missing_ok=True)  # a fresh run must not append to an old log
         initialize(model, generator)  # the same weights on every rank
+        if config.init_weights:
+            model.load_state_dict(_initial_weights(config).state_dict())
         if rank > 0:
             generator, rng = _rank_streams(seed, rank)
     # Static graph: the last layer's node update never reaches the heatmap, so its
@@ -275,6 +284,16 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
     if world_size > 1:
         dist.barrier()  # model.pt exists on return, on every rank
     return weights
+
+
+def _initial_weights(config: TrainConfig) -> HeatmapModel:
+    """Load ``config.init_weights``; ValueError if its architecture is not ``config.model``."""
+    source = None if config.init_weights == 'shipped' else config.init_weights
+    loaded = load_model(source)
+    if loaded.config != config.model:
+        raise ValueError(f'init_weights {config.init_weights}: its model {asdict(loaded.config)} '
+                         f'is not the config\'s {asdict(config.model)}')
+    return loaded
 
 
 def _atomic_save(state: dict, path: Path) -> None:
