@@ -14,7 +14,7 @@ import numpy as np
 from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.grid import DrivableGrid, GridSettings, map_instance, MapInstance, OccupancyMap
 from nco2_ros.problem import Problem
-from nco2_ros.solve import METHODS, solve, SolveParams
+from nco2_ros.solve import METHODS, solve, SolveParams, warm_up
 from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
 from nco2_ros.tsplib import (benchmark_rewards, read_rewards, read_tour, read_tsplib,
                              TsplibInstance)
@@ -95,6 +95,9 @@ def _parser() -> argparse.ArgumentParser:
                         help='milp: share of samples allowed over budget (default: --pf)')
     parser.add_argument('--milp-cold', action='store_true',
                         help='milp: no warm start from the local-search path')
+    parser.add_argument('--cold', action='store_true',
+                        help='no warm-up solve first: time_s then includes the process\'s '
+                             'one-time costs (compiled kernels, first model pass, ~0.35 s)')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -192,6 +195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             model_path=str(args.model) if args.model is not None else None,
         )
         stop = _stop(args)
+        if not args.cold:
+            warm_up(params)
         result = solve(problem, params, stop, seed=args.seed)
     except (OSError, ValueError) as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import functools
 import math
@@ -159,6 +160,24 @@ def solve(
         least_risk=least_risk,
     )
     return _result(problem, params, chosen, estimate, meets_pf, started, stats)
+
+
+def warm_up(params: SolveParams | None = None) -> Result:
+    """
+    Pay a process's one-time costs of ``params.method`` outside any timed solve.
+
+    The first solve of a process loads numba's CPU target and the cached
+    compiled kernels (walk, exact failure) and runs the model's first forward
+    and backward passes, about 0.35 s together; this solves a three-vertex
+    problem (at most two active-search iterations) so that a solve with a time
+    budget spends it on search.
+    """
+    params = params or SolveParams()
+    params = dataclasses.replace(
+        params, active_search_iterations=min(params.active_search_iterations, 2))
+    problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
+                                       start=0, goal=2, budget=10.0, p_f=0.1)
+    return solve(problem, params, MaxIterations(1), seed=0)
 
 
 def _least_risk(problem, params, generator, known):

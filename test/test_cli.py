@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from nco2_ros import cli
 from nco2_ros.cli import main
 
 
@@ -172,3 +173,13 @@ def test_stopping_rule_errors_name_the_flag(capsys, tsplib_dir, extra, flag):
     code, _, err = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
                        *extra)
     assert code == 2 and flag in err and err.count('\n') == 1
+
+
+def test_the_one_time_costs_are_paid_before_the_timed_solve(capsys, tsplib_dir, monkeypatch):
+    warmed = []
+    monkeypatch.setattr(cli, 'warm_up', lambda params: warmed.append(params.method))
+    args = ['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--method', 'baseline', '--json']
+    assert main(args) == 0
+    assert warmed == ['baseline']
+    assert main([*args, '--cold']) == 0
+    assert warmed == ['baseline']

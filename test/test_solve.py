@@ -7,6 +7,7 @@ from reference import brute_force_optimum, simple_paths
 import torch
 
 from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams)
+from nco2_ros.solve import warm_up
 from nco2_ros.generate import random_problem
 from test_risk import UniformCost
 
@@ -212,3 +213,9 @@ def test_guided_walks_the_heatmap_then_searches_locally_within_pf():
     assert first.reward >= walk_only.reward - 1e-9  # the search starts from the walk's best
     timed = solve(problem, params, MaxRuntime(0.3), seed=5)
     assert timed.runtime < 0.3 + 0.5 and timed.meets_pf
+
+
+@pytest.mark.parametrize('method', ['nco2', 'baseline', 'local', 'guided', 'milp'])
+def test_warm_up_solves_a_tiny_problem_with_every_method(method):
+    result = warm_up(SolveParams(method=method, active_search_iterations=50))
+    assert result.meets_pf and result.path == (0, 1, 2)
