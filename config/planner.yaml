@@ -7,8 +7,8 @@
     kappa: 0.5                     # deterministic share of an edge cost, in [0, 1)
     num_samples: 100               # cost samples per edge (SAA check), [1, 1000]
     num_rollouts: 100              # paths per walk, [1, 1000]
-    method: nco2                   # nco2 (baseline while its weights are missing) | baseline
-    active_search_iterations: 50   # refined plan: AS iterations (nco2) / walks (baseline); 0: off
+    method: guided                 # guided (heatmap walk, then local search) | nco2 | baseline
+    active_search_iterations: 50   # refined plan: descents (guided) / AS iterations (nco2) / walks (baseline); 0: off
     planning_time_limit: 1.0       # s from a trigger to the refined plan, [0, 60]; 0: off
     model_path: ''                 # nco2 weights; empty: the shipped nco2_ros/weights/nco2_pop.pt
     energy_per_meter: 1.0          # Wh/m, the unit of every energy input: budget [m] = energy / this

@@ -159,7 +159,7 @@ def test_parameters_change_at_runtime_and_bad_values_are_refused(graph):
         [result] = set_parameters(**{name: value})
         assert not result.successful and result.reason, name
     assert planner.get_parameter('p_f').value == 0.02
-    assert planner.get_parameter('method').value == 'nco2'
+    assert planner.get_parameter('method').value == 'guided'
     time.sleep(0.5)
     assert len(answers(recorder)) == count  # refused changes trigger nothing
 

@@ -134,7 +134,7 @@ def test_parameters_are_validated_with_reasons(tmp_path):
     assert validate('seed', True)
     assert descriptor('p_f').floating_point_range[0].to_value == 1.0
     assert descriptor('max_sites').integer_range[0].to_value == 1000
-    assert descriptor('method').additional_constraints == 'one of: nco2, baseline'
+    assert descriptor('method').additional_constraints == 'one of: guided, nco2, baseline'
     with pytest.raises(ValueError, match='p_f'):
         Settings.from_mapping({'p_f': 2.0})
     assert list(Settings.__dataclass_fields__) == list(PARAMETERS)
@@ -184,6 +184,24 @@ def test_nco2_falls_back_to_baseline_when_the_weights_are_not_finite(tmp_path):
     plan = plan_first(request(settings).problem(), settings)
     assert plan.method == 'baseline' and 'not finite' in plan.fallback
     assert plan.result.meets_pf and len(plan.result.path) > 2  # sites, not the direct path
+
+
+def test_guided_plans_first_like_nco2_then_refines_by_local_search(tmp_path):
+    guided = Settings.from_mapping({'method': 'guided'})
+    problem = request(guided).problem()
+    first = plan_first(problem, guided)
+    nco2_first = plan_first(problem, Settings.from_mapping({'method': 'nco2'}))
+    assert (first.method, first.result.path) == ('nco2', nco2_first.result.path)
+    refined = plan_refined(problem, guided, 0.2, threading.Event())
+    assert refined.method == 'guided' and refined.fallback == ''
+    assert refined.result.meets_pf and refined.result.reward >= first.result.reward
+    assert refined.result.stats.iterations >= 1  # local-search descents
+    weights = tmp_path / 'broken.pt'
+    weights.write_text('not a model')
+    broken = Settings.from_mapping({'method': 'guided', 'model_path': str(weights)})
+    fallback = plan_refined(problem, broken, 0.2, threading.Event())
+    assert fallback.method == 'local' and 'broken.pt' in fallback.fallback
+    assert fallback.result.meets_pf
 
 
 @pytest.mark.parametrize('energy, energy_per_meter, reward', [

@@ -17,7 +17,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 
 from nco2_ros.grid import GridSettings
 
-METHODS = ('nco2', 'baseline')
+METHODS = ('guided', 'nco2', 'baseline')
 DISTANCE_SOURCES = ('euclidean', 'map')
 RISK_POLICIES = ('mission', 'per_plan')
 CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES, 'risk_policy': RISK_POLICIES}
@@ -56,11 +56,13 @@ PARAMETERS: dict[str, Spec] = {
     'num_samples': Spec(100, 'cost samples per edge for the in-walk chance-constraint check',
                         1, 1000),
     'num_rollouts': Spec(100, 'paths constructed per walk', 1, 1000),
-    'method': Spec('nco2', 'nco2 (learned heatmap; falls back to baseline while its weights '
-                   'are missing) or baseline (the paper\'s heuristic)'),
+    'method': Spec('guided', 'guided (first plan: the learned heatmap\'s walk; refined: '
+                   'iterated local search from it), nco2 (learned heatmap, active search) or '
+                   'baseline (the paper\'s heuristic); without weights guided falls back to '
+                   'local search, nco2 to baseline'),
     'active_search_iterations': Spec(
-        50, 'iterations of the refined plan (nco2: active search; baseline: walks); '
-        '0 publishes the first plan only', 0, 10000),
+        50, 'iterations of the refined plan (guided: local-search descents; nco2: active '
+        'search; baseline: walks); 0 publishes the first plan only', 0, 10000),
     'planning_time_limit': Spec(1.0, 'time from a trigger to the refined plan; '
                                 '0 publishes the first plan only', 0.0, 60.0, unit='s'),
     'model_path': Spec('', 'nco2 weights file; empty: the shipped nco2_ros/weights/nco2_pop.pt'),

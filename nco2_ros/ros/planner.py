@@ -610,8 +610,8 @@ class PlannerNode(LifecycleNode):
     def _log_fallback(self, plan: Plan) -> None:
         if plan.fallback and plan.fallback not in self._fallbacks_logged:
             self._fallbacks_logged.add(plan.fallback)
-            self.get_logger().warning(f'method nco2 unavailable ({plan.fallback}); '
-                                      'planning with baseline')
+            self.get_logger().warning(f'method {self._settings.method} unavailable '
+                                      f'({plan.fallback}); planning with {plan.method}')
 
 
 def main(args=None) -> None:

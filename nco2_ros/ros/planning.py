@@ -237,7 +237,9 @@ class WhenSet:
 
 def plan_first(problem: Problem, settings: Settings) -> Plan:
     """Return the fast plan: one baseline walk, or the heatmap without active search."""
-    params = _params(settings, settings.method, 0)
+    # guided starts from nco2's walk: its first plan is nco2's, as fast.
+    method = 'nco2' if settings.method == 'guided' else settings.method
+    params = _params(settings, method, 0)
     return _solve(problem, params, MaxIterations(1), settings, 'first')
 
 
@@ -247,7 +249,7 @@ def plan_refined(
     """Search for ``seconds`` at most (and ``active_search_iterations``), or until interrupted."""
     iterations = settings.active_search_iterations
     rules = [MaxRuntime(max(seconds, 0.0)), WhenSet(interrupt)]
-    if settings.method == 'baseline':
+    if settings.method in ('baseline', 'guided'):  # walks, local-search descents
         rules.append(MaxIterations(iterations))
     params = _params(settings, settings.method, iterations)
     return _solve(problem, params, FirstOf(*rules), settings, 'refined')
@@ -261,19 +263,23 @@ def _params(settings: Settings, method: str, iterations: int) -> SolveParams:
 
 
 def _solve(problem, params, stop, settings, stage) -> Plan:
-    if params.method == 'nco2':
+    if params.method in ('nco2', 'guided'):
         try:
-            return Plan(solve(problem, params, stop, seed=settings.seed), stage, 'nco2', '')
+            return Plan(solve(problem, params, stop, seed=settings.seed), stage, params.method,
+                        '')
         except ValueError as error:
             # The only ValueError of a validated problem is a missing or unreadable model.
             fallback = str(error)
-        baseline = SolveParams(method='baseline', num_rollouts=params.num_rollouts,
-                               num_samples=params.num_samples)
-        if stage == 'refined':
+        # Without the network, guided is iterated local search (stop already counts
+        # its descents); nco2 becomes baseline walks.
+        method = 'local' if params.method == 'guided' else 'baseline'
+        replacement = SolveParams(method=method, num_rollouts=params.num_rollouts,
+                                  num_samples=params.num_samples)
+        if stage == 'refined' and method == 'baseline':
             stop = FirstOf(stop, MaxIterations(max(settings.active_search_iterations, 1)))
-        return Plan(solve(problem, baseline, stop, seed=settings.seed), stage, 'baseline',
+        return Plan(solve(problem, replacement, stop, seed=settings.seed), stage, method,
                     fallback)
-    return Plan(solve(problem, params, stop, seed=settings.seed), stage, 'baseline', '')
+    return Plan(solve(problem, params, stop, seed=settings.seed), stage, params.method, '')
 
 
 def time_left(settings: Settings, triggered: float, first_duration: float) -> float:
