@@ -4,9 +4,10 @@ Generated families (uniform, clustered, rows) x sizes: learned heatmaps vs the h
 Per family and size, ``--instances`` held-out graphs (seeds from 5000: never used
 for training or tuning; budget 2, P_f 0.1): the paper's baseline (best of 100
 greedy paths), nco2's first plan (one walk, no active search) with each model
-given by ``--models``, and ``guided`` vs iterated local search (``local``) at equal
-``MaxRuntime``.  Prints mean rewards, the geometric-mean ratios guided / ILS and
-nco2 / baseline, and the largest exact failure.
+given by ``--models``, and ``guided`` with each model vs iterated local search
+(``local``) at equal ``MaxRuntime``.  Prints mean rewards, the geometric-mean
+ratios guided / ILS, how often each method fell below the baseline, and the
+largest exact failure.
 
     .venv/bin/python benchmarks/families.py [--models shipped,PATH] [--sizes 50,100,200]
 """
@@ -41,7 +42,9 @@ def main() -> int:
     models = {(name if name == 'shipped' else Path(name).stem):
               (None if name == 'shipped' else str(Path(name))) for name in args.models.split(',')}
     sizes = [int(n) for n in args.sizes.split(',')]
-    methods = ['baseline', *(f'nco2[{m}]' for m in models), 'guided', 'local']
+    methods = ['baseline', *(f'nco2[{m}]' for m in models), *(f'guided[{m}]' for m in models),
+               'local']
+    guided = [f'guided[{m}]' for m in models]
     rewards: dict[tuple, list[float]] = {}
     worst = 0.0
     units = [(f, n, k) for f in FAMILIES for n in sizes for k in range(args.instances)]
@@ -49,11 +52,12 @@ def main() -> int:
         problem = random_problem(n, np.random.default_rng([SEED, n, k]), budget=2.0, p_f=0.1,
                                  family=family)
         runs = {'baseline': (SolveParams(method='baseline'), MaxIterations(1)),
-                'guided': (SolveParams(method='guided'), MaxRuntime(SECONDS[n])),
                 'local': (SolveParams(method='local'), MaxRuntime(SECONDS[n]))}
         for name, path in models.items():
             runs[f'nco2[{name}]'] = (SolveParams(method='nco2', model_path=path),
                                      MaxIterations(1))
+            runs[f'guided[{name}]'] = (SolveParams(method='guided', model_path=path),
+                                       MaxRuntime(SECONDS[n]))
         for method in methods:
             params, stop = runs[method]
             result = solve(problem, params, stop, seed=k)
@@ -63,18 +67,21 @@ def main() -> int:
           'guided and local (ILS) at equal MaxRuntime ' +
           ', '.join(f'{SECONDS[n]:g} s (N {n})' for n in sizes))
     print(f'{"family":>10s} {"N":>4s} ' + ' '.join(f'{m:>16s}' for m in methods)
-          + f' {"guided/ILS":>10s}')
+          + ''.join(f' {m + "/ILS":>16s}' for m in guided))
+
+    def versus_ils(family, n, method):
+        return geometric(np.array(rewards[family, n, method])
+                         / np.maximum(rewards[family, n, 'local'], 1e-9))
+
     for family in FAMILIES:
         for n in sizes:
             means = [np.mean(rewards[family, n, m]) for m in methods]
-            ratio = geometric(np.array(rewards[family, n, 'guided'])
-                              / np.maximum(rewards[family, n, 'local'], 1e-9))
             print(f'{family:>10s} {n:4d} ' + ' '.join(f'{v:16.3f}' for v in means)
-                  + f' {ratio:10.3f}')
+                  + ''.join(f' {versus_ils(family, n, m):16.3f}' for m in guided))
     for family in FAMILIES:
-        per_size = [geometric(np.array(rewards[family, n, 'guided'])
-                              / np.maximum(rewards[family, n, 'local'], 1e-9)) for n in sizes]
-        print(f'{family}: guided / ILS, geometric mean over the sizes {geometric(per_size):.3f}')
+        for method in guided:
+            per_size = geometric([versus_ils(family, n, method) for n in sizes])
+            print(f'{family}: {method} / ILS, geometric mean over the sizes {per_size:.3f}')
     for method in methods[1:]:
         below = sum(r < b - 1e-9 for key in rewards if key[2] == method
                     for r, b in zip(rewards[key], rewards[key[0], key[1], 'baseline']))

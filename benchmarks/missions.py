@@ -5,8 +5,9 @@ Cases: random graphs of the paper's distribution (N = 20, 50, 100; B 2; P_f 0.05
 and 0.1), berlin52 / st70 / eil101 with the paper's budgets (P_f 0.1) and the
 bundled orchard field on its map (drivable distances).  Policies: plan once
 with nco2 and with local search, replanning at every vertex with P_f re-imposed
-(``replan``), and the node's ``risk-budget``; all with common random numbers
-(mission m of every policy sees the same costs and budget).  Missions seeds
+(``replan``), and ``risk-budget`` with the node's default ``risk_margin`` (0.2)
+and without one; all with common random numbers (mission m of every policy sees
+the same costs and budget).  Missions seeds
 start at 1000, away from the seeds the policy was tried on (0-3).  Every
 finished (case, policy) goes to ``records.jsonl`` at once; a rerun skips them.
 
@@ -34,8 +35,10 @@ from nco2_ros.tsplib import benchmark_rewards, read_tsplib
 SHARED = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'tsplib'
 OUT = Path(__file__).resolve().parent / 'results' / 'missions'
 PAPER_BUDGETS = {'berlin52': 3771, 'st70': 337, 'eil101': 314}
-POLICIES = (('plan-once', 'nco2'), ('plan-once', 'local'), ('replan', 'nco2'),
-            ('risk-budget', 'nco2'))
+# (policy, method, risk_margin); the last is the node's default (risk_policy mission).
+POLICIES = (('plan-once', 'nco2', 0.0), ('plan-once', 'local', 0.0), ('replan', 'nco2', 0.0),
+            ('risk-budget', 'nco2', 0.0), ('risk-budget', 'nco2', 0.2))
+DEFAULT = POLICIES[-1]
 SEED = 1000
 
 
@@ -69,6 +72,8 @@ def main() -> int:
     parser.add_argument('--out', type=Path, default=OUT)
     parser.add_argument('--quick', action='store_true', help='one small case, 5 missions')
     parser.add_argument('--estimate-noise', type=float, default=0.0)
+    parser.add_argument('--policies', choices=('all', 'default'), default='all',
+                        help='default: only plan-once (nco2) and the node\'s default policy')
     args = parser.parse_args()
     torch.set_num_threads(1)
     table = cases()
@@ -84,20 +89,23 @@ def main() -> int:
     if records.exists():
         for line in records.read_text().splitlines():
             row = json.loads(line)
-            done[(row['case'], row['policy'], row['method'], row['missions'],
-                  row['estimate_noise'])] = row
-    units = [(case, policy, method) for case in names for policy, method in POLICIES]
+            done[(row['case'], row['policy'], row['method'], row.get('risk_margin', 0.0),
+                  row['missions'], row['estimate_noise'])] = row
+    policies = [p for p in POLICIES if args.policies == 'all' or p == DEFAULT
+                or p[:2] == ('plan-once', 'nco2')]
+    units = [(case, *policy) for case in names for policy in policies]
     with tqdm(total=len(units), desc='cases x policies') as bar:
-        for case, policy, method in units:
-            key = (case, policy, method, args.missions, args.estimate_noise)
+        for case, policy, method, margin in units:
+            key = (case, policy, method, margin, args.missions, args.estimate_noise)
             if key not in done:
                 problem = table[case]()
                 settings = MissionSettings(params=SolveParams(method=method),
                                            stop=MaxIterations(1),
-                                           estimate_noise=args.estimate_noise)
+                                           estimate_noise=args.estimate_noise,
+                                           risk_margin=margin)
                 tick = time.perf_counter()
                 summary = simulate(problem, policy, args.missions, SEED, settings)
-                row = {'case': case, 'policy': policy, 'method': method,
+                row = {'case': case, 'policy': policy, 'method': method, 'risk_margin': margin,
                        'estimate_noise': args.estimate_noise, 'p_f': problem.p_f,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 row['policy'], row['missions'] = policy, args.missions
@@ -106,8 +114,8 @@ def main() -> int:
                     with open(records, 'a') as handle:
                         handle.write(json.dumps(row) + '\n')
             bar.update()
-    print(report([done[(c, p, m, args.missions, args.estimate_noise)] for c, p, m in units],
-                 names))
+    print(report([done[(c, p, m, r, args.missions, args.estimate_noise)]
+                  for c, p, m, r in units], names))
     return 0
 
 
@@ -120,10 +128,14 @@ def report(rows, names) -> str:
         base = next(r for r in of_case if r['policy'] == 'plan-once' and r['method'] == 'nco2')
         for row in of_case:
             ratio = row['reward_mean'] / base['reward_mean'] if base['reward_mean'] else math.nan
-            if row['policy'] == 'risk-budget':
+            margin = row.get('risk_margin', 0.0)
+            default = (row['policy'], row['method'], margin) == DEFAULT
+            if default:
                 ratios.append(ratio)
+            label = f'{row["policy"]} ({row["method"]}' + (
+                f', margin {margin:g})' if row['policy'] == 'risk-budget' else ')')
             lines.append(
-                f'| {case} | {row["p_f"]:g} | {row["policy"]} ({row["method"]}) | '
+                f'| {case} | {row["p_f"]:g} | {"**" * default}{label}{"**" * default} | '
                 f'{row["failure_rate"]:.3f} [{row["failure_wilson_lo"]:.3f}, '
                 f'{row["failure_wilson_hi"]:.3f}] | {row["reward_mean"]:.3f} | '
                 f'{row["reward_zero_on_fail_mean"]:.3f} | '
@@ -131,8 +143,14 @@ def report(rows, names) -> str:
     finite = [r for r in ratios if math.isfinite(r) and r > 0]
     if finite:
         lines.append('')
-        lines.append(f'risk-budget / plan-once (nco2), geometric mean over {len(finite)} cases: '
-                     f'{math.exp(np.mean(np.log(finite))):.3f}; min {min(finite):.3f}')
+        lines.append(f'risk-budget (margin {DEFAULT[2]:g}) / plan-once (nco2), geometric mean '
+                     f'over {len(finite)} cases: {math.exp(np.mean(np.log(finite))):.3f}; '
+                     f'min {min(finite):.3f}')
+        highs = [r for r in rows if (r['policy'], r['method'], r.get('risk_margin', 0.0))
+                 == DEFAULT]
+        within = sum(r['failure_wilson_hi'] <= r['p_f'] + 0.01 for r in highs)
+        lines.append(f'risk-budget (margin {DEFAULT[2]:g}): Wilson upper end <= P_f + 0.01 on '
+                     f'{within} of {len(highs)} cases')
     return '\n'.join(lines)
 
 

@@ -31,7 +31,11 @@ Policies:
   of the old plan always fits the allowance, so the robot is never forced to cut
   sites after an unlucky leg (the bound then holds whenever the first plan
   meets ``P_f``); unlike ``replan``, an unlucky leg raises the allowance and a
-  lucky one lowers it.
+  lucky one lowers it.  ``risk_margin`` m (default 0.2, as the node's) starts
+  the allowance at ``A_0 = (1 - m) P_f``: the bound is exact only under the
+  model, and a robot's energy estimate is noisy and its cost model an
+  assumption; in the benchmark of record the margin costs little reward, since
+  a replan can spend what a plan left unused.
 
 Budget samples are conditioned on survival: once ``s`` is spent, samples at or
 below ``s`` are impossible and the residual samples are ``B_i - s`` for the rest.
@@ -75,12 +79,17 @@ class MissionSettings:
     # than its rest's realized one (0); any value in [0, 1] keeps the bound.
     risk_smoothing: float = 0.0
     max_allowance: float = 1.0  # risk-budget: cap of any plan's failure (lowers the bound)
+    # risk-budget: share of P_f held back from the mission (the first allowance is
+    # (1 - risk_margin) P_f), against what the model gets wrong: see the module docstring.
+    risk_margin: float = 0.2
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):
             raise ValueError(f'estimate_noise must be in [0, 1), got {self.estimate_noise!r}')
         if not 0.0 < self.max_allowance <= 1.0:
             raise ValueError(f'max_allowance must be in (0, 1], got {self.max_allowance!r}')
+        if not 0.0 <= self.risk_margin < 1.0:
+            raise ValueError(f'risk_margin must be in [0, 1), got {self.risk_margin!r}')
         if not 0.0 <= self.risk_smoothing <= 1.0:
             raise ValueError(f'risk_smoothing must be in [0, 1], got {self.risk_smoothing!r}')
         if self.estimate_samples < 1:
@@ -261,7 +270,10 @@ def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
     allowance = problem.p_f
     residual = _residual_problem(problem, vertices, budget, problem.p_f)
     rest = None
-    if kind == 'risk-budget' and plan:
+    if kind == 'risk-budget' and not plan:
+        allowance = (1.0 - settings.risk_margin) * problem.p_f
+        residual = with_allowance(residual, allowance)
+    elif kind == 'risk-budget':
         rest = tuple(index[v] for v in plan)
         rest_failure = failure_of(residual, rest)
         slack, expected = carry

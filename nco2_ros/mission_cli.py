@@ -53,6 +53,9 @@ def _parser() -> OneLineParser:
     parser.add_argument('--risk-smoothing', type=float, default=0.0,
                         help='risk-budget: share of the allowance taken from the plan\'s '
                              'expected failure rather than its rest\'s realized one, [0, 1]')
+    parser.add_argument('--risk-margin', type=float, default=0.2,
+                        help='risk-budget: share of P_f held back from the mission (the first '
+                             'allowance is (1 - this) P_f), [0, 1); the node\'s default')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
@@ -81,10 +84,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             params=SolveParams(method=args.method, num_rollouts=args.rollouts,
                                num_samples=args.samples),
             stop=MaxIterations(1), estimate_noise=args.estimate_noise,
-            risk_smoothing=args.risk_smoothing)
+            risk_smoothing=args.risk_smoothing, risk_margin=args.risk_margin)
     except (OSError, ValueError) as error:
-        print(f'{PROG}: error: {str(error).replace("estimate_noise", "--estimate-noise")}',
-              file=sys.stderr)
+        message = str(error)
+        for field_name in ('estimate_noise', 'risk_margin'):  # name the flag, not the field
+            message = message.replace(field_name, '--' + field_name.replace('_', '-'))
+        print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
     summaries = []
     with tqdm(total=len(policies) * args.missions, desc='missions', unit='mission',

@@ -1,5 +1,6 @@
 """Closed-loop missions: common random numbers, risk accounting, the CLI."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -37,7 +38,9 @@ def test_policies_see_the_same_worlds_and_runs_repeat():
 def test_risk_budget_keeps_the_mission_within_pf_and_collects_at_least_plan_once():
     problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
     once = simulate(problem, 'plan-once', 300, seed=0, settings=LOCAL)
-    budget = simulate(problem, 'risk-budget', 300, seed=0, settings=LOCAL)
+    # Without a margin the allowance starts at P_f, as plan-once's plan does.
+    budget = simulate(problem, 'risk-budget', 300, seed=0,
+                      settings=dataclasses.replace(LOCAL, risk_margin=0.0))
     replan = simulate(problem, 'replan', 300, seed=0, settings=LOCAL)
     assert once.failure_wilson_lo <= 0.1 and budget.failure_wilson_lo <= 0.1
     assert budget.reward_mean >= 0.99 * once.reward_mean
@@ -91,11 +94,24 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
     (['--policy', 'often'], 'policy must be one of'),
     (['--missions', '0'], '--missions must be >= 1'),
     (['--estimate-noise', '2'], '--estimate-noise must be in'),
+    (['--risk-margin', '1'], '--risk-margin must be in'),
 ])
 def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
     code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', *extra])
     err = capsys.readouterr().err
     assert code == 2 and message in err and err.count('\n') == 1
+
+
+def test_a_risk_margin_holds_back_part_of_pf():
+    problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
+    full, held = (simulate(problem, 'risk-budget', 100, seed=0,
+                           settings=dataclasses.replace(LOCAL, risk_margin=margin))
+                  for margin in (0.0, 0.5))
+    assert max(o.first_failure for o in held.outcomes) <= 0.05 + 1e-12
+    assert max(o.first_failure for o in full.outcomes) > 0.05
+    assert held.failures <= full.failures
+    with pytest.raises(ValueError, match='risk_margin must be in'):
+        MissionSettings(risk_margin=1.0)
 
 
 def test_benchmark_quick_mode_runs():
@@ -107,4 +123,4 @@ def test_benchmark_quick_mode_runs():
     done = subprocess.run([sys.executable, str(script), '--quick'], capture_output=True,
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert '| random20_pf0.1 | 0.1 | risk-budget (nco2) |' in done.stdout
+    assert '| random20_pf0.1 | 0.1 | **risk-budget (nco2, margin 0.2)** |' in done.stdout

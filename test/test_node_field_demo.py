@@ -12,6 +12,7 @@ import torch
 from nco2_ros import ShiftedExponentialCost
 from nco2_ros.grid import DrivableGrid, GridSettings
 from nco2_ros.ros.bags import read_bag
+from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
 from nco2_ros.ros.field_demo import (orchard, PARAMETERS, plot_field, POSE_PERIOD, scenario,
                                      UPDATE_PERIOD)
 from nco2_ros.ros.outputs import status_values
@@ -75,8 +76,10 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     published = [s for s in statuses if s['published'] == 'true']
     paths = [m.message for m in recorded if m.topic == '/planned_path']
     assert published and len(paths) == len(published)
-    # risk_policy mission: the first plan within P_f, each later one within the allowance.
-    assert float(published[0]['risk_allowance']) == float(published[0]['p_f'])
+    # risk_policy mission: the first plan within (1 - risk_margin) P_f, each later one within
+    # the allowance.
+    assert float(published[0]['risk_allowance']) == pytest.approx(
+        (1.0 - NODE_PARAMETERS['risk_margin'].default) * float(published[0]['p_f']))
     assert all(float(s['failure_probability']) <= float(s['risk_allowance']) * (1 + 1e-5)
                for s in published)
     assert all(float(s['risk_allowance']) <= 0.25 + 1e-9 for s in published)

@@ -12,6 +12,7 @@ from std_srvs.srv import Trigger
 
 from nco2_ros.model import HeatmapModel, ModelConfig, save_model
 from nco2_ros.ros.bags import read_bag, Replayer, wait_until
+from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
 
 FIRST_ONLY = {'active_search_iterations': 0}
 
@@ -68,10 +69,11 @@ def test_mission_risk_policy_carries_the_allowance_across_replans(graph):
     replay.assert_expected()
     statuses_ = [status for _, status in replay.plans]
     assert all(status['risk_policy'] == 'mission' for status in statuses_)
-    # The first plan of the mission gets P_f; later ones the rest of the plan followed
-    # (given the newer, lower energy) plus what earlier plans left unused.
-    assert float(statuses_[0]['risk_allowance']) == parameters['p_f']
-    assert any(float(s['risk_allowance']) != parameters['p_f'] for s in statuses_[1:])
+    # The first plan of the mission gets (1 - risk_margin) P_f; later ones the rest of the
+    # plan followed (given the newer, lower energy) plus what earlier plans left unused.
+    first = (1.0 - NODE_PARAMETERS['risk_margin'].default) * parameters['p_f']
+    assert float(statuses_[0]['risk_allowance']) == pytest.approx(first)
+    assert any(float(s['risk_allowance']) != pytest.approx(first) for s in statuses_[1:])
     for before, after in zip(statuses_, statuses_[1:]):
         assert float(after['risk_allowance']) >= float(before['risk_unused']) - 1e-6
     assert all(f <= a * (1 + 1e-5) for f, a in zip(replay.failures, tracker.allowances))

@@ -105,6 +105,9 @@ PARAMETERS: dict[str, Spec] = {
     'risk_policy': Spec('mission', 'mission: a replan may be as risky as the rest of the plan '
                         'being followed (plus what earlier plans left unused), so the whole '
                         'mission stays within P_f; per_plan: every plan meets P_f on its own'),
+    'risk_margin': Spec(0.2, 'risk_policy mission: share of P_f held back from the mission '
+                        '(its first plan gets (1 - this) P_f), against estimator and cost-model '
+                        'error', 0.0, 0.9),
     'max_plan_risk': Spec(0.25, 'risk_policy mission: no plan may fail with a higher '
                           'probability than this (or P_f, if higher)', 0.0, 1.0,
                           open_low=True),
@@ -197,6 +200,7 @@ class Settings:
     snap_tolerance: float
     max_map_cells: int
     risk_policy: str
+    risk_margin: float
     max_plan_risk: float
     autostart: bool
     route_resolution: float

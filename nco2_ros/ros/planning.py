@@ -159,7 +159,7 @@ class MissionRisk:
     collects more within that.  Between energy updates the robot may be
     anywhere on a leg, so the failure of the leg in progress is not credited
     back (which only makes the allowance smaller).  A new mission starts (the
-    allowance is ``P_f`` again) when nothing has been planned yet, ``P_f``
+    allowance is ``(1 - risk_margin) P_f`` again) when nothing has been planned yet, ``P_f``
     changed, the energy rose by more than ``RECHARGE`` (a charged or swapped
     battery) or the robot is back at the depot with no sites left in its plan.
     The allowance never exceeds ``max_plan_risk`` (an estimate revised sharply
@@ -184,7 +184,7 @@ class MissionRisk:
                 or energy > (1.0 + self.RECHARGE) * self.energy
                 or (not self.followed and at_depot)):
             self.followed, self.slack = None, 0.0
-            return settings.p_f, None
+            return (1.0 - settings.risk_margin) * settings.p_f, None
         vertex = {key: v for v, (key, _, _) in enumerate(layout.sites, start=1)}
         goal = layout.problem.num_vertices - 1
         rest = (0, *(vertex[key] for key in self.followed if key in vertex), goal)
