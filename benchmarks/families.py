@@ -9,7 +9,7 @@ given by ``--models``, and ``guided`` with each model vs iterated local search
 ratios guided / ILS, how often each method fell below the baseline, and the
 largest exact failure.
 
-    .venv/bin/python benchmarks/families.py [--models shipped,PATH] [--sizes 50,100,200]
+    .venv/bin/python benchmarks/families.py [--models paper,default,PATH] [--sizes 50,100,200]
 """
 
 import argparse
@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
 from nco2_ros.generate import random_problem
+from nco2_ros.model import DEFAULT_WEIGHTS, PAPER_WEIGHTS
 
 SEED = 5000
 FAMILIES = ('uniform', 'clustered', 'rows')
@@ -34,13 +35,15 @@ def geometric(ratios) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--models', default='shipped',
-                        help='comma-separated weights files; "shipped" is the default model')
+    parser.add_argument('--models', default='paper,default',
+                        help='comma-separated weights files; "paper" and "default" are the '
+                             'shipped nco2_pop.pt and the default model')
     parser.add_argument('--sizes', default='50,100,200')
     parser.add_argument('--instances', type=int, default=10)
     args = parser.parse_args()
-    models = {(name if name == 'shipped' else Path(name).stem):
-              (None if name == 'shipped' else str(Path(name))) for name in args.models.split(',')}
+    shipped = {'paper': str(PAPER_WEIGHTS), 'default': str(DEFAULT_WEIGHTS)}
+    models = {(name if name in shipped else Path(name).stem): shipped.get(name, name)
+              for name in args.models.split(',')}
     sizes = [int(n) for n in args.sizes.split(',')]
     methods = ['baseline', *(f'nco2[{m}]' for m in models), *(f'guided[{m}]' for m in models),
                'local']

@@ -8,7 +8,7 @@ heatmap and one walk.  Prints per row the mean reward of each, their ratio and
 the largest exact failure; then wins and the geometric-mean ratio (targets of
 issue 12: guided >= ILS on 12 of 12 rows, geometric mean >= 1.03).
 
-    .venv/bin/python benchmarks/guided_vs_ils.py [--seeds 3] [--scale 1.0]
+    .venv/bin/python benchmarks/guided_vs_ils.py [--seeds 3] [--scale 1.0] [--model PATH]
 """
 
 import argparse
@@ -35,6 +35,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--seeds', type=int, default=3)
     parser.add_argument('--scale', type=float, default=1.0, help='multiply every time limit')
+    parser.add_argument('--model', help='guided: weights file (default: the shipped model)')
     args = parser.parse_args()
     rows = [(name, p_f) for name in SECONDS for p_f in (0.1, 0.05)]
     units = [(name, p_f, method, SEED + k) for name, p_f in rows for method in ('guided', 'local')
@@ -44,7 +45,7 @@ def main() -> int:
         instance = read_tsplib(TSPLIB / f'{name}.tsp')
         problem = instance.to_problem(benchmark_rewards(instance.num_vertices, 0),
                                       PAPER['instances'][name]['budget'], p_f)
-        result = solve(problem, SolveParams(method=method),
+        result = solve(problem, SolveParams(method=method, model_path=args.model),
                        MaxRuntime(SECONDS[name] * args.scale), seed=seed)
         assert result.meets_pf, (name, p_f, method, seed)
         results.setdefault((name, p_f, method), []).append((result.reward, result.failure))

@@ -22,6 +22,7 @@ import yaml
 
 from nco2_ros import read_tsplib, solve, SolveParams
 from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
+from nco2_ros.model import PAPER_WEIGHTS
 from nco2_ros.tsplib import benchmark_rewards
 
 REPO = Path(__file__).resolve().parents[1]
@@ -106,7 +107,8 @@ def tsplib_part(args, rows):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--model', help='weights file (default: the shipped model)')
+    parser.add_argument('--model', default=str(PAPER_WEIGHTS),
+                        help='weights file (default: the paper\'s nco2_pop.pt)')
     parser.add_argument('--as-iters', type=int, default=100, help='datasets: AS iterations')
     parser.add_argument('--graphs', type=int, default=None, help='graphs per dataset (all)')
     parser.add_argument('--runs', type=int, default=3, help='TSPLIB runs (seeds) per method')

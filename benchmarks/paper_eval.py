@@ -38,7 +38,7 @@ import yaml
 
 from nco2_ros import MaxIterations, MaxRuntime, read_tsplib, solve, SolveParams
 from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
-from nco2_ros.model import load_model
+from nco2_ros.model import load_model, PAPER_WEIGHTS
 from nco2_ros.plotting import draw_path, plt
 from nco2_ros.risk import failure_probability
 from nco2_ros.search import active_search, BestFeasible
@@ -84,7 +84,8 @@ def tsplib_problem(args, name, p_f):
 def solve_record(problem, method, seed, args, nco2_time=None) -> dict:
     if method == 'nco2':
         iterations = args.as_iters or PAPER['instances'][problem.name]['as_iterations']
-        params, stop = SolveParams(active_search_iterations=iterations), None
+        params, stop = SolveParams(active_search_iterations=iterations,
+                                   model_path=args.model), None
     elif method in ('milp', 'milp_cold'):
         params = SolveParams(method='milp', milp_samples=args.milp_samples,
                              milp_warm_start=method == 'milp')
@@ -335,7 +336,8 @@ def main() -> None:
     parser.add_argument('--as-graphs', type=int, default=25, help='graphs per N=100 dataset')
     parser.add_argument('--as-checkpoints', default='10,25,50,100,150,200')
     parser.add_argument('--paths-instance', default='a280')
-    parser.add_argument('--model', help='weights file (default: the shipped model)')
+    parser.add_argument('--model', default=str(PAPER_WEIGHTS),
+                        help='weights file (default: the paper\'s nco2_pop.pt)')
     parser.add_argument('--tsplib', type=Path, default=TSPLIB)
     parser.add_argument('--quick', action='store_true',
                         help='berlin52, P_f 0.1, 1-2 runs, 5 s MILP, few graphs (CI smoke run)')

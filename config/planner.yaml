@@ -10,7 +10,7 @@
     method: guided                 # guided (heatmap walk, then local search) | nco2 | baseline
     active_search_iterations: 50   # refined plan: descents (guided) / AS iterations (nco2) / walks (baseline); 0: off
     planning_time_limit: 1.0       # s from a trigger to the refined plan, [0, 60]; 0: off
-    model_path: ''                 # nco2 weights; empty: the shipped nco2_ros/weights/nco2_pop.pt
+    model_path: ''                 # heatmap weights; empty: the shipped nco2_ros/weights/nco2_fields.pt
     energy_per_meter: 1.0          # Wh/m, the unit of every energy input: budget [m] = energy / this
     battery_capacity_wh: 0.0       # Wh: battery_status percentage x this when charge is NaN; 0: unknown
     energy_uncertainty: 0.05       # battery_status: relative std of the energy, [0, 0.3]

@@ -2,7 +2,8 @@
 # (issue 12): the same objective on a mix of families (nco2_ros.generate: uniform, clustered
 # patches, orchard/vineyard rows) and sizes, starting from the shipped weights.
 #   nco2-train --config config/train_fields.yaml --seed 11 --out runs/fields --threads 1
-init_weights: shipped        # the package's nco2_pop.pt; or a path to a model.pt
+# (the shipped nco2_ros/weights/nco2_fields.pt: 40 epochs, 2,047 s on one CPU thread)
+init_weights: paper          # the package's nco2_pop.pt; or a path to a model.pt
 objective: reinforce_pop
 family: mixed
 sizes: [20, 50, 100]         # one size per step, drawn uniformly

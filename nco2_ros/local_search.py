@@ -98,9 +98,14 @@ def local_search(
     generator: torch.Generator | None = None,
     initial: tuple[int, ...] | None = None,
     insertion_weights: np.ndarray | None = None,
+    race_direct: bool = False,
 ) -> LocalSearchResult:
     """
     Improve ``initial`` (default: the direct start-goal path) until ``stop``.
+
+    ``race_direct``: descend once from the direct path as well (when it meets
+    ``P_f``) and go on from the better of the two local optima; a given
+    ``initial`` can lie in a poorer basin than the search's own start.
 
     ``insertion_weights`` (shape (N,), >= 0) make the vertices a restart inserts
     random in proportion to them (default: uniform), e.g. how often a learned
@@ -118,7 +123,10 @@ def local_search(
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     checker = _Checker(problem, params, generator)
     best, origin = [problem.start, problem.goal], 'direct'
+    rival = None
     if initial is not None and checker.feasible(list(initial)):
+        if race_direct and checker.feasible(best):
+            rival = best
         best, origin = list(initial), 'initial'
     elif not checker.feasible(best):
         # Paths through sites can be safer than the direct edge: start from the safest.
@@ -128,9 +136,15 @@ def local_search(
     started = time.perf_counter()
     descents = 0
     current = best
+    if rival is not None:
+        rival = _descend(rival, checker)
+        descents += 1
     while True:
         if checker.feasible(current):
             current = _descend(current, checker)
+            if rival is not None and problem.path_reward(rival) > problem.path_reward(current):
+                current = rival
+            rival = None
             if problem.path_reward(current) > problem.path_reward(best) + 1e-12:
                 best = current
         else:

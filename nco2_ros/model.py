@@ -21,7 +21,9 @@ from nco2_ros.walk import ProblemBatch
 
 NODE_FEATURES = 3
 EDGE_FEATURES = 4
-DEFAULT_WEIGHTS = Path(__file__).parent / 'weights' / 'nco2_pop.pt'
+WEIGHTS = Path(__file__).parent / 'weights'
+PAPER_WEIGHTS = WEIGHTS / 'nco2_pop.pt'  # the paper's setup: uniform graphs, N = 50
+DEFAULT_WEIGHTS = WEIGHTS / 'nco2_fields.pt'  # fine-tuned from it on field layouts (MODEL_CARD)
 
 
 @dataclass(frozen=True)

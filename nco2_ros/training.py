@@ -33,8 +33,8 @@ from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.generate import FAMILIES, random_problems
 from nco2_ros.heuristics import baseline_heatmap
 from nco2_ros.losses import objective_loss, OBJECTIVES
-from nco2_ros.model import (features, HeatmapModel, initialize, load_model, ModelConfig,
-                            save_model)
+from nco2_ros.model import (DEFAULT_WEIGHTS, features, HeatmapModel, initialize, load_model,
+                            ModelConfig, PAPER_WEIGHTS, save_model)
 from nco2_ros.walk import construct, ProblemBatch
 
 EVAL_SEED = 12345  # cost samples and path sampling of the evaluation: the same every epoch
@@ -57,8 +57,8 @@ class TrainConfig:
     eval_rollouts: int = 100
     family: str = 'uniform'  # training graphs: a family of nco2_ros.generate
     sizes: tuple[int, ...] = ()  # vertex counts drawn per step (a size mix); () = num_vertices
-    # Fine-tuning: start from these weights ('shipped': the package's model) instead of
-    # a fresh initialization; '' = fresh.
+    # Fine-tuning: start from these weights ('paper': the package's nco2_pop.pt, 'default':
+    # its default model, or a file) instead of a fresh initialization; '' = fresh.
     init_weights: str = ''
     model: ModelConfig = field(default_factory=ModelConfig)
 
@@ -69,7 +69,7 @@ class TrainConfig:
             raise ValueError(f'family must be one of {", ".join(FAMILIES)}')
         object.__setattr__(self, 'sizes', tuple(self.sizes))  # YAML gives a list
         if not isinstance(self.init_weights, str):
-            raise ValueError(f"init_weights must be a path or 'shipped', "
+            raise ValueError(f"init_weights must be a path, 'paper' or 'default', "
                              f"got {self.init_weights!r}")
         if any(isinstance(n, bool) or not isinstance(n, int) or n < 3 for n in self.sizes):
             raise ValueError(f'sizes must be integers >= 3, got {list(self.sizes)}')
@@ -288,7 +288,8 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
 
 def _initial_weights(config: TrainConfig) -> HeatmapModel:
     """Load ``config.init_weights``; ValueError if its architecture is not ``config.model``."""
-    source = None if config.init_weights == 'shipped' else config.init_weights
+    source = {'paper': PAPER_WEIGHTS, 'default': DEFAULT_WEIGHTS}.get(config.init_weights,
+                                                                      config.init_weights)
     loaded = load_model(source)
     if loaded.config != config.model:
         raise ValueError(f'init_weights {config.init_weights}: its model {asdict(loaded.config)} '

@@ -30,5 +30,6 @@ def test_colcon_build_installs_the_package(tmp_path):
     assert (prefix / 'share' / 'nco2_ros' / 'config' / 'planner.yaml').is_file()
     assert (prefix / 'share' / 'nco2_ros' / 'launch' / 'planner.launch.py').is_file()
     package = next(prefix.glob('lib/python3*/site-packages/nco2_ros'))
-    assert (package / 'weights' / 'nco2_pop.pt').is_file()  # shipped weights are package data
+    for weights in ('nco2_pop.pt', 'nco2_fields.pt'):  # shipped weights are package data
+        assert (package / 'weights' / weights).is_file()
     assert len(list((package / 'data').glob('*.npz'))) == 4

@@ -134,3 +134,22 @@ def test_hopeless_budget_returns_the_direct_path_flagged():
     problem = random_problem(10, seed=0, budget=0.05, p_f=0.1)
     result = solve(problem, LOCAL, seed=0)
     assert result.path == (problem.start, problem.goal) and not result.meets_pf
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_racing_the_direct_start_never_ends_below_either_start(seed):
+    problem = random_problem(30, np.random.default_rng(seed), budget=2.0, p_f=0.1)
+    # A poor start: the first feasible vertex of least reward.
+    poor = min((v for v in range(problem.num_vertices) if v not in (problem.start, problem.goal)
+                and local_search(problem, initial=(problem.start, v, problem.goal),
+                                 stop=MaxIterations(1)).origin == 'initial'),
+               key=lambda v: problem.rewards[v])
+    start = (problem.start, poor, problem.goal)
+    one = MaxIterations(1)
+    alone = local_search(problem, stop=one, generator=torch.Generator().manual_seed(seed))
+    stuck = local_search(problem, stop=one, generator=torch.Generator().manual_seed(seed),
+                         initial=start)
+    raced = local_search(problem, stop=one, generator=torch.Generator().manual_seed(seed),
+                         initial=start, race_direct=True)
+    assert raced.reward >= max(alone.reward, stuck.reward) - 1e-12
+    assert raced.descents == 2 and raced.failure.probability <= problem.p_f

@@ -4,8 +4,8 @@ import torch
 
 from nco2_ros.generate import random_problems
 from nco2_ros.losses import objective_loss, population_loss, reinforce_baseline_loss
-from nco2_ros.model import (features, HeatmapModel, initialize, load_model, ModelConfig,
-                            save_model)
+from nco2_ros.model import (DEFAULT_WEIGHTS, features, HeatmapModel, initialize, load_model,
+                            ModelConfig, PAPER_WEIGHTS, save_model)
 from nco2_ros.walk import construct, ProblemBatch
 
 
@@ -98,8 +98,9 @@ def test_weights_with_nan_or_wrong_shapes_are_refused(tmp_path):
 
 
 def test_shipped_weights_load():
-    model = load_model()
-    assert model.num_parameters() == 107_945
+    default, paper = load_model(), load_model(PAPER_WEIGHTS)
+    assert default.num_parameters() == paper.num_parameters() == 107_945
+    assert DEFAULT_WEIGHTS.name == 'nco2_fields.pt' and PAPER_WEIGHTS.name == 'nco2_pop.pt'
 
 
 def test_reinforce_with_mean_baseline():

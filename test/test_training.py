@@ -8,7 +8,7 @@ import torch
 from nco2_ros import MaxIterations, MaxRuntime, Problem
 from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.generate import random_problem
-from nco2_ros.model import HeatmapModel, load_model, ModelConfig
+from nco2_ros.model import HeatmapModel, load_model, ModelConfig, PAPER_WEIGHTS
 from nco2_ros.search import active_search, BestFeasible
 from nco2_ros.train_cli import main as train_main, plot_main
 from nco2_ros.training import train, TrainConfig
@@ -134,13 +134,13 @@ def test_training_on_a_mix_of_families_and_sizes(tmp_path):
 
 def test_fine_tuning_starts_from_the_given_weights(tmp_path):
     frozen = dict(TINY, lr=0.0, weight_decay=0.0)  # no step moves the weights
-    weights = train(TrainConfig(epochs=1, init_weights='shipped', **frozen), seed=5,
+    weights = train(TrainConfig(epochs=1, init_weights='paper', **frozen), seed=5,
                     out_dir=tmp_path / 'tuned', progress=False)
-    shipped, tuned = load_model().state_dict(), load_model(weights).state_dict()
+    shipped, tuned = load_model(PAPER_WEIGHTS).state_dict(), load_model(weights).state_dict()
     assert all(torch.equal(shipped[name], tuned[name]) for name in shipped)
     small = ModelConfig(node_dim=8, edge_dim=4, num_heads=2, num_layers=1)
-    with pytest.raises(ValueError, match='init_weights shipped: its model'):
-        train(TrainConfig(epochs=1, init_weights='shipped', model=small, **frozen), seed=5,
+    with pytest.raises(ValueError, match='init_weights default: its model'):
+        train(TrainConfig(epochs=1, init_weights='default', model=small, **frozen), seed=5,
               out_dir=tmp_path / 'other', progress=False)
     with pytest.raises(ValueError, match='model weights not found'):
         train(TrainConfig(epochs=1, init_weights=str(tmp_path / 'none.pt'), **frozen), seed=5,

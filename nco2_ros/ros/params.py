@@ -65,7 +65,8 @@ PARAMETERS: dict[str, Spec] = {
         'search; baseline: walks); 0 publishes the first plan only', 0, 10000),
     'planning_time_limit': Spec(1.0, 'time from a trigger to the refined plan; '
                                 '0 publishes the first plan only', 0.0, 60.0, unit='s'),
-    'model_path': Spec('', 'nco2 weights file; empty: the shipped nco2_ros/weights/nco2_pop.pt'),
+    'model_path': Spec('', 'weights of the learned heatmap; empty: the shipped '
+                       'nco2_ros/weights/nco2_fields.pt'),
     'energy_per_meter': Spec(1.0, 'energy used per meter of travel, in the unit of every '
                              'energy input (Wh; battery_status is converted to Wh): budget = '
                              'energy / this', 0.0, 1.0e6, open_low=True, unit='Wh/m'),
