@@ -5,7 +5,7 @@ Cases: random graphs of the paper's distribution (N = 20, 50, 100; B 2; P_f 0.05
 and 0.1), berlin52 / st70 / eil101 with the paper's budgets (P_f 0.1) and the
 bundled orchard field on its map (drivable distances).  Policies: plan once
 with nco2 and with local search, replanning at every vertex with P_f re-imposed
-(``replan``), and ``risk-budget`` with the node's default ``risk_margin`` (0.2)
+(``replan``), and ``risk-budget`` with the node's default ``risk_margin`` (0.1)
 and without one; all with common random numbers (mission m of every policy sees
 the same costs and budget).  Missions seeds
 start at 1000, away from the seeds the policy was tried on (0-3).  Every
@@ -37,7 +37,7 @@ OUT = Path(__file__).resolve().parent / 'results' / 'missions'
 PAPER_BUDGETS = {'berlin52': 3771, 'st70': 337, 'eil101': 314}
 # (policy, method, risk_margin); the last is the node's default (risk_policy mission).
 POLICIES = (('plan-once', 'nco2', 0.0), ('plan-once', 'local', 0.0), ('replan', 'nco2', 0.0),
-            ('risk-budget', 'nco2', 0.0), ('risk-budget', 'nco2', 0.2))
+            ('risk-budget', 'nco2', 0.0), ('risk-budget', 'nco2', 0.1))
 DEFAULT = POLICIES[-1]
 SEED = 1000
 

@@ -29,7 +29,7 @@
     snap_tolerance: 0.5            # m: points inside obstacles move this far at most, [0, 10]
     max_map_cells: 4000000         # larger maps are refused
     risk_policy: mission           # mission: risk accounted over replans | per_plan: P_f each
-    risk_margin: 0.2               # mission: share of P_f held back (first plan: 0.8 P_f), [0, 0.9]
+    risk_margin: 0.1               # mission: share of P_f held back (first plan: 0.9 P_f), [0, 0.9]
     max_plan_risk: 0.25            # mission: cap of any plan's failure probability, (0, 1]
     autostart: true                # configure + activate at start; false: a lifecycle manager does
     route_resolution: 0.5          # m: most spacing of planned_path poses on a map, [0.01, 10]

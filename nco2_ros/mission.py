@@ -31,7 +31,7 @@ Policies:
   of the old plan always fits the allowance, so the robot is never forced to cut
   sites after an unlucky leg (the bound then holds whenever the first plan
   meets ``P_f``); unlike ``replan``, an unlucky leg raises the allowance and a
-  lucky one lowers it.  ``risk_margin`` m (default 0.2, as the node's) starts
+  lucky one lowers it.  ``risk_margin`` m (default 0.1, as the node's) starts
   the allowance at ``A_0 = (1 - m) P_f``: the bound is exact only under the
   model, and a robot's energy estimate is noisy and its cost model an
   assumption; in the benchmark of record the margin costs little reward, since
@@ -81,7 +81,7 @@ class MissionSettings:
     max_allowance: float = 1.0  # risk-budget: cap of any plan's failure (lowers the bound)
     # risk-budget: share of P_f held back from the mission (the first allowance is
     # (1 - risk_margin) P_f), against what the model gets wrong: see the module docstring.
-    risk_margin: float = 0.2
+    risk_margin: float = 0.1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):

@@ -53,7 +53,7 @@ def _parser() -> OneLineParser:
     parser.add_argument('--risk-smoothing', type=float, default=0.0,
                         help='risk-budget: share of the allowance taken from the plan\'s '
                              'expected failure rather than its rest\'s realized one, [0, 1]')
-    parser.add_argument('--risk-margin', type=float, default=0.2,
+    parser.add_argument('--risk-margin', type=float, default=0.1,
                         help='risk-budget: share of P_f held back from the mission (the first '
                              'allowance is (1 - this) P_f), [0, 1); the node\'s default')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')

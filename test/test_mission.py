@@ -123,4 +123,4 @@ def test_benchmark_quick_mode_runs():
     done = subprocess.run([sys.executable, str(script), '--quick'], capture_output=True,
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert '| random20_pf0.1 | 0.1 | **risk-budget (nco2, margin 0.2)** |' in done.stdout
+    assert '| random20_pf0.1 | 0.1 | **risk-budget (nco2, margin 0.1)** |' in done.stdout

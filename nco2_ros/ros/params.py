@@ -106,7 +106,7 @@ PARAMETERS: dict[str, Spec] = {
     'risk_policy': Spec('mission', 'mission: a replan may be as risky as the rest of the plan '
                         'being followed (plus what earlier plans left unused), so the whole '
                         'mission stays within P_f; per_plan: every plan meets P_f on its own'),
-    'risk_margin': Spec(0.2, 'risk_policy mission: share of P_f held back from the mission '
+    'risk_margin': Spec(0.1, 'risk_policy mission: share of P_f held back from the mission '
                         '(its first plan gets (1 - this) P_f), against estimator and cost-model '
                         'error', 0.0, 0.9),
     'max_plan_risk': Spec(0.25, 'risk_policy mission: no plan may fail with a higher '
