@@ -8,7 +8,7 @@ Measured in this process: publish of ``budget_samples`` to receipt of the
 first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 ``plan_status`` (target: within ``planning_time_limit``, 1 s).
 
-    .venv/bin/python benchmarks/node_latency.py [--updates 30] [--method nco2|baseline]
+    .venv/bin/python benchmarks/node_latency.py [--updates 30] [--method guided|nco2|baseline]
 """
 
 import argparse
@@ -32,10 +32,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--updates', type=int, default=30)
     parser.add_argument('--sites', type=int, default=50)
-    parser.add_argument('--method', choices=('nco2', 'baseline'), default='nco2')
+    parser.add_argument('--method', choices=('guided', 'nco2', 'baseline'), default='guided')
     parser.add_argument('--planning-time-limit', type=float, default=1.0)
     parser.add_argument('--samples', type=int, default=20, help='budget samples per update')
-    parser.add_argument('--model-path', default='', help='nco2 weights (default: shipped)')
+    parser.add_argument('--model-path', default='',
+                        help='heatmap weights (default: the shipped model)')
     args = parser.parse_args()
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
@@ -81,11 +82,12 @@ def main() -> int:
             first.append(bench.path_arrivals()[paths_before] - sent)
             refined.append(status('refined').monotonic - sent)
             planning.append(float(status_values(status('first').message)['planning_time_s']))
-        method = status_values(status('first').message)['method']
+        ran = (status_values(status('first').message)['method'],
+               status_values((status('refined') or status('first')).message)['method'])
     finally:
         bench.close()
     print(f'{args.updates} budget updates, {args.sites} sites, {args.samples} budget samples, '
-          f'method {args.method} (ran: {method}), planning_time_limit '
+          f'method {args.method} (first plan ran {ran[0]}, refined {ran[1]}), planning_time_limit '
           f'{args.planning_time_limit:g} s, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
     print(f'update -> first path:      {percentiles(first)}   (target p95 <= 100 ms)')
     print(f'  of which first solve:    {percentiles(planning)}')
