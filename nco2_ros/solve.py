@@ -168,15 +168,17 @@ def warm_up(params: SolveParams | None = None) -> Result:
 
     The first solve of a process loads numba's CPU target and the cached
     compiled kernels (walk, exact failure) and runs the model's first forward
-    and backward passes, about 0.35 s together; this solves a three-vertex
+    and backward passes, about 0.35 s together; this solves a six-vertex
     problem (at most two active-search iterations) so that a solve with a time
     budget spends it on search.
     """
     params = params or SolveParams()
     params = dataclasses.replace(
         params, active_search_iterations=min(params.active_search_iterations, 2))
-    problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
-                                       start=0, goal=2, budget=10.0, p_f=0.1)
+    # Six vertices: enough for every local-search move (2-opt needs four on the path).
+    problem = Problem.from_coordinates(
+        [[0.0, 0.0], [1.0, 1.0], [2.0, -1.0], [3.0, 1.0], [4.0, -1.0], [5.0, 0.0]],
+        [0.0, 1.0, 1.0, 1.0, 1.0, 0.0], start=0, goal=5, budget=30.0, p_f=0.1)
     return solve(problem, params, MaxIterations(1), seed=0)
 
 

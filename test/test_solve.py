@@ -218,4 +218,4 @@ def test_guided_walks_the_heatmap_then_searches_locally_within_pf():
 @pytest.mark.parametrize('method', ['nco2', 'baseline', 'local', 'guided', 'milp'])
 def test_warm_up_solves_a_tiny_problem_with_every_method(method):
     result = warm_up(SolveParams(method=method, active_search_iterations=50))
-    assert result.meets_pf and result.path == (0, 1, 2)
+    assert result.meets_pf and len(result.path) == 6  # every site
