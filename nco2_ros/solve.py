@@ -175,11 +175,15 @@ def warm_up(params: SolveParams | None = None) -> Result:
     params = params or SolveParams()
     params = dataclasses.replace(
         params, active_search_iterations=min(params.active_search_iterations, 2))
-    # Six vertices: enough for every local-search move (2-opt needs four on the path).
-    problem = Problem.from_coordinates(
+    return solve(warm_up_problem(), params, MaxIterations(1), seed=0)
+
+
+def warm_up_problem(p_f: float = 0.1) -> Problem:
+    """Return the problem a warm-up solves: six vertices, enough for every local-search move."""
+    # 2-opt needs four vertices on the path; all four sites fit the budget.
+    return Problem.from_coordinates(
         [[0.0, 0.0], [1.0, 1.0], [2.0, -1.0], [3.0, 1.0], [4.0, -1.0], [5.0, 0.0]],
-        [0.0, 1.0, 1.0, 1.0, 1.0, 0.0], start=0, goal=5, budget=30.0, p_f=0.1)
-    return solve(problem, params, MaxIterations(1), seed=0)
+        [0.0, 1.0, 1.0, 1.0, 1.0, 0.0], start=0, goal=5, budget=30.0, p_f=p_f)
 
 
 def _least_risk(problem, params, generator, known):

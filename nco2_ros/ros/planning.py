@@ -29,6 +29,7 @@ from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import Settings
+from nco2_ros.solve import warm_up_problem
 from nco2_ros.stop import Progress
 
 
@@ -296,14 +297,13 @@ def time_left(settings: Settings, triggered: float, first_duration: float) -> fl
 
 def warm_up(settings: Settings) -> Plan:
     """
-    Plan a three-vertex problem once, first and refined.
+    Plan the library's warm-up problem once, first and refined.
 
     The first solve of a process loads the compiled walk, the model and the
     autograd kernels of active search; doing it before any trigger keeps that
     out of the latency of the first real plans.
     """
-    problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
-                                       start=0, goal=2, budget=10.0, p_f=settings.p_f)
+    problem = warm_up_problem(settings.p_f)
     first = plan_first(problem, settings)
     if settings.refines:
         plan_refined(problem, settings, 0.0, threading.Event())
