@@ -72,6 +72,9 @@ def main() -> int:
     parser.add_argument('--out', type=Path, default=OUT)
     parser.add_argument('--quick', action='store_true', help='one small case, 5 missions')
     parser.add_argument('--estimate-noise', type=float, default=0.0)
+    parser.add_argument('--fuse', action='store_true',
+                        help='with --estimate-noise: plan on the readings fused with the '
+                             'distance driven (the node\'s fuse_energy)')
     parser.add_argument('--policies', choices=('all', 'default'), default='all',
                         help='default: only plan-once (nco2) and the node\'s default policy')
     args = parser.parse_args()
@@ -89,24 +92,28 @@ def main() -> int:
     if records.exists():
         for line in records.read_text().splitlines():
             row = json.loads(line)
-            done[(row['case'], row['policy'], row['method'], row.get('risk_margin', 0.0),
-                  row['missions'], row['estimate_noise'])] = row
+            done[_key(row['case'], row['policy'], row['method'], row.get('risk_margin', 0.0),
+                      row['missions'], row['estimate_noise'],
+                      row.get('fuse_estimates', False))] = row
     policies = [p for p in POLICIES if args.policies == 'all' or p == DEFAULT
                 or p[:2] == ('plan-once', 'nco2')]
     units = [(case, *policy) for case in names for policy in policies]
     with tqdm(total=len(units), desc='cases x policies') as bar:
         for case, policy, method, margin in units:
-            key = (case, policy, method, margin, args.missions, args.estimate_noise)
+            key = _key(case, policy, method, margin, args.missions, args.estimate_noise,
+                       args.fuse)
             if key not in done:
                 problem = table[case]()
                 settings = MissionSettings(params=SolveParams(method=method),
                                            stop=MaxIterations(1),
                                            estimate_noise=args.estimate_noise,
+                                           fuse_estimates=args.fuse,
                                            risk_margin=margin)
                 tick = time.perf_counter()
                 summary = simulate(problem, policy, args.missions, SEED, settings)
                 row = {'case': case, 'policy': policy, 'method': method, 'risk_margin': margin,
-                       'estimate_noise': args.estimate_noise, 'p_f': problem.p_f,
+                       'estimate_noise': args.estimate_noise, 'fuse_estimates': key[-1],
+                       'p_f': problem.p_f,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 row['policy'], row['missions'] = policy, args.missions
                 done[key] = row
@@ -114,9 +121,15 @@ def main() -> int:
                     with open(records, 'a') as handle:
                         handle.write(json.dumps(row) + '\n')
             bar.update()
-    print(report([done[(c, p, m, r, args.missions, args.estimate_noise)]
+    print(report([done[_key(c, p, m, r, args.missions, args.estimate_noise, args.fuse)]
                   for c, p, m, r in units], names))
     return 0
+
+
+def _key(case, policy, method, margin, missions, noise, fuse):
+    # Fusion changes nothing without noise, nor for a policy that plans once.
+    fused = bool(fuse) and noise > 0.0 and policy != 'plan-once'
+    return case, policy, method, margin, missions, noise, fused
 
 
 def report(rows, names) -> str:

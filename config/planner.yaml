@@ -14,6 +14,7 @@
     energy_per_meter: 1.0          # Wh/m, the unit of every energy input: budget [m] = energy / this
     battery_capacity_wh: 0.0       # Wh: battery_status percentage x this when charge is NaN; 0: unknown
     energy_uncertainty: 0.05       # battery_status: relative std of the energy, [0, 0.3]
+    fuse_energy: false             # Kalman-fuse readings with the distance driven (new error per reading)
     battery_samples: 20            # battery_status: budget samples (normal quantiles), [1, 1000]
     max_input_age: 0.0             # s: older pose/depot/battery stamps are refused; 0: off
     default_reward: 1.0            # reward of a site whose marker text is no number >= 0

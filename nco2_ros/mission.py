@@ -40,7 +40,12 @@ Policies:
 Budget samples are conditioned on survival: once ``s`` is spent, samples at or
 below ``s`` are impossible and the residual samples are ``B_i - s`` for the rest.
 With ``estimate_noise`` the planner sees instead what a battery estimator would
-publish: samples around a noisy estimate of the remaining energy.
+publish: samples around a noisy estimate of the remaining energy, its error new
+at every decision (``estimate_persistence`` 0) or carried over in part (up to 1:
+one error for the mission).  ``fuse_estimates`` plans on the readings fused
+with the legs driven in between (``nco2_ros.estimate``; the node's
+``fuse_energy``), which is right for new errors and too trusting for persistent
+ones.
 
 Shapes: N vertices, M missions.
 """
@@ -57,6 +62,7 @@ import numpy as np
 import scipy.stats
 import torch
 
+from nco2_ros.estimate import EnergyFilter
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
 from nco2_ros.solve import Result, solve, SolveParams
@@ -75,6 +81,12 @@ class MissionSettings:
     stop: StoppingCriterion | None = None  # per decision
     estimate_noise: float = 0.0  # relative sd of the battery estimate (0: exact residual)
     estimate_samples: int = 20  # budget samples an estimator publishes
+    # Correlation of the estimator's error from one decision to the next (0: a new
+    # error every time, 1: one error for the whole mission, e.g. a biased gauge).
+    estimate_persistence: float = 0.0
+    # With estimate_noise: plan on the readings fused with the legs driven in between
+    # (nco2_ros.estimate, the node's fuse_energy) rather than on the newest alone.
+    fuse_estimates: bool = False
     # risk-budget: how much of the allowance is the plan's expected failure (1) rather
     # than its rest's realized one (0); any value in [0, 1] keeps the bound.
     risk_smoothing: float = 0.0
@@ -86,6 +98,9 @@ class MissionSettings:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):
             raise ValueError(f'estimate_noise must be in [0, 1), got {self.estimate_noise!r}')
+        if not 0.0 <= self.estimate_persistence <= 1.0:
+            raise ValueError(f'estimate_persistence must be in [0, 1], got '
+                             f'{self.estimate_persistence!r}')
         if not 0.0 < self.max_allowance <= 1.0:
             raise ValueError(f'max_allowance must be in (0, 1], got {self.max_allowance!r}')
         if not 0.0 <= self.risk_margin < 1.0:
@@ -207,10 +222,11 @@ def run_mission(problem: Problem, policy: str, world: _World,
     carry = (0.0, 0.0)  # (unused allowance, plan failure given survival) after a decision
     first_failure = math.nan
     step = 0
+    estimate = _Estimate(problem, world, settings)
     while True:
         decide = not plan or (kind != 'plan-once' and step % every == 0)
         if decide:
-            budget = _residual_budget(problem, spent, world, decisions, settings)
+            budget = estimate.residual(spent, decisions)
             if budget is None:
                 break  # the estimator says nothing is left: the robot stops where it is
             tick = time.perf_counter()
@@ -224,6 +240,7 @@ def run_mission(problem: Problem, policy: str, world: _World,
             break
         following = plan[1]
         spent += float(world.costs[here, following])
+        estimate.legs.append(float(problem.distances[here, following]))
         if spent > world.budget:
             return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
                                   first_failure, decision_time)
@@ -238,17 +255,33 @@ def run_mission(problem: Problem, policy: str, world: _World,
                           first_failure, decision_time)
 
 
-def _residual_budget(problem, spent, world, decision, settings) -> np.ndarray | None:
-    """Return the budget samples the planner sees after ``spent`` (conditioned or estimated)."""
-    if settings.estimate_noise > 0.0:
+class _Estimate:
+    """The budget samples the planner sees: conditioned on survival, or a battery estimator's."""
+
+    def __init__(self, problem: Problem, world: _World, settings: MissionSettings):
+        self.problem, self.world, self.settings = problem, world, settings
+        self.fusion = EnergyFilter(problem.cost_model)
+        self.legs: list[float] = []  # edge lengths driven since the last reading
+        self.error: float | None = None  # the estimator's standardized error, last decision
+
+    def residual(self, spent: float, decision: int) -> np.ndarray | None:
+        """Return the samples after ``spent``, or None when nothing is left."""
+        problem, world, settings = self.problem, self.world, self.settings
+        if settings.estimate_noise == 0.0:
+            samples = problem.budget[problem.budget > spent] - spent
+            return samples if samples.size else None
         # A battery estimator: a noisy estimate of what is left, and its own spread.
         noise = world.noise[min(decision, len(world.noise) - 1)]
-        estimate = (world.budget - spent) * (1.0 + settings.estimate_noise * noise[0])
+        rho = settings.estimate_persistence
+        self.error = noise[0] if self.error is None else (
+            rho * self.error + math.sqrt(1.0 - rho * rho) * noise[0])
+        estimate = (world.budget - spent) * (1.0 + settings.estimate_noise * self.error)
         samples = estimate * (1.0 + settings.estimate_noise * noise[1:])
         samples = samples[samples > 0.0]
-    else:
-        samples = problem.budget[problem.budget > spent] - spent
-    return samples if samples.size else None
+        if settings.fuse_estimates and samples.size:
+            samples = self.fusion.update(samples, self.legs)
+            self.legs = []
+        return samples if samples.size else None
 
 
 def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):

@@ -50,6 +50,12 @@ def _parser() -> OneLineParser:
     parser.add_argument('--estimate-noise', type=float, default=0.0,
                         help='relative sd of the battery estimate the planner sees (0: the '
                              'exact residual)')
+    parser.add_argument('--estimate-persistence', type=float, default=0.0,
+                        help='correlation of the estimate\'s error between decisions, [0, 1] '
+                             '(0: new every time, 1: one error per mission)')
+    parser.add_argument('--fuse-estimates', action='store_true',
+                        help='plan on the estimates fused with the distance driven (the '
+                             'node\'s fuse_energy), not the newest alone')
     parser.add_argument('--risk-smoothing', type=float, default=0.0,
                         help='risk-budget: share of the allowance taken from the plan\'s '
                              'expected failure rather than its rest\'s realized one, [0, 1]')
@@ -84,10 +90,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             params=SolveParams(method=args.method, num_rollouts=args.rollouts,
                                num_samples=args.samples),
             stop=MaxIterations(1), estimate_noise=args.estimate_noise,
+            estimate_persistence=args.estimate_persistence,
+            fuse_estimates=args.fuse_estimates,
             risk_smoothing=args.risk_smoothing, risk_margin=args.risk_margin)
     except (OSError, ValueError) as error:
         message = str(error)
-        for field_name in ('estimate_noise', 'risk_margin'):  # name the flag, not the field
+        # Name the flag, not the field.
+        for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin'):
             message = message.replace(field_name, '--' + field_name.replace('_', '-'))
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
@@ -118,7 +127,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             'instance': problem.name, 'p_f': problem.p_f, 'method': args.method,
             'budget': float(problem.budget[0]) if problem.budget.size == 1
             else problem.budget.tolist(), 'seed': args.seed,
-            'estimate_noise': args.estimate_noise, 'default_policy': DEFAULT_POLICY,
+            'estimate_noise': args.estimate_noise,
+            'estimate_persistence': args.estimate_persistence,
+            'fuse_estimates': args.fuse_estimates, 'default_policy': DEFAULT_POLICY,
             'policies': {row['policy']: row for row in rows}}))
     else:
         print(markdown(problem, args, rows), end='')

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
-from nco2_ros.mission import MissionSettings, parse_policy, simulate
+from nco2_ros.mission import _Estimate, _World, MissionSettings, parse_policy, simulate
 from nco2_ros.mission_cli import main
 
 LOCAL = MissionSettings(params=SolveParams(method='local'))
@@ -58,6 +58,34 @@ def test_replan_every_k_vertices_and_noisy_estimates():
     assert summary.missions == 20 and np.isfinite(summary.reward_mean)
 
 
+def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief():
+    problem = small_problem(seed=2)
+
+    def readings(**fields):
+        settings = MissionSettings(estimate_noise=0.05, **fields)
+        world = _World(problem, 3, 0, settings)
+        estimate = _Estimate(problem, world, settings)
+        first = estimate.residual(0.0, 0)
+        estimate.legs.append(0.3)
+        return world, first, estimate.residual(0.3, 1)
+
+    world, first, second = readings(estimate_persistence=1.0)
+    # One error for the mission: both readings over- or underestimate by the same factor.
+    # (Up to the mean of each reading's own spread, about 1 %.)
+    assert first.mean() / world.budget == pytest.approx(second.mean() / (world.budget - 0.3),
+                                                        rel=1e-2)
+    _, new_first, new_second = readings()
+    np.testing.assert_array_equal(new_first, first)
+    assert new_second.mean() / (world.budget - 0.3) != pytest.approx(
+        first.mean() / world.budget, rel=3e-2)
+    _, fused_first, fused_second = readings(fuse_estimates=True)
+    np.testing.assert_array_equal(fused_first, first)  # nothing to fuse the first with
+    assert fused_second.std() < 0.9 * new_second.std()
+    assert fused_second.mean() != pytest.approx(new_second.mean())
+    with pytest.raises(ValueError, match='estimate_persistence must be in'):
+        MissionSettings(estimate_persistence=1.5)
+
+
 def test_budget_samples_are_conditioned_on_survival():
     problem = Problem.from_coordinates(small_problem().coordinates, small_problem().rewards,
                                        0, 11, np.linspace(1.8, 2.6, 9), 0.1)
@@ -95,6 +123,7 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
     (['--missions', '0'], '--missions must be >= 1'),
     (['--estimate-noise', '2'], '--estimate-noise must be in'),
     (['--risk-margin', '1'], '--risk-margin must be in'),
+    (['--estimate-persistence', '2'], '--estimate-persistence must be in'),
 ])
 def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
     code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', *extra])

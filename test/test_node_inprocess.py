@@ -2,7 +2,10 @@
 
 import time
 
+from geometry_msgs.msg import PoseStamped
+import numpy as np
 import pytest
+from std_msgs.msg import Float64MultiArray
 import torch
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -10,6 +13,8 @@ from ros_helpers import (answers, DATA, Graph, make_bags, published_plans, repla
                          statuses, Tracker, WAIT)
 from std_srvs.srv import Trigger
 
+from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.estimate import EnergyFilter, normal_quantiles
 from nco2_ros.model import HeatmapModel, ModelConfig, save_model
 from nco2_ros.ros.bags import read_bag, Replayer, wait_until
 from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
@@ -238,3 +243,35 @@ def test_input_problems_are_counted_and_capped_in_the_next_status(graph):
     reason = '; '.join(job.issues)
     assert 'non-finite position (x3000)' in reason and '13 more input problems' in reason
     assert len(reason) < 1000
+
+
+def test_fuse_energy_weighs_readings_with_the_distance_driven(graph):
+    # The subscriptions' callbacks, called with real messages; planning on them is not
+    # what is tested here (no sites), only the energy the planner keeps.
+    planner = graph.planner({'fuse_energy': True, 'energy_per_meter': 2.0, 'kappa': 0.5})
+
+    def pose(x, y):
+        message = PoseStamped()
+        message.header.frame_id = 'map'
+        message.pose.position.x, message.pose.position.y = x, y
+        message.pose.orientation.w = 1.0
+        planner._on_robot_pose(message)
+
+    def reading(energy):
+        return Float64MultiArray(data=(energy * (1.0 + 0.05 * normal_quantiles(20))).tolist())
+
+    expected = EnergyFilter(ShiftedExponentialCost(0.5))  # in meters: energy / 2 Wh/m
+    pose(0.0, 0.0)
+    planner._on_budget_samples(reading(100.0))
+    np.testing.assert_allclose(planner._energy, reading(100.0).data)
+    pose(3.0, 4.0)
+    pose(6.0, 8.0)  # 10 m driven: 10 m of expected cost, 20 Wh
+    planner._on_budget_samples(reading(84.0))
+    expected.update(np.array(reading(100.0).data) / 2.0)
+    fused = expected.update(np.array(reading(84.0).data) / 2.0, [10.0]) * 2.0
+    np.testing.assert_allclose(planner._energy, fused)
+    assert planner._energy.std() < np.std(reading(84.0).data)  # two readings, narrower
+
+    assert planner.set_parameters([Parameter('fuse_energy', value=False)])[0].successful
+    planner._on_budget_samples(reading(70.0))
+    np.testing.assert_allclose(planner._energy, reading(70.0).data)  # the reading alone

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from statistics import NormalDist
 from typing import Sequence
 
 from builtin_interfaces.msg import Time
@@ -21,6 +20,7 @@ from rclpy.time import Time as RosTime
 from sensor_msgs.msg import BatteryState
 from visualization_msgs.msg import Marker
 
+from nco2_ros.estimate import normal_quantiles
 from nco2_ros.grid import MapError, OccupancyMap
 
 SiteKey = tuple[str, int]  # (ns, id): a marker's identity, as RViz keys them
@@ -203,9 +203,7 @@ def energy_spread(energy: float, relative_std: float, count: int) -> np.ndarray:
     """
     if relative_std == 0.0 or count == 1 or energy <= 0.0:
         return np.array([energy])
-    normal = NormalDist()
-    quantiles = np.array([normal.inv_cdf((i + 0.5) / count) for i in range(count)])
-    return energy * (1.0 + relative_std * quantiles)
+    return energy * (1.0 + relative_std * normal_quantiles(count))
 
 
 def stale(stamp: Time, now_ns: int, max_age: float, source: str) -> str | None:

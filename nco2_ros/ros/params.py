@@ -76,6 +76,9 @@ PARAMETERS: dict[str, Spec] = {
     'energy_uncertainty': Spec(0.05, 'battery_status: relative standard deviation of the '
                                'remaining energy; budget samples are its normal quantiles',
                                0.0, 0.3),
+    'fuse_energy': Spec(False, 'fuse each energy reading with the belief before it and the '
+                        'distance driven since (a Kalman filter), for estimators whose error is '
+                        'new at every reading; false: plan on the newest reading alone'),
     'battery_samples': Spec(20, 'battery_status: budget samples made of one message', 1,
                             1000),
     'max_input_age': Spec(0.0, 'robot_pose, depot_pose and battery_status older than this '
@@ -186,6 +189,7 @@ class Settings:
     energy_per_meter: float
     battery_capacity_wh: float
     energy_uncertainty: float
+    fuse_energy: bool
     battery_samples: int
     max_input_age: float
     default_reward: float

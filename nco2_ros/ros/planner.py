@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import gc
+import math
 import os
 import threading
 import time
@@ -39,6 +40,8 @@ from std_srvs.srv import Trigger
 import torch
 from visualization_msgs.msg import MarkerArray
 
+from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.estimate import EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.mission import with_allowance
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
@@ -128,6 +131,8 @@ class PlannerNode(LifecycleNode):
         self._robot_stamp = None
         self._goal: tuple[str, tuple[float, float, float]] | None = None
         self._energy: np.ndarray | None = None
+        self._energy_filter: EnergyFilter | None = None  # with fuse_energy
+        self._driven = 0.0  # meters the robot moved since the last energy reading
         self._map: OccupancyMap | None = None
         self._map_warned = False
         self._geodesics = GeodesicCache()  # used by the planning thread only
@@ -304,9 +309,23 @@ class PlannerNode(LifecycleNode):
             self._input_problem(f'{error}; update ignored, the last plan stays')
             return
         with self._wake:
-            self._energy = energy
+            self._energy = self._fused(energy)
             self._budget_updates += 1
             self._trigger(source)
+
+    def _fused(self, energy: np.ndarray) -> np.ndarray:
+        """Return the energy samples to plan on: the reading, or fused (``fuse_energy``)."""
+        settings = self._settings
+        driven, self._driven = self._driven, 0.0
+        if not settings.fuse_energy:
+            self._energy_filter = None
+            return energy
+        model = ShiftedExponentialCost(settings.kappa)
+        if self._energy_filter is None or self._energy_filter.cost_model != model:
+            self._energy_filter = EnergyFilter(model)
+        # The filter works in the cost model's unit, meters of travel.
+        per_meter = settings.energy_per_meter
+        return self._energy_filter.update(energy / per_meter, [driven]) * per_meter
 
     def _pose(self, message: PoseStamped, source: str):
         """Return the frame and point of a fresh, usable pose; else report why and None."""
@@ -327,6 +346,8 @@ class PlannerNode(LifecycleNode):
             return
         frame, point = pose
         with self._wake:
+            if self._robot is not None and self._robot[0] == frame:
+                self._driven += math.dist(self._robot[1][:2], point[:2])
             self._robot = pose
             self._robot_stamp = message.header.stamp
             reached = []
