@@ -11,7 +11,8 @@ the same costs and budget).  Missions seeds
 start at 1000, away from the seeds the policy was tried on (0-3).  Every
 finished (case, policy) goes to ``records.jsonl`` at once; a rerun skips them.
 
-    .venv/bin/python benchmarks/missions.py [--missions 1000] [--cases ...] [--quick]
+    .venv/bin/python benchmarks/missions.py [--missions 1000] [--cases ...] [--seed S]
+        [--estimate-noise 0.05 [--fuse]] [--policies all|default] [--quick]
 """
 
 import argparse
@@ -39,7 +40,7 @@ PAPER_BUDGETS = {'berlin52': 3771, 'st70': 337, 'eil101': 314}
 POLICIES = (('plan-once', 'nco2', 0.0), ('plan-once', 'local', 0.0), ('replan', 'nco2', 0.0),
             ('risk-budget', 'nco2', 0.0), ('risk-budget', 'nco2', 0.1))
 DEFAULT = POLICIES[-1]
-SEED = 1000
+SEED = 1000  # the random instances' seed, and the missions' unless --seed says otherwise
 
 
 def cases():
@@ -72,6 +73,8 @@ def main() -> int:
     parser.add_argument('--out', type=Path, default=OUT)
     parser.add_argument('--quick', action='store_true', help='one small case, 5 missions')
     parser.add_argument('--estimate-noise', type=float, default=0.0)
+    parser.add_argument('--seed', type=int, default=SEED,
+                        help='first mission seed (the instances stay those of the record)')
     parser.add_argument('--fuse', action='store_true',
                         help='with --estimate-noise: plan on the readings fused with the '
                              'distance driven (the node\'s fuse_energy)')
@@ -94,14 +97,14 @@ def main() -> int:
             row = json.loads(line)
             done[_key(row['case'], row['policy'], row['method'], row.get('risk_margin', 0.0),
                       row['missions'], row['estimate_noise'],
-                      row.get('fuse_estimates', False))] = row
+                      row.get('fuse_estimates', False), row.get('seed', SEED))] = row
     policies = [p for p in POLICIES if args.policies == 'all' or p == DEFAULT
                 or p[:2] == ('plan-once', 'nco2')]
     units = [(case, *policy) for case in names for policy in policies]
     with tqdm(total=len(units), desc='cases x policies') as bar:
         for case, policy, method, margin in units:
             key = _key(case, policy, method, margin, args.missions, args.estimate_noise,
-                       args.fuse)
+                       args.fuse, args.seed)
             if key not in done:
                 problem = table[case]()
                 settings = MissionSettings(params=SolveParams(method=method),
@@ -110,9 +113,10 @@ def main() -> int:
                                            fuse_estimates=args.fuse,
                                            risk_margin=margin)
                 tick = time.perf_counter()
-                summary = simulate(problem, policy, args.missions, SEED, settings)
+                summary = simulate(problem, policy, args.missions, args.seed, settings)
                 row = {'case': case, 'policy': policy, 'method': method, 'risk_margin': margin,
-                       'estimate_noise': args.estimate_noise, 'fuse_estimates': key[-1],
+                       'estimate_noise': args.estimate_noise, 'fuse_estimates': key[-2],
+                       'seed': args.seed,
                        'p_f': problem.p_f,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 row['policy'], row['missions'] = policy, args.missions
@@ -121,15 +125,15 @@ def main() -> int:
                     with open(records, 'a') as handle:
                         handle.write(json.dumps(row) + '\n')
             bar.update()
-    print(report([done[_key(c, p, m, r, args.missions, args.estimate_noise, args.fuse)]
-                  for c, p, m, r in units], names))
+    print(report([done[_key(c, p, m, r, args.missions, args.estimate_noise, args.fuse,
+                            args.seed)] for c, p, m, r in units], names))
     return 0
 
 
-def _key(case, policy, method, margin, missions, noise, fuse):
+def _key(case, policy, method, margin, missions, noise, fuse, seed):
     # Fusion changes nothing without noise, nor for a policy that plans once.
     fused = bool(fuse) and noise > 0.0 and policy != 'plan-once'
-    return case, policy, method, margin, missions, noise, fused
+    return case, policy, method, margin, missions, noise, fused, seed
 
 
 def report(rows, names) -> str:
