@@ -93,7 +93,8 @@ class EnergyFilter:
 
     A reading the prediction cannot explain, more than ``RESTART_SIGMAS``
     standard deviations away (a recharge, a swapped battery, an estimator that
-    reset), starts the belief over from that reading.
+    reset), starts the belief over from that reading; so does one whose fusion
+    leaves no energy > 0.
     """
 
     RESTART_SIGMAS = 4.0
@@ -114,5 +115,12 @@ class EnergyFilter:
                 math.sqrt(predicted.variance + reading.variance)):
             self.belief = reading
             return samples
-        self.belief = predicted.fused(reading)
-        return self.belief.samples(samples.size)
+        fused = predicted.fused(reading)
+        planned = fused.samples(samples.size)
+        if planned.size == 0:
+            # Nothing > 0 left would leave no budget to plan on, while the estimator still
+            # reads some: it is trusted and the belief starts over from it.
+            self.belief = reading
+            return samples
+        self.belief = fused
+        return planned

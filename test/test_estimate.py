@@ -69,3 +69,13 @@ def test_a_reading_the_prediction_cannot_explain_restarts_the_belief():
     assert after.std() < (first - 10.0).std()  # two readings: a narrower belief
     charged = 2.0 * first
     np.testing.assert_array_equal(fusion.update(charged, [1.0]), charged)  # a recharge
+
+
+def test_a_belief_with_nothing_left_gives_the_reading_back():
+    fusion = EnergyFilter(ShiftedExponentialCost(0.95))  # nearly deterministic costs
+    fusion.update(np.array([10.0, 11.0, 12.0]))
+    # 25 m predict -14 +- 1.5; a wide reading around 10 is consistent with that, and the
+    # fused belief has no quantile > 0: planning goes on with the reading, and from it.
+    wide = np.array([0.5, 10.0, 19.5])
+    np.testing.assert_array_equal(fusion.update(wide, [25.0]), wide)
+    assert fusion.belief == EnergyBelief.of(wide)
