@@ -45,14 +45,14 @@ class EnergyBelief:
 
     @classmethod
     def of(cls, samples: np.ndarray) -> EnergyBelief:
-        """The normal with the samples' mean and (population) variance."""
+        """Return the normal with the samples' mean and (population) variance."""
         samples = np.asarray(samples, dtype=np.float64).ravel()
         if samples.size == 0:
             raise ValueError('a reading needs at least one energy sample')
         return cls(float(samples.mean()), float(samples.var()))
 
     def driven(self, cost_model: CostModel, legs) -> EnergyBelief:
-        """The belief after driving ``legs`` (edge lengths; independent costs, by the model)."""
+        """Return the belief after driving ``legs`` (edge lengths; costs by the model)."""
         legs = np.asarray(legs, dtype=np.float64).ravel()
         if legs.size == 0:
             return self
@@ -63,7 +63,7 @@ class EnergyBelief:
         return EnergyBelief(self.mean - float(mean.sum()), self.variance + float(variance.sum()))
 
     def fused(self, reading: EnergyBelief) -> EnergyBelief:
-        """The belief weighed with a new reading (the Kalman update)."""
+        """Return the belief weighed with a new reading (the Kalman update)."""
         total = self.variance + reading.variance
         if reading.variance == 0.0 or total == 0.0:
             return reading
@@ -72,7 +72,7 @@ class EnergyBelief:
                             (1.0 - gain) * self.variance)
 
     def samples(self, count: int) -> np.ndarray:
-        """``count`` evenly spaced quantiles, ``(i + 0.5) / count``; only those > 0."""
+        """Return ``count`` evenly spaced quantiles, ``(i + 0.5) / count``; only those > 0."""
         if count < 1:
             raise ValueError(f'count must be >= 1, got {count}')
         if self.variance == 0.0 or count == 1:
@@ -83,7 +83,7 @@ class EnergyBelief:
 
 
 def normal_quantiles(count: int) -> np.ndarray:
-    """The standard normal's quantiles at ``(i + 0.5) / count``: deterministic samples."""
+    """Return the standard normal's quantiles at ``(i + 0.5) / count`` (samples, no noise)."""
     return scipy.stats.norm.ppf((np.arange(count) + 0.5) / count)
 
 
