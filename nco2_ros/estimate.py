@@ -103,9 +103,6 @@ class EnergyFilter:
         self.cost_model = cost_model
         self.belief: EnergyBelief | None = None
 
-    def reset(self) -> None:
-        self.belief = None
-
     def update(self, samples: np.ndarray, legs=()) -> np.ndarray:
         """Return what to plan on after driving ``legs`` (edge lengths) and reading ``samples``."""
         samples = np.asarray(samples, dtype=np.float64).ravel()

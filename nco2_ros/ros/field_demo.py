@@ -44,7 +44,7 @@ import torch
 from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
-from nco2_ros import generate, Problem, ShiftedExponentialCost
+from nco2_ros import generate, Problem
 from nco2_ros.grid import DrivableGrid, GeodesicCache, GridSettings, map_instance, OccupancyMap
 from nco2_ros.ros.bags import BagMessage, read_bag, Recorder, Replayer, wait_until, write_bag
 from nco2_ros.ros.outputs import occupancy_grid_message, status_values
@@ -140,7 +140,7 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
     settings = Settings.from_mapping({**PARAMETERS, 'method': method})
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
-    cost = ShiftedExponentialCost(settings.kappa)
+    cost = settings.cost_model
     markers = []
     for site_id, x, y, reward in field.sites:
         marker = Marker(ns='soil', id=site_id, type=Marker.CYLINDER, action=Marker.ADD,

@@ -15,6 +15,7 @@ from typing import Mapping
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.grid import GridSettings
 
 METHODS = ('guided', 'nco2', 'baseline')
@@ -223,6 +224,11 @@ class Settings:
     @classmethod
     def defaults(cls) -> Settings:
         return cls.from_mapping({})
+
+    @property
+    def cost_model(self) -> ShiftedExponentialCost:
+        """Return the edge-cost model of ``kappa`` (plans and the energy filter share it)."""
+        return ShiftedExponentialCost(self.kappa)
 
     @property
     def grid(self) -> GridSettings:

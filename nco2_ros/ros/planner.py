@@ -40,7 +40,6 @@ from std_srvs.srv import Trigger
 import torch
 from visualization_msgs.msg import MarkerArray
 
-from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.estimate import EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.mission import with_allowance
@@ -320,7 +319,7 @@ class PlannerNode(LifecycleNode):
         if not settings.fuse_energy:
             self._energy_filter = None
             return energy
-        model = ShiftedExponentialCost(settings.kappa)
+        model = settings.cost_model
         if self._energy_filter is None or self._energy_filter.cost_model != model:
             self._energy_filter = EnergyFilter(model)
         # The filter works in the cost model's unit, meters of travel.

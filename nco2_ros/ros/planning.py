@@ -20,8 +20,7 @@ import time
 
 import numpy as np
 
-from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, Result,
-                      ShiftedExponentialCost, solve, SolveParams)
+from nco2_ros import FirstOf, MaxIterations, MaxRuntime, Problem, Result, solve, SolveParams
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
 from nco2_ros.mission import keeps_rest
@@ -68,7 +67,7 @@ class PlanRequest:
         """
         settings = self.settings
         rewards = np.concatenate([[0.0], [reward for _, _, reward in self.sites], [0.0]])
-        cost_model = ShiftedExponentialCost(settings.kappa)
+        cost_model = settings.cost_model
         goal = len(rewards) - 1
         if settings.distance_source == 'euclidean':
             points = np.asarray(self.points(), dtype=np.float64)[:, :2]
