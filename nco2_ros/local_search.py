@@ -72,6 +72,13 @@ class _Checker:
                                  np.finfo(np.float32).max).astype(np.float32)  # shape: (S,)
         self.threshold = params.screen_factor * problem.p_f
         self.failures: dict[tuple[int, ...], FailureEstimate] = {}
+        self.rewarding = problem.rewards > 0.0  # shape: (N,), the only vertices worth inserting
+
+    def outside(self, path: list[int], rewarding_only: bool = True) -> np.ndarray:
+        """Vertices not on ``path``, ascending (a mask: np.setdiff1d sorts, ~40 % of a descent)."""
+        free = self.rewarding.copy() if rewarding_only else np.ones(len(self.rewarding), bool)
+        free[path] = False
+        return np.flatnonzero(free)
 
     def path_costs(self, path: list[int]) -> np.ndarray:
         return self.costs[path[:-1], path[1:]].sum(0)  # shape: (S,)
@@ -177,8 +184,7 @@ def _fill(path: list[int], checker: _Checker) -> list[int]:
     problem = checker.problem
     d = problem.distances
     while True:
-        unvisited = np.setdiff1d(np.arange(len(d)), path)
-        unvisited = unvisited[problem.rewards[unvisited] > 0.0]
+        unvisited = checker.outside(path)
         if unvisited.size == 0:
             return path
         tails, heads = np.array(path[:-1]), np.array(path[1:])
@@ -257,7 +263,7 @@ def _perturb(path: list[int], checker: _Checker, generator: torch.Generator,
         removed = set((torch.randperm(interior, generator=generator)[:drop] + 1).tolist())
         path = [vertex for position, vertex in enumerate(path) if position not in removed]
     d = checker.problem.distances
-    outside = np.setdiff1d(np.arange(len(d)), path)
+    outside = checker.outside(path, rewarding_only=False)
     # Random rather than best-ratio vertices: the next descent starts somewhere new.
     if weights is None or outside.size == 0 or weights[outside].sum() <= 0.0:
         order = torch.randperm(outside.size, generator=generator).numpy()
