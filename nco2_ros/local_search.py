@@ -34,6 +34,7 @@ from nco2_ros.stop import MaxIterations, Progress, StoppingCriterion
 # remaining ones are almost always infeasible too, and each check costs ~0.3 ms.
 _CHECKS_PER_STEP = 6
 _PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart drops
+_TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,31 @@ class _Checker:
         return self.failure(path).probability <= self.problem.p_f
 
 
+@dataclass
+class _Chain:
+    """One iterated-search trajectory: where it stands, the best path it found, its descents."""
+
+    current: list[int]
+    best: list[int]
+    descents: int = 0
+
+    def step(self, checker: _Checker, generator: torch.Generator,
+             weights: np.ndarray | None) -> None:
+        if self.descents > 0:
+            # Walk on from the latest local optimum, not the best: restarts from the best
+            # tend to fall back into it.
+            self.current = _perturb(self.current, checker, generator, weights)
+        if checker.feasible(self.current):
+            self.current = _descend(self.current, checker)
+            reward = checker.problem.path_reward
+            if reward(self.current) > reward(self.best) + 1e-12:
+                self.best = self.current
+        else:
+            # Dropping vertices can make a path riskier: restart from the best instead.
+            self.current = self.best
+        self.descents += 1
+
+
 def local_search(
     problem: Problem,
     params: LocalSearchParams | None = None,
@@ -105,68 +131,66 @@ def local_search(
     generator: torch.Generator | None = None,
     initial: tuple[int, ...] | None = None,
     insertion_weights: np.ndarray | None = None,
-    race_direct: bool = False,
+    hedge_direct: bool = False,
 ) -> LocalSearchResult:
     """
     Improve ``initial`` (default: the direct start-goal path) until ``stop``.
 
-    ``race_direct``: descend once from the direct path as well (when it meets
-    ``P_f``) and go on from the better of the two local optima; a given
-    ``initial`` can lie in a poorer basin than the search's own start.
+    ``hedge_direct``: run a second chain from the direct path (when it meets
+    ``P_f``) beside the one from ``initial`` and share the descents: the chain
+    whose best path collects less gets one descent for every
+    ``_TRAILER_SHARE`` of the leader's.  A given ``initial`` can lie in a
+    poorer basin than the search's own start, and which one is poorer often
+    shows only after several descents.
 
     ``insertion_weights`` (shape (N,), >= 0) make the vertices a restart inserts
     random in proportion to them (default: uniform), e.g. how often a learned
     heatmap's walks visit each vertex.
 
     ``stop`` counts descents (default: one, which is deterministic given the
-    generator); each later descent starts from the previous local optimum with a
-    random share of its vertices dropped and a few random vertices inserted.
-    When ``initial`` is missing or breaks ``P_f`` and so does the direct path, the
-    search starts from the least-risk path (:func:`nco2_ros.safest.least_risk_path`).
-    A path that breaks ``P_f`` is returned only when even that one breaks it.
+    generator); each later descent of a chain starts from its previous local
+    optimum with a random share of its vertices dropped and a few random
+    vertices inserted.  When ``initial`` is missing or breaks ``P_f`` and so
+    does the direct path, the search starts from the least-risk path
+    (:func:`nco2_ros.safest.least_risk_path`).  A path that breaks ``P_f`` is
+    returned only when even that one breaks it.
     """
     params = params or LocalSearchParams()
     stop = stop or MaxIterations(1)
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     checker = _Checker(problem, params, generator)
-    best, origin = [problem.start, problem.goal], 'direct'
-    rival = None
+    direct, origin = [problem.start, problem.goal], 'direct'
+    chains = [_Chain(direct, direct)]
     if initial is not None and checker.feasible(list(initial)):
-        if race_direct and checker.feasible(best):
-            rival = best
-        best, origin = list(initial), 'initial'
-    elif not checker.feasible(best):
+        origin = 'initial'
+        chains = [_Chain(list(initial), list(initial))]
+        if hedge_direct and checker.feasible(direct):
+            chains.append(_Chain(direct, direct))
+    elif not checker.feasible(direct):
         # Paths through sites can be safer than the direct edge: start from the safest.
         safest = least_risk_path(problem, generator, evaluation_samples=params.evaluation_samples,
                                  known=checker.failures)
-        best, origin = list(safest.path), 'least_risk'
+        chains, origin = [_Chain(list(safest.path), list(safest.path))], 'least_risk'
     started = time.perf_counter()
     descents = 0
-    current = best
-    if rival is not None:
-        rival = _descend(rival, checker)
-        descents += 1
     while True:
-        if checker.feasible(current):
-            current = _descend(current, checker)
-            if rival is not None and problem.path_reward(rival) > problem.path_reward(current):
-                current = rival
-            rival = None
-            if problem.path_reward(current) > problem.path_reward(best) + 1e-12:
-                best = current
-        else:
-            # Dropping vertices can make a path riskier: restart from the best instead.
-            current = best
+        _next_chain(chains, problem).step(checker, generator, insertion_weights)
         descents += 1
         if stop(Progress(descents, time.perf_counter() - started)):
             break
-        # Walk on from the latest local optimum, not the best: restarts from the best
-        # tend to fall back into it.
-        current = _perturb(current, checker, generator, insertion_weights)
+    best = max((chain.best for chain in chains), key=problem.path_reward)  # first on ties
     return LocalSearchResult(
         path=tuple(best), reward=problem.path_reward(best), failure=checker.failure(best),
         descents=descents, exact_checks=len(checker.failures), origin=origin,
     )
+
+
+def _next_chain(chains: list[_Chain], problem: Problem) -> _Chain:
+    if len(chains) == 1:
+        return chains[0]
+    # Stable sort: on equal rewards the chain from the given start leads.
+    leader, trailer = sorted(chains, key=lambda chain: -problem.path_reward(chain.best))
+    return trailer if _TRAILER_SHARE * trailer.descents < leader.descents else leader
 
 
 def _descend(path: list[int], checker: _Checker) -> list[int]:

@@ -305,9 +305,11 @@ def _guided(problem, params, stop, generator, started) -> Result:
     the paper's greedy heuristic on the same samples give the first feasible
     path; iterated local search improves the better one until ``stop``
     (default: one descent), its restarts inserting vertices in proportion to
-    how often the heatmap's walk visited them.  Its first descent races one from
-    local search's own start (the direct path), so a walk that found a poor
-    basin costs one descent, not the search.
+    how often the heatmap's walk visited them.  A second chain from local
+    search's own start (the direct path) hedges it, a quarter of the descents
+    going to whichever chain has the poorer best path: the walk's head start
+    pays when descents are few (large graphs), the direct start's basin is
+    often better when there is time for many.
     """
     batch, heatmap, t_model = _predicted_heatmap(problem, params, generator)
     tick = time.perf_counter()
@@ -325,7 +327,7 @@ def _guided(problem, params, stop, generator, started) -> Result:
     rule = _After(stop, time.perf_counter() - started) if stop is not None else None
     found = local_search(problem, LocalSearchParams(evaluation_samples=params.evaluation_samples),
                          rule, generator, initial=initial, insertion_weights=weights,
-                         race_direct=True)
+                         hedge_direct=True)
     stats = SolveStats(iterations=found.descents, rollouts=params.num_rollouts,
                        unique_paths=len(incumbent.seen),
                        evaluated_paths=len(incumbent.evaluated) + found.exact_checks,

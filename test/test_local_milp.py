@@ -137,7 +137,7 @@ def test_hopeless_budget_returns_the_direct_path_flagged():
 
 
 @pytest.mark.parametrize('seed', range(4))
-def test_racing_the_direct_start_never_ends_below_either_start(seed):
+def test_hedging_with_the_direct_start_never_ends_below_either_start(seed):
     problem = random_problem(30, np.random.default_rng(seed), budget=2.0, p_f=0.1)
     # A poor start: the first feasible vertex of least reward.
     poor = min((v for v in range(problem.num_vertices) if v not in (problem.start, problem.goal)
@@ -149,7 +149,9 @@ def test_racing_the_direct_start_never_ends_below_either_start(seed):
     alone = local_search(problem, stop=one, generator=torch.Generator().manual_seed(seed))
     stuck = local_search(problem, stop=one, generator=torch.Generator().manual_seed(seed),
                          initial=start)
-    raced = local_search(problem, stop=one, generator=torch.Generator().manual_seed(seed),
-                         initial=start, race_direct=True)
-    assert raced.reward >= max(alone.reward, stuck.reward) - 1e-12
-    assert raced.descents == 2 and raced.failure.probability <= problem.p_f
+    # Two descents: the given start's chain leads (it collects more), the direct one trails.
+    hedged = local_search(problem, stop=MaxIterations(2),
+                          generator=torch.Generator().manual_seed(seed), initial=start,
+                          hedge_direct=True)
+    assert hedged.reward >= max(alone.reward, stuck.reward) - 1e-12
+    assert hedged.descents == 2 and hedged.failure.probability <= problem.p_f
