@@ -18,6 +18,7 @@ from pathlib import Path
 import sys
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
@@ -41,6 +42,9 @@ def main() -> int:
     parser.add_argument('--sizes', default='50,100,200')
     parser.add_argument('--instances', type=int, default=10)
     args = parser.parse_args()
+    # One intra-op thread, as the node runs: with two, a busy core stalls every parallel op
+    # of the model (a 20 ms heatmap took 0.8 s beside one other process).
+    torch.set_num_threads(1)
     shipped = {'paper': str(PAPER_WEIGHTS), 'default': str(DEFAULT_WEIGHTS)}
     models = {(name if name in shipped else Path(name).stem): shipped.get(name, name)
               for name in args.models.split(',')}
