@@ -7,7 +7,8 @@ greedy paths), nco2's first plan (one walk, no active search) with each model
 given by ``--models``, and ``guided`` with each model vs iterated local search
 (``local``) at equal ``MaxRuntime``.  Prints mean rewards, the geometric-mean
 ratios guided / ILS, how often each method fell below the baseline, and the
-largest exact failure.
+largest exact failure.  Every method is warmed up first and runs with one torch
+thread, as the node does.
 
     .venv/bin/python benchmarks/families.py [--models paper,default,PATH] [--sizes 50,100,200]
 """
@@ -24,6 +25,7 @@ from tqdm import tqdm
 from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
 from nco2_ros.generate import random_problem
 from nco2_ros.model import DEFAULT_WEIGHTS, PAPER_WEIGHTS
+from nco2_ros.solve import warm_up
 
 SEED = 5000
 FAMILIES = ('uniform', 'clustered', 'rows')
@@ -55,6 +57,11 @@ def main() -> int:
     rewards: dict[tuple, list[float]] = {}
     worst = 0.0
     units = [(f, n, k) for f in FAMILIES for n in sizes for k in range(args.instances)]
+    # A process's one-time costs (compiled kernels, model loading) are not search.
+    for params in (SolveParams(method='baseline'), SolveParams(method='local'),
+                   *(SolveParams(method=method, model_path=path) for path in models.values()
+                     for method in ('nco2', 'guided'))):
+        warm_up(params)
     for family, n, k in tqdm(units, desc='instances'):
         problem = random_problem(n, np.random.default_rng([SEED, n, k]), budget=2.0, p_f=0.1,
                                  family=family)

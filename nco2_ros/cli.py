@@ -72,8 +72,8 @@ def _parser() -> argparse.ArgumentParser:
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
                              'hand-made heuristic; local: insertion + 2-opt + drop/add local '
                              'search; milp: SAA-MILP with HiGHS (set --time-limit); guided: '
-                             'one heatmap walk, then iterated local search from its best path '
-                             '(--iterations descents)')
+                             'one heatmap walk, then iterated local search from its best path, '
+                             'hedged by a chain from the direct path (--iterations descents)')
     parser.add_argument('--as-iters', type=int, default=0,
                         help='nco2: active-search iterations (paper: 50 below 200 nodes, '
                              '100 above)')
