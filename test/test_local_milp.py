@@ -10,7 +10,7 @@ import torch
 from nco2_ros import MaxIterations, MaxRuntime, Problem, solve, SolveParams
 from nco2_ros.costs import CostModel
 from nco2_ros.generate import random_problem
-from nco2_ros.local_search import local_search
+from nco2_ros.local_search import _Chain, _next_chain, local_search
 from nco2_ros.milp import MilpParams, solve_milp
 from test_risk import UniformCost
 
@@ -155,3 +155,19 @@ def test_hedging_with_the_direct_start_never_ends_below_either_start(seed):
                           hedge_direct=True)
     assert hedged.reward >= max(alone.reward, stuck.reward) - 1e-12
     assert hedged.descents == 2 and hedged.failure.probability <= problem.p_f
+
+
+def test_the_trailing_chain_gets_a_quarter_of_the_descents():
+    problem = random_problem(10, seed=0)
+    rich, poor = [0, 1, 2, 3, 9], [0, 1, 9]  # rewards: rich collects more
+    assert problem.path_reward(rich) > problem.path_reward(poor)
+    picks = []
+    chains = [_Chain(poor, poor), _Chain(rich, rich)]
+    for _ in range(40):
+        chain = _next_chain(chains, problem)
+        chain.descents += 1
+        picks.append(chain.best is rich)
+    assert sum(picks) == 30  # the leader three of every four, from whichever position
+    # On equal rewards the given start (the first chain) leads.
+    tied = [_Chain(poor, poor), _Chain(list(poor), list(poor))]
+    assert _next_chain(tied, problem) is tied[0]
