@@ -34,6 +34,10 @@ from nco2_ros.stop import MaxIterations, Progress, StoppingCriterion
 # remaining ones are almost always infeasible too, and each check costs ~0.3 ms.
 _CHECKS_PER_STEP = 6
 _PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart drops
+# Drop/add trades tried per step, least reward per saved length first: the successful trade
+# was among the first 10 in all of them on berlin52, 98 % on ch150, 81 % on a280, and every
+# descent ends with a sweep that finds none (a refill per visited vertex without the cap).
+_DROP_TRIES = 10
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
 
 
@@ -253,14 +257,14 @@ def _two_opt(path: list[int], checker: _Checker) -> list[int]:
 
 
 def _drop_add(path: list[int], checker: _Checker) -> list[int]:
-    """Drop one visited vertex and refill; return the first trade that gains reward."""
+    """Drop one visited vertex and refill; return the first of ``_DROP_TRIES`` that gains."""
     problem = checker.problem
     if len(path) <= 2:
         return path
     base = problem.path_reward(path)
     # Least reward per saved length first: those are the vertices worth trading away.
     ratios = drop_ratios(path, problem.distances, problem.rewards)
-    for k in np.argsort(ratios, kind='stable'):
+    for k in np.argsort(ratios, kind='stable')[:_DROP_TRIES]:
         dropped = path[:k + 1] + path[k + 2:]
         refilled = _fill(dropped, checker)
         if problem.path_reward(refilled) > base + 1e-12:
