@@ -10,6 +10,7 @@ import sys
 from typing import NoReturn, Sequence
 
 import numpy as np
+import torch
 
 from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.grid import DrivableGrid, GridSettings, map_instance, MapInstance, OccupancyMap
@@ -98,6 +99,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--cold', action='store_true',
                         help='no warm-up solve first: time_s then includes the process\'s '
                              'one-time costs (compiled kernels, first model pass, ~0.35 s)')
+    parser.add_argument('--threads', type=int,
+                        help='torch intra-op threads (default: torch\'s, one per core); 1 on a '
+                             'computer whose other cores are busy, where several stall the '
+                             'model')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -195,6 +200,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             model_path=str(args.model) if args.model is not None else None,
         )
         stop = _stop(args)
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ValueError(f'--threads must be >= 1, got {args.threads}')
+            torch.set_num_threads(args.threads)
         if not args.cold:
             warm_up(params)
         result = solve(problem, params, stop, seed=args.seed)
@@ -210,6 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'goal': problem.goal,
         'method': result.method,
         'seed': args.seed,
+        'threads': torch.get_num_threads(),
         'path': ([instance.vertices[v] for v in result.path] if instance is not None
                  else list(result.path)),
         'reward': result.reward,

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from nco2_ros import cli
 from nco2_ros.cli import main
@@ -30,6 +31,17 @@ def test_solves_berlin52_and_prints_json(capsys, tsplib_dir, tmp_path):
     assert result['failure'] <= 0.1 and result['meets_pf']
     assert result['reward'] > 10.0 and result['time_s'] > 0
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_threads_sets_torch_threads_and_is_reported(capsys, tsplib_dir):
+    before = torch.get_num_threads()
+    try:
+        code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
+                           '--threads', 1, '--json')
+        assert code == 0 and torch.get_num_threads() == 1
+        assert json.loads(out)['threads'] == 1
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_nco2_with_active_search(capsys, tsplib_dir):
@@ -87,6 +99,7 @@ def test_local_and_milp_methods(capsys, tsplib_dir):
     ['--tsplib', '{berlin}', '--rollouts', 'many'],
     ['--tsplib', '{berlin}', '--budget', '-5'],
     ['--tsplib', '{berlin}', '--method', 'magic'],
+    ['--tsplib', '{berlin}', '--threads', '0'],
     ['--budget', '5'],
 ])
 def test_bad_arguments_give_one_line_and_exit_2(capsys, tsplib_dir, args):
