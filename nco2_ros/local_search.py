@@ -53,7 +53,7 @@ class LocalSearchResult:
     path: tuple[int, ...]
     reward: float
     failure: FailureEstimate  # the check that admitted the path (exact, or fresh Monte Carlo)
-    descents: int  # local-search descents (the first one plus restarts)
+    descents: int  # local-search descents of all chains (first descents plus restarts)
     exact_checks: int
     # Where the search started: 'initial', 'direct', or 'least_risk' when the direct
     # edge broke P_f (the path then breaks P_f only if even the safest path found does).
