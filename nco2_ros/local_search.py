@@ -17,7 +17,7 @@ Shapes: N vertices, S cost samples, U candidate vertices, m path edges.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 import time
 from typing import Sequence
@@ -108,8 +108,11 @@ class _Chain:
     """One iterated-search trajectory: where it stands, the best path it found, its descents."""
 
     current: list[int]
-    best: list[int]
+    best: list[int] = field(init=False)
     descents: int = 0
+
+    def __post_init__(self) -> None:
+        self.best = self.current
 
     def step(self, checker: _Checker, generator: torch.Generator,
              weights: np.ndarray | None) -> None:
@@ -164,17 +167,17 @@ def local_search(
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     checker = _Checker(problem, params, generator)
     direct, origin = [problem.start, problem.goal], 'direct'
-    chains = [_Chain(direct, direct)]
+    chains = [_Chain(direct)]
     if initial is not None and checker.feasible(list(initial)):
         origin = 'initial'
-        chains = [_Chain(list(initial), list(initial))]
+        chains = [_Chain(list(initial))]
         if hedge_direct and checker.feasible(direct):
-            chains.append(_Chain(direct, direct))
+            chains.append(_Chain(direct))
     elif not checker.feasible(direct):
         # Paths through sites can be safer than the direct edge: start from the safest.
         safest = least_risk_path(problem, generator, evaluation_samples=params.evaluation_samples,
                                  known=checker.failures)
-        chains, origin = [_Chain(list(safest.path), list(safest.path))], 'least_risk'
+        chains, origin = [_Chain(list(safest.path))], 'least_risk'
     started = time.perf_counter()
     descents = 0
     while True:

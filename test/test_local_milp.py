@@ -162,12 +162,12 @@ def test_the_trailing_chain_gets_a_quarter_of_the_descents():
     rich, poor = [0, 1, 2, 3, 9], [0, 1, 9]  # rewards: rich collects more
     assert problem.path_reward(rich) > problem.path_reward(poor)
     picks = []
-    chains = [_Chain(poor, poor), _Chain(rich, rich)]
+    chains = [_Chain(poor), _Chain(rich)]
     for _ in range(40):
         chain = _next_chain(chains, problem)
         chain.descents += 1
         picks.append(chain.best is rich)
     assert sum(picks) == 30  # the leader three of every four, from whichever position
     # On equal rewards the given start (the first chain) leads.
-    tied = [_Chain(poor, poor), _Chain(list(poor), list(poor))]
+    tied = [_Chain(poor), _Chain(list(poor))]
     assert _next_chain(tied, problem) is tied[0]
