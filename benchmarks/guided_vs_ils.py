@@ -38,6 +38,13 @@ SECONDS = {'berlin52': 0.5, 'st70': 0.6, 'eil101': 1.0, 'ch150': 1.2, 'tsp225': 
 SEED = 100  # solver seeds SEED, SEED + 1, ...: not the seeds the method was tried on
 
 
+def row_problem(name: str, p_f: float):
+    """Return a Table I row's problem: the paper's budget, rewards seed 0."""
+    instance = read_tsplib(TSPLIB / f'{name}.tsp')
+    return instance.to_problem(benchmark_rewards(instance.num_vertices, 0),
+                               PAPER['instances'][name]['budget'], p_f)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--seeds', type=int, default=3)
@@ -56,10 +63,7 @@ def main() -> int:
         warm_up(SolveParams(method=method, model_path=args.model))
     results: dict[tuple, list] = {}
     for name, p_f, method, seed in tqdm(units, desc='solves'):
-        instance = read_tsplib(TSPLIB / f'{name}.tsp')
-        problem = instance.to_problem(benchmark_rewards(instance.num_vertices, 0),
-                                      PAPER['instances'][name]['budget'], p_f)
-        result = solve(problem, SolveParams(method=method, model_path=args.model),
+        result = solve(row_problem(name, p_f), SolveParams(method=method, model_path=args.model),
                        MaxRuntime(SECONDS[name] * args.scale), seed=seed)
         assert result.meets_pf, (name, p_f, method, seed)
         results.setdefault((name, p_f, method), []).append(

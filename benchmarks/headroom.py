@@ -19,10 +19,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from guided_vs_ils import PAPER, SECONDS, SEED, TSPLIB  # the script's folder is on sys.path
-from nco2_ros import MaxRuntime, read_tsplib, solve, SolveParams
+from guided_vs_ils import row_problem, SECONDS, SEED  # the script's folder is on sys.path
+from nco2_ros import MaxRuntime, solve, SolveParams
 from nco2_ros.solve import warm_up
-from nco2_ros.tsplib import benchmark_rewards
 
 
 def main() -> int:
@@ -43,9 +42,7 @@ def main() -> int:
     equal: dict[tuple, list[float]] = {}
     best: dict[tuple, float] = {}
     for name, p_f, seed in tqdm(units, desc='rows x seeds'):
-        instance = read_tsplib(TSPLIB / f'{name}.tsp')
-        problem = instance.to_problem(benchmark_rewards(instance.num_vertices, 0),
-                                      PAPER['instances'][name]['budget'], p_f)
+        problem = row_problem(name, p_f)
         seconds = SECONDS[name]
         equal.setdefault((name, p_f), []).append(
             solve(problem, SolveParams(method='local'), MaxRuntime(seconds), seed=seed).reward)
