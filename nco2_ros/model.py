@@ -100,8 +100,9 @@ class HeatmapModel(nn.Module):
         return self.decoder(edges).squeeze(-1)  # (B, N, N)
 
     def heatmap(self, batch: ProblemBatch) -> torch.Tensor:
-        """Heatmap for a batch of problems with sampled costs."""
-        return self(*features(batch))
+        """Heatmap for a batch of problems with sampled costs, on the model's device."""
+        device = next(self.parameters()).device
+        return self(*(tensor.to(device) for tensor in features(batch)))
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -145,7 +146,8 @@ def save_model(model: HeatmapModel, path: str | Path, **metadata) -> Path:
     """Write weights and config (and any metadata) to a torch file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({'config': asdict(model.config), 'state_dict': model.state_dict(),
+    state = {name: tensor.cpu() for name, tensor in model.state_dict().items()}
+    torch.save({'config': asdict(model.config), 'state_dict': state,
                 'metadata': metadata}, path)
     return path
 

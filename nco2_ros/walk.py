@@ -163,7 +163,8 @@ class Rollouts:
         width = int(self.lengths.gather(1, rollouts).max())
         paths = paths[..., :width]  # shape: (B, R, T + 1)
         allowed = self.allowed[torch.arange(b).unsqueeze(1), rollouts, :width]  # (B, R, T+1, N)
-        return _path_log_probs(heatmap, paths, allowed)
+        # The walk runs on the CPU; a model on a GPU gets the selected steps moved to it.
+        return _path_log_probs(heatmap, paths.to(heatmap.device), allowed.to(heatmap.device))
 
 
 def construct(
@@ -215,7 +216,7 @@ def construct(
     # allowed[r, t, j]: vertex j could be chosen at step t of rollout r.
     allowed = np.zeros((m, n + 1, n) if track_log_probs else (1, 1, 1), dtype=np.bool_)
     arguments = (
-        heatmap.detach().to(torch.float64).contiguous().numpy(),
+        heatmap.detach().to('cpu', torch.float64).contiguous().numpy(),  # a GPU model's too
         batch.costs.contiguous().numpy(),
         batch.via_goal.contiguous().numpy(),
         batch.via_goal_bound.contiguous().numpy(),
@@ -256,7 +257,8 @@ def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.T
     steps = paths.shape[2] - 1
     origin = paths[..., :-1].clamp_min(0)  # shape: (B, R, T)
     target = paths[..., 1:]  # shape: (B, R, T), -1 after the goal
-    rows = torch.arange(b).view(b, 1, 1) * n + origin  # shape: (B, R, T), flat (instance, from)
+    # Flat (instance, from) row of every step, shape (B, R, T); on the heatmap's device.
+    rows = torch.arange(b, device=heatmap.device).view(b, 1, 1) * n + origin
     logits = heatmap.reshape(b * n, n)[rows]  # shape: (B, R, T, N)
     masked = logits.masked_fill(~allowed[:, :, :steps], -math.inf)
     # A step whose allowed set has no finite logit was forced (to the goal): log-prob 0.

@@ -143,3 +143,19 @@ def test_population_objective_differentiates_only_the_best_path():
     rows_with_gradient = set(heatmap.grad[0].abs().sum(-1).nonzero().flatten().tolist())
     assert rows_with_gradient <= set(best[:-1])
     assert np.isfinite(loss.item())
+
+
+@pytest.mark.parametrize('objective', ['reinforce_b', 'reinforce_pop'])
+def test_a_model_off_the_cpu_gets_its_heatmap_and_gradients_where_it_is(objective):
+    # No GPU here: the meta device stands in for one. Every tensor the model, the loss and
+    # the backward pass combine must be moved to it, or torch refuses to mix devices.
+    batch = batch_of(2, 10)
+    model = HeatmapModel().to('meta')
+    assert model.heatmap(batch).device.type == 'meta'
+    on_cpu = torch.zeros(2, 10, 10, requires_grad=True)
+    rollouts = construct(batch, on_cpu, 8, generator())  # the walk runs on the CPU
+    heatmap = torch.zeros(2, 10, 10, device='meta', requires_grad=True)
+    loss, scores = objective_loss(objective, rollouts, heatmap, batch.p_f)
+    assert loss.device.type == 'meta' and scores.device.type == 'cpu'
+    loss.backward()
+    assert heatmap.grad.shape == (2, 10, 10)
