@@ -21,7 +21,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = OneLineParser(prog='nco2-train', description=(
         'Train the N(CO)^2 heatmap model with REINFORCE (Algorithm 2); writes checkpoint.pt, '
         'log.csv, baseline.json and model.pt into --out. Data-parallel when started by '
-        'torchrun --nproc-per-node K (gloo): K x batch_size graphs per step.'))
+        'torchrun --nproc-per-node K (gloo on the CPU, NCCL with --device cuda, one GPU per '
+        'rank): K x batch_size graphs per step.'))
     parser.add_argument('--config', type=Path, required=True,
                         help=f'YAML training config (the paper\'s setup: {DEFAULT_CONFIG.name})')
     parser.add_argument('--seed', type=int, required=True, help='random seed of the run')
@@ -31,6 +32,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--steps-per-epoch', type=int, help='override the config')
     parser.add_argument('--resume', action='store_true', help='continue from --out/checkpoint.pt')
     parser.add_argument('--threads', type=int, help='torch intra-op threads (default: torch)')
+    parser.add_argument('--device', choices=('cpu', 'cuda'), default='cpu',
+                        help='where the model trains (the walk runs on the CPU); default cpu')
     args = parser.parse_args(argv)
 
     from nco2_ros.training import train, TrainConfig  # heavy imports after argument checks
@@ -44,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
-        weights = train(config, args.seed, args.out, resume=args.resume)
+        weights = train(config, args.seed, args.out, resume=args.resume, device=args.device)
     except ValueError as error:
         print(f'nco2-train: error: {error}', file=sys.stderr)
         return 2

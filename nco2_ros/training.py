@@ -1,8 +1,10 @@
 """
 RL pre-training of the heatmap model (Algorithm 2) and its evaluation during training.
 
-Data-parallel under ``torchrun`` (``torch.distributed``, gloo: the model and the
-walk run on CPU): every rank draws its own graphs, DistributedDataParallel
+The model trains on the CPU or a CUDA GPU (``device``); the walk always runs on
+the CPU (a compiled kernel), the heatmap copied to it and the chosen steps back.
+Data-parallel under ``torchrun`` (``torch.distributed``: gloo on the CPU, NCCL on
+GPUs, one GPU per rank): every rank draws its own graphs, DistributedDataParallel
 averages the gradients, so one step learns from ``world_size x batch_size``
 graphs; rank 0 evaluates, logs and writes checkpoints (with every rank's random
 streams, so resume continues each of them).  Rank 0 of a run draws exactly what
@@ -139,7 +141,7 @@ def evaluate_baseline(sets: Sequence[EvaluationSet], num_rollouts: int = 100) ->
 
 
 def train(config: TrainConfig, seed: int, out_dir: str | Path, resume: bool = False,
-          progress: bool = True) -> Path:
+          progress: bool = True, device: str = 'cpu') -> Path:
     """
     Train with ``config`` from ``seed``; returns the path of the final weights.
 
@@ -147,24 +149,44 @@ def train(config: TrainConfig, seed: int, out_dir: str | Path, resume: bool = Fa
     states: ``resume`` continues from it), ``log.csv`` (one row per epoch), ``baseline.json``
     (the baseline heuristic on the evaluation datasets) and ``model.pt``.  Started by
     ``torchrun`` (``WORLD_SIZE`` > 1), it trains data-parallel (see the module docstring).
+    ``device``: ``'cpu'`` or ``'cuda'`` (under torchrun, GPU ``LOCAL_RANK``); ValueError
+    when there is no such GPU.
     """
-    rank, world_size, joined = _join_process_group()
+    where = training_device(device)
+    rank, world_size, joined = _join_process_group('nccl' if where.type == 'cuda' else 'gloo')
     lead = rank == 0
     try:
-        return _train(config, seed, Path(out_dir), resume, progress and lead, rank, world_size)
+        return _train(config, seed, Path(out_dir), resume, progress and lead, rank, world_size,
+                      where)
     finally:
         if joined:
             dist.destroy_process_group()
 
 
-def _join_process_group() -> tuple[int, int, bool]:
+def training_device(device: str) -> torch.device:
+    """Return the device this process trains on; ValueError if ``device`` names none here."""
+    if device == 'cpu':
+        return torch.device('cpu')
+    if device != 'cuda':
+        raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
+    if not torch.cuda.is_available():
+        raise ValueError(f'device cuda: torch {torch.__version__} finds no CUDA GPU here')
+    index = int(os.environ.get('LOCAL_RANK', '0'))
+    if index >= torch.cuda.device_count():
+        raise ValueError(f'device cuda: rank {index} needs GPU {index}, '
+                         f'there are {torch.cuda.device_count()}')
+    torch.cuda.set_device(index)  # NCCL's collectives use the current device
+    return torch.device('cuda', index)
+
+
+def _join_process_group(backend: str) -> tuple[int, int, bool]:
     """Return (rank, world size, whether this call joined the group) from torchrun's env."""
     world_size = int(os.environ.get('WORLD_SIZE', '1'))
     if world_size == 1:
         return 0, 1, False
     if dist.is_initialized():
         return dist.get_rank(), dist.get_world_size(), False
-    dist.init_process_group(backend='gloo')  # env:// from torchrun
+    dist.init_process_group(backend=backend)  # env:// from torchrun
     return dist.get_rank(), dist.get_world_size(), True
 
 
@@ -176,18 +198,17 @@ def _rank_streams(seed: int, rank: int) -> tuple[torch.Generator, np.random.Gene
 
 
 def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress: bool,
-           rank: int, world_size: int) -> Path:
+           rank: int, world_size: int, device: torch.device) -> Path:
     lead = rank == 0
     checkpoint_path = out_dir / 'checkpoint.pt'
     log_path = out_dir / 'log.csv'
     if lead:
         out_dir.mkdir(parents=True, exist_ok=True)
     model = HeatmapModel(config.model)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
-                                  weight_decay=config.weight_decay)
     generator = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     start_epoch, elapsed = 0, 0.0
+    state = None  # a checkpoint to resume from
     if resume and checkpoint_path.exists():
         state = torch.load(checkpoint_path, map_location='cpu', weights_only=False)
         # Only the number of epochs may change, to extend a run.
@@ -198,7 +219,6 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
             raise ValueError(f'{checkpoint_path} was written by {state.get("world_size", 1)} '
                              f'ranks, not {world_size}: its random streams cannot continue')
         model.load_state_dict(state['model'])
-        optimizer.load_state_dict(state['optimizer'])
         torch_state, numpy_state = state['rank_rngs'][rank] if world_size > 1 else (
             state['torch_rng'], state['numpy_rng'])
         generator.set_state(torch_state)
@@ -212,16 +232,24 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
             model.load_state_dict(_initial_weights(config).state_dict())
         if rank > 0:
             generator, rng = _rank_streams(seed, rank)
+    # Weights are drawn (from the CPU generator) or loaded first, then moved; the optimizer's
+    # state is loaded after the move, so it lands where the parameters are.
+    model.to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr,
+                                  weight_decay=config.weight_decay)
+    if state is not None:
+        optimizer.load_state_dict(state['optimizer'])
     # Static graph: the last layer's node update never reaches the heatmap, so its
     # parameters get no gradient, the same ones every step.
-    trained = (DistributedDataParallel(model, static_graph=True) if world_size > 1
-               else model)
+    gpus = [device.index] if device.type == 'cuda' else None  # DDP: this rank's one GPU
+    trained = (DistributedDataParallel(model, device_ids=gpus, static_graph=True)
+               if world_size > 1 else model)
 
     sets = ()
     if lead:
         (out_dir / 'run.json').write_text(json.dumps(
             {'objective': config.objective, 'seed': seed, 'world_size': world_size,
-             'config': asdict(config)}, indent=1))
+             'device': device.type, 'config': asdict(config)}, indent=1))
         sets = evaluation_sets()
         baseline_path = out_dir / 'baseline.json'
         if not baseline_path.exists():
@@ -244,7 +272,7 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
                     else config.num_vertices)
             problems = random_problems(config.batch_size, size, rng, family=config.family)
             batch = ProblemBatch.from_problems(problems, config.num_samples, generator)
-            heatmap = trained(*features(batch))  # (B, N, N)
+            heatmap = trained(*(t.to(device) for t in features(batch)))  # (B, N, N)
             rollouts = construct(batch, heatmap, config.num_rollouts, generator)
             loss, scores = objective_loss(config.objective, rollouts, heatmap, batch.p_f)
             optimizer.zero_grad()

@@ -1,4 +1,5 @@
 import csv
+import json
 import subprocess
 import sys
 
@@ -59,6 +60,7 @@ def test_train_cli_and_training_plot(tmp_path, capsys):
     bad.write_text('learning_rate: 3\n')
     assert train_main(['--config', str(bad), '--seed', '0', '--out', str(tmp_path / 'x')]) == 2
     assert 'unknown options learning_rate' in capsys.readouterr().err
+    assert json.loads((tmp_path / 'pop' / 'run.json').read_text())['device'] == 'cpu'
     with pytest.raises(SystemExit):
         train_main(['--config', str(config), '--out', str(tmp_path / 'x')])  # seed is required
 
@@ -145,3 +147,15 @@ def test_fine_tuning_starts_from_the_given_weights(tmp_path):
     with pytest.raises(ValueError, match='model weights not found'):
         train(TrainConfig(epochs=1, init_weights=str(tmp_path / 'none.pt'), **frozen), seed=5,
               out_dir=tmp_path / 'missing', progress=False)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason='this machine has a CUDA GPU')
+def test_training_on_a_gpu_that_is_not_there_is_a_one_line_error(tmp_path, capsys):
+    config = tmp_path / 'tiny.yaml'
+    config.write_text('\n'.join(f'{k}: {v}' for k, v in TINY.items()) + '\nepochs: 1\n')
+    assert train_main(['--config', str(config), '--seed', '0', '--out', str(tmp_path / 'g'),
+                       '--device', 'cuda']) == 2
+    assert 'device cuda: torch' in capsys.readouterr().err
+    assert not (tmp_path / 'g').exists()
+    with pytest.raises(ValueError, match="device must be 'cpu' or 'cuda'"):
+        train(TrainConfig(**TINY), seed=0, out_dir=tmp_path / 't', device='tpu')
