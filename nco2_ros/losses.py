@@ -32,12 +32,12 @@ def objective_loss(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Loss of ``objective`` for rollouts built with ``heatmap``, and the paths' scores (B, K)."""
     scores = score(rollouts.rewards, rollouts.saa_failure, p_f.to(rollouts.rewards.dtype)[:, None])
-    weights = scores.to(heatmap.device)  # the walk's scores are on the CPU, a model may not be
+    scores_there = scores.to(heatmap.device)  # the walk scores on the CPU, the model maybe not
     if objective == 'reinforce_b':
-        return reinforce_baseline_loss(weights, rollouts.log_probs(heatmap)), scores
+        return reinforce_baseline_loss(scores_there, rollouts.log_probs(heatmap)), scores
     if objective == 'reinforce_pop':
         if scores.shape[1] < 2:
             raise ValueError('the population objective needs at least 2 rollouts per instance')
         best = scores.argmax(-1, keepdim=True)  # (B, 1): only the best path gets a gradient
-        return population_loss(weights, rollouts.log_probs(heatmap, best)[:, 0]), scores
+        return population_loss(scores_there, rollouts.log_probs(heatmap, best)[:, 0]), scores
     raise ValueError(f'objective must be one of {", ".join(OBJECTIVES)}, got {objective!r}')
