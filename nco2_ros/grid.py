@@ -32,6 +32,8 @@ Shapes: H x W cells, L lattice nodes, M source points (sites and goal), n points
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+import hashlib
 import math
 from pathlib import Path
 
@@ -85,6 +87,16 @@ class OccupancyMap:
     @property
     def shape(self) -> tuple[int, int]:
         return self.occupancy.shape
+
+    @cached_property
+    def digest(self) -> str:
+        """Return a hash of the map's content: equal for a map republished unchanged."""
+        content = hashlib.blake2b(digest_size=16)
+        content.update(np.array([*self.shape], dtype=np.int64).tobytes())
+        content.update(self.occupancy.tobytes())
+        content.update(np.array([self.resolution, *self.origin]).tobytes())
+        content.update(self.frame_id.encode())
+        return content.hexdigest()
 
     @classmethod
     def from_flat(cls, data, width: int, height: int, resolution: float,
@@ -451,9 +463,10 @@ class GeodesicCache:
     """
     The drivable grid of the latest map and the distance field of every point seen.
 
-    A new map or new grid settings rebuild the grid and drop the fields; a new
-    site costs one field; a robot that moved costs none (it is joined to the
-    fields of the sites and the goal by lookups).
+    A map of new content (its ``digest``) or new grid settings rebuild the grid
+    and drop the fields, while the same map republished as a new message keeps
+    them; a new site costs one field; a robot that moved costs none (it is
+    joined to the fields of the sites and the goal by lookups).
     """
 
     def __init__(self, max_fields: int = 500):  # ~1 MB a field at LATTICE_NODES
@@ -464,7 +477,7 @@ class GeodesicCache:
         self.computed = 0  # fields computed so far (for tests and benchmarks)
 
     def grid(self, occupancy_map: OccupancyMap, settings: GridSettings) -> DrivableGrid:
-        key = (id(occupancy_map), settings)
+        key = (occupancy_map.digest, settings)
         if key != self._key:
             self._key, self._grid, self._fields = None, None, {}
             self._grid = DrivableGrid(occupancy_map, settings)

@@ -155,3 +155,28 @@ def test_cache_computes_each_site_field_once(orchard):
     assert first.distances[0, 1] != moved.distances[0, 1]
     assert cache.grid(occupancy_map, SETTINGS) is grid
     assert cache.grid(occupancy_map, GridSettings(robot_radius=0.2)) is not grid
+
+
+def test_cache_keys_on_the_map_content_not_the_object(orchard):
+    occupancy_map, points = orchard
+    cache = GeodesicCache()
+    grid = cache.grid(occupancy_map, SETTINGS)
+    first = cache.geodesics(grid, points[0], points[1:])
+    computed = cache.computed
+    republished = OccupancyMap(occupancy_map.occupancy.copy(), occupancy_map.resolution,
+                               occupancy_map.origin, occupancy_map.frame_id)
+    assert republished is not occupancy_map and republished.digest == occupancy_map.digest
+    assert cache.grid(republished, SETTINGS) is grid
+    again = cache.geodesics(grid, points[0], points[1:])
+    assert cache.computed == computed and np.array_equal(again.distances, first.distances)
+    changed = occupancy_map.occupancy.copy()
+    changed[0, 0] = 100
+    rebuilt = OccupancyMap(changed, occupancy_map.resolution, occupancy_map.origin)
+    assert rebuilt.digest != occupancy_map.digest
+    assert cache.grid(rebuilt, SETTINGS) is not grid
+    cache.geodesics(cache.grid(rebuilt, SETTINGS), points[0], points[1:])
+    assert cache.computed == computed + len(points) - 1
+    for other in (OccupancyMap(occupancy_map.occupancy, 0.2, occupancy_map.origin),
+                  OccupancyMap(occupancy_map.occupancy, 0.1, (1.0, 0.0)),
+                  OccupancyMap(occupancy_map.occupancy, 0.1, (0.0, 0.0), 'odom')):
+        assert other.digest != occupancy_map.digest
