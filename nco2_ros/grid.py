@@ -23,8 +23,8 @@ lattice's legs differ by at most 1.4 % on the test orchard (``test_grid.py``).
 
 Points inside blocked cells snap to the nearest drivable cell within
 ``snap_tolerance``; points that cannot, and pairs in different connected
-components, are reported as unreachable (infinite distance), never given a
-finite cost.
+components, are reported as unreachable (infinite distance) with the reason,
+never given a finite cost.
 
 Shapes: H x W cells, L lattice nodes, M source points (sites and goal), n points.
 """
@@ -530,15 +530,27 @@ def polyline_length(polyline: np.ndarray) -> float:
     return float(np.hypot(*np.diff(polyline, axis=0).T).sum()) if len(polyline) > 1 else 0.0
 
 
+@dataclass(frozen=True)
+class Moved:
+    """A point the map moved: snapped out of an obstacle to drivable space."""
+
+    index: int  # the point, as given to map_instance
+    source: tuple[float, float]  # where it was given
+    position: tuple[float, float]  # where the robot goes instead
+    distance: float  # meters between the two
+
+
 @dataclass(frozen=True, eq=False)
 class MapInstance:
-    """A SOPCC instance on drivable distances, with the points the map leaves out."""
+    """A SOPCC instance on drivable distances, with the points the map moved or leaves out."""
 
     problem: Problem
     points: np.ndarray  # shape: (n, 2), the points as given (before snapping)
     vertices: list[int]  # the point each problem vertex stands for
     unreachable: list[int]  # points with no drivable way from the start or on to the goal
     geodesics: Geodesics
+    reasons: dict[int, str]  # why, for each point in unreachable
+    moved: list[Moved]  # the points of vertices that were snapped, by index
 
     def route(self, path) -> np.ndarray:
         """Return the drivable polyline of a problem path: shape (k, 2)."""
@@ -554,7 +566,8 @@ def map_instance(grid: DrivableGrid, points, rewards, start: int, goal: int, bud
     Build the SOPCC instance of points on a map (MapError if start or goal cannot be used).
 
     Points the map makes unreachable (cannot be placed, or no drivable way from
-    the start or on to the goal) are left out and listed, never given a finite cost.
+    the start or on to the goal) are left out and listed with the reason, never
+    given a finite cost; points it snapped out of obstacles are listed in ``moved``.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     found = found if found is not None else geodesics(grid, points)
@@ -568,8 +581,24 @@ def map_instance(grid: DrivableGrid, points, rewards, start: int, goal: int, bud
     kept = [v for v in others if math.isfinite(distances[start, v])
             and math.isfinite(distances[v, goal])]
     vertices = [start, *kept] + ([] if goal == start else [goal])
+    unreachable = [v for v in others if v not in kept]
+    reasons = {}
+    for v in unreachable:
+        if not found.joints[v].reachable:
+            reasons[v] = found.joints[v].note
+        elif not math.isfinite(distances[start, v]):
+            reasons[v] = f'no drivable way from the {names[0]}'
+        else:
+            reasons[v] = f'no drivable way on to the {names[1]}'
+    moved = []
+    for v in sorted(set(vertices)):
+        position = found.joints[v].position
+        if not np.array_equal(position, points[v]):
+            moved.append(Moved(v, (float(points[v, 0]), float(points[v, 1])),
+                               (float(position[0]), float(position[1])),
+                               float(np.hypot(*(position - points[v])))))
     rewards = np.asarray(rewards, dtype=np.float64)[vertices]
     problem = Problem(distances[np.ix_(vertices, vertices)], rewards, 0,
                       0 if goal == start else len(vertices) - 1, budget, p_f,
                       **({} if cost_model is None else {'cost_model': cost_model}))
-    return MapInstance(problem, points, vertices, [v for v in others if v not in kept], found)
+    return MapInstance(problem, points, vertices, unreachable, found, reasons, moved)

@@ -6,8 +6,8 @@ import pytest
 from nco2_ros import Problem, solve, SolveParams
 from nco2_ros.generate import orchard_map, orchard_sites
 import nco2_ros.grid as grid_module
-from nco2_ros.grid import (DrivableGrid, GeodesicCache, geodesics, GridSettings, MapError,
-                           OccupancyMap, polyline_length)
+from nco2_ros.grid import (DrivableGrid, GeodesicCache, geodesics, GridSettings, map_instance,
+                           MapError, OccupancyMap, polyline_length)
 
 SETTINGS = GridSettings(robot_radius=0.3)
 
@@ -180,3 +180,25 @@ def test_cache_keys_on_the_map_content_not_the_object(orchard):
                   OccupancyMap(occupancy_map.occupancy, 0.1, (1.0, 0.0)),
                   OccupancyMap(occupancy_map.occupancy, 0.1, (0.0, 0.0), 'odom')):
         assert other.digest != occupancy_map.digest
+
+
+def test_map_instance_says_why_each_point_is_left_out_and_which_it_moved():
+    occupancy = np.zeros((40, 80), dtype=np.int8)
+    occupancy[:, 38:42] = 100  # a wall from edge to edge: the east half is another region
+    occupancy[15:25, 10:30] = 100  # a block in the west half
+    grid = DrivableGrid(OccupancyMap(occupancy, 0.1, (0.0, 0.0)), GridSettings(robot_radius=0.2))
+    points = [[0.5, 0.5], [-1.0, 1.0], [2.0, 2.0], [6.0, 2.0], [0.5, 3.5], [3.0, 3.5],
+              [2.0, 1.45]]
+    instance = map_instance(grid, points, np.ones(7), 0, 4, 50.0, 0.1)
+    assert instance.unreachable == [1, 2, 3] and instance.vertices == [0, 5, 6, 4]
+    assert instance.reasons == {
+        1: 'outside the map',
+        2: 'inside an obstacle, 0.75 m from the nearest drivable cell (snap_tolerance 0.5 m)',
+        3: 'no drivable way from the start'}
+    [moved] = instance.moved  # the block's inflation covers point 6
+    assert moved.index == 6 and moved.source == (2.0, 1.45)
+    assert moved.position == pytest.approx((2.05, 1.25))
+    assert moved.distance == pytest.approx(np.hypot(0.05, 0.2))
+    named = map_instance(grid, [[0.5, 0.5], [6.0, 2.0], [0.5, 3.5]], np.ones(3), 0, 2, 50.0,
+                         0.1, names=('robot', 'depot'))
+    assert named.reasons == {1: 'no drivable way from the robot'}
