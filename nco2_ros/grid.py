@@ -6,7 +6,7 @@ with row 0 at the origin (y up), values -1 (unknown) or 0..100 (occupancy in
 percent); map files follow map_server's YAML + PGM format (trinary mode).  A cell
 is blocked when its value is at least ``occupied_threshold``, when it is unknown
 and ``unknown_is_free`` is off, or when its centre lies within ``robot_radius``
-of a blocked cell (inflation).
+of a blocked cell (inflation) or, with ``outside_is_occupied``, of the map's edge.
 
 Geodesics come from SciPy's Dijkstra over an 8-connected lattice of the cell
 centres on every k-th row and column (``k = 1`` on small maps; large maps are
@@ -171,6 +171,7 @@ class GridSettings:
     robot_radius: float = 0.0  # meters: obstacles are inflated by this
     snap_tolerance: float = 0.5  # meters a point inside an obstacle may move to a free cell
     max_cells: int = 4_000_000  # larger maps are refused
+    outside_is_occupied: bool = True  # beyond the map's edge is an obstacle for inflation
 
     def __post_init__(self) -> None:
         if not 1 <= self.occupied_threshold <= 100:
@@ -208,6 +209,12 @@ class DrivableGrid:
             self.free = clearance > settings.robot_radius
         else:
             self.free = ~obstacle  # shape: (H, W)
+        if settings.outside_is_occupied and settings.robot_radius > 0.0:
+            # As in Nav2, where a footprint off the costmap is lethal: the robot's disc stays
+            # on the map, so a centre's distance to the map's edge must exceed robot_radius.
+            inside = [np.minimum(np.arange(size) + 0.5, size - 0.5 - np.arange(size))
+                      * self.resolution > settings.robot_radius for size in (height, width)]
+            self.free &= inside[0][:, None] & inside[1][None, :]
         if not self.free.any():
             raise MapError(f'no cell is drivable after inflation by robot_radius = '
                            f'{settings.robot_radius} m')

@@ -6,8 +6,8 @@ import pytest
 from nco2_ros import Problem, solve, SolveParams
 from nco2_ros.generate import orchard_map, orchard_sites
 import nco2_ros.grid as grid_module
-from nco2_ros.grid import (DrivableGrid, GeodesicCache, geodesics, GridSettings, map_instance,
-                           MapError, OccupancyMap, polyline_length)
+from nco2_ros.grid import (densify, DrivableGrid, GeodesicCache, geodesics, GridSettings,
+                           map_instance, MapError, Moved, OccupancyMap, polyline_length)
 
 SETTINGS = GridSettings(robot_radius=0.3)
 
@@ -180,6 +180,46 @@ def test_cache_keys_on_the_map_content_not_the_object(orchard):
                   OccupancyMap(occupancy_map.occupancy, 0.1, (1.0, 0.0)),
                   OccupancyMap(occupancy_map.occupancy, 0.1, (0.0, 0.0), 'odom')):
         assert other.digest != occupancy_map.digest
+
+
+def edge_distance(grid, xy):
+    """Distance of points (k, 2) to the nearest edge of the grid's map, in meters."""
+    height, width = np.array(grid.free.shape) * grid.resolution
+    low = xy - grid.origin
+    return np.minimum(low, [width, height] - low).min(axis=1)
+
+
+def test_no_drivable_centre_is_within_robot_radius_of_the_map_edge():
+    grid = DrivableGrid(OccupancyMap(np.zeros((20, 30), np.int8), 0.1, (-1.0, 2.0)),
+                        GridSettings(robot_radius=0.27))
+    # Centres 0.25 m from the edge are blocked, 0.35 m free (a ring of outside cells would
+    # have freed the 0.25 m ones: their centres are 0.3 m from those of the outside cells).
+    rows, cols = np.nonzero(grid.free)
+    assert (rows.min(), rows.max(), cols.min(), cols.max()) == (3, 16, 3, 26)
+    assert grid.free[3:17, 3:27].all()
+    free = DrivableGrid(grid.map, GridSettings(robot_radius=0.27, outside_is_occupied=False))
+    assert free.free.all()
+
+
+def test_routes_keep_robot_radius_from_the_map_edge_unless_outside_is_free():
+    occupancy = np.zeros((40, 60), dtype=np.int8)
+    occupancy[8:, 28:32] = 100  # a wall from the top edge: the way round runs along the bottom
+    occupancy_map = OccupancyMap(occupancy, 0.1, (0.0, 0.0))
+    points = [[0.15, 0.15], [5.85, 0.15], [1.0, 3.0]]
+    grid = DrivableGrid(occupancy_map, GridSettings(robot_radius=0.3))
+    instance = map_instance(grid, points, [0.0, 0.0, 1.0], 0, 1, 20.0, 0.1)
+    route = densify(instance.route([0, 1, 2]), 0.01)
+    assert edge_distance(grid, route).min() > 0.3
+    assert blocked_cells_touched(grid, route) == 0
+    assert [m.index for m in instance.moved] == [0, 1]
+    assert instance.moved[0] == Moved(0, (0.15, 0.15), pytest.approx((0.35, 0.35)),
+                                      pytest.approx(0.2 * 2 ** 0.5))
+    outside_free = DrivableGrid(occupancy_map,
+                                GridSettings(robot_radius=0.3, outside_is_occupied=False))
+    before = map_instance(outside_free, points, [0.0, 0.0, 1.0], 0, 1, 20.0, 0.1)
+    route = densify(before.route([0, 1, 2]), 0.01)
+    assert edge_distance(outside_free, route).min() == pytest.approx(0.15)
+    assert before.moved == []
 
 
 def test_map_instance_says_why_each_point_is_left_out_and_which_it_moved():
