@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 import sys
+import time
 from typing import NoReturn, Sequence
 
 import numpy as np
@@ -53,6 +54,12 @@ def _parser() -> argparse.ArgumentParser:
                         help='--map: drive through unknown cells')
     parser.add_argument('--snap-tolerance', type=float, default=0.5,
                         help='--map: meters a point inside an obstacle may move to free space')
+    parser.add_argument('--outside-is-free', action='store_true',
+                        help='--map: let the robot\'s disc reach past the map\'s edge (by '
+                             'default the outside is an obstacle, as in Nav2)')
+    parser.add_argument('--max-map-cells', type=int, default=GridSettings.max_cells,
+                        help='--map: refuse maps of more cells (default %(default)s): time and '
+                             'memory grow with them')
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument('--budget', type=float,
                         help='travel budget (default: half the optimal tour of a .opt.tour '
@@ -69,12 +76,13 @@ def _parser() -> argparse.ArgumentParser:
     rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
     parser.add_argument('--kappa', type=float, default=0.5,
                         help='deterministic share of the edge cost (paper: 0.5)')
-    parser.add_argument('--method', choices=METHODS, default='nco2',
+    parser.add_argument('--method', choices=METHODS, default='guided',
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
                              'hand-made heuristic; local: insertion + 2-opt + drop/add local '
                              'search; milp: SAA-MILP with HiGHS (set --time-limit); guided: '
                              'one heatmap walk, then iterated local search from its best path, '
-                             'hedged by a chain from the direct path (--iterations descents)')
+                             'hedged by a chain from the direct path (--iterations descents; '
+                             'the default, as in the planner node)')
     parser.add_argument('--as-iters', type=int, default=0,
                         help='nco2: active-search iterations (paper: 50 below 200 nodes, '
                              '100 above)')
@@ -99,10 +107,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--cold', action='store_true',
                         help='no warm-up solve first: time_s then includes the process\'s '
                              'one-time costs (compiled kernels, first model pass, ~0.35 s)')
-    parser.add_argument('--threads', type=int,
-                        help='torch intra-op threads (default: torch\'s, one per core); 1 on a '
-                             'computer whose other cores are busy, where several stall the '
-                             'model')
+    parser.add_argument('--threads', type=int, default=1,
+                        help='torch intra-op threads (default 1, as the planner node: with two '
+                             'threads beside a busy process the heatmap took 0.84 s instead of '
+                             '0.02 s); more can help on an idle computer')
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -151,11 +159,14 @@ def tsplib_problem(args: argparse.Namespace) -> Problem:
                           goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa))
 
 
-def _map_instance(args: argparse.Namespace) -> MapInstance:
+def _map_instance(args: argparse.Namespace) -> tuple[MapInstance, float]:
+    """Build the instance the map options describe, and the seconds the map took."""
     if args.sites is None:
         raise ValueError('--map needs --sites')
     if args.budget is None and args.budget_samples is None:
         raise ValueError('--map needs --budget or --budget-samples')
+    if args.max_map_cells < 1:
+        raise ValueError(f'--max-map-cells must be >= 1, got {args.max_map_cells}')
     try:
         table = np.loadtxt(args.sites, dtype=np.float64, ndmin=2, comments='#', delimiter=None)
     except ValueError as error:
@@ -175,11 +186,15 @@ def _map_instance(args: argparse.Namespace) -> MapInstance:
             raise ValueError(f'{flag} {index} is not a row of {args.sites} (0..{n - 1})')
     rewards = np.array(rewards, dtype=np.float64)
     rewards[[args.start, goal]] = 0.0  # the paper's convention: ends carry no reward
+    budget = _budget(args)
+    tick = time.perf_counter()
     grid = DrivableGrid(OccupancyMap.load(args.map), GridSettings(
-        args.occupied_threshold, args.unknown_is_free, args.robot_radius, args.snap_tolerance))
-    instance = map_instance(grid, table[:, :2], rewards, args.start, goal, _budget(args),
-                            args.pf, ShiftedExponentialCost(args.kappa))
-    return instance
+        occupied_threshold=args.occupied_threshold, unknown_is_free=args.unknown_is_free,
+        robot_radius=args.robot_radius, snap_tolerance=args.snap_tolerance,
+        max_cells=args.max_map_cells, outside_is_occupied=not args.outside_is_free))
+    instance = map_instance(grid, table[:, :2], rewards, args.start, goal, budget, args.pf,
+                            ShiftedExponentialCost(args.kappa))
+    return instance, time.perf_counter() - tick
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -187,7 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     instance = None
     try:
         if args.map is not None:
-            instance = _map_instance(args)
+            instance, t_map = _map_instance(args)
             problem, n = instance.problem, len(instance.geodesics.joints)
         else:
             problem = tsplib_problem(args)
@@ -200,10 +215,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             model_path=str(args.model) if args.model is not None else None,
         )
         stop = _stop(args)
-        if args.threads is not None:
-            if args.threads < 1:
-                raise ValueError(f'--threads must be >= 1, got {args.threads}')
-            torch.set_num_threads(args.threads)
+        if args.threads < 1:
+            raise ValueError(f'--threads must be >= 1, got {args.threads}')
+        torch.set_num_threads(args.threads)
         if not args.cold:
             warm_up(params)
         result = solve(problem, params, stop, seed=args.seed)
@@ -239,10 +253,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     if instance is not None:
         route = instance.route(result.path)
+        grid = instance.geodesics.grid
         summary.update(start=instance.vertices[problem.start],
-                       goal=instance.vertices[problem.goal], unreachable=instance.unreachable,
+                       goal=instance.vertices[problem.goal],
+                       moved=[{'row': m.index, 'from': list(m.source), 'to': list(m.position),
+                               'distance': m.distance} for m in instance.moved],
+                       unreachable=[{'row': v, 'reason': instance.reasons[v]}
+                                    for v in instance.unreachable],
                        route_length_m=float(problem.path_distances(result.path).sum()),
-                       route=np.round(route, 4).tolist())
+                       route=np.round(route, 4).tolist(), t_map=t_map,
+                       lattice={'step': grid.block, 'nodes': grid.num_nodes,
+                                'cells': int(grid.free.size)})
     milp = result.stats.milp
     if milp is not None:
         summary.update(milp_status=milp.status, milp_bound=milp.bound, milp_gap=milp.gap,
@@ -264,6 +285,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'path ({len(result.path)} vertices): {" ".join(map(str, result.path))}')
         print(f'reward {result.reward:.3f}  failure {result.failure:.4f} ({result.failure_method})'
               f'  meets P_f: {"yes" if result.meets_pf else "NO"}  time {result.runtime:.3f} s')
+        if instance is not None:
+            for m in instance.moved:
+                print(f'row {m.index} moved {m.distance:.2f} m out of an obstacle: '
+                      f'({m.source[0]:g}, {m.source[1]:g}) -> '
+                      f'({m.position[0]:g}, {m.position[1]:g})')
+            for v in instance.unreachable:
+                print(f'row {v} unreachable: {instance.reasons[v]}')
         if milp is not None:
             first = 'none' if milp.t_first is None else f'{milp.t_first:.2f} s'
             print(f'milp: {milp.status}, bound {milp.bound:.3f}, gap {100 * milp.gap:.1f}%, '

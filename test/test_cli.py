@@ -12,6 +12,14 @@ from nco2_ros import cli
 from nco2_ros.cli import main
 
 
+@pytest.fixture(autouse=True)
+def torch_threads():
+    """Give later tests the process's thread count back (every run sets it, 1 by default)."""
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
 def run(capsys, *args):
     code = main([str(a) for a in args])
     captured = capsys.readouterr()
@@ -34,14 +42,13 @@ def test_solves_berlin52_and_prints_json(capsys, tsplib_dir, tmp_path):
 
 
 def test_threads_sets_torch_threads_and_is_reported(capsys, tsplib_dir):
-    before = torch.get_num_threads()
-    try:
-        code, out, _ = run(capsys, '--tsplib', tsplib_dir / 'berlin52.tsp', '--method', 'nco2',
-                           '--threads', 1, '--json')
-        assert code == 0 and torch.get_num_threads() == 1
-        assert json.loads(out)['threads'] == 1
-    finally:
-        torch.set_num_threads(before)
+    tsp = tsplib_dir / 'berlin52.tsp'
+    torch.set_num_threads(2)
+    code, out, _ = run(capsys, '--tsplib', tsp, '--method', 'nco2', '--json')
+    assert code == 0 and torch.get_num_threads() == 1  # the default, as in the node
+    assert json.loads(out)['threads'] == 1
+    code, out, _ = run(capsys, '--tsplib', tsp, '--method', 'nco2', '--threads', 2, '--json')
+    assert code == 0 and json.loads(out)['threads'] == torch.get_num_threads() == 2
 
 
 def test_nco2_with_active_search(capsys, tsplib_dir):
@@ -145,7 +152,8 @@ def test_plans_on_a_map_with_drivable_distances(capsys, tmp_path):
                        '--method', 'local', '--json', '--plot', png)
     assert code == 0
     result = json.loads(out)
-    assert result['unreachable'] == [9]  # the point on a tree row
+    [unreachable] = result['unreachable']  # the point on a tree row
+    assert unreachable['row'] == 9 and unreachable['reason'].startswith('inside an obstacle')
     assert result['path'][0] == 0 and result['path'][-1] == 10 and 9 not in result['path']
     assert result['meets_pf'] and result['failure'] <= 0.1 and result['reward'] >= 1.0
     route = np.array(result['route'])
@@ -155,9 +163,39 @@ def test_plans_on_a_map_with_drivable_distances(capsys, tmp_path):
     assert png.stat().st_size > 10_000
 
 
+def test_map_output_says_which_rows_moved_or_are_unreachable(capsys, tmp_path):
+    map_file, _ = write_map_case(tmp_path)
+    sites_file = tmp_path / 'edge.txt'
+    # Row 1 is 0.1 m from the west edge, closer than the robot radius; row 2 is on a tree row.
+    sites_file.write_text('1.0 1.0 0\n0.1 6.0 1\n4.0 12.0 1\n1.0 1.5 0\n')
+    args = ['--map', map_file, '--sites', sites_file, '--budget', 40]
+    code, out, _ = run(capsys, *args, '--json')
+    assert code == 0
+    result = json.loads(out)
+    assert result['method'] == 'guided' and result['path'] == [0, 1, 3]
+    [moved] = result['moved']
+    assert moved['row'] == 1 and moved['from'] == [0.1, 6.0]
+    assert moved['to'] == pytest.approx([0.35, 6.05])
+    assert moved['distance'] == pytest.approx(np.hypot(0.25, 0.05))
+    assert result['unreachable'] == [{'row': 2, 'reason': 'inside an obstacle, 0.55 m from the '
+                                      'nearest drivable cell (snap_tolerance 0.5 m)'}]
+    assert result['lattice'] == {'step': 1, 'nodes': result['lattice']['nodes'],
+                                 'cells': 300 * 240}
+    assert 0 < result['lattice']['nodes'] < 300 * 240
+    assert result['t_map'] > 0 and result['time_s'] > 0
+    code, out, _ = run(capsys, *args, '--outside-is-free', '--json')
+    assert code == 0 and json.loads(out)['moved'] == []
+    code, out, _ = run(capsys, *args)
+    assert code == 0
+    assert 'row 1 moved 0.25 m out of an obstacle: (0.1, 6) -> (0.35, 6.05)' in out
+    assert 'row 2 unreachable: inside an obstacle, 0.55 m' in out
+
+
 @pytest.mark.parametrize('extra, message', [
     ([], '--map needs --budget'),
     (['--budget', '50', '--goal', '99'], '--goal 99 is not a row'),
+    (['--budget', '50', '--max-map-cells', '0'], '--max-map-cells must be >= 1, got 0'),
+    (['--budget', '50', '--max-map-cells', '1000'], 'more than max_map_cells = 1000'),
 ])
 def test_map_errors_are_one_line(capsys, tmp_path, extra, message):
     map_file, sites_file = write_map_case(tmp_path)
