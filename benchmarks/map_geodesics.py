@@ -3,12 +3,15 @@ Planning on a map: geodesic distance cost (library) and the node's latency with 
 
 Library: time to build the drivable grid and the distance fields of M points on
 orchard maps of several sizes (0.1 m cells), and of a robot that moved (lookups
-into cached fields).  Node: the ``planner`` executable with ``distance_source:
-map`` on a 60 m x 50 m orchard at 0.1 m with 50 sites: the first plan after the
-map arrives and after site-set changes (target <= 1 s after the trigger), then
-budget updates with a moving robot (target: first path p95 <= 50 ms).
+into cached fields).  Warehouse: on a 65 m x 65 m warehouse at 0.05 m (1.69
+million cells), the cache's cost for a new map, for the same map republished as
+a new message (a content lookup) and for a map with one cell changed.  Node:
+the ``planner`` executable with ``distance_source: map`` on a 60 m x 50 m
+orchard at 0.1 m with 50 sites: the first plan after the map arrives and after
+site-set changes (target <= 1 s after the trigger), then budget updates with a
+moving robot (target: first path p95 <= 50 ms).
 
-    .venv/bin/python benchmarks/map_geodesics.py [--updates 30] [--parts library,node]
+    .venv/bin/python benchmarks/map_geodesics.py [--updates 30] [--parts library,warehouse,node]
 """
 
 import argparse
@@ -29,7 +32,7 @@ from planner_process import Bench, percentiles, TIMEOUT
 
 from nco2_ros.generate import orchard_map, orchard_sites
 import nco2_ros.grid as grid_module
-from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings
+from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings, OccupancyMap
 from nco2_ros.ros.bags import wait_until
 from nco2_ros.ros.outputs import occupancy_grid_message
 from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
@@ -89,6 +92,65 @@ def leg_error(occupancy_map, grid, targets, count=12):
         cells = geodesics(DrivableGrid(occupancy_map, SETTINGS), points).distances
     legs = ~np.eye(len(points), dtype=bool)
     return float((np.abs(lattice - cells)[legs] / cells[legs]).max())
+
+
+def warehouse_map(resolution=0.05, cells=1300):
+    """Return a square warehouse: racks 1.2 m deep, 12 m long; 2.4 m aisles, 3 m cross-aisles."""
+    occupancy = np.zeros((cells, cells), dtype=np.int8)
+    margin, depth, aisle, length, cross = (round(meters / resolution)
+                                           for meters in (3.0, 1.2, 2.4, 12.0, 3.0))
+    for col in range(margin, cells - margin - depth, depth + aisle):
+        for row in range(margin, cells - margin - length, length + cross):
+            occupancy[row:row + length, col:col + depth] = 100
+    return OccupancyMap(occupancy, resolution, (0.0, 0.0))
+
+
+def warehouse(count=100):
+    occupancy_map = warehouse_map()
+    rng = np.random.default_rng(0)
+    cells = np.argwhere(DrivableGrid(occupancy_map, SETTINGS).free)
+    targets = np.vstack([occupancy_map.origin + (cells[rng.choice(len(cells), count)][:, ::-1]
+                                                 + 0.5) * occupancy_map.resolution, [DEPOT]])
+    cache = GeodesicCache()
+
+    def plan(occupancy_map):
+        """Seconds for the cache's grid, then its geodesics, and the fields it computed."""
+        computed = cache.computed
+        tick = time.perf_counter()
+        grid = cache.grid(occupancy_map, SETTINGS)
+        tock = time.perf_counter()
+        cache.geodesics(grid, ROBOT, targets)
+        return tock - tick, time.perf_counter() - tock, cache.computed - computed
+
+    def line(label, t_grid, t_geodesics, fields):
+        print(f'{label:34s} {t_grid:8.4f} {t_geodesics:11.4f} {t_grid + t_geodesics:7.4f} '
+              f'{fields:6d}')
+
+    fresh = plan(occupancy_map)
+    grid = cache.grid(occupancy_map, SETTINGS)
+    # What a node gets from a latched map sent again: a new object with the same cells, whose
+    # digest the cache computes on the first lookup.
+    republished = [plan(OccupancyMap(occupancy_map.occupancy.copy(), occupancy_map.resolution,
+                                     occupancy_map.origin)) for _ in range(5)]
+    digest = best_of(5, lambda: OccupancyMap(occupancy_map.occupancy, occupancy_map.resolution,
+                                             occupancy_map.origin).digest)
+    build = best_of(5, lambda: OccupancyMap(occupancy_map.occupancy, occupancy_map.resolution,
+                                            occupancy_map.origin))
+    changed = occupancy_map.occupancy.copy()
+    changed[tuple(cells[0])] = 100
+    rebuilt = plan(OccupancyMap(changed, occupancy_map.resolution, occupancy_map.origin))
+    height, width = occupancy_map.shape
+    print(f'warehouse: {width * occupancy_map.resolution:.0f} x '
+          f'{height * occupancy_map.resolution:.0f} m at {occupancy_map.resolution} m '
+          f'({occupancy_map.occupancy.size} cells), lattice step {grid.block}, {grid.num_nodes} '
+          f'nodes, {len(targets)} points (sites and depot); seconds in GeodesicCache.grid '
+          '(digest, inflation, lattice) and .geodesics (a Dijkstra per missing field)')
+    print(f'{"":34s} {"grid s":>8s} {"geodesics s":>11s} {"total s":>7s} {"fields":>6s}')
+    line('new map, fresh cache', *fresh)
+    line('same map republished (best of 5)', *min(republished, key=lambda t: t[0] + t[1]))
+    line('one cell changed', *rebuilt)
+    print(f'digest of the map: {max(digest - build, 0.0) * 1e3:.1f} ms; fields computed for the '
+          f'republished maps: {sum(fields for *_, fields in republished)}')
 
 
 def markers(sites, ns):
@@ -195,13 +257,15 @@ def node(updates):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--updates', type=int, default=30)
-    parser.add_argument('--parts', default='library,node')
+    parser.add_argument('--parts', default='library,warehouse,node')
     args = parser.parse_args()
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
     parts = set(args.parts.split(','))
     if 'library' in parts:
         library()
+    if 'warehouse' in parts:
+        warehouse()
     if 'node' in parts:
         return node(args.updates)
     return 0
