@@ -300,12 +300,17 @@ class DrivableGrid:
         c0, c1 = max(col - _CONNECTOR_REACH + 1, 0), min(col + _CONNECTOR_REACH + 1, cols)
         nodes, lengths = [], []
         for node in self.node_of[r0:r1, c0:c1].ravel():
-            if node >= 0 and self._box_free(xy, self.node_xy[node]):
+            if node >= 0 and self.box_free(xy, self.node_xy[node]):
                 nodes.append(node)
                 lengths.append(float(np.hypot(*(self.node_xy[node] - xy))))
         return np.array(nodes, dtype=np.int64), np.array(lengths)
 
-    def _box_free(self, a: np.ndarray, b: np.ndarray) -> bool:
+    @property
+    def straight_reach(self) -> float:
+        """Meters within which two points are joined straight when nothing is in between."""
+        return max(SHORT_LEG, 2 * _CONNECTOR_REACH * self.block * self.resolution)
+
+    def box_free(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether every cell the axis-aligned box of segment a-b touches is drivable."""
         low = np.floor((np.minimum(a, b) - self.origin) / self.resolution).astype(int)
         high = np.floor((np.maximum(a, b) - self.origin) / self.resolution).astype(int)
@@ -414,6 +419,24 @@ class Geodesics:
     distances: np.ndarray  # shape: (n, n), inf where unreachable
     direct: frozenset[tuple[int, int]] = frozenset()  # pairs joined by one straight segment
 
+    def distance_from(self, point, b: int) -> float:
+        """
+        Drivable distance from a new point to point ``b`` (which must have a field).
+
+        The same rules as :func:`geodesics`: through the lattice, or straight when
+        the two are near and nothing is in between; inf if it cannot be placed.
+        """
+        joint = self.grid.join(point)
+        if not joint.reachable or self.fields[b] is None:
+            return math.inf
+        distance, _ = self.fields[b].distance_to(joint)
+        target = self.joints[b].position
+        straight = float(np.hypot(*(target - joint.position)))
+        if (straight < distance and straight <= self.grid.straight_reach
+                and self.grid.box_free(joint.position, target)):
+            return straight
+        return distance
+
     def route(self, a: int, b: int) -> np.ndarray:
         """Simplified polyline from point ``a`` to point ``b`` (b must have a field)."""
         if a == b:
@@ -451,7 +474,7 @@ def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | Non
     distances = np.fmin(distances, distances.T)  # the lattice is undirected
     # Near points see each other: a free straight segment beats the lattice's detour via
     # block centres, which matters on short legs.
-    reach = max(SHORT_LEG, 2 * _CONNECTOR_REACH * grid.block * grid.resolution)
+    reach = grid.straight_reach
     direct = set()
     positions = np.array([joint.position if joint.reachable else (np.nan, np.nan)
                           for joint in joints])  # shape: (n, 2)
@@ -459,7 +482,7 @@ def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | Non
     with np.errstate(invalid='ignore'):
         near = np.triu((straight <= reach) & (straight < distances), 1)
     for i, j in zip(*np.nonzero(near)):
-        if grid._box_free(positions[i], positions[j]):
+        if grid.box_free(positions[i], positions[j]):
             distances[i, j] = distances[j, i] = straight[i, j]
             direct |= {(int(i), int(j)), (int(j), int(i))}
     np.fill_diagonal(distances, [0.0 if joint.reachable else np.inf for joint in joints])

@@ -242,3 +242,15 @@ def test_map_instance_says_why_each_point_is_left_out_and_which_it_moved():
     named = map_instance(grid, [[0.5, 0.5], [6.0, 2.0], [0.5, 3.5]], np.ones(3), 0, 2, 50.0,
                          0.1, names=('robot', 'depot'))
     assert named.reasons == {1: 'no drivable way from the robot'}
+
+
+def test_distance_from_a_new_point_matches_the_pairwise_geodesics(orchard):
+    occupancy_map, points = orchard
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    found = geodesics(grid, points)
+    # A robot that moved, far from the sites and close to one (joined straight there).
+    for robot in ([2.0, 1.0], points[3] + [0.0, 0.5], [15.0, 1.2]):
+        pairwise = geodesics(grid, np.vstack([robot, points])).distances[0, 1:]
+        looked_up = [found.distance_from(robot, b) for b in range(1, len(points))]
+        np.testing.assert_allclose(looked_up, pairwise[1:], rtol=1e-12)
+    assert found.distance_from([4.0, 12.0], 1) == np.inf  # inside a tree row
