@@ -27,6 +27,7 @@
     robot_radius: 0.3              # m: map obstacles are inflated by this, [0, 10]
     occupied_threshold: 65         # map cells with occupancy >= this (0..100) are obstacles
     unknown_is_free: false         # drive through unknown (-1) map cells
+    outside_is_occupied: true      # beyond the map's edge is an obstacle for inflation (as Nav2)
     snap_tolerance: 0.5            # m: points inside obstacles move this far at most, [0, 10]
     max_map_cells: 4000000         # larger maps are refused
     risk_policy: mission           # mission: risk accounted over replans | per_plan: P_f each

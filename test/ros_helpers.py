@@ -9,6 +9,7 @@ Waits are generous and nothing is timed: the machine may be loaded.
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import os
 from pathlib import Path
@@ -169,7 +170,7 @@ class Tracker:
                 self.goal = point
         else:
             values = np.atleast_1d(np.asarray(message.data, dtype=np.float64))
-            if values.size and np.all(np.isfinite(values)) and np.all(values > 0):
+            if values.size and np.all(np.isfinite(values)) and np.all(values >= 0):
                 self.energies.append(values)
 
     def _arrive(self) -> None:
@@ -194,7 +195,7 @@ class Tracker:
         starts = [visited for pose, visited in self.poses if math.dist(pose, points[0]) < 1e-9]
         assert starts, f'path starts at {points[0]}, no robot pose sent there'
         assert math.dist(points[-1], self.goal) < 1e-9
-        keys = status['plan_sites'].split()
+        keys = [f'{ns}/{id_}' for ns, id_ in json.loads(status['plan_sites'])]
         assert len(keys) == len(points) - 2 and len(set(keys)) == len(keys)
         for key, point in zip(keys, points[1:-1]):
             assert key in self.sites and math.dist(self.sites[key], point) < 1e-9

@@ -1,5 +1,6 @@
 """The planner node in-process (real rclpy and DDS): bags replayed, outputs checked."""
 
+import json
 import time
 
 from geometry_msgs.msg import PoseStamped
@@ -60,8 +61,8 @@ def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
     assert all(status['stage'] == 'first' for _, status in replay.plans)
     assert max(replay.failures) <= parameters['p_f']
     # The robot drove over sites 3, 11 and 20; site 7 was deleted: none may be planned after.
-    last_sites = replay.plans[-1][1]['plan_sites'].split()
-    assert not {'field/3', 'field/11', 'field/20', 'field/7'} & set(last_sites)
+    last_sites = {f'{ns}/{id_}' for ns, id_ in json.loads(replay.plans[-1][1]['plan_sites'])}
+    assert not {'field/3', 'field/11', 'field/20', 'field/7'} & last_sites
     assert replay.plans[-1][1]['sites_visited'] == '3'
     assert any(int(status['sites_planned']) > 0 for _, status in replay.plans)
 

@@ -5,6 +5,7 @@ Lifecycle services, battery_status, depot_pose, stale and frameless inputs, QoS
 overrides, retried triggers, error codes.
 """
 
+import json
 import time
 
 from builtin_interfaces.msg import Time
@@ -262,3 +263,109 @@ def test_qos_overrides_let_a_volatile_sites_publisher_through(graph):
     fixed.send_budget(20.0)
     answer = next_answer(recorder, 0, 'first')
     assert answer['sites_known'] == '3'
+
+
+def test_status_names_the_mission_allowance_it_checked_against(graph):
+    graph.planner(FIRST_ONLY, namespace='/honest')
+    recorder = graph.recorder('/honest')
+    inputs = Inputs(graph, '/honest')
+    inputs.wait(inputs.sites, inputs.pose, inputs.budget)
+    inputs.send_sites()
+    inputs.send_pose()
+    inputs.send_budget(20.0)
+    first = next_answer(recorder, 0, 'first')
+    assert first['bound_name'] == 'mission allowance' and float(first['bound']) == 0.09
+    assert first['meets_p_f'] == first['within_bound'] == 'true'
+    # Energy revised down: the rest of the plan fails with 0.15 and fits the allowance
+    # (0.073 left unused + 0.15), above P_f.
+    inputs.send_budget(15.0)
+    answer = next_answer(recorder, 1, 'first')
+    failure, bound = float(answer['failure_probability']), float(answer['bound'])
+    assert 0.1 < failure <= bound and bound == float(answer['risk_allowance'])
+    assert answer['meets_p_f'] == 'false' and answer['within_bound'] == 'true'
+    [message] = [r.message.status[0].message for r in recorder.received('/plan_status')
+                 if r.message.status[0].values[1].value == answer['seq']]
+    assert f'failure {failure:.4f} <= allowance {bound:.4g} (mission; P_f 0.1)' in message
+    assert 'P_f 0.1,' not in message and '<= P_f' not in message
+
+
+def test_the_allowance_moves_with_energy_not_with_the_problem(graph):
+    graph.planner(FIRST_ONLY, namespace='/glitch')
+    recorder = graph.recorder('/glitch')
+    inputs = Inputs(graph, '/glitch')
+    inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
+    inputs.send_sites()
+    inputs.send_pose()
+    inputs.depot.publish(inputs.stamped(0.0, 0.0))
+    inputs.send_budget(20.0)
+    before = next_answer(recorder, 0, 'first')
+    allowance = float(before['risk_allowance'])
+    # The depot pose glitches 12 m away and back: not news about the energy.
+    inputs.depot.publish(inputs.stamped(12.0, 0.0))
+    glitch = next_answer(recorder, 1)
+    assert glitch['trigger'] == 'depot_pose'
+    assert float(glitch['risk_allowance']) == pytest.approx(allowance, rel=1e-4)
+    inputs.depot.publish(inputs.stamped(0.0, 0.0))
+    after = next_answer(recorder, 2, 'first')
+    assert float(after['risk_allowance']) == pytest.approx(allowance, rel=1e-4)
+    assert after['failure_probability'] == before['failure_probability']
+    assert after['plan_sites'] == before['plan_sites']
+    # A deleted site does not shrink it either.
+    inputs.sites.publish(MarkerArray(markers=[Marker(ns='site', id=1, action=Marker.DELETE)]))
+    deleted = next_answer(recorder, 3, 'first')
+    assert float(deleted['risk_allowance']) == pytest.approx(allowance, rel=1e-4)
+    assert ['site', 1] not in json.loads(deleted['plan_sites'])
+    # Energy does move it: less energy, a riskier rest, a larger allowance.
+    inputs.send_budget(15.0)
+    assert float(next_answer(recorder, 4, 'first')['risk_allowance']) > allowance
+
+
+def test_an_empty_battery_sends_the_robot_home(graph):
+    graph.planner({**FIRST_ONLY, 'battery_capacity_wh': 100.0}, namespace='/empty')
+    recorder = graph.recorder('/empty')
+    inputs = Inputs(graph, '/empty')
+    inputs.wait(inputs.sites, inputs.pose, inputs.battery)
+    inputs.send_sites()
+    inputs.send_pose(1.0, 0.0)
+    nan = float('nan')
+    inputs.battery.publish(BatteryState(present=True, percentage=0.5, charge=nan, voltage=nan))
+    assert int(next_answer(recorder, 0, 'first')['sites_planned']) > 0
+    inputs.battery.publish(BatteryState(present=True, percentage=0.0, charge=nan, voltage=nan))
+    answer = next_answer(recorder, 1, 'failed')
+    assert answer['error_name'] == 'NO_VALID_PATH' and 'return to depot' in answer['reason']
+    assert float(answer['energy_mean_wh']) == 0.0 and answer['sites_planned'] == '0'
+    path, _ = published_plans(recorder)[-1]
+    assert [(p.pose.position.x, p.pose.position.y) for p in path.poses] == [(1.0, 0.0),
+                                                                            (0.0, 0.0)]
+
+
+def test_future_and_out_of_order_stamps_are_refused(graph):
+    graph.planner({**FIRST_ONLY, 'max_input_age': 5.0, 'battery_capacity_wh': 100.0},
+                  namespace='/stamps')
+    recorder = graph.recorder('/stamps')
+    inputs = Inputs(graph, '/stamps')
+    inputs.wait(inputs.sites, inputs.pose, inputs.battery)
+    inputs.send_sites()
+    # Stamped an hour ahead: it would never go stale, so max_input_age would miss a dead stream.
+    inputs.pose.publish(inputs.stamped(0.0, 0.0, age=-3600.0))
+    answer = next_answer(recorder, 0, 'input')
+    assert answer['error_name'] == 'BAD_STAMP' and 'ahead of the node clock' in answer['reason']
+    inputs.send_pose()
+
+    def battery(percentage, age):
+        message = BatteryState(present=True, percentage=percentage, charge=float('nan'),
+                               voltage=float('nan'))
+        message.header = inputs.stamped(0.0, 0.0, age=age).header
+        inputs.battery.publish(message)
+
+    battery(0.5, age=-60.0)
+    answer = next_answer(recorder, 1, 'input')
+    assert answer['error_name'] == 'BAD_STAMP' and 'battery_status is stamped 60' in (
+        answer['reason'])
+    battery(0.5, age=0.0)
+    assert next_answer(recorder, 2, 'first')['energy_mean_wh'] == '50'
+    battery(0.9, age=2.0)  # delivered late: older than the reading already used
+    answer = next_answer(recorder, 3, 'input')
+    assert 'out of order' in answer['reason'] and answer['error_code'] == '12'
+    battery(0.45, age=0.0)
+    assert next_answer(recorder, 4, 'first')['energy_mean_wh'] == '45'

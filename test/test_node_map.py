@@ -1,5 +1,6 @@
 """The planner node on a map (real rclpy, DDS): drivable routes, waypoints, unreachable sites."""
 
+import json
 import math
 import time
 
@@ -8,7 +9,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 import numpy as np
 import pytest
-from ros_helpers import answers, Graph, WAIT
+from ros_helpers import answers, Graph, statuses, WAIT
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -59,14 +60,14 @@ def pose(x, y):
 class Field:
     """Publishers of the planner's inputs on the tester node."""
 
-    def __init__(self, graph):
+    def __init__(self, graph, parameters=()):
         tester = graph.tester
         self.map = tester.create_publisher(OccupancyGrid, '/map', LATCHED)
         self.sites = tester.create_publisher(MarkerArray, '/sample_sites', SITES_QOS)
         self.pose = tester.create_publisher(PoseStamped, '/robot_pose', POSE_QOS)
         self.energy = tester.create_publisher(Float64MultiArray, '/budget_samples', BUDGET_QOS)
         self.recorder = graph.recorder()
-        graph.planner(PARAMETERS)
+        graph.planner({**PARAMETERS, **dict(parameters)})
         assert wait_until(lambda: self.recorder.matched() and all(
             p.get_subscription_count() > 0 for p in (self.map, self.sites, self.energy)), WAIT)
         time.sleep(0.5)
@@ -101,7 +102,10 @@ def test_map_plans_follow_drivable_routes_within_pf(graph, orchard):
                       WAIT)
     status = field.budget(60.0)
     assert status['stage'] == 'first' and status['meets_p_f'] == 'true', status
-    assert status['sites_unreachable'] == '1' and status['unreachable_sites'] == 'field/8'
+    assert status['sites_unreachable'] == '1'
+    [(ns, id_, reason)] = json.loads(status['unreachable_sites'])
+    assert (ns, id_) == ('field', 8) and reason.startswith('inside an obstacle, 0.'), reason
+    assert 'snap_tolerance 0.5 m' in reason and json.loads(status['sites_moved']) == []
     # The node sees the resolution as the message's float32 carries it.
     received = OccupancyMap(occupancy_map.occupancy, float(np.float32(occupancy_map.resolution)),
                             occupancy_map.origin)
@@ -120,9 +124,9 @@ def test_map_plans_follow_drivable_routes_within_pf(graph, orchard):
 
     stops = np.array([[p.pose.position.x, p.pose.position.y]
                       for p in field.latest('/planned_waypoints').poses])
-    planned = status['plan_sites'].split()
+    planned = json.loads(status['plan_sites'])
     assert len(stops) == len(planned) + 1 and np.allclose(stops[-1], (1.0, 1.5))
-    order = [int(key.split('/')[1]) for key in planned]
+    order = [id_ for _, id_ in planned]
     assert np.allclose(stops[:-1], sites[order])
     # The exact failure on the drivable distances it planned with is within P_f.
     points = np.vstack([ROBOT, sites[order], [(1.0, 1.5)]])
@@ -158,6 +162,12 @@ def test_bad_maps_are_refused_and_the_last_plan_stays(graph, orchard):
     field.map.publish(short)
     assert wait_until(lambda: len(answers(field.recorder)) > count, WAIT)
     assert 'width x height' in answers(field.recorder)[-1]['reason']
+    unturned = grid_message(occupancy_map)
+    unturned.info.origin.orientation.z = float('nan')  # not "no rotation"
+    count = len(answers(field.recorder))
+    field.map.publish(unturned)
+    assert wait_until(lambda: len(answers(field.recorder)) > count, WAIT)
+    assert 'non-finite origin orientation' in answers(field.recorder)[-1]['reason']
     # The previous map stays: planning goes on with it.
     assert field.budget(55.0)['stage'] == 'first'
     other = grid_message(occupancy_map, frame='odom')
@@ -174,10 +184,34 @@ def test_bad_maps_are_refused_and_the_last_plan_stays(graph, orchard):
     assert len(field.recorder.received('/planned_path')) == plans + 1  # only the good map planned
 
 
-def test_robot_inside_an_obstacle_snaps_or_is_refused(graph, orchard):
+def test_an_identical_map_republished_is_not_replanned_and_a_changed_one_is(graph, orchard):
     occupancy_map, sites = orchard
     field = Field(graph)
     field.sites.publish(site_markers(sites))
+    field.pose.publish(pose(*ROBOT))
+    field.map.publish(grid_message(occupancy_map))
+    time.sleep(0.3)
+    assert field.budget(60.0)['stage'] == 'first'
+    count = len(statuses(field.recorder))
+    for second in range(3):  # as slam_toolbox or a re-sent latched map: new stamps
+        again = grid_message(occupancy_map)
+        again.header.stamp = Time(sec=second + 1)
+        field.map.publish(again)
+        time.sleep(0.3)
+    time.sleep(0.5)
+    assert len(statuses(field.recorder)) == count, statuses(field.recorder)[count:]
+    changed = occupancy_map.occupancy.copy()
+    changed[120:130, 10:20] = 100  # a new obstacle in the headland
+    field.map.publish(grid_message(OccupancyMap(changed, occupancy_map.resolution,
+                                                occupancy_map.origin)))
+    assert wait_until(lambda: any(s.get('trigger') == 'map'
+                                  for s in statuses(field.recorder)[count:]), WAIT)
+
+
+def test_robot_inside_an_obstacle_snaps_or_is_refused(graph, orchard):
+    occupancy_map, sites = orchard
+    field = Field(graph)
+    field.sites.publish(site_markers([*sites, (4.45, 8.0)]))  # the last one 0.15 m inside
     field.map.publish(grid_message(occupancy_map))
     field.pose.publish(pose(4.0, 12.0))  # in the middle of a 0.6 m tree row (+ 0.3 m radius)
     time.sleep(0.3)
@@ -187,5 +221,30 @@ def test_robot_inside_an_obstacle_snaps_or_is_refused(graph, orchard):
     time.sleep(0.3)
     status = field.budget(60.0)
     assert status['stage'] == 'first' and 'robot snapped' in status['map_notes']
+    [(ns, id_, distance)] = json.loads(status['sites_moved'])
+    assert (ns, id_) == ('field', len(sites)) and 0.1 <= float(distance.split()[0]) <= 0.2
     start = field.latest('/planned_path').poses[0].pose.position
     assert math.hypot(start.x - 4.45, start.y - 12.0) <= 0.5
+
+
+def test_a_map_triggered_plan_is_refined_after_a_slow_preparation(graph, orchard):
+    occupancy_map, sites = orchard
+    field = Field(graph, {'active_search_iterations': 20, 'planning_time_limit': 0.5})
+    planner = graph.planners[-1]
+    build = planner._geodesics.grid
+
+    def slow_grid(*args):  # a large map's grid and geodesics take longer than the limit
+        time.sleep(1.0)
+        return build(*args)
+
+    field.sites.publish(site_markers(sites))
+    field.pose.publish(pose(*ROBOT))
+    time.sleep(0.3)
+    assert field.budget(60.0)['stage'] == 'refused'  # no map yet
+    planner._geodesics.grid = slow_grid
+    field.map.publish(grid_message(occupancy_map))
+    assert wait_until(lambda: any(s['stage'] == 'refined' and s['trigger'] == 'map'
+                                  for s in statuses(field.recorder)), WAIT)
+    [refined] = [s for s in statuses(field.recorder) if s['stage'] == 'refined']
+    assert refined['reason'] != 'no time left to refine', refined
+    assert float(refined['latency_s']) >= 1.0  # refined after the build, not cut by it

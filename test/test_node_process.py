@@ -10,6 +10,8 @@ import time
 import pytest
 from ros_helpers import (answers, DATA, Graph, make_bags, PLANNER, REPO, replay_lockstep,
                          start_planner_process, stop_process, Tracker, WAIT)
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from std_srvs.srv import Trigger
 
 from nco2_ros.ros.bags import read_bag, Replayer, wait_until
@@ -89,4 +91,55 @@ def test_bad_parameter_at_start_exits_with_a_message(graph, tmp_path):
     process.wait(timeout=WAIT)
     log = (tmp_path / 'planner.log').read_text()
     assert process.returncode == 2 and 'bad parameter' in log and 'p_f' in log, log
+    assert 'Traceback' not in log
+
+
+def test_no_lifecycle_request_stops_the_process(graph, tmp_path):
+    process = start_planner_process(['-p', 'autostart:=false', '-r', '__ns:=/abuse'], graph.env,
+                                    tmp_path / 'planner.log')
+    tester = graph.tester
+    change = tester.create_client(ChangeState, '/abuse/nco2_planner/change_state')
+    get_state = tester.create_client(GetState, '/abuse/nco2_planner/get_state')
+
+    def transition(transition_id=0, label=''):
+        request = ChangeState.Request(transition=Transition(id=transition_id, label=label))
+        return graph.call(change, request).success
+
+    try:
+        # Not valid while unconfigured: an unknown id, create, activate, cleanup, by label too.
+        for transition_id in (99, Transition.TRANSITION_CREATE, Transition.TRANSITION_ACTIVATE,
+                              Transition.TRANSITION_CLEANUP):
+            assert not transition(transition_id)
+        assert not transition(label='activate')
+        assert transition(Transition.TRANSITION_CONFIGURE)
+        assert not transition(Transition.TRANSITION_CONFIGURE)
+        assert transition(Transition.TRANSITION_ACTIVATE)
+        for transition_id in (Transition.TRANSITION_ACTIVATE, Transition.TRANSITION_CONFIGURE,
+                              Transition.TRANSITION_CLEANUP, 0, 99,
+                              Transition.TRANSITION_UNCONFIGURED_SHUTDOWN):
+            assert not transition(transition_id)
+        # A burst of requests whose client leaves before the answers.
+        burst = tester.create_client(ChangeState, '/abuse/nco2_planner/change_state')
+        assert burst.wait_for_service(timeout_sec=WAIT)
+        for _ in range(50):
+            burst.call_async(ChangeState.Request(transition=Transition(id=99)))
+        tester.destroy_client(burst)
+        time.sleep(1.0)
+        state = graph.call(get_state, GetState.Request()).current_state
+        assert state.id == State.PRIMARY_STATE_ACTIVE and process.poll() is None
+    finally:
+        code = stop_process(process)
+    log = (tmp_path / 'planner.log').read_text()
+    assert code == 0 and 'Traceback' not in log, log
+    assert 'lifecycle transition refused (id 99' in log
+
+
+@pytest.mark.parametrize('override', [
+    'qos_overrides./sample_sites.subscription.reliability:=garbage',
+    'qos_overrides./map.subscription.depth:=-5'])
+def test_bad_qos_override_at_start_exits_with_a_message(graph, tmp_path, override):
+    process = start_planner_process(['-p', override], graph.env, tmp_path / 'planner.log')
+    process.wait(timeout=WAIT)
+    log = (tmp_path / 'planner.log').read_text()
+    assert process.returncode == 2 and 'cannot subscribe to' in log, log
     assert 'Traceback' not in log

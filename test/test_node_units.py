@@ -1,5 +1,6 @@
 """The node's translation layer without a running node: messages <-> planner data."""
 
+import json
 import math
 import threading
 
@@ -16,13 +17,17 @@ import yaml
 
 from nco2_ros.ros.bags import BagMessage, read_bag, write_bag
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
-                                 MAX_BUDGET_SAMPLES, pose_point, reward_from_text, SiteTable,
-                                 stale)
-from nco2_ros.ros.outputs import (ErrorCode, headings, path_message, plan_markers,
-                                  status_message, status_values, WARN)
+                                 MAX_BUDGET_SAMPLES, misstamped, pose_point, reward_from_text,
+                                 SiteTable, stale)
+from nco2_ros.ros.outputs import (ErrorCode, headings, MAX_LISTED, path_message, plan_markers,
+                                  site_list, status_message, status_values, WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planner import LATCHED, POSE_QOS
-from nco2_ros.ros.planning import plan_first, plan_refined, PlanRequest
+from nco2_ros.generate import orchard_map, orchard_sites
+from nco2_ros.grid import GeodesicCache, OccupancyMap
+from nco2_ros.mission import with_allowance
+from nco2_ros.ros.planning import (keep_rest, MissionRisk, plan_first, plan_refined,
+                                   PlanRequest)
 
 
 def marker(ns, id_, x, y, text='1.0', frame='map', action=Marker.ADD):
@@ -80,7 +85,7 @@ def test_sites_near_the_robot_are_visited_until_deleted():
 
 @pytest.mark.parametrize('values, reason', [
     ([], 'no energy samples'), ([1.0, math.nan], 'non-finite'), ([math.inf], 'non-finite'),
-    ([-1.0, 2.0], 'energy <= 0'), ([0.0], 'energy <= 0'),
+    ([-1.0, 2.0], 'energy < 0'), ([-0.5], 'energy < 0'),
     ([1.0] * (MAX_BUDGET_SAMPLES + 1), 'more than')])
 def test_bad_energy_is_refused_with_a_reason(values, reason):
     with pytest.raises(InputError, match=reason):
@@ -89,6 +94,7 @@ def test_bad_energy_is_refused_with_a_reason(values, reason):
 
 def test_good_energy_and_poses_pass():
     assert energy_samples((3.0, 4.0), 'x').tolist() == [3.0, 4.0]
+    assert energy_samples((0.0,), 'x').tolist() == [0.0]  # an empty battery is a reading
     pose = PoseStamped()
     pose.header.frame_id = 'map'
     pose.pose.position.x = 2.0
@@ -115,6 +121,16 @@ def test_plan_markers_number_the_sites_in_visiting_order():
     assert markers[0].action == Marker.DELETEALL
     assert [m.text for m in markers if m.ns == 'plan_order'] == ['1', '2']
     assert len(next(m for m in markers if m.ns == 'plan_path').points) == 4
+
+
+def test_site_lists_are_json_whatever_the_namespace_holds():
+    keys = [('a b', 1), ('a', 2), ('x/y', 3)]  # joined by spaces, 'a b/1 a/2' was ambiguous
+    assert [tuple(key) for key in json.loads(site_list(keys))] == keys
+    notes = {key: f'why {key[1]}' for key in keys}
+    assert json.loads(site_list(keys, notes))[0] == ['a b', 1, 'why 1']
+    many = [('s', i) for i in range(MAX_LISTED + 7)]
+    listed = json.loads(site_list(many))
+    assert len(listed) == MAX_LISTED + 1 and listed[-1] == '... 7 more'
 
 
 def test_status_round_trip():
@@ -215,6 +231,33 @@ def test_huge_budgets_and_rewards_are_planned_not_emptied(energy, energy_per_met
     assert plan.result.meets_pf and len(plan.result.path) == 5  # all three sites
 
 
+def test_the_mission_allowance_is_not_moved_by_a_map_glitch():
+    occupancy_map, alleys = orchard_map(30.0, 24.0, 0.1, 4.0, 0.6, 3.0)
+    entries = tuple((('s', i), (float(x), float(y), 0.0), 1.0)
+                    for i, (x, y) in enumerate(orchard_sites(alleys, 8, 24.0, 3.0, seed=1)))
+    settings = Settings.from_mapping({'distance_source': 'map', 'method': 'baseline'})
+    cache, risk = GeodesicCache(), MissionRisk()
+
+    def replan(grid_map):
+        request = PlanRequest('map', (1.0, 1.0, 0.0), (1.0, 1.5, 0.0), entries,
+                              np.array([60.0, 61.0]), settings, grid_map)
+        layout = request.layout(cache)
+        allowance, rest = risk.allowance(request, layout)
+        problem = with_allowance(layout.problem, allowance)
+        plan = keep_rest(plan_first(problem, settings), problem, rest)
+        risk.follow(request, layout, plan.result, allowance)
+        return allowance, plan.result
+
+    allowance, before = replan(occupancy_map)
+    blocked = occupancy_map.occupancy.copy()
+    blocked[:30, 50:70] = 100  # the bottom headland closed for a moment: long detours
+    glitch, during = replan(OccupancyMap(blocked, occupancy_map.resolution, occupancy_map.origin))
+    restored, after = replan(occupancy_map)
+    assert glitch == pytest.approx(allowance) and restored == pytest.approx(allowance)
+    assert during.failure <= allowance and after.path == before.path
+    assert after.failure == pytest.approx(before.failure)
+
+
 def test_refinement_stops_when_newer_data_waits():
     settings = Settings.from_mapping({'method': 'baseline', 'active_search_iterations': 1000})
     interrupt = threading.Event()
@@ -283,7 +326,7 @@ def test_energy_spread_is_reproducible_quantiles_around_the_estimate():
     assert 8.0 < samples.std() < 10.0  # quantiles of N(100, 10) fall a little short of 10
     np.testing.assert_array_equal(samples, energy_spread(100.0, 0.1, 20))
     assert energy_spread(100.0, 0.0, 20).tolist() == [100.0]
-    assert energy_spread(0.0, 0.1, 20).tolist() == [0.0]  # left for energy_samples to refuse
+    assert energy_spread(0.0, 0.1, 20).tolist() == [0.0]  # an empty battery
     assert energy_spread(100.0, 0.3, 1000).min() > 0.0
 
 
@@ -294,6 +337,17 @@ def test_stale_stamps_are_named_and_zero_max_age_is_off():
     assert 'robot_pose is 10 s old' in stale(Time(sec=990), now, 1.0, 'robot_pose')
     assert 'no header stamp' in stale(Time(), now, 1.0, 'battery_status')
     assert stale(Time(sec=1_005), now, 1.0, 'robot_pose') is None  # ahead of this clock
+
+
+def test_future_and_out_of_order_stamps_are_named():
+    now = 1_000 * 10**9
+    assert misstamped(Time(sec=1_000, nanosec=900_000_000), now, 'robot_pose', None) is None
+    assert 'robot_pose is stamped 3.6e+03 s ahead' in misstamped(Time(sec=4_600), now,
+                                                                 'robot_pose', None)
+    assert misstamped(Time(sec=999), now, 'battery_status', Time(sec=999)) is None  # repeated
+    assert 'battery_status is stamped 1 s before the last one' in misstamped(
+        Time(sec=998), now, 'battery_status', Time(sec=999))
+    assert misstamped(Time(), now, 'battery_status', Time(sec=999)) is None  # unstamped
 
 
 def test_frameless_poses_and_markers_are_refused():

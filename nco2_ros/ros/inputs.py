@@ -28,6 +28,8 @@ Point = tuple[float, float, float]
 
 # Each distinct budget sample costs the exact failure check one matrix exponential.
 MAX_BUDGET_SAMPLES = 1000
+# Seconds a header stamp may lead the node clock: the clocks of two computers disagree.
+FUTURE_TOLERANCE = 1.0
 
 
 class InputError(ValueError):
@@ -150,7 +152,12 @@ def _some(items: Sequence[str], shown: int = 5) -> str:
 
 
 def energy_samples(values: Sequence[float], source: str) -> np.ndarray:
-    """Check remaining-energy samples: 1 to MAX_BUDGET_SAMPLES, finite, > 0."""
+    """
+    Check remaining-energy samples: 1 to MAX_BUDGET_SAMPLES, finite, >= 0.
+
+    Zero is a real reading (an empty battery): it must send the robot home, not be
+    refused and leave it following its sampling plan.
+    """
     energy = np.asarray(values, dtype=np.float64).ravel()
     if energy.size == 0:
         raise InputError(f'{source} holds no energy samples')
@@ -159,8 +166,8 @@ def energy_samples(values: Sequence[float], source: str) -> np.ndarray:
                          f'{MAX_BUDGET_SAMPLES}')
     if not np.all(np.isfinite(energy)):
         raise InputError(f'{source} holds non-finite energy (NaN or inf)')
-    if np.any(energy <= 0.0):
-        raise InputError(f'{source} holds energy <= 0 (min {energy.min():g})')
+    if np.any(energy < 0.0):
+        raise InputError(f'{source} holds energy < 0 (min {energy.min():g})')
     return energy
 
 
@@ -199,7 +206,7 @@ def energy_spread(energy: float, relative_std: float, count: int) -> np.ndarray:
 
     Evenly spaced quantiles (``(i + 0.5) / count``) instead of random draws:
     the same message always gives the same samples, without sampling noise.
-    Energy <= 0 stays as it is, for :func:`energy_samples` to refuse.
+    Energy <= 0 stays as it is: an empty battery, or for :func:`energy_samples` to refuse.
     """
     if relative_std == 0.0 or count == 1 or energy <= 0.0:
         return np.array([energy])
@@ -218,6 +225,30 @@ def stale(stamp: Time, now_ns: int, max_age: float, source: str) -> str | None:
     return f'stale input: {source} is {age:.3g} s old, more than max_input_age {max_age:g} s'
 
 
+def misstamped(stamp: Time, now_ns: int, source: str, last: Time | None) -> str | None:
+    """
+    Return why a stamp cannot be trusted, or None.
+
+    A stamp more than ``FUTURE_TOLERANCE`` ahead of the node clock would never go
+    stale; one older than the last accepted message of its stream is a late
+    delivery whose data is older than what is known (an older battery reading
+    would look like a recharge).  Zero stamps (unstamped) pass: ``stale`` decides.
+    """
+    stamp_ns = RosTime.from_msg(stamp).nanoseconds
+    if stamp_ns == 0:
+        return None
+    ahead = (stamp_ns - now_ns) * 1e-9
+    if ahead > FUTURE_TOLERANCE:
+        return (f'future stamp: {source} is stamped {ahead:.3g} s ahead of the node clock '
+                f'(more than {FUTURE_TOLERANCE:g} s)')
+    if last is not None:
+        behind = (RosTime.from_msg(last).nanoseconds - stamp_ns) * 1e-9
+        if behind > 0.0:
+            return (f'out of order: {source} is stamped {behind:.3g} s before the last one '
+                    'accepted')
+    return None
+
+
 def pose_point(message: PoseStamped, source: str) -> tuple[str, Point]:
     """Return the frame and position of a pose, or raise InputError if unusable."""
     if not message.header.frame_id:
@@ -234,6 +265,9 @@ def occupancy_map(message) -> OccupancyMap:
     info = message.info
     origin = info.origin
     orientation = origin.orientation
+    quaternion = (orientation.x, orientation.y, orientation.z, orientation.w)
+    if not all(math.isfinite(v) for v in quaternion):
+        raise InputError(f'map: non-finite origin orientation {quaternion}')
     # Rotated maps would need a transform of every point: refused, as by most of Nav2.
     if abs(orientation.x) + abs(orientation.y) + abs(orientation.z) > 1e-6:
         raise InputError('map: a rotated origin (yaw != 0) is not supported')

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from enum import IntEnum
+import json
 import math
 from typing import Mapping, Sequence
 
@@ -14,7 +15,9 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros.grid import OccupancyMap
-from nco2_ros.ros.inputs import Point
+from nco2_ros.ros.inputs import Point, SiteKey
+
+MAX_LISTED = 50  # sites listed in one status value (its count has a key of its own)
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -40,6 +43,22 @@ class ErrorCode(IntEnum):
     INVALID_MAP = 9  # the map is unusable, or the robot or depot cannot be placed on it
     INVALID_INPUT = 10  # a message was refused or partly ignored (stage input)
     INVALID_PROBLEM = 11  # the data form no valid problem (e.g. distances overflow)
+    BAD_STAMP = 12  # a header stamp ahead of the node clock, or older than the last accepted
+
+
+def site_list(keys: Sequence[SiteKey], notes: Mapping[SiteKey, str] | None = None) -> str:
+    """
+    Return sites as a JSON list for a status value: ``[["ns", id], ...]``.
+
+    With ``notes``, each entry is ``["ns", id, note]`` (why unreachable, how far
+    moved).  JSON because marker namespaces may hold spaces and slashes; at most
+    ``MAX_LISTED`` entries, then ``"... N more"`` (the count is in its own key).
+    """
+    entries: list[object] = [[ns, id_] if notes is None else [ns, id_, notes[(ns, id_)]]
+                             for ns, id_ in keys[:MAX_LISTED]]
+    if len(keys) > MAX_LISTED:
+        entries.append(f'... {len(keys) - MAX_LISTED} more')
+    return json.dumps(entries)
 
 
 def headings(points: Sequence[Point]) -> list[float]:

@@ -103,6 +103,9 @@ PARAMETERS: dict[str, Spec] = {
     'occupied_threshold': Spec(65, 'map: cells with occupancy >= this (0..100) are obstacles',
                                1, 100),
     'unknown_is_free': Spec(False, 'map: drive through unknown (-1) cells'),
+    'outside_is_occupied': Spec(True, 'map: space beyond the map\'s edge is an obstacle for '
+                                'inflation by robot_radius (as Nav2\'s costmaps), so no route '
+                                'runs closer than robot_radius to the edge'),
     'snap_tolerance': Spec(0.5, 'map: a robot, site or depot inside an obstacle moves to the '
                            'nearest drivable cell within this distance, else it is unreachable',
                            0.0, 10.0, unit='m'),
@@ -203,6 +206,7 @@ class Settings:
     robot_radius: float
     occupied_threshold: int
     unknown_is_free: bool
+    outside_is_occupied: bool
     snap_tolerance: float
     max_map_cells: int
     risk_policy: str
@@ -233,8 +237,10 @@ class Settings:
     @property
     def grid(self) -> GridSettings:
         """How the map becomes drivable space."""
-        return GridSettings(self.occupied_threshold, self.unknown_is_free, self.robot_radius,
-                            self.snap_tolerance, self.max_map_cells)
+        return GridSettings(occupied_threshold=self.occupied_threshold,
+                            unknown_is_free=self.unknown_is_free, robot_radius=self.robot_radius,
+                            snap_tolerance=self.snap_tolerance, max_cells=self.max_map_cells,
+                            outside_is_occupied=self.outside_is_occupied)
 
     @property
     def refines(self) -> bool:

@@ -44,9 +44,10 @@ from nco2_ros.estimate import EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.mission import with_allowance
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
-                                 key_text, occupancy_map, pose_point, SiteTable, stale)
+                                 key_text, misstamped, occupancy_map, pose_point, SiteTable,
+                                 stale)
 from nco2_ros.ros.outputs import (ERROR, ErrorCode, OK, path_message, plan_markers,
-                                  status_message, WARN)
+                                  site_list, status_message, WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planning import (keep_rest, Layout, MissionRisk, Plan, plan_first,
                                    plan_refined, PlanRefused, PlanRequest, time_left, warm_up)
@@ -71,6 +72,10 @@ SERVICE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 MAX_REASONS = 8  # distinct input problems repeated in a plan's status (each with its count)
 
 
+class StartupError(RuntimeError):
+    """The node cannot start as configured (e.g. a bad QoS override); the text says why."""
+
+
 @dataclass
 class Job:
     """One planning job: the data snapshot, or why none could be taken."""
@@ -81,6 +86,8 @@ class Job:
     request: PlanRequest | None = None
     layout: Layout | None = None
     allowance: float | None = None  # the plan's failure bound (P_f, or the mission's allowance)
+    prepared: float = 0.0  # monotonic time the graph (map grid, geodesics) was ready
+    preparation: float | None = None  # seconds it took
     refusal: str = ''
     code: ErrorCode = ErrorCode.NONE
     issues: list[str] = field(default_factory=list)
@@ -103,7 +110,7 @@ class PlannerNode(LifecycleNode):
         self._active = False
         self._stopping = False
         self._worker: threading.Thread | None = None
-        self._subscriptions: list = []  # these, the service and the publishers: by configure
+        self._inputs: list = []  # subscriptions (rclpy keeps its own _subscriptions); by configure
         self._service = None
         self._path_pub = self._waypoints_pub = self._markers_pub = self._status_pub = None
         self._clear_data()
@@ -117,9 +124,13 @@ class PlannerNode(LifecycleNode):
             self.declare_parameter(name, spec.default, descriptor(name))
         self._settings = self._read_settings()
         self.add_post_set_parameters_callback(self._parameters_changed)
+        self._configure_error: str | None = None
+        self._guard_lifecycle_services()
         if self._settings.autostart:
             if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
                 self.trigger_activate()
+            elif self._configure_error is not None:
+                raise StartupError(self._configure_error)
         else:
             self.get_logger().info('unconfigured: waiting for a lifecycle manager')
 
@@ -137,6 +148,8 @@ class PlannerNode(LifecycleNode):
         self._geodesics = GeodesicCache()  # used by the planning thread only
         self._risk = MissionRisk()  # likewise
         self._budget_updates = 0
+        self._last_stamps: dict[str, object] = {}  # source -> stamp of its newest accepted
+        self._clock_seen = 0  # node clock at the latest stamp check (ns)
         self._pending: list[tuple[str, float]] = []
         self._waiting_for: str | None = None  # the input a refused plan lacked
         self._issues: dict[str, int] = {}  # input problems for the next plan: text -> count
@@ -144,7 +157,47 @@ class PlannerNode(LifecycleNode):
 
     # Lifecycle.
 
+    def _guard_lifecycle_services(self) -> None:
+        """
+        Make an invalid lifecycle request a refusal instead of the end of the process.
+
+        rclpy raises out of the executor for a transition the state machine does not
+        have (``activate`` while active, id 99, ...) and for a response whose client
+        has gone; a stack that retries transitions would lose its planner.
+        """
+        service = self._service_change_state
+        change_state = service.callback
+
+        def refuse_invalid(request, response):
+            try:
+                return change_state(request, response)
+            except Exception as error:  # rclpy's RCLError: no such transition from here
+                transition = request.transition
+                self.get_logger().warning(
+                    f'lifecycle transition refused (id {transition.id}, label '
+                    f'{transition.label!r}) in state {self._state_machine.current_state[1]!r}:'
+                    f' {error}')
+                response.success = False
+                return response
+
+        service.callback = refuse_invalid
+        for lifecycle_service in self._services:
+            self._guard_responses(lifecycle_service)
+
+    def _guard_responses(self, service) -> None:
+        """Log, instead of raising, when a service's response cannot be sent."""
+        send = service.send_response
+
+        def send_or_warn(response, header) -> None:
+            try:
+                send(response, header)
+            except Exception as error:  # the requester is gone: nothing to answer
+                self._warn(f'{service.srv_name}: response not sent: {error}')
+
+        service.send_response = send_or_warn
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._configure_error = None
         self._settings = self._read_settings()
         self._path_pub = self.create_lifecycle_publisher(Path, 'planned_path', LATCHED)
         self._waypoints_pub = self.create_lifecycle_publisher(Path, 'planned_waypoints', LATCHED)
@@ -162,11 +215,18 @@ class PlannerNode(LifecycleNode):
                   (PoseStamped, 'robot_pose', self._on_robot_pose, POSE_QOS),
                   (PoseStamped, 'depot_pose', self._on_depot_pose, DEPOT_QOS),
                   (OccupancyGrid, 'map', self._on_map, LATCHED)]
-        self._subscriptions = [self.create_subscription(kind, topic, callback, qos,
-                                                        qos_overriding_options=overridable)
-                               for kind, topic, callback, qos in inputs]
+        try:
+            for kind, topic, callback, qos in inputs:
+                self._inputs.append(self.create_subscription(
+                    kind, topic, callback, qos, qos_overriding_options=overridable))
+        except Exception as error:  # a bad qos_overrides.* parameter: refuse to configure
+            self._configure_error = f'cannot subscribe to {topic!r}: {error}'
+            self.get_logger().error(f'configure failed: {self._configure_error}')
+            self._release()
+            return TransitionCallbackReturn.FAILURE
         self._service = self.create_service(Trigger, '~/replan', self._on_replan,
                                             qos_profile=SERVICE_QOS)
+        self._guard_responses(self._service)
         try:
             self._log_fallback(warm_up(self._settings))
         except Exception as error:  # not fatal: a real plan reports its own failure
@@ -213,9 +273,9 @@ class PlannerNode(LifecycleNode):
     def _release(self) -> None:
         """Stop the planning thread; drop subscriptions, service, publishers and data."""
         self._stop_worker()
-        for subscription in self._subscriptions:
+        for subscription in self._inputs:
             self.destroy_subscription(subscription)
-        self._subscriptions = []
+        self._inputs = []
         if self._service is not None:
             self.destroy_service(self._service)
             self._service = None
@@ -287,17 +347,15 @@ class PlannerNode(LifecycleNode):
 
     def _on_battery(self, message: BatteryState) -> None:
         settings = self._settings
-        reason = stale(message.header.stamp, self._now_ns(), settings.max_input_age,
-                       'battery_status')
-        if reason is not None:
-            self._input_problem(f'{reason}; update ignored, the last plan stays',
-                                code=ErrorCode.STALE_INPUT)
+        if not self._stamp_usable(message.header.stamp, 'battery_status',
+                                  'update ignored, the last plan stays'):
             return
         try:
             energy = battery_energy(message, settings.battery_capacity_wh)
         except InputError as error:
             self._input_problem(f'{error}; update ignored, the last plan stays')
             return
+        self._accept_stamp(message.header.stamp, 'battery_status')
         self._energy_update(energy_spread(energy, settings.energy_uncertainty,
                                           settings.battery_samples), 'battery_status')
 
@@ -326,18 +384,38 @@ class PlannerNode(LifecycleNode):
         per_meter = settings.energy_per_meter
         return self._energy_filter.update(energy / per_meter, [driven]) * per_meter
 
+    def _stamp_usable(self, stamp, source: str, consequence: str) -> bool:
+        """Whether a message's stamp is fresh, not ahead of the clock and in order; else report."""
+        now = self._now_ns()
+        with self._wake:
+            if now < self._clock_seen:  # the clock jumped back (a restarted bag, sim time)
+                self._last_stamps.clear()
+            self._clock_seen = now
+            last = self._last_stamps.get(source)
+        reason = stale(stamp, now, self._settings.max_input_age, source)
+        code = ErrorCode.STALE_INPUT
+        if reason is None:
+            reason, code = misstamped(stamp, now, source, last), ErrorCode.BAD_STAMP
+        if reason is None:
+            return True
+        self._input_problem(f'{reason}; {consequence}', code=code)
+        return False
+
+    def _accept_stamp(self, stamp, source: str) -> None:
+        with self._wake:
+            self._last_stamps[source] = stamp
+
     def _pose(self, message: PoseStamped, source: str):
         """Return the frame and point of a fresh, usable pose; else report why and None."""
-        reason = stale(message.header.stamp, self._now_ns(), self._settings.max_input_age,
-                       source)
-        if reason is not None:
-            self._input_problem(f'{reason}; pose ignored', code=ErrorCode.STALE_INPUT)
+        if not self._stamp_usable(message.header.stamp, source, 'pose ignored'):
             return None
         try:
-            return pose_point(message, source)
+            pose = pose_point(message, source)
         except InputError as error:
             self._input_problem(f'{error}; pose ignored')
             return None
+        self._accept_stamp(message.header.stamp, source)
+        return pose
 
     def _on_robot_pose(self, message: PoseStamped) -> None:
         pose = self._pose(message, 'robot_pose')
@@ -377,6 +455,8 @@ class PlannerNode(LifecycleNode):
                                 code=ErrorCode.INVALID_MAP)
             return
         with self._wake:
+            if self._map is not None and received.digest == self._map.digest:
+                return  # republished unchanged (slam_toolbox, a latched map re-sent)
             self._map = received
             if self._settings.distance_source != 'map' and not self._map_warned:
                 self._map_warned = True
@@ -482,7 +562,8 @@ class PlannerNode(LifecycleNode):
             goal = self._goal[1] if self._goal is not None else (
                 settings.goal_x, settings.goal_y, 0.0)
             job.request = PlanRequest(self._robot[0], self._robot[1], goal, sites,
-                                      self._energy, settings, self._map)
+                                      self._energy, settings, self._map,
+                                      frozenset(self._sites.visited))
         return job
 
     def _run(self, job: Job) -> None:
@@ -490,9 +571,12 @@ class PlannerNode(LifecycleNode):
             self._warn('triggers arrived while planning; planning once on the newest data')
             job.issues.append(f'{len(job.triggers)} triggers coalesced into this plan')
         if job.request is not None:
+            started = time.monotonic()
             try:
                 job.layout = job.request.layout(self._geodesics)
                 problem = job.layout.problem
+                job.prepared = time.monotonic()
+                job.preparation = job.prepared - started
             except PlanRefused as error:
                 job.refuse(error.code, str(error))
             except ValueError as error:
@@ -512,11 +596,9 @@ class PlannerNode(LifecycleNode):
         self._log_fallback(first)
         result = first.result
         if not result.meets_pf:
-            bound = ('P_f' if settings.risk_policy == 'per_plan'
-                     else 'the mission\'s risk allowance')
             # A stale plan would keep the robot sampling: head home along the safest way.
-            reason = (f'return to depot: no plan within {bound} = {problem.p_f:.3g}; the '
-                      f'least-risk route home fails with probability {result.failure:.3g}')
+            reason = (f'return to depot: no plan within {bound_text(settings, job.allowance)}; '
+                      f'the least-risk route home fails with probability {result.failure:.3g}')
             self._warn(reason)
             job.code = ErrorCode.NO_VALID_PATH
             self._publish_plan(job, first, level=ERROR, stage='failed', reason=reason)
@@ -524,7 +606,9 @@ class PlannerNode(LifecycleNode):
         self._publish_plan(job, first)
         if not settings.refines or self._interrupt.is_set():
             return
-        seconds = time_left(settings, job.triggered, result.runtime)
+        # From when the graph was ready: a new map's grid and geodesics can take longer
+        # than the whole limit, and the plan made on them would never be refined.
+        seconds = time_left(settings, job.prepared, result.runtime)
         if seconds <= 0.0:
             self._publish_status(job, OK, 'refined', 'no time left to refine', first,
                                  published=False)
@@ -563,7 +647,7 @@ class PlannerNode(LifecycleNode):
         self.get_logger().info(
             f'plan {job.seq} ({plan.stage}, {plan.method}): {len(points) - 2} sites, reward '
             f'{result.reward:.3f}, failure {result.failure:.4f} ({result.failure_method}) '
-            f'<= {job.allowance:.3g} ({request.settings.risk_policy}), '
+            f'<= {bound_text(request.settings, job.allowance)}, '
             f'{result.runtime * 1e3:.0f} ms')
 
     def _publish_status(self, job: Job, level: bytes, stage: str, reason: str,
@@ -585,31 +669,40 @@ class PlannerNode(LifecycleNode):
         values['risk_policy'] = settings.risk_policy
         if job.allowance is not None:
             values['risk_allowance'] = job.allowance
+            values['bound'] = job.allowance
+            values['bound_name'] = bound_name(settings)
             if plan is not None:
                 values['risk_unused'] = max(job.allowance - plan.result.failure, 0.0)
         if job.layout is not None:
-            values['sites_unreachable'] = len(job.layout.unreachable)
-            values['unreachable_sites'] = ' '.join(key_text(k) for k in job.layout.unreachable)
-            if job.layout.notes:
-                values['map_notes'] = '; '.join(job.layout.notes)
+            layout = job.layout
+            values['sites_unreachable'] = len(layout.unreachable)
+            values['unreachable_sites'] = site_list(layout.unreachable, layout.reasons)
+            values['sites_moved'] = site_list([key for key, _ in layout.moved],
+                                              dict(layout.moved))
+            if layout.notes:
+                values['map_notes'] = '; '.join(layout.notes)
         if plan is not None:
             result = plan.result
             values.update({
                 'method': plan.method, 'fallback': plan.fallback,
                 'expected_reward': result.reward, 'failure_probability': result.failure,
                 'failure_method': result.failure_method, 'failure_stderr': result.failure_stderr,
-                'meets_p_f': result.meets_pf, 'sites_planned': len(result.path) - 2,
-                'plan_sites': ' '.join(key_text(k) for k in job.layout.path_keys(result.path)),
+                # Against P_f itself: a mission allowance may be above it.
+                'meets_p_f': result.failure <= settings.p_f, 'within_bound': result.meets_pf,
+                'sites_planned': len(result.path) - 2,
+                'plan_sites': site_list(job.layout.path_keys(result.path)),
                 'route_length_m': float(job.layout.path_length(result.path)),
                 'planning_time_s': result.runtime,
             })
+        if job.preparation is not None:
+            values['preparation_s'] = job.preparation
         values['latency_s'] = time.monotonic() - job.triggered
         summary = reason
         if values['published'] and stage != 'failed':
             summary = '; '.join(filter(None, [
                 f'{stage} plan: {values["sites_planned"]} sites, reward '
                 f'{values["expected_reward"]:.3f}, failure {values["failure_probability"]:.4f}'
-                f' <= P_f {settings.p_f:g}', reason]))
+                f' <= {bound_text(settings, job.allowance)}', reason]))
         self._status_pub.publish(status_message(
             self.get_clock().now().to_msg(), self._status_name(), level, summary, values))
 
@@ -634,6 +727,18 @@ class PlannerNode(LifecycleNode):
                                       f'({plan.fallback}); planning with {plan.method}')
 
 
+def bound_name(settings: Settings) -> str:
+    """Name the bound a plan is checked against under the settings' risk policy."""
+    return 'mission allowance' if settings.risk_policy == 'mission' else 'P_f'
+
+
+def bound_text(settings: Settings, bound: float) -> str:
+    """Describe a plan's bound, e.g. ``allowance 0.123 (mission; P_f 0.1)`` or ``P_f 0.1``."""
+    if settings.risk_policy == 'mission':
+        return f'allowance {bound:.4g} (mission; P_f {settings.p_f:g})'
+    return f'P_f {settings.p_f:g}'
+
+
 def main(args=None) -> None:
     if 'OMP_NUM_THREADS' not in os.environ:
         # The problems are small: torch's intra-op threads gain nothing, and where other
@@ -643,7 +748,7 @@ def main(args=None) -> None:
     rclpy.init(args=args)
     try:
         node = PlannerNode()
-    except ParameterException as error:
+    except (ParameterException, StartupError) as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(f'bad parameter: {error}')
         rclpy.try_shutdown()
         raise SystemExit(2) from None

@@ -13,10 +13,11 @@ early when newer data arrives.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 import threading
 import time
+from typing import Mapping
 
 import numpy as np
 
@@ -31,6 +32,8 @@ from nco2_ros.ros.params import Settings
 from nco2_ros.solve import warm_up_problem
 from nco2_ros.stop import Progress
 
+EMPTY_BUDGET = 1e-9  # meters: a Problem's budget must be > 0
+
 
 @dataclass(frozen=True)
 class PlanRequest:
@@ -43,11 +46,17 @@ class PlanRequest:
     energy: np.ndarray  # remaining-energy samples
     settings: Settings
     occupancy_map: OccupancyMap | None = None  # the latest map, when one arrived
+    visited: frozenset[SiteKey] = frozenset()  # sites the robot has reached
 
     @property
     def budget(self) -> np.ndarray:
-        """Travel budget samples in meters."""
-        return self.energy / self.settings.energy_per_meter
+        """
+        Travel budget samples in meters.
+
+        An empty battery (energy 0) becomes a budget every move exceeds, so its
+        plan is the least-risk way home with an ERROR status instead of none.
+        """
+        return np.maximum(self.energy / self.settings.energy_per_meter, EMPTY_BUDGET)
 
     def points(self) -> list[Point]:
         """Vertex positions: robot, sites, goal."""
@@ -95,9 +104,13 @@ class PlanRequest:
         notes = tuple(f'{label} {joint.note}' for label, joint in (
             ('robot', found.joints[0]), ('depot', found.joints[-1])) if joint.note)
         positions = [(*found.joints[v].position, 0.0) for v in instance.vertices]
+        site_of = {v: self.sites[v - 1][0] for v in range(1, goal)}
+        moved = tuple((site_of[m.index], f'{m.distance:.2f} m') for m in instance.moved
+                      if m.index in site_of)
         return Layout(tuple(self.sites[v - 1] for v in instance.vertices[1:-1]),
-                      tuple(self.sites[v - 1][0] for v in instance.unreachable), positions,
-                      instance.problem, instance, notes)
+                      tuple(site_of[v] for v in instance.unreachable), positions,
+                      instance.problem, instance, notes,
+                      {site_of[v]: reason for v, reason in instance.reasons.items()}, moved)
 
 
 class PlanRefused(ValueError):
@@ -123,6 +136,8 @@ class Layout:
     problem: Problem
     instance: MapInstance | None = None
     notes: tuple[str, ...] = ()  # e.g. a robot snapped out of an obstacle
+    reasons: Mapping[SiteKey, str] = field(default_factory=dict)  # why each is unreachable
+    moved: tuple[tuple[SiteKey, str], ...] = ()  # sites snapped out of obstacles: how far
 
     def path_keys(self, path: tuple[int, ...]) -> list[SiteKey]:
         """Return the site keys of a path's inner vertices, in visiting order."""
@@ -135,6 +150,17 @@ class Layout:
     def stops(self, path: tuple[int, ...]) -> list[Point]:
         """Return the sites in visiting order, then the goal (not the robot's own position)."""
         return [self.points[v] for v in path[1:]]
+
+    def distance_from(self, point: Point, vertex: int) -> float:
+        """
+        Return how far ``point`` is from a vertex on this graph (inf if it cannot get there).
+
+        With a map, the point is joined to this layout's grid and looked up in the
+        vertex's distance field, so a later map does not change the answer.
+        """
+        if self.instance is None:
+            return math.dist(point[:2], self.points[vertex][:2])
+        return self.instance.geodesics.distance_from(point[:2], self.instance.vertices[vertex])
 
     def route(self, path: tuple[int, ...], spacing: float = 0.5) -> list[Point]:
         """
@@ -158,19 +184,30 @@ class MissionRisk:
     what the plans before left unused; the rest itself is kept unless a plan
     collects more within that.  Between energy updates the robot may be
     anywhere on a leg, so the failure of the leg in progress is not credited
-    back (which only makes the allowance smaller).  A new mission starts (the
-    allowance is ``(1 - risk_margin) P_f`` again) when nothing has been planned yet, ``P_f``
-    changed, the energy rose by more than ``RECHARGE`` (a charged or swapped
-    battery) or the robot is back at the depot with no sites left in its plan.
-    The allowance never exceeds ``max_plan_risk`` (an estimate revised sharply
-    down would otherwise let the robot follow a plan that is likely to fail);
-    capping only lowers it, so the mission's bound still holds.
+    back (which only makes the allowance smaller).
+
+    The rest is accounted on the graph its plan was made on (the depot, map and
+    sites of that plan), from where the robot is now: only energy spent and energy
+    information move the allowance.  A changed depot, map or site set is not news
+    about the energy; measured on the new graph, a depot glitched away and back,
+    or a map briefly blocked, ratcheted the allowance up for good, and a deleted
+    site shrank it for good.  The new plan still has to fit the allowance on the
+    graph as it is now.
+
+    A new mission starts (the allowance is ``(1 - risk_margin) P_f`` again) when
+    nothing has been planned yet, ``P_f`` changed, the energy rose by more than
+    ``RECHARGE`` (a charged or swapped battery) or the robot is back at the depot
+    with no sites left in its plan.  The allowance never exceeds
+    ``max_plan_risk`` (an estimate revised sharply down would otherwise let the
+    robot follow a plan that is likely to fail); capping only lowers it, so the
+    mission's bound still holds.
     """
 
     RECHARGE = 0.05  # relative rise of the mean energy read as a recharge
 
     def __init__(self) -> None:
         self.followed: tuple[SiteKey, ...] | None = None  # the stops of the plan followed
+        self.layout: Layout | None = None  # the graph the followed plan was made on
         self.slack = 0.0  # allowance the followed plan left unused
         self.p_f: float | None = None
         self.energy: float | None = None
@@ -183,19 +220,35 @@ class MissionRisk:
         if (self.followed is None or self.p_f != settings.p_f
                 or energy > (1.0 + self.RECHARGE) * self.energy
                 or (not self.followed and at_depot)):
-            self.followed, self.slack = None, 0.0
+            self.followed, self.layout, self.slack = None, None, 0.0
             return (1.0 - settings.risk_margin) * settings.p_f, None
         vertex = {key: v for v, (key, _, _) in enumerate(layout.sites, start=1)}
         goal = layout.problem.num_vertices - 1
         rest = (0, *(vertex[key] for key in self.followed if key in vertex), goal)
-        failure = layout.problem.cost_model.exceedance(
-            layout.problem.path_distances(rest), layout.problem.budget)
+        failure = self.rest_failure(request)
         return min(self.slack + failure, max(settings.max_plan_risk, settings.p_f)), rest
+
+    def rest_failure(self, request: PlanRequest) -> float:
+        """Return the failure of the followed rest on its own graph, from the robot, now."""
+        followed = self.layout
+        index = {key: v for v, (key, _, _) in enumerate(followed.sites, start=1)}
+        goal = followed.problem.num_vertices - 1
+        remaining = [key for key in self.followed if key not in request.visited]
+        rest = [*(index[key] for key in remaining), goal]
+        first = followed.distance_from(request.start, rest[0])
+        if not math.isfinite(first):
+            # Off the followed graph (where its map had an obstacle): the straight line, the
+            # shortest any map can give, so that this never raises the allowance.
+            first = math.dist(request.start[:2], followed.points[rest[0]][:2])
+        legs = np.array([first, *followed.problem.path_distances(rest)])
+        budget = np.maximum(request.energy / request.settings.energy_per_meter, EMPTY_BUDGET)
+        return float(followed.problem.cost_model.exceedance(legs, budget))
 
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
                allowance: float) -> None:
         """Record the plan just published."""
         self.followed = tuple(layout.path_keys(result.path))
+        self.layout = layout
         self.slack = max(allowance - result.failure, 0.0)
         self.p_f = request.settings.p_f
         self.energy = float(request.energy.mean())
@@ -282,15 +335,15 @@ def _solve(problem, params, stop, settings, stage) -> Plan:
     return Plan(solve(problem, params, stop, seed=settings.seed), stage, params.method, '')
 
 
-def time_left(settings: Settings, triggered: float, first_duration: float) -> float:
+def time_left(settings: Settings, since: float, first_duration: float) -> float:
     """
-    Return the search time left to the refined plan.
+    Return the search time left to the refined plan, ``planning_time_limit`` after ``since``.
 
     The refined solve predicts the heatmap again, checks the clock only between
     iterations and ends with one more walk and its failure checks: about three
     times what the first plan took (measured with 50 sites), kept in reserve.
     """
-    elapsed = time.monotonic() - triggered
+    elapsed = time.monotonic() - since
     return settings.planning_time_limit - elapsed - 3.0 * first_duration
 
 

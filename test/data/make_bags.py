@@ -148,7 +148,7 @@ def build_bad_input() -> Bag:
     bag.samples([80.0, 82.0, 78.0], expect=[('first', 'default_reward used')])
     bag.samples([float('nan'), 80.0], expect=[('input', 'non-finite energy')])
     bag.samples([float('inf')], expect=[('input', 'non-finite energy')])
-    bag.samples([-5.0, 80.0], expect=[('input', 'energy <= 0')])
+    bag.samples([-5.0, 80.0], expect=[('input', 'energy < 0')])
     bag.samples([], expect=[('input', 'no energy samples')])
     bag.energy(float('nan'), expect=[('input', 'non-finite energy')])
     bag.sites([], expect=[('input', 'no markers')])
