@@ -9,9 +9,13 @@ a new message (a content lookup) and for a map with one cell changed.  Node:
 the ``planner`` executable with ``distance_source: map`` on a 60 m x 50 m
 orchard at 0.1 m with 50 sites: the first plan after the map arrives and after
 site-set changes (target <= 1 s after the trigger), then budget updates with a
-moving robot (target: first path p95 <= 50 ms).
+moving robot (target: first path p95 <= 50 ms).  Warehouse node: the executable
+on the warehouse map with 100 sites: the map-triggered plan is refined within
+``planning_time_limit`` after the map's preparation, the same map republished is
+not replanned, one changed cell is.
 
-    .venv/bin/python benchmarks/map_geodesics.py [--updates 30] [--parts library,warehouse,node]
+    .venv/bin/python benchmarks/map_geodesics.py [--updates 30]
+        [--parts library,warehouse,node,warehouse_node]
 """
 
 import argparse
@@ -254,10 +258,86 @@ def node(updates):
     return 0
 
 
+def warehouse_node(count=100, limit=1.0):
+    """
+    Time the planner process on the warehouse map: a map-triggered plan, republished maps.
+
+    The map's preparation (grid, 101 fields) takes about as long as
+    ``planning_time_limit``; the plan it triggers must still be refined within the
+    limit after it.  The same map sent again (new stamps) must not replan; one
+    changed cell must.
+    """
+    occupancy_map = warehouse_map()
+    rng = np.random.default_rng(0)
+    cells = np.argwhere(DrivableGrid(occupancy_map, SETTINGS).free)
+    sites = occupancy_map.origin + (cells[rng.choice(len(cells), count)][:, ::-1] + 0.5) \
+        * occupancy_map.resolution
+    overrides = ['distance_source:=map', 'robot_radius:=0.3', f'goal_x:={DEPOT[0]}',
+                 f'goal_y:={DEPOT[1]}', f'planning_time_limit:={limit}']
+    bench = Bench(overrides, 'map_geodesics_warehouse')
+    map_pub = bench.publisher(OccupancyGrid, 'map', LATCHED)
+    sites_pub = bench.publisher(MarkerArray, 'sample_sites', SITES_QOS)
+    pose_pub = bench.publisher(PoseStamped, 'robot_pose', POSE_QOS)
+    budget_pub = bench.publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
+    pose = PoseStamped()
+    pose.header.frame_id = 'map'
+    pose.pose.position.x, pose.pose.position.y = ROBOT
+
+    def settled(trigger, start):
+        return next((s for _, s in bench.statuses()[start:] if s['trigger'] == trigger
+                     and s['stage'] in ('refined', 'failed')), None)
+
+    try:
+        if not wait_until(bench.connected, TIMEOUT):
+            print(f'planner did not come up, see {bench.log_dir / "planner.log"}')
+            return 1
+        sites_pub.publish(markers(sites, 'site'))
+        tester_timer = bench.node.create_timer(0.1, lambda: pose_pub.publish(pose))
+        time.sleep(1.0)
+        budget_pub.publish(Float64MultiArray(data=rng.normal(150.0, 5.0, 20).tolist()))
+        assert wait_until(lambda: any(s['stage'] == 'refused' for _, s in bench.statuses()),
+                          TIMEOUT)
+        message = occupancy_grid_message(occupancy_map, Time())
+        start = len(bench.statuses())
+        map_pub.publish(message)
+        assert wait_until(lambda: settled('map', start), TIMEOUT), bench.log_dir
+        first = next(s for _, s in bench.statuses()[start:] if s['stage'] == 'first')
+        refined = settled('map', start)
+        count = len(bench.statuses())
+        for second in range(5):
+            message.header.stamp = Time(sec=second + 1)
+            map_pub.publish(message)
+            time.sleep(0.5)
+        time.sleep(1.0)
+        replans = len(bench.statuses()) - count
+        changed = occupancy_map.occupancy.copy()
+        changed[tuple(cells[0])] = 100
+        start = len(bench.statuses())
+        map_pub.publish(occupancy_grid_message(
+            OccupancyMap(changed, occupancy_map.resolution, occupancy_map.origin), Time()))
+        assert wait_until(lambda: settled('map', start), TIMEOUT), bench.log_dir
+        again = settled('map', start)
+        tester_timer.cancel()
+    finally:
+        bench.close()
+    preparation = float(first['preparation_s'])
+    print(f'node on the warehouse ({occupancy_map.occupancy.size} cells, {len(sites)} sites, '
+          f'method {first["method_requested"]}, planning_time_limit {limit:g} s, load '
+          f'{os.getloadavg()[0]:.1f})')
+    refined_at = float(refined['latency_s'])
+    print(f'map -> first plan {float(first["latency_s"]):.2f} s (preparation {preparation:.2f} '
+          f's), refined plan {refined_at:.2f} s: {refined["reason"] or "published"} '
+          f'({refined_at - preparation:.2f} s after the preparation); reward '
+          f'{first["expected_reward"]} -> {refined["expected_reward"]}')
+    print(f'same map republished 5 times: {replans} statuses (no replan); one cell changed: '
+          f'replanned, refined {float(again["latency_s"]):.2f} s after the map')
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--updates', type=int, default=30)
-    parser.add_argument('--parts', default='library,warehouse,node')
+    parser.add_argument('--parts', default='library,warehouse,node,warehouse_node')
     args = parser.parse_args()
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
@@ -266,8 +346,10 @@ def main() -> int:
         library()
     if 'warehouse' in parts:
         warehouse()
-    if 'node' in parts:
-        return node(args.updates)
+    if 'node' in parts and node(args.updates):
+        return 1
+    if 'warehouse_node' in parts:
+        return warehouse_node()
     return 0
 
 
