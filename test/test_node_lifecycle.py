@@ -83,6 +83,15 @@ class Inputs:
         self.budget.publish(Float64MultiArray(data=[float(v) for v in values]))
 
 
+def start(graph, namespace, parameters, *topics):
+    """Start a planner in ``namespace``; return its recorder and inputs matched on ``topics``."""
+    graph.planner(parameters, namespace=namespace)
+    recorder = graph.recorder(namespace)
+    inputs = Inputs(graph, namespace)
+    inputs.wait(*(getattr(inputs, topic) for topic in topics))
+    return recorder, inputs
+
+
 def next_answer(recorder, count, stage=None):
     """Wait for the answer after the first ``count``; return it."""
     assert wait_until(lambda: len(answers(recorder)) > count, WAIT), answers(recorder)[count:]
@@ -161,11 +170,9 @@ def test_lifecycle_transitions_through_the_services(graph):
 
 
 def test_battery_status_is_turned_into_budget_samples(graph):
-    graph.planner({**FIRST_ONLY, 'battery_capacity_wh': 100.0, 'energy_uncertainty': 0.1,
-                   'battery_samples': 10, 'energy_per_meter': 0.5}, namespace='/battery')
-    recorder = graph.recorder('/battery')
-    inputs = Inputs(graph, '/battery')
-    inputs.wait(inputs.sites, inputs.pose, inputs.battery)
+    parameters = {**FIRST_ONLY, 'battery_capacity_wh': 100.0, 'energy_uncertainty': 0.1,
+                  'battery_samples': 10, 'energy_per_meter': 0.5}
+    recorder, inputs = start(graph, '/battery', parameters, 'sites', 'pose', 'battery')
     inputs.send_sites()
     inputs.send_pose()
     nan = float('nan')
@@ -186,10 +193,8 @@ def test_battery_status_is_turned_into_budget_samples(graph):
 
 
 def test_stale_and_frameless_inputs_are_refused_and_a_refused_plan_is_retried(graph):
-    graph.planner({**FIRST_ONLY, 'max_input_age': 1.5}, namespace='/stale')
-    recorder = graph.recorder('/stale')
-    inputs = Inputs(graph, '/stale')
-    inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
+    recorder, inputs = start(graph, '/stale', {**FIRST_ONLY, 'max_input_age': 1.5},
+                             'sites', 'pose', 'budget', 'depot')
     inputs.send_sites()
     inputs.send_budget(20.0)
     refused = next_answer(recorder, 0, 'refused')
@@ -220,10 +225,7 @@ def test_stale_and_frameless_inputs_are_refused_and_a_refused_plan_is_retried(gr
 
 
 def test_a_changed_depot_or_site_set_is_planned_at_once(graph):
-    graph.planner(FIRST_ONLY, namespace='/changes')
-    recorder = graph.recorder('/changes')
-    inputs = Inputs(graph, '/changes')
-    inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
+    recorder, inputs = start(graph, '/changes', FIRST_ONLY, 'sites', 'pose', 'budget', 'depot')
     inputs.send_sites()
     inputs.send_pose()
     inputs.send_budget(20.0)
@@ -266,10 +268,7 @@ def test_qos_overrides_let_a_volatile_sites_publisher_through(graph):
 
 
 def test_status_names_the_mission_allowance_it_checked_against(graph):
-    graph.planner(FIRST_ONLY, namespace='/honest')
-    recorder = graph.recorder('/honest')
-    inputs = Inputs(graph, '/honest')
-    inputs.wait(inputs.sites, inputs.pose, inputs.budget)
+    recorder, inputs = start(graph, '/honest', FIRST_ONLY, 'sites', 'pose', 'budget')
     inputs.send_sites()
     inputs.send_pose()
     inputs.send_budget(20.0)
@@ -290,10 +289,7 @@ def test_status_names_the_mission_allowance_it_checked_against(graph):
 
 
 def test_the_allowance_moves_with_energy_not_with_the_problem(graph):
-    graph.planner(FIRST_ONLY, namespace='/glitch')
-    recorder = graph.recorder('/glitch')
-    inputs = Inputs(graph, '/glitch')
-    inputs.wait(inputs.sites, inputs.pose, inputs.budget, inputs.depot)
+    recorder, inputs = start(graph, '/glitch', FIRST_ONLY, 'sites', 'pose', 'budget', 'depot')
     inputs.send_sites()
     inputs.send_pose()
     inputs.depot.publish(inputs.stamped(0.0, 0.0))
@@ -321,10 +317,8 @@ def test_the_allowance_moves_with_energy_not_with_the_problem(graph):
 
 
 def test_an_empty_battery_sends_the_robot_home(graph):
-    graph.planner({**FIRST_ONLY, 'battery_capacity_wh': 100.0}, namespace='/empty')
-    recorder = graph.recorder('/empty')
-    inputs = Inputs(graph, '/empty')
-    inputs.wait(inputs.sites, inputs.pose, inputs.battery)
+    recorder, inputs = start(graph, '/empty', {**FIRST_ONLY, 'battery_capacity_wh': 100.0},
+                             'sites', 'pose', 'battery')
     inputs.send_sites()
     inputs.send_pose(1.0, 0.0)
     nan = float('nan')
@@ -340,11 +334,9 @@ def test_an_empty_battery_sends_the_robot_home(graph):
 
 
 def test_future_and_out_of_order_stamps_are_refused(graph):
-    graph.planner({**FIRST_ONLY, 'max_input_age': 5.0, 'battery_capacity_wh': 100.0},
-                  namespace='/stamps')
-    recorder = graph.recorder('/stamps')
-    inputs = Inputs(graph, '/stamps')
-    inputs.wait(inputs.sites, inputs.pose, inputs.battery)
+    recorder, inputs = start(graph, '/stamps', {**FIRST_ONLY, 'max_input_age': 5.0,
+                                                'battery_capacity_wh': 100.0},
+                             'sites', 'pose', 'battery')
     inputs.send_sites()
     # Stamped an hour ahead: it would never go stale, so max_input_age would miss a dead stream.
     inputs.pose.publish(inputs.stamped(0.0, 0.0, age=-3600.0))
