@@ -87,6 +87,77 @@ class ShiftedExponentialCost(CostModel):
         return float(np.mean(hypoexponential_tail(means, slack)))
 
 
+@dataclass(frozen=True)
+class MixtureCost(CostModel):
+    """
+    Shifted-exponential costs under an uncertain scale shared by every edge of a path.
+
+    Component ``j`` (probability ``weights[j]``) is ``scales[j]`` times the paper's
+    cost with ``kappas[j]``: a robot whose energy per meter is uncertain (see
+    ``nco2_ros.energy``).  What makes it one model, not a cost per edge: the
+    scale is drawn once per path.  ``sample`` gives sample ``s`` of every edge the
+    same component (stratified by the weights), so summing sample ``s`` along a
+    path draws one scale for the whole path; ``exceedance`` is the weighted sum
+    of the components' exact tails.
+    """
+
+    kappas: tuple[float, ...]
+    scales: tuple[float, ...]
+    weights: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        sizes = {len(self.kappas), len(self.scales), len(self.weights)}
+        if len(sizes) != 1 or not self.kappas:
+            raise ValueError('a mixture needs as many kappas, scales and weights, at least one')
+        weights = np.asarray(self.weights, dtype=np.float64)
+        scales = np.asarray(self.scales, dtype=np.float64)
+        if not (np.all(np.isfinite(weights)) and np.all(weights >= 0.0)
+                and abs(weights.sum() - 1.0) < 1e-9):
+            raise ValueError(f'mixture weights must be >= 0 and sum to 1, got {self.weights}')
+        if not (np.all(np.isfinite(scales)) and np.all(scales > 0.0)):
+            raise ValueError(f'mixture scales must be finite and > 0, got {self.scales}')
+        for kappa in self.kappas:
+            ShiftedExponentialCost(kappa)  # same range check
+
+    def components(self, num_samples: int) -> np.ndarray:
+        """Return the component of each sample index: shape (num_samples,)."""
+        cumulative = np.cumsum(self.weights)
+        quantiles = (np.arange(num_samples) + 0.5) / num_samples
+        return np.minimum(np.searchsorted(cumulative, quantiles), len(self.weights) - 1)
+
+    def sample(
+        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
+    ) -> torch.Tensor:
+        uniform = torch.rand(
+            (*distances.shape, num_samples), generator=generator, dtype=distances.dtype,
+            device=distances.device,
+        )
+        unit = uniform.neg_().log1p_().neg_()
+        picked = self.components(num_samples)
+        # shape: (S,), one component per sample index, the same on every edge
+        kappa = torch.tensor(np.asarray(self.kappas)[picked], dtype=distances.dtype,
+                             device=distances.device)
+        scale = torch.tensor(np.asarray(self.scales)[picked], dtype=distances.dtype,
+                             device=distances.device)
+        return distances.unsqueeze(-1) * scale * (kappa + (1.0 - kappa) * unit)
+
+    def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...]:
+        distances = np.asarray(distances, dtype=np.float64)[..., None]
+        kappas, scales, weights = (np.asarray(v, dtype=np.float64)
+                                   for v in (self.kappas, self.scales, self.weights))
+        mean = (weights * scales * distances).sum(-1)
+        second = (weights * (scales * distances) ** 2 * (1.0 + (1.0 - kappas) ** 2)).sum(-1)
+        shift = (scales * kappas * distances).min(-1)
+        return shift, mean, np.maximum(second - mean ** 2, 0.0)
+
+    def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float:
+        budgets = np.asarray(budgets, dtype=np.float64).ravel()
+        return float(sum(
+            weight * ShiftedExponentialCost(kappa).exceedance(path_distances, budgets / scale)
+            for kappa, scale, weight in zip(self.kappas, self.scales, self.weights)
+            if weight > 0.0))
+
+
 # Budget values per batched matrix exponential: bounds memory at U * m * m doubles.
 _TAIL_CHUNK = 32
 # Uniformization needs about rate_max * t steps; beyond this many, expm is cheaper.

@@ -47,6 +47,11 @@ with the legs driven in between (``nco2_ros.estimate``; the node's
 ``fuse_energy``), which is right for new errors and too trusting for persistent
 ones.
 
+The world may spend differently from what the planner assumes
+(``true_energy_scale``, ``true_kappa``: a configured energy model that is
+wrong), and with ``learn_energy`` the robot learns its rate and kappa from the
+legs it drove (``nco2_ros.energy``) and plans with the posterior predictive.
+
 Shapes: N vertices, M missions.
 """
 
@@ -62,6 +67,8 @@ import numpy as np
 import scipy.stats
 import torch
 
+from nco2_ros.costs import CostModel, MixtureCost, ShiftedExponentialCost
+from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.estimate import EnergyFilter
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
@@ -94,6 +101,16 @@ class MissionSettings:
     # risk-budget: share of P_f held back from the mission (the first allowance is
     # (1 - risk_margin) P_f), against what the model gets wrong: see the module docstring.
     risk_margin: float = 0.1
+    # The world: the robot's true costs are the model's with this kappa (None: the
+    # planner's) times this scale (its true energy per meter over the configured one).
+    true_energy_scale: float = 1.0
+    true_kappa: float | None = None
+    # Learn the energy rate and kappa from the legs driven (nco2_ros.energy) and plan with
+    # the posterior predictive, from a prior of this coefficient of variation of the rate
+    # around the configured one and this sd of kappa around the planner's.
+    learn_energy: bool = False
+    energy_rate_cv: float = 0.15
+    energy_kappa_sd: float = 0.15
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):
@@ -109,6 +126,32 @@ class MissionSettings:
             raise ValueError(f'risk_smoothing must be in [0, 1], got {self.risk_smoothing!r}')
         if self.estimate_samples < 1:
             raise ValueError(f'estimate_samples must be >= 1, got {self.estimate_samples}')
+        if not (math.isfinite(self.true_energy_scale) and self.true_energy_scale > 0.0):
+            raise ValueError(f'true_energy_scale must be > 0, got {self.true_energy_scale!r}')
+        if self.true_kappa is not None:
+            ShiftedExponentialCost(self.true_kappa)  # its range check
+        EnergyPrior(1.0, self.energy_rate_cv, 0.5, self.energy_kappa_sd)  # likewise
+
+    def world_costs(self, problem: Problem) -> CostModel:
+        """Return the cost model the world draws the robot's true costs from."""
+        if self.true_kappa is None and self.true_energy_scale == 1.0:
+            return problem.cost_model
+        kappa = self.true_kappa
+        if kappa is None:
+            kappa = getattr(problem.cost_model, 'kappa', None)
+            if kappa is None:
+                raise ValueError('true_energy_scale needs a shifted-exponential cost model')
+        return MixtureCost((kappa,), (self.true_energy_scale,), (1.0,))
+
+    def energy_model(self, problem: Problem) -> EnergyModel | None:
+        """Return a fresh learner for one mission, or None without learning."""
+        if not self.learn_energy:
+            return None
+        kappa = getattr(problem.cost_model, 'kappa', None)
+        if kappa is None:
+            raise ValueError('learn_energy needs a shifted-exponential cost model')
+        # Budgets are meters at the configured rate: that rate is 1 in these units.
+        return EnergyModel(EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd))
 
 
 def parse_policy(name: str) -> tuple[str, int]:
@@ -173,7 +216,8 @@ class _World:
         generator = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
         distances = torch.from_numpy(np.array(problem.distances))
         # shape: (N, N): the cost the robot pays the first time it drives i -> j
-        self.costs = problem.cost_model.sample(distances, 1, generator)[..., 0].numpy()
+        self.costs = settings.world_costs(problem).sample(distances, 1,
+                                                          generator)[..., 0].numpy()
         self.noise = rng.standard_normal((n + 1, settings.estimate_samples + 1))
         self.solver_seed = int(rng.integers(2 ** 31))
 
@@ -223,6 +267,7 @@ def run_mission(problem: Problem, policy: str, world: _World,
     first_failure = math.nan
     step = 0
     estimate = _Estimate(problem, world, settings)
+    learner = settings.energy_model(problem)
     while True:
         decide = not plan or (kind != 'plan-once' and step % every == 0)
         if decide:
@@ -230,8 +275,9 @@ def run_mission(problem: Problem, policy: str, world: _World,
             if budget is None:
                 break  # the estimator says nothing is left: the robot stops where it is
             tick = time.perf_counter()
+            cost_model = problem.cost_model if learner is None else learner.cost_model()
             plan, carry, failure = _decide(problem, kind, here, visited, plan, budget, carry,
-                                           world.solver_seed + decisions, settings)
+                                           world.solver_seed + decisions, settings, cost_model)
             decision_time += time.perf_counter() - tick
             if decisions == 0:
                 first_failure = failure
@@ -239,11 +285,14 @@ def run_mission(problem: Problem, policy: str, world: _World,
         if len(plan) < 2:
             break
         following = plan[1]
-        spent += float(world.costs[here, following])
+        leg_cost = float(world.costs[here, following])
+        spent += leg_cost
         estimate.legs.append(float(problem.distances[here, following]))
         if spent > world.budget:
             return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
                                   first_failure, decision_time)
+        if learner is not None:
+            learner.update(float(problem.distances[here, following]), leg_cost)
         here = following
         plan = plan[1:]
         step += 1
@@ -284,7 +333,7 @@ class _Estimate:
         return samples if samples.size else None
 
 
-def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
+def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings, cost_model):
     """
     Plan the rest of the mission from ``here``.
 
@@ -301,7 +350,7 @@ def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings):
                                    settings.params.evaluation_samples).probability
 
     allowance = problem.p_f
-    residual = _residual_problem(problem, vertices, budget, problem.p_f)
+    residual = _residual_problem(problem, vertices, budget, problem.p_f, cost_model)
     rest = None
     if kind == 'risk-budget' and not plan:
         allowance = (1.0 - settings.risk_margin) * problem.p_f
@@ -357,7 +406,8 @@ def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> l
     return [here, *inner, problem.goal]
 
 
-def _residual_problem(problem: Problem, vertices: list[int], budget, p_f: float) -> Problem:
+def _residual_problem(problem: Problem, vertices: list[int], budget, p_f: float,
+                      cost_model: CostModel) -> Problem:
     picked = np.asarray(vertices)
     rewards = problem.rewards[picked].copy()
     rewards[0] = 0.0
@@ -365,5 +415,5 @@ def _residual_problem(problem: Problem, vertices: list[int], budget, p_f: float)
     if loop:
         picked, rewards = picked[:-1], rewards[:-1]
     return Problem(problem.distances[np.ix_(picked, picked)], rewards, 0,
-                   0 if loop else len(picked) - 1, budget, p_f, problem.cost_model,
+                   0 if loop else len(picked) - 1, budget, p_f, cost_model,
                    name=problem.name)

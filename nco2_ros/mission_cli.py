@@ -62,6 +62,18 @@ def _parser() -> OneLineParser:
     parser.add_argument('--risk-margin', type=float, default=0.1,
                         help='risk-budget: share of P_f held back from the mission (the first '
                              'allowance is (1 - this) P_f), [0, 1); the node\'s default')
+    parser.add_argument('--true-energy-scale', type=float, default=1.0,
+                        help='the world: the robot really spends this many times what the '
+                             'planner\'s cost model says (a wrong energy_per_meter)')
+    parser.add_argument('--true-kappa', type=float,
+                        help='the world: the true deterministic cost share (default: --kappa)')
+    parser.add_argument('--learn-energy', action='store_true',
+                        help='learn the energy rate and kappa from the legs driven and plan '
+                             'with the posterior predictive (nco2_ros.energy; experimental)')
+    parser.add_argument('--energy-rate-cv', type=float, default=0.15,
+                        help='--learn-energy: coefficient of variation of the rate prior')
+    parser.add_argument('--energy-kappa-sd', type=float, default=0.15,
+                        help='--learn-energy: sd of the kappa prior around --kappa (0: known)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
@@ -92,11 +104,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             stop=MaxIterations(1), estimate_noise=args.estimate_noise,
             estimate_persistence=args.estimate_persistence,
             fuse_estimates=args.fuse_estimates,
-            risk_smoothing=args.risk_smoothing, risk_margin=args.risk_margin)
+            risk_smoothing=args.risk_smoothing, risk_margin=args.risk_margin,
+            true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
+            learn_energy=args.learn_energy, energy_rate_cv=args.energy_rate_cv,
+            energy_kappa_sd=args.energy_kappa_sd)
     except (OSError, ValueError) as error:
         message = str(error)
         # Name the flag, not the field.
-        for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin'):
+        for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
+                           'true_energy_scale', 'true_kappa'):
             message = message.replace(field_name, '--' + field_name.replace('_', '-'))
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
@@ -129,7 +145,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             else problem.budget.tolist(), 'seed': args.seed,
             'estimate_noise': args.estimate_noise,
             'estimate_persistence': args.estimate_persistence,
-            'fuse_estimates': args.fuse_estimates, 'default_policy': DEFAULT_POLICY,
+            'fuse_estimates': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
+            'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
+            'learn_energy': args.learn_energy, 'default_policy': DEFAULT_POLICY,
             'policies': {row['policy']: row for row in rows}}))
     else:
         print(markdown(problem, args, rows), end='')
@@ -137,8 +155,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def markdown(problem, args, rows) -> str:
+    truth = (f', true energy x {args.true_energy_scale:g}, true kappa '
+             f'{args.kappa if args.true_kappa is None else args.true_kappa:g}'
+             + (', learning the energy model' if args.learn_energy else ''))
     lines = [f'{problem.name}, P_f {problem.p_f:g}, method {args.method}, seed {args.seed}, '
-             f'estimate noise {args.estimate_noise:g}', '',
+             f'estimate noise {args.estimate_noise:g}{truth}', '',
              '| policy | missions | failure (95% Wilson) | reward | reward, failed = 0 | '
              'decisions | ms / decision |', '|---|---|---|---|---|---|---|']
     for row in rows:

@@ -118,12 +118,31 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
     assert (tmp_path / 'm.png').stat().st_size > 10_000
 
 
+def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
+    common = ['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', '--method',
+              'baseline', '--missions', '12', '--policy', 'plan-once', '--json', '--rollouts',
+              '20']
+    assert main(common) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main([*common, '--true-energy-scale', '1.3', '--true-kappa', '0.2']) == 0
+    costly = json.loads(capsys.readouterr().out)
+    assert (costly['true_energy_scale'], costly['true_kappa']) == (1.3, 0.2)
+    assert (plain['true_energy_scale'], plain['true_kappa']) == (1.0, 0.5)
+    assert (costly['policies']['plan-once']['failures']
+            > plain['policies']['plan-once']['failures'])
+    assert main([*common, '--learn-energy', '--policy', 'risk-budget', '--missions', '3']) == 0
+    assert json.loads(capsys.readouterr().out)['learn_energy'] is True
+
+
 @pytest.mark.parametrize('extra, message', [
     (['--policy', 'often'], 'policy must be one of'),
     (['--missions', '0'], '--missions must be >= 1'),
     (['--estimate-noise', '2'], '--estimate-noise must be in'),
     (['--risk-margin', '1'], '--risk-margin must be in'),
     (['--estimate-persistence', '2'], '--estimate-persistence must be in'),
+    (['--true-energy-scale', '0'], '--true-energy-scale must be > 0'),
+    (['--true-kappa', '1.5'], 'kappa must be in [0, 1)'),
+    (['--learn-energy', '--energy-rate-cv', '0'], 'rate_cv out of range'),
 ])
 def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
     code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', *extra])

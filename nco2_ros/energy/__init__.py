@@ -1,0 +1,10 @@
+"""
+The robot's energy: what travel really costs it, learned from what it spends.
+
+``nco2_ros.energy.model``: the posterior of the energy per meter and the cost
+dispersion, and the predictive cost model plans use.
+"""
+
+from nco2_ros.energy.model import EnergyModel, EnergyPrior
+
+__all__ = ['EnergyModel', 'EnergyPrior']

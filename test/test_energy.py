@@ -1,0 +1,137 @@
+"""The learned energy model: posterior coverage, correction, predictive failure, persistence."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nco2_ros.costs import MixtureCost, ShiftedExponentialCost
+from nco2_ros.energy import EnergyModel, EnergyPrior
+from nco2_ros.generate import random_problem
+from nco2_ros.mission import MissionSettings, simulate
+from nco2_ros.solve import SolveParams
+from nco2_ros.stop import MaxIterations
+
+
+def drive(model, rate, kappa, legs, rng):
+    """Update ``model`` with ``legs`` legs of a robot of this true rate and kappa."""
+    for distance in rng.uniform(5.0, 30.0, legs):
+        model.update(distance, rate * distance * (kappa + (1.0 - kappa) * rng.exponential()))
+
+
+def test_the_posterior_covers_the_truth_at_its_nominal_rate():
+    rng = np.random.default_rng(0)
+    prior = EnergyPrior(2.0, rate_cv=0.15, kappa=0.5)
+    log_sd = math.sqrt(math.log1p(0.15 ** 2))
+    robots, covered = 600, 0
+    for _ in range(robots):
+        rate = 2.0 * math.exp(rng.normal(-0.5 * log_sd ** 2, log_sd))  # drawn from the prior
+        model = EnergyModel(prior)
+        drive(model, rate, 0.5, 6, rng)
+        low, high = model.rate_interval(0.9)
+        covered += low <= rate <= high
+    assert 0.85 <= covered / robots <= 0.95, covered
+
+
+def test_a_wrong_configuration_is_corrected_rate_and_kappa():
+    rng = np.random.default_rng(3)
+    model = EnergyModel(EnergyPrior(1.0, rate_cv=0.15, kappa=0.5, kappa_sd=0.2))
+    drive(model, 1.3, 0.2, 200, rng)
+    assert model.rate_mean == pytest.approx(1.3, rel=0.05)
+    assert model.kappa_mean == pytest.approx(0.2, abs=0.1)
+    assert model.outside_prior(sigmas=1.5) and model.observations == 200
+    assert model.summary()['energy_per_meter_learned'] == model.rate_mean
+
+
+def test_the_predictive_exact_failure_matches_monte_carlo_over_the_posterior():
+    rng = np.random.default_rng(5)
+    model = EnergyModel(EnergyPrior(1.0, rate_cv=0.2, kappa=0.5, kappa_sd=0.15))
+    drive(model, 1.15, 0.35, 5, rng)
+    predictive = model.cost_model()
+    legs, budgets = np.array([10.0, 12.0, 8.0, 15.0]), np.array([55.0, 60.0, 65.0])
+    exact = predictive.exceedance(legs, budgets)
+    # Monte Carlo straight from the grid: (kappa, rate) per path, then the path's cost.
+    count = 400_000
+    weights = np.exp(model.log_posterior).ravel()
+    cell = rng.choice(weights.size, count, p=weights / weights.sum())
+    kappa = model.kappas[cell // model.rates.size]
+    rate = model.rates[cell % model.rates.size]
+    cost = (legs[:, None] * rate * (kappa + (1.0 - kappa) * rng.exponential(
+        size=(legs.size, count)))).sum(0)
+    monte_carlo = np.mean([(cost > b).mean() for b in budgets])
+    stderr = math.sqrt(monte_carlo * (1.0 - monte_carlo) / count)
+    assert 0.02 < exact < 0.5
+    assert abs(exact - monte_carlo) < 4.0 * stderr + 0.003, (exact, monte_carlo)
+    # The mixture's own samples share the rate along a path: the same answer.
+    sampled = predictive.sample(torch.tensor(legs), count, torch.Generator().manual_seed(0))
+    path_cost = sampled.sum(0).numpy()
+    assert np.mean([(path_cost > b).mean() for b in budgets]) == pytest.approx(exact, abs=0.005)
+
+
+def test_an_uncertain_rate_makes_long_plans_riskier_than_a_known_one():
+    known = ShiftedExponentialCost(0.5)
+    uncertain = EnergyModel(EnergyPrior(1.0, rate_cv=0.15)).cost_model()
+    short, long = np.full(2, 10.0), np.full(40, 10.0)
+    assert uncertain.exceedance(short, [40.0]) < 3.0 * known.exceedance(short, [40.0])
+    assert uncertain.exceedance(long, [480.0]) > 10.0 * known.exceedance(long, [480.0])
+
+
+def test_a_single_component_mixture_is_a_scaled_shifted_exponential():
+    mixture = MixtureCost((0.3,), (1.25,), (1.0,))
+    legs = np.array([3.0, 4.0, 5.0])
+    base = ShiftedExponentialCost(0.3)
+    assert mixture.exceedance(legs, [20.0]) == pytest.approx(base.exceedance(legs, [16.0]))
+    shift, mean, variance = mixture.moments(legs)
+    np.testing.assert_allclose(mean, 1.25 * legs)
+    np.testing.assert_allclose(variance, (1.25 * 0.7 * legs) ** 2)
+    np.testing.assert_allclose(shift, 1.25 * 0.3 * legs)
+    with pytest.raises(ValueError, match='sum to 1'):
+        MixtureCost((0.5, 0.5), (1.0, 2.0), (0.5, 0.6))
+
+
+def test_the_model_round_trips_and_refuses_corrupt_files(tmp_path):
+    rng = np.random.default_rng(1)
+    model = EnergyModel(EnergyPrior(0.8, rate_cv=0.1, kappa=0.4, kappa_sd=0.1, gauge_sd=0.5))
+    drive(model, 0.9, 0.4, 7, rng)
+    path = model.save(tmp_path / 'calibration' / 'robot.json')
+    back = EnergyModel.load(path)
+    assert back.prior == model.prior and back.observations == 7
+    np.testing.assert_allclose(back.log_posterior, model.log_posterior)
+    assert back.cost_model() == model.cost_model()
+    assert [p.name for p in path.parent.iterdir()] == ['robot.json']  # no temporary left
+    text = path.read_text()
+    for broken, reason in ((text[:len(text) // 2], 'not JSON'),
+                           (json.dumps({'format': 'other'}), 'not an energy model'),
+                           (text.replace('"version": 1', '"version": 9'), 'version 9'),
+                           (text.replace('"observations": 7', '"observations": -1'),
+                            'malformed')):
+        path.write_text(broken)
+        with pytest.raises(ValueError, match=reason):
+            EnergyModel.load(path)
+
+
+def test_impossible_legs_are_refused_with_a_reason():
+    model = EnergyModel(EnergyPrior(1.0))
+    with pytest.raises(ValueError, match='finite distance'):
+        model.update(-1.0, 2.0)
+    with pytest.raises(ValueError, match='energy rose'):
+        model.update(10.0, -5.0)
+    model.update(0.0, 1.0)  # standing still: no information
+    assert model.observations == 0
+
+
+def test_missions_in_a_wrong_world_fail_more_and_learning_is_reproducible():
+    problem = random_problem(15, seed=4, budget=2.0, p_f=0.1)
+    params = SolveParams(method='baseline', num_rollouts=20, num_samples=50)
+    base = MissionSettings(params=params, stop=MaxIterations(1))
+    worse = MissionSettings(params=params, stop=MaxIterations(1), true_energy_scale=1.3)
+    plain = simulate(problem, 'plan-once', 60, seed=2, settings=base)
+    costly = simulate(problem, 'plan-once', 60, seed=2, settings=worse)
+    assert costly.failures > plain.failures
+    learning = MissionSettings(params=params, stop=MaxIterations(1), true_energy_scale=1.3,
+                               learn_energy=True)
+    first = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
+    again = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
+    assert first.outcomes == again.outcomes
