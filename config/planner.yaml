@@ -15,6 +15,11 @@
     battery_capacity_wh: 0.0       # Wh: battery_status percentage x this when charge is NaN; 0: unknown
     energy_uncertainty: 0.05       # battery_status: relative std of the energy, [0, 0.3]
     fuse_energy: false             # Kalman-fuse readings with the distance driven (new error per reading)
+    learn_energy_model: false      # learn energy per meter and kappa per leg, plan with the predictive
+    energy_rate_cv: 0.05           # learning: prior coefficient of variation of the energy per meter
+    energy_kappa_sd: 0.15          # learning: prior sd of kappa (0: known)
+    gauge_noise_wh: 0.0            # learning: Wh, sd of one energy reading's error
+    calibration_file: ''           # learning: JSON of the learned model (read at configure, written per leg)
     battery_samples: 20            # battery_status: budget samples (normal quantiles), [1, 1000]
     max_input_age: 0.0             # s: older pose/depot/battery stamps are refused; 0: off
     default_reward: 1.0            # reward of a site whose marker text is no number >= 0

@@ -57,9 +57,12 @@ Shapes: N vertices, M missions.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 from dataclasses import dataclass, field
+import functools
 import math
+import multiprocessing
 import time
 from typing import Callable, Sequence
 
@@ -224,19 +227,47 @@ class _World:
 
 def simulate(problem: Problem, policy: str, missions: int, seed: int = 0,
              settings: MissionSettings | None = None,
-             progress: Callable[[int], None] | None = None) -> PolicySummary:
-    """Run ``missions`` missions of ``policy`` on ``problem``; mission m is the same world."""
+             progress: Callable[[int], None] | None = None, workers: int = 1) -> PolicySummary:
+    """
+    Run ``missions`` missions of ``policy`` on ``problem``; mission m is the same world.
+
+    With ``workers`` > 1 the missions run in that many processes (one torch thread
+    each); a mission depends only on its seed, so the outcomes are the serial ones.
+    """
     settings = settings or MissionSettings()
     parse_policy(policy)
     if missions < 1:
         raise ValueError(f'missions must be >= 1, got {missions}')
-    outcomes = []
-    for m in range(missions):
-        outcomes.append(run_mission(problem, policy, _World(problem, seed, m, settings),
-                                    settings))
-        if progress is not None:
-            progress(1)
+    if workers < 1:
+        raise ValueError(f'workers must be >= 1, got {workers}')
+    if workers == 1:
+        outcomes = []
+        for m in range(missions):
+            outcomes.append(_mission(problem, policy, seed, settings, m))
+            if progress is not None:
+                progress(1)
+        return summarize(policy, outcomes)
+    task = functools.partial(_mission, problem, policy, seed, settings)
+    context = multiprocessing.get_context('spawn')  # torch and numba dislike fork
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
+                                                initializer=_one_thread) as pool:
+        outcomes = []
+        for outcome in pool.map(task, range(missions), chunksize=max(1, missions // (
+                8 * workers))):
+            outcomes.append(outcome)
+            if progress is not None:
+                progress(1)
     return summarize(policy, outcomes)
+
+
+def _mission(problem: Problem, policy: str, seed: int, settings: MissionSettings,
+             mission: int) -> MissionOutcome:
+    return run_mission(problem, policy, _World(problem, seed, mission, settings), settings)
+
+
+def _one_thread() -> None:
+    """Let each worker process use one core: several torch threads each would stall."""
+    torch.set_num_threads(1)
 
 
 def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:

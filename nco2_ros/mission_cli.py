@@ -76,6 +76,8 @@ def _parser() -> OneLineParser:
                         help='--learn-energy: sd of the kappa prior around --kappa (0: known)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
+    parser.add_argument('--workers', type=int, default=1,
+                        help='processes running missions in parallel (same results as one)')
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
     parser.add_argument('--markdown', type=Path, help='write a Markdown table here')
     parser.add_argument('--plot', type=Path, help='PNG: reward distribution, failure vs P_f')
@@ -97,6 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             parse_policy(name)
         if args.missions < 1:
             raise ValueError(f'--missions must be >= 1, got {args.missions}')
+        if args.workers < 1:
+            raise ValueError(f'--workers must be >= 1, got {args.workers}')
         problem = tsplib_problem(args)
         settings = MissionSettings(
             params=SolveParams(method=args.method, num_rollouts=args.rollouts,
@@ -122,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in policies:
             bar.set_postfix_str(name)
             summaries.append(simulate(problem, name, args.missions, args.seed, settings,
-                                      progress=bar.update))
+                                      progress=bar.update, workers=args.workers))
     rows = [summary.as_dict() for summary in summaries]
     if args.csv is not None:
         args.csv.parent.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,7 @@ import torch
 
 from nco2_ros.costs import MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import EnergyModel, EnergyPrior
+from nco2_ros.energy.legs import LegLog
 from nco2_ros.generate import random_problem
 from nco2_ros.mission import MissionSettings, simulate
 from nco2_ros.solve import SolveParams
@@ -135,3 +136,27 @@ def test_missions_in_a_wrong_world_fail_more_and_learning_is_reproducible():
     first = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
     again = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
     assert first.outcomes == again.outcomes
+
+
+def test_a_high_rate_gauge_gives_one_observation_per_leg():
+    log = LegLog(rise_tolerance=0.5)
+    energy, legs = 100.0, []
+    for leg_length in (10.0, 6.0):
+        for _ in range(50):  # 50 readings along the leg, 0.2 m apart
+            log.drove(leg_length / 50)
+            energy -= 1.2 * leg_length / 50
+            legs.append(log.read(round(energy, 1)))
+        log.arrive()
+        log.drove(0.1)
+        energy -= 0.12
+        legs.append(log.read(energy))
+    closed = [leg for leg in legs if leg is not None]
+    # 102 readings, two legs: from the first reading (0.2 m in) to the first one after
+    # arriving (0.1 m on), then on to the next arrival.
+    assert [leg.distance for leg in closed] == pytest.approx([10.0 - 0.2 + 0.1, 6.0 + 0.1])
+    for leg in closed:
+        assert leg.energy == pytest.approx(1.2 * leg.distance, abs=0.1)
+    log.arrive()
+    assert log.read(energy + 0.3) is not None  # within the gauge's noise: still a leg
+    log.drove(5.0)
+    assert log.read(energy + 40.0) is None and log.distance == 0.0  # a recharge starts over

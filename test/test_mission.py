@@ -9,6 +9,7 @@ import pytest
 from nco2_ros import Problem, SolveParams
 from nco2_ros.mission import _Estimate, _World, MissionSettings, parse_policy, simulate
 from nco2_ros.mission_cli import main
+from nco2_ros.stop import MaxIterations
 
 LOCAL = MissionSettings(params=SolveParams(method='local'))
 
@@ -116,6 +117,15 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
     assert (tmp_path / 'm.csv').read_text().startswith('policy,missions')
     assert '| risk-budget | 4 |' in (tmp_path / 'm.md').read_text()
     assert (tmp_path / 'm.png').stat().st_size > 10_000
+
+
+def test_missions_in_parallel_are_the_serial_ones():
+    problem = small_problem(seed=3, n=12, budget=2.0, p_f=0.1)
+    settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
+                               stop=MaxIterations(1), true_energy_scale=1.1, learn_energy=True)
+    serial = simulate(problem, 'risk-budget', 6, seed=5, settings=settings)
+    parallel = simulate(problem, 'risk-budget', 6, seed=5, settings=settings, workers=2)
+    assert parallel.outcomes == serial.outcomes
 
 
 def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):

@@ -361,3 +361,48 @@ def test_future_and_out_of_order_stamps_are_refused(graph):
     assert 'out of order' in answer['reason'] and answer['error_code'] == '12'
     battery(0.45, age=0.0)
     assert next_answer(recorder, 4, 'first')['energy_mean_wh'] == '45'
+
+
+def test_the_node_learns_what_the_robot_spends_and_keeps_it_in_a_calibration_file(
+        graph, tmp_path):
+    calibration = tmp_path / 'robot1.json'
+    learning = {**FIRST_ONLY, 'learn_energy_model': True, 'energy_rate_cv': 0.3,
+                'energy_kappa_sd': 0.0, 'arrival_radius': 0.5,
+                'calibration_file': str(calibration)}
+    recorder, inputs = start(graph, '/learn', learning, 'sites', 'pose', 'budget')
+    inputs.send_sites()
+    inputs.send_pose(0.0, 0.0)
+    inputs.send_budget(20.0)
+    answer = next_answer(recorder, 0, 'first')
+    assert answer['energy_observations'] == '0'
+    assert float(answer['energy_per_meter_learned']) == pytest.approx(1.0)
+    # Two legs of 3 m, each costing 1.25 Wh/m: the robot spends more than configured.
+    energy, count = 20.0, 1
+    for leg in ([(1.0, 0.0), (2.0, 0.0), (3.0, 0.0)], [(3.0, 1.0), (3.0, 2.0), (3.0, 3.0)]):
+        for x, y in leg:
+            inputs.send_pose(x, y)
+        energy -= 1.25 * 3.0
+        inputs.send_budget(energy)
+        answer = next_answer(recorder, count, 'first')
+        count += 1
+    assert answer['energy_observations'] == '2'
+    learned = float(answer['energy_per_meter_learned'])
+    assert 1.25 * 0.85 <= learned <= 1.25 * 1.15, answer
+    assert float(answer['energy_per_meter_sd']) > 0.0
+    saved = json.loads(calibration.read_text())
+    assert saved['observations'] == 2
+
+    # A node started later begins where this one stopped; a corrupt file gives the prior.
+    _, again = start(graph, '/learn2', learning, 'sites', 'pose', 'budget')
+    second = graph.recorder('/learn2')
+    again.send_sites()
+    again.send_pose(0.0, 0.0)
+    again.send_budget(20.0)
+    assert next_answer(second, 0, 'first')['energy_observations'] == '2'
+    calibration.write_text('{"format": "nco2_ros energy model", "versio')
+    _, broken = start(graph, '/learn3', learning, 'sites', 'pose', 'budget')
+    third = graph.recorder('/learn3')
+    broken.send_sites()
+    broken.send_pose(0.0, 0.0)
+    broken.send_budget(20.0)
+    assert next_answer(third, 0, 'first')['energy_observations'] == '0'

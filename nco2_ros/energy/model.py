@@ -184,14 +184,18 @@ class EnergyModel:
 
     # Planning.
 
-    def cost_model(self, nodes: int = GAUSS_HERMITE_NODES) -> MixtureCost:
+    def cost_model(self, reference_rate: float | None = None,
+                   nodes: int = GAUSS_HERMITE_NODES) -> MixtureCost:
         """
-        Return the posterior predictive edge-cost model, in meters at the configured rate.
+        Return the posterior predictive edge-cost model, in meters at ``reference_rate``.
 
-        Component i scales a shifted-exponential cost by ``r_i / energy_per_meter``
-        and has the posterior mean kappa at ``r_i``; ``r_i`` and the weights are the
-        Gauss-Hermite rule of a normal fitted to the posterior of ``log r``.
+        Budgets are energy / ``reference_rate`` (default: the prior's configured
+        rate).  Component i scales a shifted-exponential cost by ``r_i /
+        reference_rate`` and has the posterior mean kappa at ``r_i``; ``r_i`` and the
+        weights are the Gauss-Hermite rule of a normal fitted to the posterior of
+        ``log r``.
         """
+        reference = self.prior.energy_per_meter if reference_rate is None else reference_rate
         weights = np.exp(self.log_posterior)  # shape: (K, R)
         log_rates = np.log(self.rates)
         marginal = weights.sum(0)  # shape: (R,)
@@ -204,7 +208,7 @@ class EnergyModel:
         column = np.exp(self.log_posterior - self.log_posterior.max(0))  # shape: (K, R)
         conditional = (column * self.kappas[:, None]).sum(0) / column.sum(0)
         node_kappas = np.interp(np.log(node_rates), log_rates, conditional)
-        scales = node_rates / self.prior.energy_per_meter
+        scales = node_rates / reference
         return MixtureCost(tuple(float(k) for k in np.clip(node_kappas, 0.0, KAPPA_MAX)),
                            tuple(float(s) for s in scales),
                            tuple(float(w) for w in point_weights / point_weights.sum()))

@@ -16,6 +16,7 @@ from typing import Mapping
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.energy import EnergyPrior
 from nco2_ros.grid import GridSettings
 
 METHODS = ('guided', 'nco2', 'baseline')
@@ -80,6 +81,17 @@ PARAMETERS: dict[str, Spec] = {
     'fuse_energy': Spec(False, 'fuse each energy reading with the belief before it and the '
                         'distance driven since (a Kalman filter), for estimators whose error is '
                         'new at every reading; false: plan on the newest reading alone'),
+    'learn_energy_model': Spec(False, 'learn the energy per meter and kappa from what the robot '
+                               'spends over what it drives, one observation per leg, and plan '
+                               'with the posterior predictive (nco2_ros.energy)'),
+    'energy_rate_cv': Spec(0.05, 'learn_energy_model: coefficient of variation of the prior of '
+                           'the energy per meter around energy_per_meter', 0.001, 2.0),
+    'energy_kappa_sd': Spec(0.15, 'learn_energy_model: sd of the prior of kappa around kappa; '
+                            '0: kappa is known', 0.0, 1.0),
+    'gauge_noise_wh': Spec(0.0, 'learn_energy_model: sd of one energy reading\'s error',
+                           0.0, 1.0e6, unit='Wh'),
+    'calibration_file': Spec('', 'learn_energy_model: JSON file of the learned model, read at '
+                             'configure and written after each leg and at cleanup; empty: none'),
     'battery_samples': Spec(20, 'battery_status: budget samples made of one message', 1,
                             1000),
     'max_input_age': Spec(0.0, 'robot_pose, depot_pose and battery_status older than this '
@@ -159,6 +171,8 @@ def validate(name: str, value: object) -> str | None:
             f'{name} must be one of {CHOICES[name]}, got {value!r}'
     if isinstance(spec.default, bool):
         return None if isinstance(value, bool) else f'{name} must be true or false, got {value!r}'
+    if name == 'calibration_file':
+        return None if isinstance(value, str) else f'{name} must be a string, got {value!r}'
     if name == 'model_path':
         if not isinstance(value, str):
             return f'model_path must be a string, got {value!r}'
@@ -194,6 +208,11 @@ class Settings:
     battery_capacity_wh: float
     energy_uncertainty: float
     fuse_energy: bool
+    learn_energy_model: bool
+    energy_rate_cv: float
+    energy_kappa_sd: float
+    gauge_noise_wh: float
+    calibration_file: str
     battery_samples: int
     max_input_age: float
     default_reward: float
@@ -233,6 +252,12 @@ class Settings:
     def cost_model(self) -> ShiftedExponentialCost:
         """Return the edge-cost model of ``kappa`` (plans and the energy filter share it)."""
         return ShiftedExponentialCost(self.kappa)
+
+    @property
+    def energy_prior(self) -> EnergyPrior:
+        """Return the learned energy model's prior: the configured rate and kappa, so trusted."""
+        return EnergyPrior(self.energy_per_meter, self.energy_rate_cv, self.kappa,
+                           self.energy_kappa_sd, self.gauge_noise_wh)
 
     @property
     def grid(self) -> GridSettings:

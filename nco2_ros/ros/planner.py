@@ -40,6 +40,8 @@ from std_srvs.srv import Trigger
 import torch
 from visualization_msgs.msg import MarkerArray
 
+from nco2_ros.energy import EnergyModel
+from nco2_ros.energy.legs import LegLog
 from nco2_ros.estimate import EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.mission import with_allowance
@@ -88,6 +90,7 @@ class Job:
     allowance: float | None = None  # the plan's failure bound (P_f, or the mission's allowance)
     prepared: float = 0.0  # monotonic time the graph (map grid, geodesics) was ready
     preparation: float | None = None  # seconds it took
+    energy_model: dict[str, float] | None = None  # what the learned energy model says
     refusal: str = ''
     code: ErrorCode = ErrorCode.NONE
     issues: list[str] = field(default_factory=list)
@@ -142,6 +145,8 @@ class PlannerNode(LifecycleNode):
         self._goal: tuple[str, tuple[float, float, float]] | None = None
         self._energy: np.ndarray | None = None
         self._energy_filter: EnergyFilter | None = None  # with fuse_energy
+        self._energy_model: EnergyModel | None = None  # with learn_energy_model
+        self._legs = LegLog()  # readings and distances, cut into legs for the model
         self._driven = 0.0  # meters the robot moved since the last energy reading
         self._map: OccupancyMap | None = None
         self._map_warned = False
@@ -199,6 +204,7 @@ class PlannerNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._configure_error = None
         self._settings = self._read_settings()
+        self._learn(self._settings)
         self._path_pub = self.create_lifecycle_publisher(Path, 'planned_path', LATCHED)
         self._waypoints_pub = self.create_lifecycle_publisher(Path, 'planned_waypoints', LATCHED)
         self._markers_pub = self.create_lifecycle_publisher(MarkerArray, 'planned_sites', LATCHED)
@@ -273,6 +279,7 @@ class PlannerNode(LifecycleNode):
     def _release(self) -> None:
         """Stop the planning thread; drop subscriptions, service, publishers and data."""
         self._stop_worker()
+        self._save_energy_model()
         for subscription in self._inputs:
             self.destroy_subscription(subscription)
         self._inputs = []
@@ -299,7 +306,42 @@ class PlannerNode(LifecycleNode):
 
     def destroy_node(self) -> None:
         self._stop_worker()
+        self._save_energy_model()
         super().destroy_node()
+
+    # The learned energy model.
+
+    def _learn(self, settings: Settings) -> None:
+        """Start learning from the calibration file or the prior, or stop (as the settings say)."""
+        if not settings.learn_energy_model:
+            self._energy_model = None
+            return
+        if self._energy_model is not None:
+            return
+        model = EnergyModel(settings.energy_prior)
+        path = settings.calibration_file
+        if path:
+            try:
+                model = EnergyModel.load(path)
+                self.get_logger().info(f'energy model from {path}: {model.observations} legs, '
+                                       f'{model.rate_mean:.4g} +- {model.rate_sd:.2g} Wh/m')
+            except FileNotFoundError:
+                self.get_logger().info(f'no calibration file {path} yet: learning from the '
+                                       'prior')
+            except (OSError, ValueError) as error:
+                self.get_logger().warning(f'calibration file unusable ({error}); learning '
+                                          'from the prior')
+        self._legs.rise_tolerance = 4.0 * math.sqrt(2.0) * settings.gauge_noise_wh
+        self._energy_model = model
+
+    def _save_energy_model(self) -> None:
+        model, path = self._energy_model, self._settings.calibration_file
+        if model is None or not path:
+            return
+        try:
+            model.save(path)
+        except OSError as error:
+            self._warn(f'calibration file {path} not written: {error}')
 
     # Parameters.
 
@@ -319,6 +361,8 @@ class PlannerNode(LifecycleNode):
     def _parameters_changed(self, parameters) -> None:
         with self._wake:
             self._settings = self._read_settings()
+            if self._inputs:  # configured: the model lives from configure to cleanup
+                self._learn(self._settings)
             if self._energy is not None and any(p.name in PARAMETERS for p in parameters):
                 self._trigger('parameters')
 
@@ -368,7 +412,27 @@ class PlannerNode(LifecycleNode):
         with self._wake:
             self._energy = self._fused(energy)
             self._budget_updates += 1
+            learned = self._learn_leg(float(self._energy.mean()))
             self._trigger(source)
+        if learned:
+            self._save_energy_model()
+
+    def _learn_leg(self, energy: float) -> bool:
+        """Feed a reading to the leg log; learn from the leg it closes (caller holds the lock)."""
+        model = self._energy_model
+        leg = None if model is None else self._legs.read(energy)
+        if leg is None:
+            return False
+        try:
+            model.update(leg.distance, leg.energy)
+        except ValueError as error:
+            self._warn(f'energy model: leg ignored: {error}')
+            return False
+        if model.outside_prior():
+            self._warn(f'the robot spends {model.rate_mean:.4g} Wh/m, far from energy_per_meter '
+                       f'{model.prior.energy_per_meter:g} (prior cv {model.prior.rate_cv:g}): '
+                       'check the configuration')
+        return True
 
     def _fused(self, energy: np.ndarray) -> np.ndarray:
         """Return the energy samples to plan on: the reading, or fused (``fuse_energy``)."""
@@ -423,13 +487,19 @@ class PlannerNode(LifecycleNode):
             return
         frame, point = pose
         with self._wake:
+            settings = self._settings
             if self._robot is not None and self._robot[0] == frame:
-                self._driven += math.dist(self._robot[1][:2], point[:2])
+                step = math.dist(self._robot[1][:2], point[:2])
+                self._driven += step
+                self._legs.drove(step)
             self._robot = pose
             self._robot_stamp = message.header.stamp
             reached = []
             if frame == self._sites.frame:
-                reached = self._sites.mark_visited(point, self._settings.arrival_radius)
+                reached = self._sites.mark_visited(point, settings.arrival_radius)
+            depot = (settings.goal_x, settings.goal_y) if self._goal is None else self._goal[1]
+            if reached or math.dist(point[:2], depot[:2]) <= settings.arrival_radius:
+                self._legs.arrive()
             if self._waiting_for == 'robot_pose':
                 self._waiting_for = None
                 self._trigger('robot_pose')
@@ -561,9 +631,12 @@ class PlannerNode(LifecycleNode):
         else:
             goal = self._goal[1] if self._goal is not None else (
                 settings.goal_x, settings.goal_y, 0.0)
-            job.request = PlanRequest(self._robot[0], self._robot[1], goal, sites,
-                                      self._energy, settings, self._map,
-                                      frozenset(self._sites.visited))
+            model = self._energy_model
+            job.request = PlanRequest(
+                self._robot[0], self._robot[1], goal, sites, self._energy, settings, self._map,
+                frozenset(self._sites.visited),
+                None if model is None else model.cost_model(settings.energy_per_meter))
+            job.energy_model = None if model is None else model.summary()
         return job
 
     def _run(self, job: Job) -> None:
@@ -696,6 +769,8 @@ class PlannerNode(LifecycleNode):
             })
         if job.preparation is not None:
             values['preparation_s'] = job.preparation
+        if job.energy_model is not None:
+            values.update(job.energy_model)
         values['latency_s'] = time.monotonic() - job.triggered
         summary = reason
         if values['published'] and stage != 'failed':

@@ -21,7 +21,8 @@ from typing import Mapping
 
 import numpy as np
 
-from nco2_ros import FirstOf, MaxIterations, MaxRuntime, Problem, Result, solve, SolveParams
+from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Result, solve,
+                      SolveParams)
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
 from nco2_ros.mission import keeps_rest
@@ -47,6 +48,7 @@ class PlanRequest:
     settings: Settings
     occupancy_map: OccupancyMap | None = None  # the latest map, when one arrived
     visited: frozenset[SiteKey] = frozenset()  # sites the robot has reached
+    cost_model: CostModel | None = None  # learned predictive; None: the settings' model
 
     @property
     def budget(self) -> np.ndarray:
@@ -76,7 +78,7 @@ class PlanRequest:
         """
         settings = self.settings
         rewards = np.concatenate([[0.0], [reward for _, _, reward in self.sites], [0.0]])
-        cost_model = settings.cost_model
+        cost_model = self.cost_model or settings.cost_model
         goal = len(rewards) - 1
         if settings.distance_source == 'euclidean':
             points = np.asarray(self.points(), dtype=np.float64)[:, :2]
