@@ -243,8 +243,9 @@ class MissionRisk:
             # shortest any map can give, so that this never raises the allowance.
             first = math.dist(request.start[:2], followed.points[rest[0]][:2])
         legs = np.array([first, *followed.problem.path_distances(rest)])
-        budget = np.maximum(request.energy / request.settings.energy_per_meter, EMPTY_BUDGET)
-        return float(followed.problem.cost_model.exceedance(legs, budget))
+        # The newest cost model: what was learned since is energy information too.
+        cost_model = request.cost_model or request.settings.cost_model
+        return float(cost_model.exceedance(legs, request.budget))
 
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
                allowance: float) -> None:
