@@ -30,6 +30,7 @@ setup(
             'nco2-train = nco2_ros.train_cli:main',
             'nco2-plot-training = nco2_ros.train_cli:plot_main',
             'planner = nco2_ros.ros.planner:main',
+            'nco2-calibrate = nco2_ros.ros.calibrate:main',
         ],
     },
 )

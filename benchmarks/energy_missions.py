@@ -1,0 +1,142 @@
+"""
+Missions in a world that spends otherwise than configured: what a cap and learning buy.
+
+Cases are those of ``benchmarks/missions.py`` (the same instances).  Truths:
+the configured model, a robot 0.8 / 1.2 / 1.3 times as costly, and kappa 0.2 /
+0.8 against the configured 0.5.  Variants of the ``risk-budget`` policy (margin
+0.1, as the node): ``today`` (the allowance may grow to 1), ``cap`` (no plan's
+allowance above P_f: bad news cuts sites instead of raising the allowance),
+``learn`` (the energy model learned per leg from a prior of rate cv 0.05 and
+kappa sd 0.15, plus the cap) and ``learn-wide`` (rate cv 0.15).  Common random
+numbers: mission m of every variant sees the same world.  Every finished row
+goes to ``records.jsonl`` at once; a rerun skips them.
+
+    .venv/bin/python benchmarks/energy_missions.py [--missions 200] [--workers 2]
+        [--cases ...] [--truths ...] [--variants ...] [--method baseline]
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+import time
+
+from missions import cases, SEED
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from nco2_ros import SolveParams
+from nco2_ros.mission import MissionSettings, simulate
+from nco2_ros.stop import MaxIterations
+
+OUT = Path(__file__).resolve().parent / 'results' / 'energy'
+TRUTHS = {'config': (1.0, None), 'x0.8': (0.8, None), 'x1.2': (1.2, None),
+          'x1.3': (1.3, None), 'kappa0.2': (1.0, 0.2), 'kappa0.8': (1.0, 0.8)}
+VARIANTS = {'today': {}, 'cap': {'cap': True},
+            'learn': {'cap': True, 'learn_energy': True, 'energy_rate_cv': 0.05},
+            'learn-wide': {'cap': True, 'learn_energy': True, 'energy_rate_cv': 0.15}}
+DEFAULT_CASES = ('random20_pf0.1', 'random50_pf0.05', 'random100_pf0.1', 'berlin52_pf0.1',
+                 'st70_pf0.1', 'orchard_pf0.1')
+
+
+def settings_for(variant, truth, p_f, method):
+    extra = dict(VARIANTS[variant])
+    cap = extra.pop('cap', False)
+    scale, kappa = TRUTHS[truth]
+    return MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
+                           risk_margin=0.1, max_allowance=p_f if cap else 1.0,
+                           true_energy_scale=scale, true_kappa=kappa, **extra)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--missions', type=int, default=200)
+    parser.add_argument('--workers', type=int, default=2)
+    parser.add_argument('--cases', default=','.join(DEFAULT_CASES))
+    parser.add_argument('--truths', default=','.join(TRUTHS))
+    parser.add_argument('--variants', default=','.join(VARIANTS))
+    parser.add_argument('--method', default='baseline', choices=('baseline', 'nco2', 'local'))
+    parser.add_argument('--seed', type=int, default=SEED)
+    parser.add_argument('--out', type=Path, default=OUT)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    table = cases()
+    names = [n for n in args.cases.split(',') if n]
+    truths = [t for t in args.truths.split(',') if t]
+    variants = [v for v in args.variants.split(',') if v]
+    for given, known, what in ((names, table, 'cases'), (truths, TRUTHS, 'truths'),
+                               (variants, VARIANTS, 'variants')):
+        if set(given) - set(known):
+            parser.error(f'unknown {what}: {", ".join(sorted(set(given) - set(known)))}')
+    args.out.mkdir(parents=True, exist_ok=True)
+    records = args.out / 'records.jsonl'
+    done = {}
+    if records.exists():
+        for line in records.read_text().splitlines():
+            row = json.loads(line)
+            done[_key(row)] = row
+    units = [(c, t, v) for c in names for t in truths for v in variants]
+    rows = []
+    with tqdm(total=len(units), desc='cases x truths x variants') as bar:
+        for case, truth, variant in units:
+            key = (case, truth, variant, args.method, args.missions, args.seed)
+            if key not in done:
+                problem = table[case]()
+                tick = time.perf_counter()
+                summary = simulate(problem, 'risk-budget', args.missions, args.seed,
+                                   settings_for(variant, truth, problem.p_f, args.method),
+                                   workers=args.workers)
+                row = {'case': case, 'truth': truth, 'variant': variant,
+                       'method': args.method, 'seed': args.seed, 'p_f': problem.p_f,
+                       'seconds': time.perf_counter() - tick, **summary.as_dict()}
+                done[key] = row
+                with open(records, 'a') as handle:
+                    handle.write(json.dumps(row) + '\n')
+            rows.append(done[key])
+            bar.update()
+    print(report(rows, names, truths, variants))
+    return 0
+
+
+def _key(row):
+    return (row['case'], row['truth'], row['variant'], row['method'], row['missions'],
+            row['seed'])
+
+
+def report(rows, names, truths, variants) -> str:
+    """Failure / P_f and reward / today's per (case, truth), one column pair per variant."""
+    index = {(r['case'], r['truth'], r['variant']): r for r in rows}
+    head = ' | '.join(f'{v} failure / P_f | {v} reward' for v in variants)
+    lines = [f'| case | truth | {head} |', '|---|---|' + '---|---|' * len(variants)]
+    worst = {v: 0.0 for v in variants}
+    ratios = {v: [] for v in variants}
+    for case in names:
+        for truth in truths:
+            today = index.get((case, truth, 'today'))
+            cells = []
+            for variant in variants:
+                row = index[(case, truth, variant)]
+                excess = row['failure_rate'] / row['p_f']
+                worst[variant] = max(worst[variant], excess)
+                reward = row['reward_mean']
+                if today is not None and today['reward_mean'] > 0:
+                    ratio = reward / today['reward_mean']
+                    ratios[variant].append(ratio)
+                    shown = f'{reward:.2f} ({ratio:.2f}x)'
+                else:
+                    shown = f'{reward:.2f}'
+                cells.append(f'{excess:.2f} [Wilson hi {row["failure_wilson_hi"]:.3f}] | {shown}')
+            lines.append(f'| {case} | {truth} | {" | ".join(cells)} |')
+    lines.append('')
+    for variant in variants:
+        finite = [r for r in ratios[variant] if r > 0 and math.isfinite(r)]
+        mean = math.exp(np.mean(np.log(finite))) if finite else math.nan
+        lines.append(f'{variant}: worst failure / P_f {worst[variant]:.2f}; reward vs today, '
+                     f'geometric mean {mean:.3f}')
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

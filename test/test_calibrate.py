@@ -1,0 +1,89 @@
+"""``nco2-calibrate``: the energy model fitted from a bag whose robot has a known true rate."""
+
+import json
+import math
+
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+from sensor_msgs.msg import BatteryState
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nco2_ros.energy import EnergyModel
+from nco2_ros.ros.bags import BagMessage, write_bag
+from nco2_ros.ros.calibrate import bag_legs, main
+from nco2_ros.ros.planner import BATTERY_QOS, POSE_QOS, SITES_QOS
+
+TRUE_RATE = 1.3  # Wh/m, against a configured 1.0
+CAPACITY = 500.0  # Wh: the gauge publishes a percentage, quantized to 0.1 % of this
+
+
+def field_bag(path, sites=14, seed=0):
+    """Write the bag of a robot visiting ``sites`` sites, its gauge read every 0.5 m."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(0.0, 40.0, (sites, 2))
+    markers = []
+    for i, (x, y) in enumerate(points):
+        marker = Marker(ns='site', id=i, text='1')
+        marker.header.frame_id = 'map'
+        marker.pose.position.x, marker.pose.position.y = float(x), float(y)
+        markers.append(marker)
+    messages = [BagMessage('/sample_sites', 1, MarkerArray(markers=markers), SITES_QOS)]
+    here, energy, stamp = np.zeros(2), 400.0, 2
+    for target in [*points, np.zeros(2)]:
+        length = float(np.linalg.norm(target - here))
+        # One draw of the cost model per leg, spent evenly along it.
+        cost = TRUE_RATE * length * (0.5 + 0.5 * rng.exponential())
+        steps = max(1, math.ceil(length / 0.5))
+        for step in range(1, steps + 1):
+            position = here + (target - here) * step / steps
+            energy -= cost / steps
+            pose = PoseStamped()
+            pose.header.frame_id = 'map'
+            pose.pose.position.x, pose.pose.position.y = map(float, position)
+            reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
+                                   percentage=round(energy / CAPACITY, 3))
+            messages += [BagMessage('/robot1/robot_pose', stamp, pose, POSE_QOS),
+                         BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
+            stamp += 2
+        here = target
+    return write_bag(path, messages)
+
+
+def test_a_bag_with_a_known_rate_is_fitted_and_written_as_a_calibration_file(
+        tmp_path, capsys):
+    bag = field_bag(tmp_path / 'mission')
+    out, plot = tmp_path / 'robot1.json', tmp_path / 'fit.png'
+    code = main([str(bag), '--battery-capacity-wh', str(CAPACITY), '--gauge-noise', '0.3',
+                 '--out', str(out), '--plot', str(plot), '--json'])
+    assert code == 0
+    fit = json.loads(capsys.readouterr().out)
+    # One leg per arrival: 14 sites, fewer where a route passes within arrival_radius of a
+    # later site (reached early); the drive home (no depot_pose here) ends no leg.
+    assert 12 <= fit['legs'] <= 14
+    low, high = fit['energy_per_meter_90_low'], fit['energy_per_meter_90_high']
+    assert low <= TRUE_RATE <= high and high - low < 0.8
+    assert fit['energy_per_meter_learned'] == pytest.approx(TRUE_RATE, rel=0.2)
+    model = EnergyModel.load(out)  # what the node's calibration_file reads
+    assert model.observations == fit['legs']
+    assert model.rate_mean == pytest.approx(fit['energy_per_meter_learned'])
+    assert plot.stat().st_size > 20_000
+
+
+def test_readings_along_a_leg_count_once(tmp_path):
+    from nco2_ros.ros.bags import read_bag
+
+    legs = bag_legs(read_bag(field_bag(tmp_path / 'mission', sites=3)), CAPACITY)
+    assert len(legs) == 3  # about 100 readings, three arrivals
+
+
+def test_bags_that_say_nothing_are_one_line_errors(tmp_path, capsys):
+    assert main([str(tmp_path / 'missing')]) == 2
+    assert 'no such bag' in capsys.readouterr().err
+    empty = write_bag(tmp_path / 'empty', [BagMessage('/robot_pose', 1, PoseStamped(),
+                                                      POSE_QOS)])
+    assert main([str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert 'no complete leg' in err and err.count('\n') == 1
+    assert main([str(empty), '--rate-cv', '0']) == 2
+    assert 'rate_cv' in capsys.readouterr().err
