@@ -87,6 +87,19 @@ def normal_quantiles(count: int) -> np.ndarray:
     return scipy.stats.norm.ppf((np.arange(count) + 0.5) / count)
 
 
+def energy_spread(energy: float, relative_std: float, count: int) -> np.ndarray:
+    """
+    Return ``count`` budget samples of a normal energy estimate: its quantiles.
+
+    Evenly spaced quantiles (``(i + 0.5) / count``) instead of random draws:
+    the same message always gives the same samples, without sampling noise.
+    Energy <= 0 stays as it is: an empty battery, or for :func:`energy_samples` to refuse.
+    """
+    if relative_std == 0.0 or count == 1 or energy <= 0.0:
+        return np.array([energy])
+    return energy * (1.0 + relative_std * normal_quantiles(count))
+
+
 class EnergyFilter:
     """
     Fuses energy readings (sample arrays) with the legs driven between them.

@@ -72,7 +72,8 @@ import torch
 
 from nco2_ros.costs import CostModel, MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import EnergyModel, EnergyPrior
-from nco2_ros.estimate import EnergyFilter
+from nco2_ros.energy.legs import Leg, LegLog
+from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
 from nco2_ros.solve import Result, solve, SolveParams
@@ -114,6 +115,17 @@ class MissionSettings:
     learn_energy: bool = False
     energy_rate_cv: float = 0.15
     energy_kappa_sd: float = 0.15
+    # A battery gauge as the node reads it: a reading every gauge_every distance units
+    # (0: no gauge, the exact residual or estimate_noise's estimator), quantized to
+    # gauge_quantum of the mission's starting energy, with a relative error of sd
+    # gauge_noise that is AR(1)-correlated from reading to reading.  The planner sees the
+    # newest reading spread by gauge_uncertainty (the node's energy_uncertainty), and the
+    # learner one leg per arrival (nco2_ros.energy.legs, as the node).
+    gauge_every: float = 0.0
+    gauge_quantum: float = 0.0
+    gauge_noise: float = 0.0
+    gauge_correlation: float = 0.9
+    gauge_uncertainty: float = 0.05
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.estimate_noise) and 0.0 <= self.estimate_noise < 1.0):
@@ -134,6 +146,14 @@ class MissionSettings:
         if self.true_kappa is not None:
             ShiftedExponentialCost(self.true_kappa)  # its range check
         EnergyPrior(1.0, self.energy_rate_cv, 0.5, self.energy_kappa_sd)  # likewise
+        for name in ('gauge_every', 'gauge_quantum', 'gauge_noise', 'gauge_uncertainty'):
+            value = getattr(self, name)
+            limit = math.inf if name == 'gauge_every' else 1.0
+            if not (math.isfinite(value) and 0.0 <= value < limit):
+                raise ValueError(f'{name} must be >= 0 (and < 1 for a share), got {value!r}')
+        if not 0.0 <= self.gauge_correlation < 1.0:
+            raise ValueError(f'gauge_correlation must be in [0, 1), got '
+                             f'{self.gauge_correlation!r}')
 
     def world_costs(self, problem: Problem) -> CostModel:
         """Return the cost model the world draws the robot's true costs from."""
@@ -223,6 +243,9 @@ class _World:
                                                           generator)[..., 0].numpy()
         self.noise = rng.standard_normal((n + 1, settings.estimate_samples + 1))
         self.solver_seed = int(rng.integers(2 ** 31))
+        # The gauge's own randomness, drawn after the rest so that worlds without a gauge
+        # are the ones they always were.
+        self.gauge_rng = np.random.default_rng([seed, mission, 1])
 
 
 def simulate(problem: Problem, policy: str, missions: int, seed: int = 0,
@@ -299,10 +322,15 @@ def run_mission(problem: Problem, policy: str, world: _World,
     step = 0
     estimate = _Estimate(problem, world, settings)
     learner = settings.energy_model(problem)
+    gauge = _Gauge(world, settings) if settings.gauge_every > 0.0 else None
+    legs = LegLog(4.0 * settings.gauge_noise * world.budget)
+    if gauge is not None:
+        legs.read(gauge.read(world.budget))
     while True:
         decide = not plan or (kind != 'plan-once' and step % every == 0)
         if decide:
-            budget = estimate.residual(spent, decisions)
+            budget = (estimate.residual(spent, decisions) if gauge is None
+                      else gauge.budget())
             if budget is None:
                 break  # the estimator says nothing is left: the robot stops where it is
             tick = time.perf_counter()
@@ -317,13 +345,23 @@ def run_mission(problem: Problem, policy: str, world: _World,
             break
         following = plan[1]
         leg_cost = float(world.costs[here, following])
+        length = float(problem.distances[here, following])
+        estimate.legs.append(length)
+        if gauge is not None:
+            gauge.drive(length, leg_cost, spent, legs)
         spent += leg_cost
-        estimate.legs.append(float(problem.distances[here, following]))
         if spent > world.budget:
             return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
                                   first_failure, decision_time)
-        if learner is not None:
-            learner.update(float(problem.distances[here, following]), leg_cost)
+        observed = Leg(length, leg_cost)
+        if gauge is not None:  # the reading at the stop closes the leg, as in the node
+            legs.arrive()
+            observed = legs.read(gauge.read(world.budget - spent))
+        if learner is not None and observed is not None:
+            try:
+                learner.update(observed.distance, observed.energy)
+            except ValueError:
+                pass  # a gauge jump the likelihood cannot explain: the node skips it too
         here = following
         plan = plan[1:]
         step += 1
@@ -333,6 +371,41 @@ def run_mission(problem: Problem, policy: str, world: _World,
             break
     return MissionOutcome(False, reward, spent, world.budget, decisions, tuple(visited),
                           first_failure, decision_time)
+
+
+class _Gauge:
+    """A battery gauge read while the robot drives: quantized, noisy, correlated."""
+
+    def __init__(self, world: _World, settings: MissionSettings):
+        self.settings, self.rng = settings, world.gauge_rng
+        self.capacity = world.budget  # what the quantum is a share of
+        self.error = self.rng.standard_normal()
+        self.latest = world.budget
+
+    def read(self, remaining: float) -> float:
+        settings = self.settings
+        rho = settings.gauge_correlation
+        self.error = rho * self.error + math.sqrt(1.0 - rho * rho) * self.rng.standard_normal()
+        value = remaining * (1.0 + settings.gauge_noise * self.error)
+        if settings.gauge_quantum > 0.0:
+            quantum = settings.gauge_quantum * self.capacity
+            value = quantum * round(value / quantum)
+        self.latest = max(value, 0.0)
+        return self.latest
+
+    def drive(self, length: float, cost: float, spent: float, legs: LegLog) -> None:
+        """Read the gauge along a leg, its cost spent evenly (no leg closes on the way)."""
+        steps = max(1, math.ceil(length / self.settings.gauge_every))
+        for step in range(1, steps + 1):
+            legs.drove(length / steps)
+            legs.read(self.read(self.capacity - spent - cost * step / steps))
+
+    def budget(self) -> np.ndarray | None:
+        """Return the budget samples the node would make of the newest reading."""
+        settings = self.settings
+        if self.latest <= 0.0:
+            return None
+        return energy_spread(self.latest, settings.gauge_uncertainty, settings.estimate_samples)
 
 
 class _Estimate:

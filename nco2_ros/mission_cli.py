@@ -76,6 +76,19 @@ def _parser() -> OneLineParser:
                         help='--learn-energy: sd of the kappa prior around --kappa (0: known)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
+    parser.add_argument('--gauge-every', type=float, default=0.0,
+                        help='a battery gauge read every this many distance units while the '
+                             'robot drives (0: none); the planner sees its newest reading')
+    parser.add_argument('--gauge-quantum', type=float, default=0.0,
+                        help='--gauge-every: readings rounded to this share of the starting '
+                             'energy (e.g. 0.01)')
+    parser.add_argument('--gauge-noise', type=float, default=0.0,
+                        help='--gauge-every: relative sd of a reading\'s error')
+    parser.add_argument('--gauge-correlation', type=float, default=0.9,
+                        help='--gauge-every: correlation of the error from reading to reading')
+    parser.add_argument('--gauge-uncertainty', type=float, default=0.05,
+                        help='--gauge-every: relative sd the planner spreads a reading by (the '
+                             'node\'s energy_uncertainty)')
     parser.add_argument('--workers', type=int, default=1,
                         help='processes running missions in parallel (same results as one)')
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
@@ -111,12 +124,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             risk_smoothing=args.risk_smoothing, risk_margin=args.risk_margin,
             true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
             learn_energy=args.learn_energy, energy_rate_cv=args.energy_rate_cv,
-            energy_kappa_sd=args.energy_kappa_sd)
+            energy_kappa_sd=args.energy_kappa_sd, gauge_every=args.gauge_every,
+            gauge_quantum=args.gauge_quantum, gauge_noise=args.gauge_noise,
+            gauge_correlation=args.gauge_correlation,
+            gauge_uncertainty=args.gauge_uncertainty)
     except (OSError, ValueError) as error:
         message = str(error)
         # Name the flag, not the field.
         for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
-                           'true_energy_scale', 'true_kappa'):
+                           'true_energy_scale', 'true_kappa', 'gauge_every', 'gauge_quantum',
+                           'gauge_noise', 'gauge_correlation', 'gauge_uncertainty'):
             message = message.replace(field_name, '--' + field_name.replace('_', '-'))
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
@@ -151,7 +168,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             'estimate_persistence': args.estimate_persistence,
             'fuse_estimates': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
             'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
-            'learn_energy': args.learn_energy, 'default_policy': DEFAULT_POLICY,
+            'learn_energy': args.learn_energy, 'gauge_every': args.gauge_every,
+            'gauge_quantum': args.gauge_quantum, 'gauge_noise': args.gauge_noise,
+            'default_policy': DEFAULT_POLICY,
             'policies': {row['policy']: row for row in rows}}))
     else:
         print(markdown(problem, args, rows), end='')

@@ -128,6 +128,22 @@ def test_missions_in_parallel_are_the_serial_ones():
     assert parallel.outcomes == serial.outcomes
 
 
+def test_a_perfect_gauge_is_the_exact_residual_and_a_real_one_repeats():
+    problem = small_problem(seed=2, n=12, budget=2.0, p_f=0.1)
+    params = SolveParams(method='baseline', num_rollouts=20)
+    exact = MissionSettings(params=params, stop=MaxIterations(1), learn_energy=True,
+                            true_energy_scale=1.2)
+    perfect = dataclasses.replace(exact, gauge_every=0.05, gauge_uncertainty=0.0)
+    assert (simulate(problem, 'risk-budget', 6, seed=4, settings=perfect).outcomes
+            == simulate(problem, 'risk-budget', 6, seed=4, settings=exact).outcomes)
+    real = dataclasses.replace(perfect, gauge_quantum=0.01, gauge_noise=0.02,
+                               gauge_uncertainty=0.05)
+    first = simulate(problem, 'risk-budget', 6, seed=4, settings=real)
+    assert first.outcomes == simulate(problem, 'risk-budget', 6, seed=4, settings=real).outcomes
+    with pytest.raises(ValueError, match='gauge_quantum'):
+        MissionSettings(gauge_quantum=1.5)
+
+
 def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
     common = ['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', '--method',
               'baseline', '--missions', '12', '--policy', 'plan-once', '--json', '--rollouts',
@@ -140,8 +156,10 @@ def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
     assert (plain['true_energy_scale'], plain['true_kappa']) == (1.0, 0.5)
     assert (costly['policies']['plan-once']['failures']
             > plain['policies']['plan-once']['failures'])
-    assert main([*common, '--learn-energy', '--policy', 'risk-budget', '--missions', '3']) == 0
-    assert json.loads(capsys.readouterr().out)['learn_energy'] is True
+    assert main([*common, '--learn-energy', '--policy', 'risk-budget', '--missions', '3',
+                 '--gauge-every', '20', '--gauge-quantum', '0.01', '--gauge-noise', '0.01']) == 0
+    gauged = json.loads(capsys.readouterr().out)
+    assert gauged['learn_energy'] is True and gauged['gauge_quantum'] == 0.01
 
 
 @pytest.mark.parametrize('extra, message', [

@@ -16,7 +16,8 @@ from visualization_msgs.msg import Marker
 import yaml
 
 from nco2_ros.ros.bags import BagMessage, read_bag, write_bag
-from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
+from nco2_ros.estimate import energy_spread
+from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
                                  MAX_BUDGET_SAMPLES, misstamped, pose_point, reward_from_text,
                                  SiteTable, stale)
 from nco2_ros.ros.outputs import (ErrorCode, headings, MAX_LISTED, path_message, plan_markers,

@@ -20,7 +20,6 @@ from rclpy.time import Time as RosTime
 from sensor_msgs.msg import BatteryState
 from visualization_msgs.msg import Marker
 
-from nco2_ros.estimate import normal_quantiles
 from nco2_ros.grid import MapError, OccupancyMap
 
 SiteKey = tuple[str, int]  # (ns, id): a marker's identity, as RViz keys them
@@ -198,19 +197,6 @@ def battery_energy(message: BatteryState, capacity_wh: float) -> float:
     need = ('' if capacity_wh > 0.0 or math.isnan(percentage)
             else '; set battery_capacity_wh to use percentage')
     raise InputError(f'battery_status: energy unknown ({unknown} NaN){need}')
-
-
-def energy_spread(energy: float, relative_std: float, count: int) -> np.ndarray:
-    """
-    Return ``count`` budget samples of a normal energy estimate: its quantiles.
-
-    Evenly spaced quantiles (``(i + 0.5) / count``) instead of random draws:
-    the same message always gives the same samples, without sampling noise.
-    Energy <= 0 stays as it is: an empty battery, or for :func:`energy_samples` to refuse.
-    """
-    if relative_std == 0.0 or count == 1 or energy <= 0.0:
-        return np.array([energy])
-    return energy * (1.0 + relative_std * normal_quantiles(count))
 
 
 def stale(stamp: Time, now_ns: int, max_age: float, source: str) -> str | None:

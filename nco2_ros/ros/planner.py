@@ -42,10 +42,10 @@ from visualization_msgs.msg import MarkerArray
 
 from nco2_ros.energy import EnergyModel
 from nco2_ros.energy.legs import LegLog
-from nco2_ros.estimate import EnergyFilter
+from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.mission import with_allowance
-from nco2_ros.ros.inputs import (battery_energy, energy_samples, energy_spread, InputError,
+from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
                                  key_text, misstamped, occupancy_map, pose_point, SiteTable,
                                  stale)
 from nco2_ros.ros.outputs import (ERROR, ErrorCode, OK, path_message, plan_markers,
