@@ -7,12 +7,13 @@ the configured model, a robot 0.8 / 1.2 / 1.3 times as costly, and kappa 0.2 /
 0.1, as the node): ``today`` (the allowance may grow to 1), ``cap`` (no plan's
 allowance above P_f: bad news cuts sites instead of raising the allowance),
 ``learn`` (the energy model learned per leg from a prior of rate cv 0.05 and
-kappa sd 0.15, plus the cap) and ``learn-wide`` (rate cv 0.15).  Common random
+kappa sd 0.15, plus the cap) and ``learn-wide`` (rate cv 0.15).  ``--gauge``: the
+planner sees a battery gauge instead of the exact residual.  Common random
 numbers: mission m of every variant sees the same world.  Every finished row
 goes to ``records.jsonl`` at once; a rerun skips them.
 
     .venv/bin/python benchmarks/energy_missions.py [--missions 200] [--workers 2]
-        [--cases ...] [--truths ...] [--variants ...] [--method baseline]
+        [--cases ...] [--truths ...] [--variants ...] [--method baseline] [--gauge]
 """
 
 import argparse
@@ -41,12 +42,15 @@ DEFAULT_CASES = ('random20_pf0.1', 'random50_pf0.05', 'random100_pf0.1', 'berlin
                  'st70_pf0.1', 'orchard_pf0.1')
 
 
-def settings_for(variant, truth, p_f, method):
+def settings_for(variant, truth, problem, method, gauge):
     extra = dict(VARIANTS[variant])
     cap = extra.pop('cap', False)
     scale, kappa = TRUTHS[truth]
+    if gauge:  # the issue's gauge: 50 readings per budget, 1 % quantum, 1 % correlated noise
+        extra.update(gauge_every=float(problem.budget.mean()) / 50, gauge_quantum=0.01,
+                     gauge_noise=0.01, gauge_correlation=0.9)
     return MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
-                           risk_margin=0.1, max_allowance=p_f if cap else 1.0,
+                           risk_margin=0.1, max_allowance=problem.p_f if cap else 1.0,
                            true_energy_scale=scale, true_kappa=kappa, **extra)
 
 
@@ -59,6 +63,10 @@ def main() -> int:
     parser.add_argument('--variants', default=','.join(VARIANTS))
     parser.add_argument('--method', default='baseline', choices=('baseline', 'nco2', 'local'))
     parser.add_argument('--seed', type=int, default=SEED)
+    parser.add_argument('--gauge', action='store_true',
+                        help='the planner and the learner see a battery gauge (50 readings per '
+                             'budget, quantized to 1 %%, 1 %% noise correlated 0.9), not the '
+                             'exact residual')
     parser.add_argument('--out', type=Path, default=OUT)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -81,15 +89,17 @@ def main() -> int:
     rows = []
     with tqdm(total=len(units), desc='cases x truths x variants') as bar:
         for case, truth, variant in units:
-            key = (case, truth, variant, args.method, args.missions, args.seed)
+            key = (case, truth, variant, args.method, args.missions, args.seed, args.gauge)
             if key not in done:
                 problem = table[case]()
                 tick = time.perf_counter()
                 summary = simulate(problem, 'risk-budget', args.missions, args.seed,
-                                   settings_for(variant, truth, problem.p_f, args.method),
+                                   settings_for(variant, truth, problem, args.method,
+                                                args.gauge),
                                    workers=args.workers)
                 row = {'case': case, 'truth': truth, 'variant': variant,
-                       'method': args.method, 'seed': args.seed, 'p_f': problem.p_f,
+                       'method': args.method, 'seed': args.seed, 'gauge': args.gauge,
+                       'p_f': problem.p_f,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 done[key] = row
                 with open(records, 'a') as handle:
@@ -102,7 +112,7 @@ def main() -> int:
 
 def _key(row):
     return (row['case'], row['truth'], row['variant'], row['method'], row['missions'],
-            row['seed'])
+            row['seed'], row.get('gauge', False))
 
 
 def report(rows, names, truths, variants) -> str:
