@@ -12,6 +12,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import answers, Graph, published_plans, statuses, WAIT
@@ -20,6 +21,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.ros.bags import wait_until
 from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
 
@@ -391,6 +393,12 @@ def test_the_node_learns_what_the_robot_spends_and_keeps_it_in_a_calibration_fil
     assert float(answer['energy_per_meter_sd']) > 0.0
     saved = json.loads(calibration.read_text())
     assert saved['observations'] == 2
+    # The plan made on what was learned is within its bound under the robot's true cost.
+    path, status = published_plans(recorder)[-1]
+    points = np.array([(p.pose.position.x, p.pose.position.y) for p in path.poses])
+    legs = np.hypot(*np.diff(points, axis=0).T)
+    true_failure = ShiftedExponentialCost(0.5).exceedance(legs, np.array([energy / 1.25]))
+    assert true_failure <= float(status['bound']), (true_failure, status)
 
     # A node started later begins where this one stopped; a corrupt file gives the prior.
     _, again = start(graph, '/learn2', learning, 'sites', 'pose', 'budget')
