@@ -173,8 +173,12 @@ class MissionSettings:
         kappa = getattr(problem.cost_model, 'kappa', None)
         if kappa is None:
             raise ValueError('learn_energy needs a shifted-exponential cost model')
-        # Budgets are meters at the configured rate: that rate is 1 in these units.
-        return EnergyModel(EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd))
+        # Budgets are meters at the configured rate: that rate is 1 in these units.  A
+        # reading's error: the gauge's noise and its rounding (uniform over a quantum).
+        capacity = float(problem.budget.mean())
+        gauge_sd = capacity * math.hypot(self.gauge_noise, self.gauge_quantum / math.sqrt(12.0))
+        return EnergyModel(EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd,
+                                       gauge_sd if self.gauge_every > 0.0 else 0.0))
 
 
 def parse_policy(name: str) -> tuple[str, int]:
