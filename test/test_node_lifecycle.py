@@ -414,3 +414,4 @@ def test_the_node_learns_what_the_robot_spends_and_keeps_it_in_a_calibration_fil
     broken.send_pose(0.0, 0.0)
     broken.send_budget(20.0)
     assert next_answer(third, 0, 'first')['energy_observations'] == '0'
+    assert (tmp_path / 'robot1.json.corrupt').read_text().endswith('"versio')  # kept aside

@@ -329,8 +329,14 @@ class PlannerNode(LifecycleNode):
                 self.get_logger().info(f'no calibration file {path} yet: learning from the '
                                        'prior')
             except (OSError, ValueError) as error:
+                # Kept aside, not overwritten by the prior's model at the next leg.
+                aside = f'{path}.corrupt'
+                try:
+                    os.replace(path, aside)
+                except OSError:
+                    aside = path
                 self.get_logger().warning(f'calibration file unusable ({error}); learning '
-                                          'from the prior')
+                                          f'from the prior (the file is now {aside})')
         self._legs.rise_tolerance = 4.0 * math.sqrt(2.0) * settings.gauge_noise_wh
         self._energy_model = model
 
