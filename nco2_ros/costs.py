@@ -49,6 +49,15 @@ class CostModel(abc.ABC):
         return None
 
 
+def _unit_exponentials(distances: torch.Tensor, num_samples: int,
+                       generator: torch.Generator) -> torch.Tensor:
+    """Draw Exp(1) samples shaped ``[*distances.shape, num_samples]``."""
+    uniform = torch.rand((*distances.shape, num_samples), generator=generator,
+                         dtype=distances.dtype, device=distances.device)
+    # Inverse CDF, -log(1 - U) ~ Exp(1): 4x faster than Tensor.exponential_ on CPU.
+    return uniform.neg_().log1p_().neg_()
+
+
 @dataclass(frozen=True)
 class ShiftedExponentialCost(CostModel):
     """
@@ -66,12 +75,7 @@ class ShiftedExponentialCost(CostModel):
     def sample(
         self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
     ) -> torch.Tensor:
-        uniform = torch.rand(
-            (*distances.shape, num_samples), generator=generator, dtype=distances.dtype,
-            device=distances.device,
-        )
-        # Inverse CDF, -log(1 - U) ~ Exp(1): 4x faster than Tensor.exponential_ on CPU.
-        unit = uniform.neg_().log1p_().neg_()
+        unit = _unit_exponentials(distances, num_samples, generator)
         # Exp(rate = 1 / ((1 - kappa) d)) == (1 - kappa) d * Exp(1); zero-length edges cost 0.
         return distances.unsqueeze(-1) * (self.kappa + (1.0 - self.kappa) * unit)
 
@@ -128,11 +132,7 @@ class MixtureCost(CostModel):
     def sample(
         self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
     ) -> torch.Tensor:
-        uniform = torch.rand(
-            (*distances.shape, num_samples), generator=generator, dtype=distances.dtype,
-            device=distances.device,
-        )
-        unit = uniform.neg_().log1p_().neg_()
+        unit = _unit_exponentials(distances, num_samples, generator)
         picked = self.components(num_samples)
         # shape: (S,), one component per sample index, the same on every edge
         kappa = torch.tensor(np.asarray(self.kappas)[picked], dtype=distances.dtype,

@@ -175,10 +175,15 @@ class MissionSettings:
             raise ValueError('learn_energy needs a shifted-exponential cost model')
         # Budgets are meters at the configured rate: that rate is 1 in these units.  A
         # reading's error: the gauge's noise and its rounding (uniform over a quantum).
-        capacity = float(problem.budget.mean())
-        gauge_sd = capacity * math.hypot(self.gauge_noise, self.gauge_quantum / math.sqrt(12.0))
         return EnergyModel(EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd,
-                                       gauge_sd if self.gauge_every > 0.0 else 0.0))
+                                       self.gauge_sd(problem)))
+
+    def gauge_sd(self, problem: Problem) -> float:
+        """Return the sd of one gauge reading: its noise and its rounding (0 without one)."""
+        if self.gauge_every == 0.0:
+            return 0.0
+        capacity = float(problem.budget.mean())  # what the quantum is a share of
+        return capacity * math.hypot(self.gauge_noise, self.gauge_quantum / math.sqrt(12.0))
 
 
 def parse_policy(name: str) -> tuple[str, int]:
@@ -326,10 +331,7 @@ def run_mission(problem: Problem, policy: str, world: _World,
     step = 0
     estimate = _Estimate(problem, world, settings)
     learner = settings.energy_model(problem)
-    gauge = _Gauge(world, settings) if settings.gauge_every > 0.0 else None
-    legs = LegLog(4.0 * settings.gauge_noise * world.budget)
-    if gauge is not None:
-        legs.read(gauge.read(world.budget))
+    gauge = _Gauge(problem, world, settings) if settings.gauge_every > 0.0 else None
     while True:
         decide = not plan or (kind != 'plan-once' and step % every == 0)
         if decide:
@@ -352,15 +354,14 @@ def run_mission(problem: Problem, policy: str, world: _World,
         length = float(problem.distances[here, following])
         estimate.legs.append(length)
         if gauge is not None:
-            gauge.drive(length, leg_cost, spent, legs)
+            gauge.drive(length, leg_cost, spent)
         spent += leg_cost
         if spent > world.budget:
             return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
                                   first_failure, decision_time)
         observed = Leg(length, leg_cost)
-        if gauge is not None:  # the reading at the stop closes the leg, as in the node
-            legs.arrive()
-            observed = legs.read(gauge.read(world.budget - spent))
+        if gauge is not None:
+            observed = gauge.arrive(spent)
         if learner is not None and observed is not None:
             try:
                 learner.update(observed.distance, observed.energy)
@@ -378,13 +379,20 @@ def run_mission(problem: Problem, policy: str, world: _World,
 
 
 class _Gauge:
-    """A battery gauge read while the robot drives: quantized, noisy, correlated."""
+    """
+    A battery gauge read while the robot drives: quantized, noisy, correlated.
 
-    def __init__(self, world: _World, settings: MissionSettings):
+    Its readings go through the node's leg log, so the learner sees what the node's
+    learner would: one leg per arrival.
+    """
+
+    def __init__(self, problem: Problem, world: _World, settings: MissionSettings):
         self.settings, self.rng = settings, world.gauge_rng
-        self.capacity = world.budget  # what the quantum is a share of
+        self.capacity = float(problem.budget.mean())  # what the quantum is a share of
+        self.energy = world.budget  # what the robot really had at the start
         self.error = self.rng.standard_normal()
-        self.latest = world.budget
+        self.legs = LegLog(4.0 * math.sqrt(2.0) * settings.gauge_sd(problem))
+        self.legs.read(self.read(self.energy))
 
     def read(self, remaining: float) -> float:
         settings = self.settings
@@ -397,12 +405,17 @@ class _Gauge:
         self.latest = max(value, 0.0)
         return self.latest
 
-    def drive(self, length: float, cost: float, spent: float, legs: LegLog) -> None:
+    def drive(self, length: float, cost: float, spent: float) -> None:
         """Read the gauge along a leg, its cost spent evenly (no leg closes on the way)."""
         steps = max(1, math.ceil(length / self.settings.gauge_every))
         for step in range(1, steps + 1):
-            legs.drove(length / steps)
-            legs.read(self.read(self.capacity - spent - cost * step / steps))
+            self.legs.drove(length / steps)
+            self.legs.read(self.read(self.energy - spent - cost * step / steps))
+
+    def arrive(self, spent: float) -> Leg | None:
+        """Read the gauge at a stop; return the leg that reading closes, as in the node."""
+        self.legs.arrive()
+        return self.legs.read(self.read(self.energy - spent))
 
     def budget(self) -> np.ndarray | None:
         """Return the budget samples the node would make of the newest reading."""

@@ -61,6 +61,11 @@ def test_the_predictive_exact_failure_matches_monte_carlo_over_the_posterior():
     rate = model.rates[cell % model.rates.size]
     cost = (legs[:, None] * rate * (kappa + (1.0 - kappa) * rng.exponential(
         size=(legs.size, count)))).sum(0)
+    # One leg: the model's own predictive draws and predict() agree with the grid.
+    mean, sd = model.predict(10.0)
+    one_leg = model.draw(10.0, count, rng)
+    assert one_leg.mean() == pytest.approx(mean, rel=0.01)
+    assert one_leg.std() == pytest.approx(sd, rel=0.02)
     monte_carlo = np.mean([(cost > b).mean() for b in budgets])
     stderr = math.sqrt(monte_carlo * (1.0 - monte_carlo) / count)
     assert 0.02 < exact < 0.5

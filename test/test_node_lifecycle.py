@@ -400,18 +400,15 @@ def test_the_node_learns_what_the_robot_spends_and_keeps_it_in_a_calibration_fil
     true_failure = ShiftedExponentialCost(0.5).exceedance(legs, np.array([energy / 1.25]))
     assert true_failure <= float(status['bound']), (true_failure, status)
 
+    def first_plan_of_a_new_node(namespace):
+        recorder, inputs = start(graph, namespace, learning, 'sites', 'pose', 'budget')
+        inputs.send_sites()
+        inputs.send_pose(0.0, 0.0)
+        inputs.send_budget(20.0)
+        return next_answer(recorder, 0, 'first')
+
     # A node started later begins where this one stopped; a corrupt file gives the prior.
-    _, again = start(graph, '/learn2', learning, 'sites', 'pose', 'budget')
-    second = graph.recorder('/learn2')
-    again.send_sites()
-    again.send_pose(0.0, 0.0)
-    again.send_budget(20.0)
-    assert next_answer(second, 0, 'first')['energy_observations'] == '2'
+    assert first_plan_of_a_new_node('/learn2')['energy_observations'] == '2'
     calibration.write_text('{"format": "nco2_ros energy model", "versio')
-    _, broken = start(graph, '/learn3', learning, 'sites', 'pose', 'budget')
-    third = graph.recorder('/learn3')
-    broken.send_sites()
-    broken.send_pose(0.0, 0.0)
-    broken.send_budget(20.0)
-    assert next_answer(third, 0, 'first')['energy_observations'] == '0'
+    assert first_plan_of_a_new_node('/learn3')['energy_observations'] == '0'
     assert (tmp_path / 'robot1.json.corrupt').read_text().endswith('"versio')  # kept aside

@@ -145,6 +145,14 @@ class EnergyModel:
         spread = float((weights * (variance + mean ** 2)).sum()) - total ** 2
         return total, math.sqrt(max(spread, 0.0))
 
+    def draw(self, distance: float, count: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw the energy of ``count`` legs of ``distance`` from the posterior predictive."""
+        weights = np.exp(self.log_posterior).ravel()
+        cell = rng.choice(weights.size, count, p=weights / weights.sum())
+        kappa = self.kappas[cell // self.rates.size]
+        rate = self.rates[cell % self.rates.size]
+        return rate * distance * (kappa + (1.0 - kappa) * rng.exponential(size=count))
+
     # Summaries.
 
     @property

@@ -27,7 +27,7 @@ from nco2_ros.cli import OneLineParser
 from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog
 from nco2_ros.ros.bags import BagMessage, read_bag
-from nco2_ros.ros.inputs import battery_energy, InputError, SiteTable
+from nco2_ros.ros.inputs import battery_energy, energy_samples, InputError, SiteTable
 
 PROG = 'nco2-calibrate'
 ENERGY_TOPICS = ('battery_status', 'budget_samples', 'remaining_energy')
@@ -89,14 +89,14 @@ def bag_legs(messages: Iterable[BagMessage], capacity_wh: float = 0.0,
 
 
 def _reading(name: str, message, capacity_wh: float) -> float | None:
+    """Return a message's energy as the node reads it, or None where the node refuses it."""
     try:
         if name == 'battery_status':
             return battery_energy(message, capacity_wh)
+        values = [message.data] if name == 'remaining_energy' else message.data
+        return float(energy_samples(values, name).mean())
     except InputError:
         return None
-    values = np.asarray([message.data] if name == 'remaining_energy' else message.data,
-                        dtype=np.float64)
-    return float(values.mean()) if values.size and np.all(np.isfinite(values)) else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -143,16 +143,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def predictive_draws(model: EnergyModel, distance: float, count: int,
-                     rng: np.random.Generator) -> np.ndarray:
-    """Draw the energy of a leg of ``distance`` from the model's posterior predictive."""
-    weights = np.exp(model.log_posterior).ravel()
-    cell = rng.choice(weights.size, count, p=weights / weights.sum())
-    kappa = model.kappas[cell // model.rates.size]
-    rate = model.rates[cell % model.rates.size]
-    return rate * distance * (kappa + (1.0 - kappa) * rng.exponential(size=count))
-
-
 def plot_fit(model: EnergyModel, legs: Sequence[Leg], output: Path) -> Path:
     """Plot energy vs distance with the 90 % predictive band, and the legs' probability plot."""
     from nco2_ros.plotting import plt  # matplotlib only when asked for
@@ -161,10 +151,10 @@ def plot_fit(model: EnergyModel, legs: Sequence[Leg], output: Path) -> Path:
     distances = np.array([leg.distance for leg in legs])
     energies = np.array([leg.energy for leg in legs])
     grid = np.linspace(0.0, max(distances.max(), 1e-3) * 1.1, 40)
-    bands = np.array([np.percentile(predictive_draws(model, d, 4000, rng), [5, 50, 95])
+    bands = np.array([np.percentile(model.draw(d, 4000, rng), [5, 50, 95])
                       if d > 0 else np.zeros(3) for d in grid])
     # Where each leg falls in its own predictive: uniform if the model fits.
-    levels = np.sort([np.mean(predictive_draws(model, d, 4000, rng) <= e)
+    levels = np.sort([np.mean(model.draw(d, 4000, rng) <= e)
                       for d, e in zip(distances, energies)])
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
     left.fill_between(grid, bands[:, 0], bands[:, 2], alpha=0.25, label='90 % predictive')
