@@ -17,25 +17,18 @@ Policies:
   chance constraint ``P_f`` re-imposed (what the node did before ``risk_policy``).
 - ``replan:K``: the same at every K-th vertex only.
 - ``risk-budget``: plan again at every vertex, but account for the *mission's*
-  risk instead of re-imposing ``P_f``.  The first plan gets the allowance
-  ``A_0 = P_f``.  A decision with allowance ``A`` picks a plan of failure
-  ``F <= A`` (the rest of the old plan when nothing collects more); its next
-  leg alone fails with probability ``q``.  If the robot survives that leg, the
-  next allowance is ``(A - F) / (1 - q)`` (the unused allowance) plus
-  ``s (F - q) / (1 - q) + (1 - s) F_rest``, where ``F_rest`` is the failure of
-  the rest of the plan given what the leg really cost and ``s`` is
-  ``risk_smoothing`` (default 0).  Averaged over the leg (failing branches count
-  1), the next allowance equals ``A``: the allowance is a martingale, it is 1
-  once the mission failed and at least 0 when it ends at the goal, so the
-  mission fails with probability at most ``A_0 = P_f``.  With ``s = 0`` the rest
-  of the old plan always fits the allowance, so the robot is never forced to cut
-  sites after an unlucky leg (the bound then holds whenever the first plan
-  meets ``P_f``); unlike ``replan``, an unlucky leg raises the allowance and a
-  lucky one lowers it.  ``risk_margin`` m (default 0.1, as the node's) starts
-  the allowance at ``A_0 = (1 - m) P_f``: the bound is exact only under the
-  model, and a robot's energy estimate is noisy and its cost model an
-  assumption; in the benchmark of record the margin costs little reward, since
-  a replan can spend what a plan left unused.
+  risk instead of re-imposing ``P_f``: the allowance of ``nco2_ros.policy``
+  (``RiskLedger``), the node's ``risk_policy: mission`` through the same code.
+  The first plan gets ``(1 - risk_margin) P_f``, every later one the followed
+  rest's failure now plus what the plans before left unused, so an unlucky leg
+  raises the allowance and a lucky one lowers it, and the mission fails with
+  probability at most the first allowance (under the model).  The margin
+  (default 0.1, as the node's) is held back against what the model gets wrong.
+
+With a gauge (``gauge_every``), ``replan`` and ``risk-budget`` decide on every
+reading as the node does, also while the robot drives a leg; such a decision
+keeps the stop the leg leads to (the world draws its costs per edge) and may
+change everything after it.
 
 Budget samples are conditioned on survival: once ``s`` is spent, samples at or
 below ``s`` are impossible and the residual samples are ``B_i - s`` for the rest.
@@ -58,13 +51,12 @@ Shapes: N vertices, M missions.
 from __future__ import annotations
 
 import concurrent.futures
-import dataclasses
 from dataclasses import dataclass, field
 import functools
 import math
 import multiprocessing
 import time
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import scipy.stats
@@ -74,14 +66,14 @@ from nco2_ros.costs import CostModel, MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog
 from nco2_ros.estimate import energy_spread, EnergyFilter
+from nco2_ros.policy import keeps_rest, RiskLedger, with_allowance
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
-from nco2_ros.solve import Result, solve, SolveParams
+from nco2_ros.solve import solve, SolveParams
 from nco2_ros.stop import StoppingCriterion
 
 POLICIES = ('plan-once', 'replan', 'risk-budget')
 DEFAULT_POLICY = 'risk-budget'
-_SMALLEST_PF = 1e-9  # Problem needs p_f > 0; an allowance of 0 admits only risk-free plans
 
 
 @dataclass(frozen=True)
@@ -98,9 +90,6 @@ class MissionSettings:
     # With estimate_noise: plan on the readings fused with the legs driven in between
     # (nco2_ros.estimate, the node's fuse_energy) rather than on the newest alone.
     fuse_estimates: bool = False
-    # risk-budget: how much of the allowance is the plan's expected failure (1) rather
-    # than its rest's realized one (0); any value in [0, 1] keeps the bound.
-    risk_smoothing: float = 0.0
     max_allowance: float = 1.0  # risk-budget: cap of any plan's failure (lowers the bound)
     # risk-budget: share of P_f held back from the mission (the first allowance is
     # (1 - risk_margin) P_f), against what the model gets wrong: see the module docstring.
@@ -137,8 +126,6 @@ class MissionSettings:
             raise ValueError(f'max_allowance must be in (0, 1], got {self.max_allowance!r}')
         if not 0.0 <= self.risk_margin < 1.0:
             raise ValueError(f'risk_margin must be in [0, 1), got {self.risk_margin!r}')
-        if not 0.0 <= self.risk_smoothing <= 1.0:
-            raise ValueError(f'risk_smoothing must be in [0, 1], got {self.risk_smoothing!r}')
         if self.estimate_samples < 1:
             raise ValueError(f'estimate_samples must be >= 1, got {self.estimate_samples}')
         if not (math.isfinite(self.true_energy_scale) and self.true_energy_scale > 0.0):
@@ -326,27 +313,33 @@ def run_mission(problem: Problem, policy: str, world: _World,
     visited = [problem.start]
     decisions, decision_time = 0, 0.0
     plan: list[int] = []  # the rest of the followed plan, from ``here`` to the goal
-    carry = (0.0, 0.0)  # (unused allowance, plan failure given survival) after a decision
+    ledger = RiskLedger() if kind == 'risk-budget' else None
     first_failure = math.nan
     step = 0
     estimate = _Estimate(problem, world, settings)
     learner = settings.energy_model(problem)
     gauge = _Gauge(problem, world, settings) if settings.gauge_every > 0.0 else None
+    # As the node: a replan on every reading, also while the robot drives a leg.
+    on_the_way = gauge is not None and kind != 'plan-once' and every == 1
+
+    def decide(budget, approach=None):
+        nonlocal plan, decisions, decision_time, first_failure
+        tick = time.perf_counter()
+        cost_model = problem.cost_model if learner is None else learner.cost_model()
+        plan, failure = _decide(problem, here, visited, plan, budget, ledger,
+                                world.solver_seed + decisions, settings, cost_model, approach)
+        decision_time += time.perf_counter() - tick
+        if decisions == 0:
+            first_failure = failure
+        decisions += 1
+
     while True:
-        decide = not plan or (kind != 'plan-once' and step % every == 0)
-        if decide:
+        if not plan or (kind != 'plan-once' and step % every == 0):
             budget = (estimate.residual(spent, decisions) if gauge is None
                       else gauge.budget())
             if budget is None:
                 break  # the estimator says nothing is left: the robot stops where it is
-            tick = time.perf_counter()
-            cost_model = problem.cost_model if learner is None else learner.cost_model()
-            plan, carry, failure = _decide(problem, kind, here, visited, plan, budget, carry,
-                                           world.solver_seed + decisions, settings, cost_model)
-            decision_time += time.perf_counter() - tick
-            if decisions == 0:
-                first_failure = failure
-            decisions += 1
+            decide(budget)
         if len(plan) < 2:
             break
         following = plan[1]
@@ -354,7 +347,10 @@ def run_mission(problem: Problem, policy: str, world: _World,
         length = float(problem.distances[here, following])
         estimate.legs.append(length)
         if gauge is not None:
-            gauge.drive(length, leg_cost, spent)
+            for left in gauge.drive(length, leg_cost, spent):
+                budget = gauge.budget()
+                if on_the_way and following != problem.goal and budget is not None:
+                    decide(budget, (following, left))
         spent += leg_cost
         if spent > world.budget:
             return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
@@ -405,12 +401,18 @@ class _Gauge:
         self.latest = max(value, 0.0)
         return self.latest
 
-    def drive(self, length: float, cost: float, spent: float) -> None:
-        """Read the gauge along a leg, its cost spent evenly (no leg closes on the way)."""
+    def drive(self, length: float, cost: float, spent: float) -> Iterator[float]:
+        """
+        Read the gauge along a leg, its cost spent evenly (no leg closes on the way).
+
+        Yields the distance left to the stop after each reading short of it.
+        """
         steps = max(1, math.ceil(length / self.settings.gauge_every))
         for step in range(1, steps + 1):
             self.legs.drove(length / steps)
             self.legs.read(self.read(self.energy - spent - cost * step / steps))
+            if step < steps:
+                yield length * (steps - step) / steps
 
     def arrive(self, spent: float) -> Leg | None:
         """Read the gauge at a stop; return the leg that reading closes, as in the node."""
@@ -454,69 +456,43 @@ class _Estimate:
         return samples if samples.size else None
 
 
-def _decide(problem, kind, here, visited, plan, budget, carry, seed, settings, cost_model):
+def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_model,
+            approach=None):
     """
-    Plan the rest of the mission from ``here``.
+    Plan the rest of the mission from ``here`` (between ``here`` and a stop: ``approach``).
 
-    Returns ``(plan, carry, failure)``: ``carry`` is the allowance ``risk-budget``
-    hands to the surviving branches of the next leg, ``failure`` the chosen
-    plan's conditional failure probability.
+    ``approach`` is ``(next stop, distance left to it)`` for a decision while the
+    robot drives a leg; the robot reaches that stop first, since the world draws
+    its costs per edge.  ``ledger`` (risk-budget) holds the mission's allowance,
+    as in the node; without it every plan gets ``P_f``.  Returns ``(plan,
+    failure)``, the chosen plan's conditional failure probability.
     """
-    vertices = _residual_vertices(problem, here, visited)
+    vertices, residual = _residual_problem(problem, here, visited, budget, cost_model, approach)
     index = {v: k for k, v in enumerate(vertices)}
     generator = torch.Generator().manual_seed(seed)
+    energy = float(np.mean(budget))
+    allowance, rest, rest_failure = problem.p_f, None, math.nan
+    if ledger is not None:
+        def measure_rest() -> float:
+            nonlocal rest, rest_failure
+            rest = (0, *(index[v] for v in plan[1:]))
+            rest_failure = failure_probability(residual, rest, generator,
+                                               settings.params.evaluation_samples).probability
+            return rest_failure
 
-    def failure_of(residual, path):
-        return failure_probability(residual, path, generator,
-                                   settings.params.evaluation_samples).probability
-
-    allowance = problem.p_f
-    residual = _residual_problem(problem, vertices, budget, problem.p_f, cost_model)
-    rest = None
-    if kind == 'risk-budget' and not plan:
-        allowance = (1.0 - settings.risk_margin) * problem.p_f
-        residual = with_allowance(residual, allowance)
-    elif kind == 'risk-budget':
-        rest = tuple(index[v] for v in plan)
-        rest_failure = failure_of(residual, rest)
-        slack, expected = carry
-        smoothing = settings.risk_smoothing
-        allowance = min(slack + smoothing * expected + (1.0 - smoothing) * rest_failure,
-                        max(settings.max_allowance, problem.p_f))
+        allowance, _ = ledger.allowance(problem.p_f, energy, measure_rest, settings.risk_margin,
+                                        settings.max_allowance)
         residual = with_allowance(residual, allowance)
     result = solve(residual, settings.params, settings.stop, seed=seed)
     chosen, failure = result.path, result.failure
     if rest is not None and keeps_rest(residual, result, rest, rest_failure):
         chosen, failure = rest, rest_failure
-    if kind != 'risk-budget' or len(chosen) < 2:
-        return [vertices[v] for v in chosen], (0.0, 0.0), failure
-    # The next leg alone fails with probability q, which ends the mission.  The
-    # surviving branches get the unused allowance (allowance - failure) / (1 - q)
-    # plus a blend of the plan's failure given survival, (failure - q) / (1 - q),
-    # and its rest's failure as it will then be: in expectation over the leg the
-    # allowance stays what it was (a martingale), see the module docstring.
-    leg = failure_of(residual, (0, chosen[1]))
-    survive = max(1.0 - leg, 1e-12)
-    carry = (max(allowance - failure, 0.0) / survive, max(failure - leg, 0.0) / survive)
-    return [vertices[v] for v in chosen], carry, failure
-
-
-def with_allowance(problem: Problem, allowance: float) -> Problem:
-    """Return the same problem with ``p_f`` = the allowance (clamped into (0, 1))."""
-    return dataclasses.replace(problem, p_f=min(max(allowance, _SMALLEST_PF),
-                                                1.0 - _SMALLEST_PF))
-
-
-def keeps_rest(problem: Problem, result: Result, rest: Sequence[int],
-               rest_failure: float) -> bool:
-    """
-    Whether to keep following the rest of the plan rather than take ``result``.
-
-    The rest is kept when it fits the allowance (``problem.p_f``) and the new plan
-    does not collect more within it, so a replan never trades reward for nothing.
-    """
-    return rest_failure <= problem.p_f + 1e-12 and not (
-        result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9)
+    if ledger is not None:
+        ledger.follow(allowance, failure, problem.p_f, energy)
+    path = [vertices[v] for v in chosen]
+    if approach is not None and len(path) > 1 and path[1] != approach[0]:
+        path.insert(1, approach[0])  # a way on from the leg's stop drives through it
+    return path, failure
 
 
 def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:
@@ -527,14 +503,21 @@ def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> l
     return [here, *inner, problem.goal]
 
 
-def _residual_problem(problem: Problem, vertices: list[int], budget, p_f: float,
-                      cost_model: CostModel) -> Problem:
+def _residual_problem(problem: Problem, here: int, visited: Sequence[int], budget,
+                      cost_model: CostModel, approach=None) -> tuple[list[int], Problem]:
+    """Return the residual vertices and problem; vertex 0 is the robot."""
+    vertices = _residual_vertices(problem, here, visited)
     picked = np.asarray(vertices)
     rewards = problem.rewards[picked].copy()
     rewards[0] = 0.0
-    loop = vertices[0] == vertices[-1]
-    if loop:
-        picked, rewards = picked[:-1], rewards[:-1]
-    return Problem(problem.distances[np.ix_(picked, picked)], rewards, 0,
-                   0 if loop else len(picked) - 1, budget, p_f, cost_model,
-                   name=problem.name)
+    distances = problem.distances[np.ix_(picked, picked)].copy()
+    if approach is not None:  # the robot is on its way to a stop: every way on passes it
+        stop, left = approach
+        row = left + distances[vertices.index(stop)]
+        row[0] = 0.0
+        distances[0, :] = distances[:, 0] = row
+    elif vertices[0] == vertices[-1]:  # at the goal of a loop: start and goal are one vertex
+        distances, rewards = distances[:-1, :-1], rewards[:-1]
+    goal = len(rewards) - 1 if approach is not None or vertices[0] != vertices[-1] else 0
+    return vertices, Problem(distances, rewards, 0, goal, budget, problem.p_f, cost_model,
+                             name=problem.name)

@@ -56,9 +56,6 @@ def _parser() -> OneLineParser:
     parser.add_argument('--fuse-estimates', action='store_true',
                         help='plan on the estimates fused with the distance driven (the '
                              'node\'s fuse_energy), not the newest alone')
-    parser.add_argument('--risk-smoothing', type=float, default=0.0,
-                        help='risk-budget: share of the allowance taken from the plan\'s '
-                             'expected failure rather than its rest\'s realized one, [0, 1]')
     parser.add_argument('--risk-margin', type=float, default=0.1,
                         help='risk-budget: share of P_f held back from the mission (the first '
                              'allowance is (1 - this) P_f), [0, 1); the node\'s default')
@@ -121,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             stop=MaxIterations(1), estimate_noise=args.estimate_noise,
             estimate_persistence=args.estimate_persistence,
             fuse_estimates=args.fuse_estimates,
-            risk_smoothing=args.risk_smoothing, risk_margin=args.risk_margin,
+            risk_margin=args.risk_margin,
             true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
             learn_energy=args.learn_energy, energy_rate_cv=args.energy_rate_cv,
             energy_kappa_sd=args.energy_kappa_sd, gauge_every=args.gauge_every,

@@ -134,8 +134,12 @@ def test_a_perfect_gauge_is_the_exact_residual_and_a_real_one_repeats():
     exact = MissionSettings(params=params, stop=MaxIterations(1), learn_energy=True,
                             true_energy_scale=1.2)
     perfect = dataclasses.replace(exact, gauge_every=0.05, gauge_uncertainty=0.0)
-    assert (simulate(problem, 'risk-budget', 6, seed=4, settings=perfect).outcomes
-            == simulate(problem, 'risk-budget', 6, seed=4, settings=exact).outcomes)
+    assert (simulate(problem, 'plan-once', 6, seed=4, settings=perfect).outcomes
+            == simulate(problem, 'plan-once', 6, seed=4, settings=exact).outcomes)
+    # As the node, a policy that replans decides on every reading, also on the way.
+    on_readings = simulate(problem, 'risk-budget', 6, seed=4, settings=perfect).outcomes
+    at_stops = simulate(problem, 'risk-budget', 6, seed=4, settings=exact).outcomes
+    assert all(o.decisions > 2 * s.decisions for o, s in zip(on_readings, at_stops))
     real = dataclasses.replace(perfect, gauge_quantum=0.01, gauge_noise=0.02,
                                gauge_uncertainty=0.05)
     first = simulate(problem, 'risk-budget', 6, seed=4, settings=real)

@@ -26,7 +26,7 @@ from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planner import LATCHED, POSE_QOS
 from nco2_ros.generate import orchard_map, orchard_sites
 from nco2_ros.grid import GeodesicCache, OccupancyMap
-from nco2_ros.mission import with_allowance
+from nco2_ros.policy import RiskLedger, with_allowance
 from nco2_ros.ros.planning import (keep_rest, MissionRisk, plan_first, plan_refined,
                                    PlanRequest)
 
@@ -238,6 +238,7 @@ def test_the_mission_allowance_is_not_moved_by_a_map_glitch():
                     for i, (x, y) in enumerate(orchard_sites(alleys, 8, 24.0, 3.0, seed=1)))
     settings = Settings.from_mapping({'distance_source': 'map', 'method': 'baseline'})
     cache, risk = GeodesicCache(), MissionRisk()
+    assert isinstance(risk.ledger, RiskLedger)  # the simulator's ledger (test_policy.py)
 
     def replan(grid_map):
         request = PlanRequest('map', (1.0, 1.0, 0.0), (1.0, 1.5, 0.0), entries,

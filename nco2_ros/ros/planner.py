@@ -44,7 +44,7 @@ from nco2_ros.energy import EnergyModel
 from nco2_ros.energy.legs import LegLog
 from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
-from nco2_ros.mission import with_allowance
+from nco2_ros.policy import with_allowance
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
                                  key_text, misstamped, occupancy_map, pose_point, SiteTable,
                                  stale)

@@ -25,7 +25,7 @@ from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Re
                       SolveParams)
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
-from nco2_ros.mission import keeps_rest
+from nco2_ros.policy import keeps_rest, RiskLedger
 from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
@@ -180,13 +180,11 @@ class MissionRisk:
     """
     The mission's risk allowance across replans (``risk_policy: mission``).
 
-    The library's ``risk-budget`` policy (``nco2_ros.mission``, with
-    ``risk_smoothing`` 0) as the node can run it: a plan may be as risky as the
-    rest of the plan being followed, given the latest energy estimate, plus
-    what the plans before left unused; the rest itself is kept unless a plan
-    collects more within that.  Between energy updates the robot may be
-    anywhere on a leg, so the failure of the leg in progress is not credited
-    back (which only makes the allowance smaller).
+    The arithmetic and when a new mission starts are the library's
+    (``nco2_ros.policy.RiskLedger``, which the mission simulator runs too); this
+    class measures the rest of the followed plan.  Between energy updates the
+    robot may be anywhere on a leg, so the failure of the leg in progress is not
+    credited back (which only makes the allowance smaller).
 
     The rest is accounted on the graph its plan was made on (the depot, map and
     sites of that plan), from where the robot is now: only energy spent and energy
@@ -196,39 +194,33 @@ class MissionRisk:
     site shrank it for good.  The new plan still has to fit the allowance on the
     graph as it is now.
 
-    A new mission starts (the allowance is ``(1 - risk_margin) P_f`` again) when
-    nothing has been planned yet, ``P_f`` changed, the energy rose by more than
-    ``RECHARGE`` (a charged or swapped battery) or the robot is back at the depot
-    with no sites left in its plan.  The allowance never exceeds
-    ``max_plan_risk`` (an estimate revised sharply down would otherwise let the
-    robot follow a plan that is likely to fail); capping only lowers it, so the
-    mission's bound still holds.
+    Besides the ledger's rules (nothing followed yet, ``P_f`` changed, a
+    recharge), a new mission starts when the robot is back at the depot with no
+    sites left in its plan.  The allowance never exceeds ``max_plan_risk`` (an
+    estimate revised sharply down would otherwise let the robot follow a plan
+    that is likely to fail); capping only lowers it, so the mission's bound
+    still holds.
     """
 
-    RECHARGE = 0.05  # relative rise of the mean energy read as a recharge
-
     def __init__(self) -> None:
-        self.followed: tuple[SiteKey, ...] | None = None  # the stops of the plan followed
+        self.ledger = RiskLedger()
+        self.followed: tuple[SiteKey, ...] = ()  # the stops of the plan followed
         self.layout: Layout | None = None  # the graph the followed plan was made on
-        self.slack = 0.0  # allowance the followed plan left unused
-        self.p_f: float | None = None
-        self.energy: float | None = None
 
     def allowance(self, request: PlanRequest, layout: Layout) -> tuple[float, tuple | None]:
         """Return the allowance for this plan and the rest of the followed plan, if any."""
         settings = request.settings
-        energy = float(request.energy.mean())
         at_depot = math.dist(request.start[:2], request.goal[:2]) <= settings.arrival_radius
-        if (self.followed is None or self.p_f != settings.p_f
-                or energy > (1.0 + self.RECHARGE) * self.energy
-                or (not self.followed and at_depot)):
-            self.followed, self.layout, self.slack = None, None, 0.0
-            return (1.0 - settings.risk_margin) * settings.p_f, None
+        if not self.followed and at_depot:
+            self.ledger.reset()
+        allowance, continuing = self.ledger.allowance(
+            settings.p_f, float(request.energy.mean()), lambda: self.rest_failure(request),
+            settings.risk_margin, settings.max_plan_risk)
+        if not continuing:
+            return allowance, None
         vertex = {key: v for v, (key, _, _) in enumerate(layout.sites, start=1)}
         goal = layout.problem.num_vertices - 1
-        rest = (0, *(vertex[key] for key in self.followed if key in vertex), goal)
-        failure = self.rest_failure(request)
-        return min(self.slack + failure, max(settings.max_plan_risk, settings.p_f)), rest
+        return allowance, (0, *(vertex[key] for key in self.followed if key in vertex), goal)
 
     def rest_failure(self, request: PlanRequest) -> float:
         """Return the failure of the followed rest on its own graph, from the robot, now."""
@@ -252,9 +244,8 @@ class MissionRisk:
         """Record the plan just published."""
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
-        self.slack = max(allowance - result.failure, 0.0)
-        self.p_f = request.settings.p_f
-        self.energy = float(request.energy.mean())
+        self.ledger.follow(allowance, result.failure, request.settings.p_f,
+                           float(request.energy.mean()))
 
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
