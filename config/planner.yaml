@@ -15,7 +15,7 @@
     battery_capacity_wh: 0.0       # Wh: battery_status percentage x this when charge is NaN; 0: unknown
     energy_uncertainty: 0.05       # battery_status: relative std of the energy, [0, 0.3]
     fuse_energy: false             # Kalman-fuse readings with the distance driven (new error per reading)
-    learn_energy_model: false      # learn energy per meter and kappa per leg, plan with the predictive
+    learn_energy_model: true       # learn energy per meter and kappa per leg, plan with the predictive
     energy_rate_cv: 0.05           # learning: prior coefficient of variation of the energy per meter
     energy_kappa_sd: 0.15          # learning: prior sd of kappa (0: known)
     gauge_noise_wh: 0.0            # learning: Wh, sd of one energy reading's error
@@ -37,6 +37,6 @@
     max_map_cells: 4000000         # larger maps are refused
     risk_policy: mission           # mission: risk accounted over replans | per_plan: P_f each
     risk_margin: 0.1               # mission: share of P_f held back (first plan: 0.9 P_f), [0, 0.9]
-    max_plan_risk: 0.25            # mission: cap of any plan's failure probability, (0, 1]
+    max_plan_risk: 0.0             # mission: cap of any plan's failure probability (0: P_f), [0, 1]
     autostart: true                # configure + activate at start; false: a lifecycle manager does
     route_resolution: 0.5          # m: most spacing of planned_path poses on a map, [0.01, 10]

@@ -63,7 +63,7 @@ import scipy.stats
 import torch
 
 from nco2_ros.costs import CostModel, MixtureCost, ShiftedExponentialCost
-from nco2_ros.energy import EnergyModel, EnergyPrior
+from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog
 from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.policy import keeps_rest, RiskLedger, with_allowance
@@ -90,7 +90,9 @@ class MissionSettings:
     # With estimate_noise: plan on the readings fused with the legs driven in between
     # (nco2_ros.estimate, the node's fuse_energy) rather than on the newest alone.
     fuse_estimates: bool = False
-    max_allowance: float = 1.0  # risk-budget: cap of any plan's failure (lowers the bound)
+    # risk-budget: no plan's failure above max(max_allowance, P_f) (the node's max_plan_risk):
+    # bad news about the energy cuts sites instead of raising the allowance.
+    max_allowance: float = 0.0
     # risk-budget: share of P_f held back from the mission (the first allowance is
     # (1 - risk_margin) P_f), against what the model gets wrong: see the module docstring.
     risk_margin: float = 0.1
@@ -98,12 +100,15 @@ class MissionSettings:
     # planner's) times this scale (its true energy per meter over the configured one).
     true_energy_scale: float = 1.0
     true_kappa: float | None = None
+    # The world: each mission a different robot, its rate and kappa drawn from the prior
+    # below (then scaled by true_energy_scale; true_kappa must be None).
+    true_from_prior: bool = False
     # Learn the energy rate and kappa from the legs driven (nco2_ros.energy) and plan with
     # the posterior predictive, from a prior of this coefficient of variation of the rate
-    # around the configured one and this sd of kappa around the planner's.
-    learn_energy: bool = False
-    energy_rate_cv: float = 0.15
-    energy_kappa_sd: float = 0.15
+    # around the configured one and this sd of kappa around the planner's (the node's).
+    learn_energy: bool = True
+    energy_rate_cv: float = DEFAULT_RATE_CV
+    energy_kappa_sd: float = DEFAULT_KAPPA_SD
     # A battery gauge as the node reads it: a reading every gauge_every distance units
     # (0: no gauge, the exact residual or estimate_noise's estimator), quantized to
     # gauge_quantum of the mission's starting energy, with a relative error of sd
@@ -122,8 +127,8 @@ class MissionSettings:
         if not 0.0 <= self.estimate_persistence <= 1.0:
             raise ValueError(f'estimate_persistence must be in [0, 1], got '
                              f'{self.estimate_persistence!r}')
-        if not 0.0 < self.max_allowance <= 1.0:
-            raise ValueError(f'max_allowance must be in (0, 1], got {self.max_allowance!r}')
+        if not 0.0 <= self.max_allowance <= 1.0:
+            raise ValueError(f'max_allowance must be in [0, 1], got {self.max_allowance!r}')
         if not 0.0 <= self.risk_margin < 1.0:
             raise ValueError(f'risk_margin must be in [0, 1), got {self.risk_margin!r}')
         if self.estimate_samples < 1:
@@ -132,7 +137,9 @@ class MissionSettings:
             raise ValueError(f'true_energy_scale must be > 0, got {self.true_energy_scale!r}')
         if self.true_kappa is not None:
             ShiftedExponentialCost(self.true_kappa)  # its range check
-        EnergyPrior(1.0, self.energy_rate_cv, 0.5, self.energy_kappa_sd)  # likewise
+            if self.true_from_prior:
+                raise ValueError('true_kappa and true_from_prior exclude each other')
+        self.prior(0.5, 0.0)  # likewise
         for name in ('gauge_every', 'gauge_quantum', 'gauge_noise', 'gauge_uncertainty'):
             value = getattr(self, name)
             limit = math.inf if name == 'gauge_every' else 1.0
@@ -142,16 +149,26 @@ class MissionSettings:
             raise ValueError(f'gauge_correlation must be in [0, 1), got '
                              f'{self.gauge_correlation!r}')
 
-    def world_costs(self, problem: Problem) -> CostModel:
-        """Return the cost model the world draws the robot's true costs from."""
-        if self.true_kappa is None and self.true_energy_scale == 1.0:
+    def world_costs(self, problem: Problem, rng: np.random.Generator) -> CostModel:
+        """Return the cost model the world draws this mission's true costs from."""
+        if self.true_kappa is None and self.true_energy_scale == 1.0 and not self.true_from_prior:
             return problem.cost_model
         kappa = self.true_kappa
         if kappa is None:
             kappa = getattr(problem.cost_model, 'kappa', None)
             if kappa is None:
-                raise ValueError('true_energy_scale needs a shifted-exponential cost model')
-        return MixtureCost((kappa,), (self.true_energy_scale,), (1.0,))
+                raise ValueError('a true cost other than the model needs a shifted-exponential '
+                                 'cost model')
+        scale = self.true_energy_scale
+        if self.true_from_prior:
+            prior = EnergyModel(self.prior(kappa, 0.0))
+            drawn_kappa, drawn_rate = prior.draw_parameters(1, rng)
+            kappa, scale = float(drawn_kappa[0]), scale * float(drawn_rate[0])
+        return MixtureCost((kappa,), (scale,), (1.0,))
+
+    def prior(self, kappa: float, gauge_sd: float) -> EnergyPrior:
+        """Return the learner's prior: budgets are meters at the configured rate, which is 1."""
+        return EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd, gauge_sd)
 
     def energy_model(self, problem: Problem) -> EnergyModel | None:
         """Return a fresh learner for one mission, or None without learning."""
@@ -160,10 +177,8 @@ class MissionSettings:
         kappa = getattr(problem.cost_model, 'kappa', None)
         if kappa is None:
             raise ValueError('learn_energy needs a shifted-exponential cost model')
-        # Budgets are meters at the configured rate: that rate is 1 in these units.  A
-        # reading's error: the gauge's noise and its rounding (uniform over a quantum).
-        return EnergyModel(EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd,
-                                       self.gauge_sd(problem)))
+        # A reading's error: the gauge's noise and its rounding (uniform over a quantum).
+        return EnergyModel(self.prior(kappa, self.gauge_sd(problem)))
 
     def gauge_sd(self, problem: Problem) -> float:
         """Return the sd of one gauge reading: its noise and its rounding (0 without one)."""
@@ -235,8 +250,9 @@ class _World:
         generator = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
         distances = torch.from_numpy(np.array(problem.distances))
         # shape: (N, N): the cost the robot pays the first time it drives i -> j
-        self.costs = settings.world_costs(problem).sample(distances, 1,
-                                                          generator)[..., 0].numpy()
+        # This mission's robot, from its own stream: worlds of one robot stay what they were.
+        robot = settings.world_costs(problem, np.random.default_rng([seed, mission, 2]))
+        self.costs = robot.sample(distances, 1, generator)[..., 0].numpy()
         self.noise = rng.standard_normal((n + 1, settings.estimate_samples + 1))
         self.solver_seed = int(rng.integers(2 ** 31))
         # The gauge's own randomness, drawn after the rest so that worlds without a gauge
@@ -335,7 +351,8 @@ def run_mission(problem: Problem, policy: str, world: _World,
 
     while True:
         if not plan or (kind != 'plan-once' and step % every == 0):
-            budget = (estimate.residual(spent, decisions) if gauge is None
+            cost_model = problem.cost_model if learner is None else learner.cost_model()
+            budget = (estimate.residual(spent, decisions, cost_model) if gauge is None
                       else gauge.budget())
             if budget is None:
                 break  # the estimator says nothing is left: the robot stops where it is
@@ -436,7 +453,8 @@ class _Estimate:
         self.legs: list[float] = []  # edge lengths driven since the last reading
         self.error: float | None = None  # the estimator's standardized error, last decision
 
-    def residual(self, spent: float, decision: int) -> np.ndarray | None:
+    def residual(self, spent: float, decision: int,
+                 cost_model: CostModel) -> np.ndarray | None:
         """Return the samples after ``spent``, or None when nothing is left."""
         problem, world, settings = self.problem, self.world, self.settings
         if settings.estimate_noise == 0.0:
@@ -451,6 +469,7 @@ class _Estimate:
         samples = estimate * (1.0 + settings.estimate_noise * noise[1:])
         samples = samples[samples > 0.0]
         if settings.fuse_estimates and samples.size:
+            self.fusion.cost_model = cost_model  # the learned predictive, as the node's
             samples = self.fusion.update(samples, self.legs)
             self.legs = []
         return samples if samples.size else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 from pathlib import Path
@@ -64,13 +65,23 @@ def _parser() -> OneLineParser:
                              'planner\'s cost model says (a wrong energy_per_meter)')
     parser.add_argument('--true-kappa', type=float,
                         help='the world: the true deterministic cost share (default: --kappa)')
-    parser.add_argument('--learn-energy', action='store_true',
+    parser.add_argument('--true-from-prior', action='store_true',
+                        help='the world: each mission a different robot, its rate and kappa '
+                             'drawn from the learner\'s prior (--energy-rate-cv, '
+                             '--energy-kappa-sd), times --true-energy-scale')
+    parser.add_argument('--learn-energy', action=argparse.BooleanOptionalAction, default=True,
                         help='learn the energy rate and kappa from the legs driven and plan '
-                             'with the posterior predictive (nco2_ros.energy; experimental)')
-    parser.add_argument('--energy-rate-cv', type=float, default=0.15,
-                        help='--learn-energy: coefficient of variation of the rate prior')
-    parser.add_argument('--energy-kappa-sd', type=float, default=0.15,
-                        help='--learn-energy: sd of the kappa prior around --kappa (0: known)')
+                             'with the posterior predictive (nco2_ros.energy), as the node '
+                             'does by default')
+    parser.add_argument('--energy-rate-cv', type=float,
+                        help='coefficient of variation of the rate prior (default: the '
+                             'node\'s energy_rate_cv)')
+    parser.add_argument('--energy-kappa-sd', type=float,
+                        help='sd of the kappa prior around --kappa, 0: known (default: the '
+                             'node\'s energy_kappa_sd)')
+    parser.add_argument('--max-plan-risk', type=float, default=0.0,
+                        help='risk-budget: no plan may fail with a higher probability than '
+                             'this or P_f (the node\'s max_plan_risk; 0: P_f, 1: no cap)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
     parser.add_argument('--gauge-every', type=float, default=0.0,
@@ -120,18 +131,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             fuse_estimates=args.fuse_estimates,
             risk_margin=args.risk_margin,
             true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
-            learn_energy=args.learn_energy, energy_rate_cv=args.energy_rate_cv,
-            energy_kappa_sd=args.energy_kappa_sd, gauge_every=args.gauge_every,
+            true_from_prior=args.true_from_prior, learn_energy=args.learn_energy,
+            max_allowance=args.max_plan_risk, gauge_every=args.gauge_every,
             gauge_quantum=args.gauge_quantum, gauge_noise=args.gauge_noise,
             gauge_correlation=args.gauge_correlation,
-            gauge_uncertainty=args.gauge_uncertainty)
+            gauge_uncertainty=args.gauge_uncertainty,
+            **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
+                                               ('energy_kappa_sd', args.energy_kappa_sd))
+               if value is not None})
     except (OSError, ValueError) as error:
         message = str(error)
         # Name the flag, not the field.
         for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
-                           'true_energy_scale', 'true_kappa', 'gauge_every', 'gauge_quantum',
-                           'gauge_noise', 'gauge_correlation', 'gauge_uncertainty'):
+                           'true_energy_scale', 'true_kappa', 'true_from_prior', 'gauge_every',
+                           'gauge_quantum', 'gauge_noise', 'gauge_correlation',
+                           'gauge_uncertainty'):
             message = message.replace(field_name, '--' + field_name.replace('_', '-'))
+        message = message.replace('max_allowance', '--max-plan-risk')
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
     summaries = []
@@ -165,7 +181,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             'estimate_persistence': args.estimate_persistence,
             'fuse_estimates': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
             'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
-            'learn_energy': args.learn_energy, 'gauge_every': args.gauge_every,
+            'true_from_prior': settings.true_from_prior, 'learn_energy': settings.learn_energy,
+            'energy_rate_cv': settings.energy_rate_cv,
+            'energy_kappa_sd': settings.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
+            'gauge_every': args.gauge_every,
             'gauge_quantum': args.gauge_quantum, 'gauge_noise': args.gauge_noise,
             'default_policy': DEFAULT_POLICY,
             'policies': {row['policy']: row for row in rows}}))

@@ -11,7 +11,9 @@ from nco2_ros.mission import _Estimate, _World, MissionSettings, parse_policy, s
 from nco2_ros.mission_cli import main
 from nco2_ros.stop import MaxIterations
 
-LOCAL = MissionSettings(params=SolveParams(method='local'))
+# The policies under a model that is right: no learning, no cap (the defaults guard against a
+# wrong model, test_energy.py).
+LOCAL = MissionSettings(params=SolveParams(method='local'), learn_energy=False, max_allowance=1.0)
 
 
 def small_problem(seed=0, n=12, budget=2.2, p_f=0.1):
@@ -66,9 +68,9 @@ def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief()
         settings = MissionSettings(estimate_noise=0.05, **fields)
         world = _World(problem, 3, 0, settings)
         estimate = _Estimate(problem, world, settings)
-        first = estimate.residual(0.0, 0)
+        first = estimate.residual(0.0, 0, problem.cost_model)
         estimate.legs.append(0.3)
-        return world, first, estimate.residual(0.3, 1)
+        return world, first, estimate.residual(0.3, 1, problem.cost_model)
 
     world, first, second = readings(estimate_persistence=1.0)
     # One error for the mission: both readings over- or underestimate by the same factor.

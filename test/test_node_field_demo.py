@@ -80,9 +80,14 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     # the allowance.
     assert float(published[0]['risk_allowance']) == pytest.approx(
         (1.0 - NODE_PARAMETERS['risk_margin'].default) * float(published[0]['p_f']))
+    # No plan above P_f (max_plan_risk 0): bad luck may leave none within the allowance,
+    # and the robot heads home the least risky way.
+    within = [s for s in published if s['stage'] != 'failed']
+    assert all(s['reason'].startswith('return to depot') for s in published
+               if s['stage'] == 'failed')
     assert all(float(s['failure_probability']) <= float(s['risk_allowance']) * (1 + 1e-5)
-               for s in published)
-    assert all(float(s['risk_allowance']) <= 0.25 + 1e-9 for s in published)
+               for s in within)
+    assert all(float(s['risk_allowance']) <= float(s['p_f']) + 1e-9 for s in published)
     # Independently: each published route's legs, stop to stop, meet P_f exactly with the
     # budget samples of the update that triggered it.
     scenario_bag = read_bag(out / 'scenario')
@@ -95,7 +100,7 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     cost = ShiftedExponentialCost(0.5)
     for route, status in zip(paths, published):
         stops = stops_of.get((route.header.stamp.sec, route.header.stamp.nanosec))
-        if stops is None:
+        if stops is None or status['stage'] == 'failed':
             continue
         legs = leg_lengths(route, stops)
         budget = energies[int(status['budget_updates']) - 1] / PARAMETERS['energy_per_meter']

@@ -14,13 +14,15 @@ from ros_helpers import (answers, DATA, Graph, make_bags, published_plans, repla
                          statuses, Tracker, WAIT)
 from std_srvs.srv import Trigger
 
-from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.costs import MixtureCost, ShiftedExponentialCost
 from nco2_ros.estimate import EnergyFilter, normal_quantiles
 from nco2_ros.model import HeatmapModel, ModelConfig, save_model
 from nco2_ros.ros.bags import read_bag, Replayer, wait_until
 from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
 
-FIRST_ONLY = {'active_search_iterations': 0}
+# The interface is checked against the configured cost model (learning: test_energy.py and
+# test_node_lifecycle.py).
+FIRST_ONLY = {'active_search_iterations': 0, 'learn_energy_model': False}
 
 
 @pytest.fixture
@@ -249,7 +251,9 @@ def test_input_problems_are_counted_and_capped_in_the_next_status(graph):
 def test_fuse_energy_weighs_readings_with_the_distance_driven(graph):
     # The subscriptions' callbacks, called with real messages; planning on them is not
     # what is tested here (no sites), only the energy the planner keeps.
-    planner = graph.planner({'fuse_energy': True, 'energy_per_meter': 2.0, 'kappa': 0.5})
+    # The configured model predicts the legs (learning: the learned predictive, below).
+    planner = graph.planner({'fuse_energy': True, 'energy_per_meter': 2.0, 'kappa': 0.5,
+                             'learn_energy_model': False})
 
     def pose(x, y):
         message = PoseStamped()
@@ -273,6 +277,9 @@ def test_fuse_energy_weighs_readings_with_the_distance_driven(graph):
     np.testing.assert_allclose(planner._energy, fused)
     assert planner._energy.std() < np.std(reading(84.0).data)  # two readings, narrower
 
+    assert planner.set_parameters([Parameter('learn_energy_model', value=True)])[0].successful
+    planner._on_budget_samples(reading(80.0))
+    assert isinstance(planner._energy_filter.cost_model, MixtureCost)  # the predictive's
     assert planner.set_parameters([Parameter('fuse_energy', value=False)])[0].successful
     planner._on_budget_samples(reading(70.0))
     np.testing.assert_allclose(planner._energy, reading(70.0).data)  # the reading alone

@@ -25,7 +25,8 @@ from nco2_ros.costs import ShiftedExponentialCost
 from nco2_ros.ros.bags import wait_until
 from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
 
-FIRST_ONLY = {'active_search_iterations': 0, 'method': 'baseline'}
+# The interface is checked against the configured cost model (learning: its own tests).
+FIRST_ONLY = {'active_search_iterations': 0, 'method': 'baseline', 'learn_energy_model': False}
 SITES = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0)]
 QUIET = 1.0  # seconds in which nothing may be answered
 
@@ -270,7 +271,9 @@ def test_qos_overrides_let_a_volatile_sites_publisher_through(graph):
 
 
 def test_status_names_the_mission_allowance_it_checked_against(graph):
-    recorder, inputs = start(graph, '/honest', FIRST_ONLY, 'sites', 'pose', 'budget')
+    # A cap above P_f, so that bad energy news may raise the allowance past it.
+    recorder, inputs = start(graph, '/honest', {**FIRST_ONLY, 'max_plan_risk': 0.25}, 'sites',
+                             'pose', 'budget')
     inputs.send_sites()
     inputs.send_pose()
     inputs.send_budget(20.0)

@@ -21,8 +21,8 @@ from nco2_ros.ros.outputs import occupancy_grid_message
 from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
 
 PARAMETERS = {'distance_source': 'map', 'robot_radius': 0.3, 'p_f': 0.1,
-              'active_search_iterations': 0, 'method': 'baseline', 'goal_x': 1.0,
-              'goal_y': 1.5, 'arrival_radius': 0.2}
+              'learn_energy_model': False, 'active_search_iterations': 0, 'method': 'baseline',
+              'goal_x': 1.0, 'goal_y': 1.5, 'arrival_radius': 0.2}
 ROBOT = (1.0, 1.0)
 
 

@@ -48,7 +48,9 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
     process = start_planner_process(
         ['--params-file', str(REPO / 'config' / 'planner.yaml'), '--params-file', str(overlay),
          '-r', f'__ns:={NAMESPACE}', '-p', 'energy_per_meter:=2.0', '-p', 'arrival_radius:=1.0',
-         '-p', 'planning_time_limit:=0.3', '-p', 'method:=baseline'],
+         '-p', 'planning_time_limit:=0.3', '-p', 'method:=baseline',
+         # The plans are checked against the configured cost model: nothing learned.
+         '-p', 'learn_energy_model:=false'],
         graph.env, tmp_path / 'planner.log')
     try:
         assert wait_until(lambda: replayer.matched() and recorder.matched(), WAIT), (

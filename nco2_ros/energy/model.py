@@ -45,6 +45,9 @@ KAPPA_POINTS = 20
 KAPPA_MAX = 0.95  # the grid's largest kappa: a cost with no randomness left is no model
 GAUSS_HERMITE_NODES = 8  # rate components of the predictive cost model
 FORMAT = 'nco2_ros energy model'
+# The defaults of the node and the simulator (README, *Calibrated on the ground*: why).
+DEFAULT_RATE_CV = 0.05
+DEFAULT_KAPPA_SD = 0.15
 VERSION = 1
 
 
@@ -53,9 +56,9 @@ class EnergyPrior:
     """What the configuration says, and how far to trust it."""
 
     energy_per_meter: float  # configured rate r0 (Wh/m, or the unit of the energy inputs)
-    rate_cv: float = 0.15  # coefficient of variation of the rate prior (lognormal)
+    rate_cv: float = DEFAULT_RATE_CV  # coefficient of variation of the rate prior (lognormal)
     kappa: float = 0.5  # configured deterministic share
-    kappa_sd: float = 0.0  # sd of the kappa prior; 0: kappa is known
+    kappa_sd: float = DEFAULT_KAPPA_SD  # sd of the kappa prior; 0: kappa is known
     gauge_sd: float = 0.0  # sd of one energy reading's error (the inputs' unit)
 
     def __post_init__(self) -> None:
@@ -147,11 +150,15 @@ class EnergyModel:
 
     def draw(self, distance: float, count: int, rng: np.random.Generator) -> np.ndarray:
         """Draw the energy of ``count`` legs of ``distance`` from the posterior predictive."""
+        kappa, rate = self.draw_parameters(count, rng)
+        return rate * distance * (kappa + (1.0 - kappa) * rng.exponential(size=count))
+
+    def draw_parameters(self, count: int,
+                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Draw ``count`` robots ``(kappa, rate)`` from the posterior (the prior before a leg)."""
         weights = np.exp(self.log_posterior).ravel()
         cell = rng.choice(weights.size, count, p=weights / weights.sum())
-        kappa = self.kappas[cell // self.rates.size]
-        rate = self.rates[cell % self.rates.size]
-        return rate * distance * (kappa + (1.0 - kappa) * rng.exponential(size=count))
+        return self.kappas[cell // self.rates.size], self.rates[cell % self.rates.size]
 
     # Summaries.
 

@@ -16,7 +16,7 @@ from typing import Mapping
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from nco2_ros.costs import ShiftedExponentialCost
-from nco2_ros.energy import EnergyPrior
+from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyPrior
 from nco2_ros.grid import GridSettings
 
 METHODS = ('guided', 'nco2', 'baseline')
@@ -81,13 +81,14 @@ PARAMETERS: dict[str, Spec] = {
     'fuse_energy': Spec(False, 'fuse each energy reading with the belief before it and the '
                         'distance driven since (a Kalman filter), for estimators whose error is '
                         'new at every reading; false: plan on the newest reading alone'),
-    'learn_energy_model': Spec(False, 'learn the energy per meter and kappa from what the robot '
+    'learn_energy_model': Spec(True, 'learn the energy per meter and kappa from what the robot '
                                'spends over what it drives, one observation per leg, and plan '
                                'with the posterior predictive (nco2_ros.energy)'),
-    'energy_rate_cv': Spec(0.05, 'learn_energy_model: coefficient of variation of the prior of '
-                           'the energy per meter around energy_per_meter', 0.001, 2.0),
-    'energy_kappa_sd': Spec(0.15, 'learn_energy_model: sd of the prior of kappa around kappa; '
-                            '0: kappa is known', 0.0, 1.0),
+    'energy_rate_cv': Spec(DEFAULT_RATE_CV, 'learn_energy_model: coefficient of variation '
+                           'of the prior of the energy per meter around energy_per_meter',
+                           0.001, 2.0),
+    'energy_kappa_sd': Spec(DEFAULT_KAPPA_SD, 'learn_energy_model: sd of the prior of kappa '
+                            'around kappa; 0: kappa is known', 0.0, 1.0),
     'gauge_noise_wh': Spec(0.0, 'learn_energy_model: sd of one energy reading\'s error',
                            0.0, 1.0e6, unit='Wh'),
     'calibration_file': Spec('', 'learn_energy_model: JSON file of the learned model, read at '
@@ -128,9 +129,9 @@ PARAMETERS: dict[str, Spec] = {
     'risk_margin': Spec(0.1, 'risk_policy mission: share of P_f held back from the mission '
                         '(its first plan gets (1 - this) P_f), against estimator and cost-model '
                         'error', 0.0, 0.9),
-    'max_plan_risk': Spec(0.25, 'risk_policy mission: no plan may fail with a higher '
-                          'probability than this (or P_f, if higher)', 0.0, 1.0,
-                          open_low=True),
+    'max_plan_risk': Spec(0.0, 'risk_policy mission: no plan may fail with a higher '
+                          'probability than this or P_f, whichever is higher (0: P_f; bad '
+                          'energy news cuts sites instead of raising the risk)', 0.0, 1.0),
     'autostart': Spec(True, 'configure and activate at start (lifecycle); false: wait for '
                       'a lifecycle manager'),
     'route_resolution': Spec(0.5, 'map: most distance between consecutive poses of '

@@ -416,9 +416,10 @@ class PlannerNode(LifecycleNode):
             self._input_problem(f'{error}; update ignored, the last plan stays')
             return
         with self._wake:
+            # The reading itself: a fused one leans on the model it would teach.
+            learned = self._learn_leg(float(energy.mean()))
             self._energy = self._fused(energy)
             self._budget_updates += 1
-            learned = self._learn_leg(float(self._energy.mean()))
             self._trigger(source)
         if learned:
             self._save_energy_model()
@@ -447,9 +448,13 @@ class PlannerNode(LifecycleNode):
         if not settings.fuse_energy:
             self._energy_filter = None
             return energy
-        model = settings.cost_model
-        if self._energy_filter is None or self._energy_filter.cost_model != model:
+        # What the robot is learned to spend predicts the legs (the configuration otherwise).
+        learned = self._energy_model
+        model = (settings.cost_model if learned is None
+                 else learned.cost_model(settings.energy_per_meter))
+        if self._energy_filter is None:
             self._energy_filter = EnergyFilter(model)
+        self._energy_filter.cost_model = model
         # The filter works in the cost model's unit, meters of travel.
         per_meter = settings.energy_per_meter
         return self._energy_filter.update(energy / per_meter, [driven]) * per_meter

@@ -34,11 +34,14 @@ DATA = Path(__file__).resolve().parent
 EPOCH = 1_700_000_000  # header stamps: seconds since the epoch at bag time 0
 FRAME = 'map'
 
-# Planner parameters each bag is meant for (the tests pass them as overrides).
+# Planner parameters each bag is meant for (the tests pass them as overrides).  The tests
+# check plans against the configured cost model, so the node does not learn another.
 PARAMETERS = {
-    'replan': {'energy_per_meter': 2.0, 'arrival_radius': 1.0, 'p_f': 0.1},
-    'bad_input': {'max_sites': 25, 'arrival_radius': 1.0, 'p_f': 0.1},
-    'burst': {'p_f': 0.1},
+    'replan': {'energy_per_meter': 2.0, 'arrival_radius': 1.0, 'p_f': 0.1,
+               'learn_energy_model': False},
+    'bad_input': {'max_sites': 25, 'arrival_radius': 1.0, 'p_f': 0.1,
+                  'learn_energy_model': False},
+    'burst': {'p_f': 0.1, 'learn_energy_model': False},
 }
 
 
