@@ -2,24 +2,31 @@
 Missions in a world that spends otherwise than configured: what a cap and learning buy.
 
 Cases are those of ``benchmarks/missions.py`` (the same instances).  Truths:
-the configured model, a robot 0.8 / 1.2 / 1.3 times as costly, and kappa 0.2 /
-0.8 against the configured 0.5.  Variants of the ``risk-budget`` policy (margin
-0.1, as the node): ``today`` (the allowance may grow to 1), ``cap`` (no plan's
-allowance above P_f: bad news cuts sites instead of raising the allowance),
-``learn`` (the energy model learned per leg from a prior of rate cv 0.05 and
-kappa sd 0.15, plus the cap) and ``learn-wide`` (rate cv 0.15).  ``--gauge``: the
-planner sees a battery gauge instead of the exact residual.  Common random
-numbers: mission m of every variant sees the same world.  Every finished row
-goes to ``records.jsonl`` at once; a rerun skips them.
+the configured model; ``prior``: each mission a different robot drawn from the
+prior the planner is configured with; a robot 0.8 / 1.2 / 1.3 times as costly;
+kappa 0.2 / 0.8 against the configured 0.5.  Variants of the ``risk-budget``
+policy (margin 0.1, as the node): ``today`` (the policy before learning: the
+allowance may grow to 1), ``cap`` (no plan's allowance above P_f: bad news cuts
+sites instead of raising the allowance), ``learn<CV>`` (the energy model learned
+per leg from a prior of rate cv CV and kappa sd 0.15, plus the cap: ``learn``
+is the node's default prior), ``learn<CV>-cap<C>`` (a cap of C x P_f), and
+``oracle`` (plans with the true cost model, with the cap).  ``--gauge``: the
+planner sees a battery gauge instead of the exact residual and decides on every
+reading.  Common random numbers: mission m of every variant sees the same
+world.  Every finished row goes to ``records.jsonl`` at once; a rerun skips
+them.
 
     .venv/bin/python benchmarks/energy_missions.py [--missions 200] [--workers 2]
         [--cases ...] [--truths ...] [--variants ...] [--method baseline] [--gauge]
+        [--seed 1000]
 """
 
 import argparse
+import dataclasses
 import json
 import math
 from pathlib import Path
+import re
 import sys
 import time
 
@@ -29,29 +36,51 @@ import torch
 from tqdm import tqdm
 
 from nco2_ros import SolveParams
+from nco2_ros.energy import DEFAULT_RATE_CV
 from nco2_ros.mission import MissionSettings, simulate
 from nco2_ros.stop import MaxIterations
 
 OUT = Path(__file__).resolve().parent / 'results' / 'energy'
-TRUTHS = {'config': (1.0, None), 'x0.8': (0.8, None), 'x1.2': (1.2, None),
-          'x1.3': (1.3, None), 'kappa0.2': (1.0, 0.2), 'kappa0.8': (1.0, 0.8)}
-VARIANTS = {'today': {}, 'cap': {'cap': True},
-            'learn': {'cap': True, 'learn_energy': True, 'energy_rate_cv': 0.05},
-            'learn-wide': {'cap': True, 'learn_energy': True, 'energy_rate_cv': 0.15}}
+TRUTHS = {'config': (1.0, None), 'prior': (1.0, None), 'x0.8': (0.8, None),
+          'x1.2': (1.2, None), 'x1.3': (1.3, None), 'kappa0.2': (1.0, 0.2),
+          'kappa0.8': (1.0, 0.8)}
+VARIANT = re.compile(r'today|cap|oracle|learn(?P<cv>[0-9.]+)?(-cap(?P<cap>[0-9.]+))?$')
+DEFAULT_VARIANTS = ('today', 'cap', 'learn', 'oracle')
 DEFAULT_CASES = ('random20_pf0.1', 'random50_pf0.05', 'random100_pf0.1', 'berlin52_pf0.1',
                  'st70_pf0.1', 'orchard_pf0.1')
 
 
+def variant_fields(variant, p_f):
+    """Return the MissionSettings fields of a variant name (ValueError if it is none)."""
+    match = VARIANT.match(variant)
+    if match is None:
+        raise ValueError(variant)
+    if variant == 'today':
+        return {'learn_energy': False, 'max_allowance': 1.0}
+    if variant in ('cap', 'oracle'):
+        return {'learn_energy': False, 'max_allowance': 0.0}
+    cap = float(match['cap'] or 1.0)
+    return {'learn_energy': True, 'max_allowance': min(cap * p_f, 1.0) if cap > 1.0 else 0.0,
+            'energy_rate_cv': float(match['cv'] or DEFAULT_RATE_CV)}
+
+
 def settings_for(variant, truth, problem, method, gauge):
-    extra = dict(VARIANTS[variant])
-    cap = extra.pop('cap', False)
+    """Return the problem the planner sees and the mission settings of one row."""
+    extra = variant_fields(variant, problem.p_f)
     scale, kappa = TRUTHS[truth]
     if gauge:  # the issue's gauge: 50 readings per budget, 1 % quantum, 1 % correlated noise
         extra.update(gauge_every=float(problem.budget.mean()) / 50, gauge_quantum=0.01,
                      gauge_noise=0.01, gauge_correlation=0.9)
-    return MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
-                           risk_margin=0.1, max_allowance=problem.p_f if cap else 1.0,
-                           true_energy_scale=scale, true_kappa=kappa, **extra)
+    settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
+                               risk_margin=0.1, true_energy_scale=scale, true_kappa=kappa,
+                               true_from_prior=truth == 'prior', **extra)
+    if variant == 'oracle':
+        if truth == 'prior':
+            raise ValueError('no oracle for robots drawn per mission')
+        truth_model = settings.world_costs(problem, np.random.default_rng(0))
+        problem = dataclasses.replace(problem, cost_model=truth_model)
+        settings = dataclasses.replace(settings, true_energy_scale=1.0, true_kappa=None)
+    return problem, settings
 
 
 def main() -> int:
@@ -60,7 +89,7 @@ def main() -> int:
     parser.add_argument('--workers', type=int, default=2)
     parser.add_argument('--cases', default=','.join(DEFAULT_CASES))
     parser.add_argument('--truths', default=','.join(TRUTHS))
-    parser.add_argument('--variants', default=','.join(VARIANTS))
+    parser.add_argument('--variants', default=','.join(DEFAULT_VARIANTS))
     parser.add_argument('--method', default='baseline', choices=('baseline', 'nco2', 'local'))
     parser.add_argument('--seed', type=int, default=SEED)
     parser.add_argument('--gauge', action='store_true',
@@ -74,10 +103,13 @@ def main() -> int:
     names = [n for n in args.cases.split(',') if n]
     truths = [t for t in args.truths.split(',') if t]
     variants = [v for v in args.variants.split(',') if v]
-    for given, known, what in ((names, table, 'cases'), (truths, TRUTHS, 'truths'),
-                               (variants, VARIANTS, 'variants')):
+    for given, known, what in ((names, table, 'cases'), (truths, TRUTHS, 'truths')):
         if set(given) - set(known):
             parser.error(f'unknown {what}: {", ".join(sorted(set(given) - set(known)))}')
+    unknown = [v for v in variants if VARIANT.match(v) is None]
+    if unknown:
+        parser.error(f'unknown variants: {", ".join(unknown)} (today, cap, oracle, learn, '
+                     'learn<CV>, learn<CV>-cap<C>)')
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
     done = {}
@@ -90,12 +122,14 @@ def main() -> int:
     with tqdm(total=len(units), desc='cases x truths x variants') as bar:
         for case, truth, variant in units:
             key = (case, truth, variant, args.method, args.missions, args.seed, args.gauge)
+            if key not in done and variant == 'oracle' and truth == 'prior':
+                bar.update()
+                continue
             if key not in done:
-                problem = table[case]()
+                problem, settings = settings_for(variant, truth, table[case](), args.method,
+                                                 args.gauge)
                 tick = time.perf_counter()
-                summary = simulate(problem, 'risk-budget', args.missions, args.seed,
-                                   settings_for(variant, truth, problem, args.method,
-                                                args.gauge),
+                summary = simulate(problem, 'risk-budget', args.missions, args.seed, settings,
                                    workers=args.workers)
                 row = {'case': case, 'truth': truth, 'variant': variant,
                        'method': args.method, 'seed': args.seed, 'gauge': args.gauge,
@@ -127,7 +161,10 @@ def report(rows, names, truths, variants) -> str:
             today = index.get((case, truth, 'today'))
             cells = []
             for variant in variants:
-                row = index[(case, truth, variant)]
+                row = index.get((case, truth, variant))
+                if row is None:  # the oracle of robots drawn per mission
+                    cells.append('- | -')
+                    continue
                 excess = row['failure_rate'] / row['p_f']
                 worst[variant] = max(worst[variant], excess)
                 reward = row['reward_mean']

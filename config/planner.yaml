@@ -16,7 +16,7 @@
     energy_uncertainty: 0.05       # battery_status: relative std of the energy, [0, 0.3]
     fuse_energy: false             # Kalman-fuse readings with the distance driven (new error per reading)
     learn_energy_model: true       # learn energy per meter and kappa per leg, plan with the predictive
-    energy_rate_cv: 0.05           # learning: prior coefficient of variation of the energy per meter
+    energy_rate_cv: 0.07           # learning: prior coefficient of variation of the energy per meter
     energy_kappa_sd: 0.15          # learning: prior sd of kappa (0: known)
     gauge_noise_wh: 0.0            # learning: Wh, sd of one energy reading's error
     calibration_file: ''           # learning: JSON of the learned model (read at configure, written per leg)

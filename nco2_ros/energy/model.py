@@ -46,7 +46,7 @@ KAPPA_MAX = 0.95  # the grid's largest kappa: a cost with no randomness left is 
 GAUSS_HERMITE_NODES = 8  # rate components of the predictive cost model
 FORMAT = 'nco2_ros energy model'
 # The defaults of the node and the simulator (README, *Calibrated on the ground*: why).
-DEFAULT_RATE_CV = 0.05
+DEFAULT_RATE_CV = 0.07
 DEFAULT_KAPPA_SD = 0.15
 VERSION = 1
 
