@@ -71,6 +71,7 @@ class _Checker:
         # shape: (N, N, S); float32 halves the memory of the largest TSPLIB graphs
         self.costs = problem.cost_model.sample(
             distances, params.num_samples, generator).to(torch.float32).numpy()
+        self.costs += problem.service.astype(np.float32)[None, :, None]  # paid on arrival
         draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
         # float32 like the costs; a budget beyond its range is as good as unlimited.
         self.budget = np.minimum(problem.budget[draw.numpy()],

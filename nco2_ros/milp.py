@@ -122,6 +122,7 @@ def solve_milp(
     allowed = math.floor(alpha * params.num_samples + 1e-9)
     distances = torch.from_numpy(np.array(problem.distances))
     samples = problem.cost_model.sample(distances, params.num_samples, generator).numpy()
+    samples += problem.service[None, :, None]  # a vertex's service is paid on arrival
     draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
     budgets = problem.budget[draw.numpy()]  # shape: (Q,), budget paired with sample q
     arc_costs = samples[model.original[model.tails], model.original[model.heads]]  # (A, Q)

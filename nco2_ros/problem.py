@@ -26,7 +26,10 @@ class Problem:
 
     Build it with :meth:`from_coordinates` or pass a distance matrix.  The
     budget is a scalar or ``S`` equally likely samples (a robot's uncertain
-    remaining energy).  Arrays are copied and made read-only.
+    remaining energy).  ``service`` is what a visit spends at each vertex besides
+    travel (sampling, waiting; the budget's unit, deterministic, default 0): a
+    path's cost is its edges' random costs plus the service of every vertex it
+    visits after the start.  Arrays are copied and made read-only.
     """
 
     distances: np.ndarray
@@ -38,6 +41,7 @@ class Problem:
     cost_model: CostModel = field(default_factory=ShiftedExponentialCost)
     coordinates: np.ndarray | None = None
     name: str = ''
+    service: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         distances = _frozen(self.distances)
@@ -78,6 +82,10 @@ class Problem:
             if coordinates.shape != (n, 2) or not np.all(np.isfinite(coordinates)):
                 raise ValueError(f'coordinates must be finite with shape ({n}, 2)')
             object.__setattr__(self, 'coordinates', coordinates)
+        service = _frozen(np.zeros(n) if self.service is None else self.service)
+        if service.shape != (n,) or not np.all(np.isfinite(service)) or np.any(service < 0.0):
+            raise ValueError(f'service must be finite and >= 0 with shape ({n},)')
+        object.__setattr__(self, 'service', service)
         object.__setattr__(self, 'distances', distances)
         object.__setattr__(self, 'rewards', rewards)
         object.__setattr__(self, 'budget', budget)
@@ -120,6 +128,10 @@ class Problem:
     def path_reward(self, path: Sequence[int]) -> float:
         """``R(P)``: rewards of every vertex of the path except the start."""
         return float(self.rewards[list(path[1:])].sum())
+
+    def path_budget(self, path: Sequence[int]) -> np.ndarray:
+        """The budget samples left for travel: the budget less the path's service."""
+        return self.budget - float(self.service[list(path[1:])].sum())
 
     def path_distances(self, path: Sequence[int]) -> np.ndarray:
         """Lengths of the path's edges, in order."""

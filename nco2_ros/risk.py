@@ -43,7 +43,7 @@ def failure_monte_carlo(
     total = problem.cost_model.sample(distances, num_samples, generator).sum(0)  # shape: (S,)
     sorted_total = np.sort(total.numpy())
     # For each budget b: share of sampled costs strictly above b.
-    above = num_samples - np.searchsorted(sorted_total, problem.budget, side='right')
+    above = num_samples - np.searchsorted(sorted_total, problem.path_budget(path), side='right')
     probability = float(above.mean() / num_samples)
     stderr = float(np.sqrt(max(probability * (1.0 - probability), 0.0) / num_samples))
     return FailureEstimate(probability, 'monte_carlo', stderr)
@@ -56,7 +56,7 @@ def failure_probability(
     num_samples: int = EVALUATION_SAMPLES,
 ) -> FailureEstimate:
     """Exact when the cost model has a closed form, else Monte Carlo with fresh samples."""
-    exact = problem.cost_model.exceedance(problem.path_distances(path), problem.budget)
+    exact = problem.cost_model.exceedance(problem.path_distances(path), problem.path_budget(path))
     if exact is not None:
         return FailureEstimate(float(exact), 'exact', 0.0)
     return failure_monte_carlo(problem, path, generator, num_samples)

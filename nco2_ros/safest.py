@@ -62,6 +62,9 @@ class _Moments:
                 generator).numpy()  # shape: (N, N, S)
             moments = (np.zeros_like(problem.distances), samples.mean(-1), samples.var(-1))
         shift, mean, variance = moments
+        # A vertex's service is paid on arrival: deterministic, part of every edge into it.
+        shift = shift + problem.service[None, :]
+        mean = mean + problem.service[None, :]
         self.shift = shift
         self.excess = mean - shift  # shape: (N, N), mean of the random part
         self.variance = variance

@@ -113,14 +113,17 @@ class ProblemBatch:
         if len(sizes) != 1:
             raise ValueError(f'a batch needs problems of one size, got sizes {sorted(sizes)}')
         scaled = [_float32_range(p) for p in problems]
+        # A vertex's service is paid on arriving there: part of every edge into it.
         costs = torch.stack([
             p.cost_model.sample(torch.tensor(distances, dtype=_FLOAT), num_samples, generator)
-            for p, (distances, _, _) in zip(problems, scaled)
+            + torch.tensor(service, dtype=_FLOAT)[None, :, None]
+            for p, (distances, _, _, service) in zip(problems, scaled)
         ])
         budgets = torch.stack([_budget_samples(budget, num_samples, generator)
-                               for _, budget, _ in scaled])
+                               for _, budget, _, _ in scaled])
         return cls.from_tensors(
-            rewards=torch.tensor(np.stack([rewards for *_, rewards in scaled]), dtype=_FLOAT),
+            rewards=torch.tensor(np.stack([rewards for _, _, rewards, _ in scaled]),
+                                 dtype=_FLOAT),
             start=torch.tensor([p.start for p in problems]),
             goal=torch.tensor([p.goal for p in problems]),
             p_f=torch.tensor([p.p_f for p in problems], dtype=torch.float64),
@@ -378,22 +381,23 @@ _BUDGET_CAP = 1e6
 _FLOAT32_SAFE = 1e30  # larger magnitudes are rescaled before the walk's float32 tensors
 
 
-def _float32_range(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _float32_range(problem: Problem) -> tuple[np.ndarray, ...]:
     """
-    Return distances, budget and rewards the walk can hold in float32 unchanged in meaning.
+    Return distances, budget, rewards, service the walk can hold in float32, same meaning.
 
     Paths, SAA checks and reward rankings are invariant to scaling lengths and budget
     together and rewards alone; only values beyond the float32 range are touched (the
     exact failure checks use the problem itself).
     """
-    distances, rewards = problem.distances, problem.rewards
+    distances, rewards, service = problem.distances, problem.rewards, problem.service
     budget = np.minimum(problem.budget, _BUDGET_CAP * (float(distances.sum()) + 1.0))
-    length_scale = max(float(distances.max()), float(budget.max()))
+    length_scale = max(float(distances.max()), float(budget.max()), float(service.max()))
     if length_scale > _FLOAT32_SAFE:
         distances, budget = distances / length_scale, budget / length_scale
+        service = service / length_scale
     if float(rewards.max()) > _FLOAT32_SAFE:
         rewards = rewards / float(rewards.max())
-    return distances, budget, rewards
+    return distances, budget, rewards, service
 
 
 def _budget_samples(

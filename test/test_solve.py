@@ -1,3 +1,4 @@
+import dataclasses
 import subprocess
 import sys
 
@@ -9,6 +10,7 @@ import torch
 from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams)
 from nco2_ros.solve import warm_up
 from nco2_ros.generate import random_problem
+from nco2_ros.risk import failure_monte_carlo, failure_probability
 from test_risk import UniformCost
 
 SEARCH = SolveParams(method='baseline', num_rollouts=200, num_samples=400, greedy=False)
@@ -219,3 +221,37 @@ def test_guided_walks_the_heatmap_then_searches_locally_within_pf():
 def test_warm_up_solves_a_tiny_problem_with_every_method(method):
     result = warm_up(SolveParams(method=method, active_search_iterations=50))
     assert result.meets_pf and len(result.path) == 6  # every site
+
+
+def test_a_vertex_service_is_budget_the_travel_cannot_use():
+    problem = random_problem(8, seed=3, budget=np.array([2.0, 2.4, 2.8]), p_f=0.1)
+    service = np.zeros(8)
+    service[[2, 5]] = 0.3, 0.2
+    served = dataclasses.replace(problem, service=service)
+    path = (problem.start, 2, 5, 4, problem.goal)
+    less = dataclasses.replace(problem, budget=problem.budget - 0.5)
+    generator = torch.Generator().manual_seed(0)
+    assert (failure_probability(served, path, generator).probability
+            == pytest.approx(failure_probability(less, path, generator).probability))
+    monte_carlo = failure_monte_carlo(served, path, torch.Generator().manual_seed(1),
+                                      200_000)
+    assert monte_carlo.probability == pytest.approx(
+        failure_probability(served, path, generator).probability, abs=4 * monte_carlo.standard_error)
+    with pytest.raises(ValueError, match='service'):
+        dataclasses.replace(problem, service=-service)
+
+
+# milp adds the service to its arc costs the same way; its SAA solve takes a minute here.
+@pytest.mark.parametrize('method', ['baseline', 'local', 'nco2', 'guided'])
+def test_every_method_plans_around_a_site_whose_service_takes_the_budget(method):
+    problem = random_problem(10, seed=5, budget=2.0, p_f=0.1)
+    params = SolveParams(method=method, num_rollouts=50)
+    free = solve(problem, params, MaxIterations(3), seed=0)
+    site = max(free.path[1:-1], key=lambda v: problem.rewards[v])
+    service = np.zeros(problem.num_vertices)
+    service[site] = 1.9  # a long sampling stop: nothing but the way home fits after it
+    served = dataclasses.replace(problem, service=service)
+    result = solve(served, params, MaxIterations(3), seed=0)
+    assert result.meets_pf and site not in result.path
+    assert result.failure == pytest.approx(
+        failure_probability(served, result.path, torch.Generator()).probability)

@@ -237,7 +237,8 @@ class MissionRisk:
         legs = np.array([first, *followed.problem.path_distances(rest)])
         # The newest cost model: what was learned since is energy information too.
         cost_model = request.cost_model or request.settings.cost_model
-        return float(cost_model.exceedance(legs, request.budget))
+        service = float(followed.problem.service[rest].sum())
+        return float(cost_model.exceedance(legs, request.budget - service))
 
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
                allowance: float) -> None:
@@ -252,7 +253,8 @@ def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
     """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
     if rest is None:
         return plan
-    failure = problem.cost_model.exceedance(problem.path_distances(rest), problem.budget)
+    failure = problem.cost_model.exceedance(problem.path_distances(rest),
+                                            problem.path_budget(rest))
     result = plan.result
     if not keeps_rest(problem, result, rest, failure):
         return plan
