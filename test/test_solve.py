@@ -235,8 +235,8 @@ def test_a_vertex_service_is_budget_the_travel_cannot_use():
             == pytest.approx(failure_probability(less, path, generator).probability))
     monte_carlo = failure_monte_carlo(served, path, torch.Generator().manual_seed(1),
                                       200_000)
-    assert monte_carlo.probability == pytest.approx(
-        failure_probability(served, path, generator).probability, abs=4 * monte_carlo.standard_error)
+    exact = failure_probability(served, path, generator).probability
+    assert monte_carlo.probability == pytest.approx(exact, abs=4 * monte_carlo.standard_error)
     with pytest.raises(ValueError, match='service'):
         dataclasses.replace(problem, service=-service)
 
