@@ -11,6 +11,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros.energy import EnergyModel
 from nco2_ros.ros.bags import BagMessage, write_bag
+from nco2_ros.energy.legs import Leg, Stay
 from nco2_ros.ros.calibrate import bag_legs, main
 from nco2_ros.ros.planner import BATTERY_QOS, POSE_QOS, SITES_QOS
 
@@ -18,8 +19,12 @@ TRUE_RATE = 1.3  # Wh/m, against a configured 1.0
 CAPACITY = 500.0  # Wh: the gauge publishes a percentage, quantized to 0.1 % of this
 
 
-def field_bag(path, sites=14, seed=0):
-    """Write the bag of a robot visiting ``sites`` sites, its gauge read every 0.5 m."""
+def field_bag(path, sites=14, seed=0, stand_wh=0.0):
+    """
+    Write the bag of a robot visiting ``sites`` sites, its gauge read every 0.5 m.
+
+    At each site it stands for 5 readings, spending ``stand_wh`` in all.
+    """
     rng = np.random.default_rng(seed)
     points = rng.uniform(0.0, 40.0, (sites, 2))
     markers = []
@@ -47,6 +52,13 @@ def field_bag(path, sites=14, seed=0):
                          BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
             stamp += 2
         here = target
+        for _ in range(5 if stand_wh and target.any() else 0):  # not at the depot
+            energy -= stand_wh / 5
+            reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
+                                   percentage=round(energy / CAPACITY, 3))
+            messages += [BagMessage('/robot1/robot_pose', stamp, pose, POSE_QOS),
+                         BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
+            stamp += 2
     return write_bag(path, messages)
 
 
@@ -73,8 +85,24 @@ def test_a_bag_with_a_known_rate_is_fitted_and_written_as_a_calibration_file(
 def test_readings_along_a_leg_count_once(tmp_path):
     from nco2_ros.ros.bags import read_bag
 
-    legs = bag_legs(read_bag(field_bag(tmp_path / 'mission', sites=3)), CAPACITY)
+    observed = bag_legs(read_bag(field_bag(tmp_path / 'mission', sites=3)), CAPACITY)
+    legs = [leg for leg in observed if isinstance(leg, Leg)]
+    stays = [stay for stay in observed if isinstance(stay, Stay)]
     assert len(legs) == 3  # about 100 readings, three arrivals
+    # A stay per site, closed by the first reading 2 arrival radii on: travel, no visit.
+    assert len(stays) == 3 and all(2.0 < stay.distance <= 2.5 for stay in stays)
+
+
+def test_the_energy_a_robot_spends_standing_at_sites_is_learned_apart(tmp_path, capsys):
+    bag = field_bag(tmp_path / 'mission', stand_wh=4.0)
+    assert main([str(bag), '--battery-capacity-wh', str(CAPACITY), '--json']) == 0
+    fit = json.loads(capsys.readouterr().out)
+    # 14 stays of 4 Wh (the prior, 0, counts as one), less the travel of the ~2.4 m driven
+    # in each at the learned rate; a route passing within arrival_radius of a later site
+    # makes a stay of travel only.  The travel rate is not pushed up by the stays.
+    assert 2.5 <= fit['site_energy_learned'] <= 4.5
+    assert fit['site_observations'] >= 10  # 14 sites, some reached on the way to others
+    assert fit['energy_per_meter_learned'] == pytest.approx(TRUE_RATE, rel=0.2)
 
 
 def test_bags_that_say_nothing_are_one_line_errors(tmp_path, capsys):

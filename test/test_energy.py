@@ -9,7 +9,7 @@ import torch
 
 from nco2_ros.costs import MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import EnergyModel, EnergyPrior
-from nco2_ros.energy.legs import LegLog
+from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.generate import random_problem
 from nco2_ros.mission import MissionSettings, simulate
 from nco2_ros.solve import SolveParams
@@ -155,13 +155,36 @@ def test_a_high_rate_gauge_gives_one_observation_per_leg():
         log.drove(0.1)
         energy -= 0.12
         legs.append(log.read(energy))
-    closed = [leg for leg in legs if leg is not None]
+    closed = [leg for leg in legs if isinstance(leg, Leg)]
+    stays = [stay for stay in legs if isinstance(stay, Stay)]
     # 102 readings, two legs: from the first reading (0.2 m in) to the first one after
-    # arriving (0.1 m on), then on to the next arrival.
-    assert [leg.distance for leg in closed] == pytest.approx([10.0 - 0.2 + 0.1, 6.0 + 0.1])
+    # arriving (0.1 m on); the stay at that site until the next reading 0.12 m on; then
+    # the next leg to the next arrival.
+    assert [leg.distance for leg in closed] == pytest.approx([10.0 - 0.2 + 0.1,
+                                                              6.0 - 0.12 + 0.1])
     for leg in closed:
         assert leg.energy == pytest.approx(1.2 * leg.distance, abs=0.1)
-    log.arrive()
-    assert log.read(energy + 0.3) is not None  # within the gauge's noise: still a leg
+    [stay] = stays
+    assert stay.distance == pytest.approx(0.12) and abs(stay.energy - 1.2 * 0.12) < 0.1
+    log.drove(1.0)
+    assert log.read(energy + 0.3) is not None  # within the gauge's noise: the stay ends
     log.drove(5.0)
     assert log.read(energy + 40.0) is None and log.distance == 0.0  # a recharge starts over
+
+
+def test_the_energy_of_a_visit_is_learned_from_stays_and_kept_in_the_file(tmp_path):
+    model = EnergyModel(EnergyPrior(1.0, site_energy=1.0, gauge_sd=0.1))
+    assert model.site_energy_mean == 1.0 and model.stays == 0
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        # Each stay: 3 +- 0.5 spent standing, and the travel of 2 m driven on, at rate 1.
+        model.update_stay(3.0 + 0.5 * rng.standard_normal() + 2.0, distance=2.0)
+    assert model.site_energy_mean == pytest.approx((1.0 + 30 * 3.0) / 31, abs=0.2)
+    assert 0.05 < model.site_energy_sd < 0.2  # about 0.5 / sqrt(31)
+    back = EnergyModel.load(model.save(tmp_path / 'robot.json'))
+    assert (back.stays, back.site_energy_mean) == (30, pytest.approx(model.site_energy_mean))
+    old = model.to_dict()
+    del old['stays']  # a file from before stays were learned
+    assert EnergyModel.from_dict(old).stays == 0
+    with pytest.raises(ValueError, match='stays'):
+        EnergyModel.from_dict({**model.to_dict(), 'stays': [-1, 0.0, 0.0]})

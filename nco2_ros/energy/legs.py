@@ -1,5 +1,5 @@
 """
-Energy readings and distances driven, cut into one observation per leg.
+Energy readings and distances driven, cut into one observation per leg and per stay.
 
 A gauge may publish at 50 Hz, quantized to 1 % of its capacity, with an error
 that drifts slowly; taken one by one, such readings would count the same leg's
@@ -7,7 +7,11 @@ cost hundreds of times and make the energy model overconfident.  A leg (from
 one stop to the next) is one draw of the cost model, so :class:`LegLog` keeps
 the reading at the start of a leg and the distance driven since, and closes the
 leg at the first reading after the robot arrives somewhere: one observation of
-``(distance driven, energy spent)`` between two readings.
+``(distance driven, energy spent)`` between two readings.  That reading also
+opens a stay (the robot sampling or waiting at the stop), closed by the first
+reading after the robot moved on: one observation of the energy a visit spends
+besides travel, with the distance driven before that reading, whose travel the
+energy model takes out.
 """
 
 from __future__ import annotations
@@ -18,49 +22,73 @@ import math
 
 @dataclass(frozen=True)
 class Leg:
-    """One observation for the energy model."""
+    """One observation of travel for the energy model."""
 
     distance: float  # meters driven between the two readings
     energy: float  # energy spent between them (the inputs' unit)
 
 
-class LegLog:
-    """Collect readings, distances and arrivals; hand out finished legs."""
+@dataclass(frozen=True)
+class Stay:
+    """One observation of a visit: energy from arriving at a site to a reading after leaving."""
 
-    def __init__(self, rise_tolerance: float = 0.0) -> None:
+    energy: float
+    distance: float  # meters driven before that reading (their travel is not the visit's)
+
+
+class LegLog:
+    """Collect readings, distances and arrivals; hand out finished legs and stays."""
+
+    def __init__(self, rise_tolerance: float = 0.0, depart_distance: float = 0.0) -> None:
         self.rise_tolerance = rise_tolerance  # a rise above this is a recharge, not noise
+        # A stay ends once the robot drove more than this since arriving: an arrival is
+        # declared within arrival_radius, before the robot stops (the node: 2 radii).
+        self.depart_distance = depart_distance
         self.reset()
 
     def reset(self) -> None:
         """Forget the current leg (a new mission, data cleared)."""
-        self.start: float | None = None  # the reading the current leg started with
+        self.start: float | None = None  # the reading the current leg (or stay) started with
         self.distance = 0.0  # meters driven since that reading
         self.arrived_since = False  # an arrival happened since the start reading
+        self.at_site = False  # that arrival was at a site (a stay follows), not the depot
+        self.staying = False  # the start reading opened a stay, not a leg
 
     def drove(self, meters: float) -> None:
         """Add distance driven (between two poses)."""
         if math.isfinite(meters) and meters > 0.0:
             self.distance += meters
 
-    def arrive(self) -> None:
-        """Mark that the robot reached a stop (a site or the depot)."""
+    def arrive(self, site: bool = True) -> None:
+        """Mark that the robot reached a stop: a site (a stay follows) or the depot."""
         self.arrived_since = True
+        self.at_site = self.at_site or site
 
-    def read(self, energy: float) -> Leg | None:
+    def read(self, energy: float) -> Leg | Stay | None:
         """
-        Take an energy reading; return the leg it closes, if any.
+        Take an energy reading; return the leg or stay it closes, if any.
 
         The first reading starts a leg; the first reading after an arrival closes
-        it and starts the next.  A rise beyond ``rise_tolerance`` (a recharge, a
+        it and, at a site, opens a stay; the first reading after driving on closes
+        the stay and starts the next leg.  A rise beyond ``rise_tolerance`` (a recharge, a
         swapped battery) starts over.
         """
         if self.start is None or energy > self.start + self.rise_tolerance:
             self.reset()
             self.start = energy
             return None
+        if self.staying:
+            if self.distance <= self.depart_distance:
+                self.arrived_since = False  # still there (another stop within reach)
+                return None
+            stay = Stay(self.start - energy, self.distance)
+            self.reset()
+            self.start = energy
+            return stay
         if not self.arrived_since:
             return None
         leg = Leg(self.distance, self.start - energy)
+        at_site = self.at_site
         self.reset()
-        self.start = energy
+        self.start, self.staying = energy, at_site
         return leg

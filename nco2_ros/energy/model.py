@@ -60,6 +60,9 @@ class EnergyPrior:
     kappa: float = 0.5  # configured deterministic share
     kappa_sd: float = DEFAULT_KAPPA_SD  # sd of the kappa prior; 0: kappa is known
     gauge_sd: float = 0.0  # sd of one energy reading's error (the inputs' unit)
+    # Energy a visit to a site spends besides travel (sampling, waiting; the inputs'
+    # unit): the prior's mean, worth one stay (the first stay moves it halfway).
+    site_energy: float = 0.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -68,6 +71,7 @@ class EnergyPrior:
             'kappa': 0.0 <= self.kappa < 1.0,
             'kappa_sd': 0.0 <= self.kappa_sd <= 1.0,
             'gauge_sd': self.gauge_sd >= 0.0,
+            'site_energy': self.site_energy >= 0.0,
         }
         for name, ok in checks.items():
             value = getattr(self, name)
@@ -100,6 +104,8 @@ class EnergyModel:
         # shape: (K, R)
         self.log_posterior = _normalized(log_kappa_prior[:, None] + log_rate_prior[None, :])
         self.observations = 0
+        # Stays at sites (energy spent standing): count, mean and sum of squared deviations.
+        self.stays, self.stay_mean, self.stay_m2 = 0, 0.0, 0.0
 
     # Filter-style API.
 
@@ -137,6 +143,38 @@ class EnergyModel:
                              'every rate of the model (negative energy?)')
         self.log_posterior = _normalized(updated)
         self.observations += 1
+
+    def update_stay(self, energy: float, distance: float = 0.0) -> None:
+        """
+        Learn from one stay at a site: ``energy`` spent from arriving to a reading after leaving.
+
+        The travel of the ``distance`` driven before that reading is taken out at the
+        learned rate.
+        """
+        if not (math.isfinite(energy) and math.isfinite(distance)) or distance < 0.0:
+            raise ValueError(f'a stay needs a finite energy and distance >= 0, got {energy!r}, '
+                             f'{distance!r}')
+        energy -= self.rate_mean * distance
+        self.stays += 1
+        delta = energy - self.stay_mean
+        self.stay_mean += delta / self.stays
+        self.stay_m2 += delta * (energy - self.stay_mean)
+
+    @property
+    def site_energy_mean(self) -> float:
+        """Posterior mean energy of a visit: the prior counts as one stay (never below 0)."""
+        prior = self.prior.site_energy
+        return max((prior + self.stays * self.stay_mean) / (1 + self.stays), 0.0)
+
+    @property
+    def site_energy_sd(self) -> float:
+        """Posterior sd of the mean energy of a visit (normal-inverse-gamma, one prior stay)."""
+        n = self.stays
+        # Prior scale: two readings' noise (an energy difference), a stay's own spread
+        # comes from the data.
+        beta = (2.0 * self.prior.gauge_sd ** 2 + self.stay_m2
+                + n * (self.stay_mean - self.prior.site_energy) ** 2 / (1 + n)) / 2.0
+        return math.sqrt(beta / ((1.0 + n / 2.0) * (1 + n)))
 
     def predict(self, distance: float) -> tuple[float, float]:
         """Return the predictive mean and sd of the energy a leg of ``distance`` costs."""
@@ -195,7 +233,9 @@ class EnergyModel:
         low, high = self.rate_interval()
         return {'energy_per_meter_learned': self.rate_mean, 'energy_per_meter_sd': self.rate_sd,
                 'energy_per_meter_90_low': low, 'energy_per_meter_90_high': high,
-                'kappa_learned': self.kappa_mean, 'energy_observations': self.observations}
+                'kappa_learned': self.kappa_mean, 'energy_observations': self.observations,
+                'site_energy_learned': self.site_energy_mean,
+                'site_energy_sd': self.site_energy_sd, 'site_observations': self.stays}
 
     # Planning.
 
@@ -233,7 +273,8 @@ class EnergyModel:
     def to_dict(self) -> dict[str, object]:
         return {'format': FORMAT, 'version': VERSION, 'prior': asdict(self.prior),
                 'observations': self.observations, 'kappas': self.kappas.tolist(),
-                'rates': self.rates.tolist(), 'log_posterior': self.log_posterior.tolist()}
+                'rates': self.rates.tolist(), 'log_posterior': self.log_posterior.tolist(),
+                'stays': [self.stays, self.stay_mean, self.stay_m2]}
 
     @classmethod
     def from_dict(cls, values: dict) -> EnergyModel:
@@ -249,17 +290,21 @@ class EnergyModel:
             rates = np.asarray(values['rates'], dtype=np.float64)
             log_posterior = np.asarray(values['log_posterior'], dtype=np.float64)
             observations = int(values['observations'])
+            stays, stay_mean, stay_m2 = values.get('stays', (0, 0.0, 0.0))  # older files
+            stays, stay_mean, stay_m2 = int(stays), float(stay_mean), float(stay_m2)
         except (KeyError, TypeError, ValueError) as error:
             raise ValueError(f'energy model: {error}') from None
         shape = (kappas.size, rates.size)
         if (kappas.ndim != 1 or rates.ndim != 1 or log_posterior.shape != shape
                 or observations < 0 or not np.all(np.isfinite(rates))
                 or not np.all(rates > 0.0) or np.isnan(log_posterior).any()
-                or not np.isfinite(log_posterior.max())):
-            raise ValueError('energy model: the grid or the posterior is malformed')
+                or not np.isfinite(log_posterior.max()) or stays < 0
+                or not (math.isfinite(stay_mean) and math.isfinite(stay_m2) and stay_m2 >= 0)):
+            raise ValueError('energy model: the grid, the posterior or the stays are malformed')
         model.kappas, model.rates = kappas, rates
         model.log_posterior = _normalized(log_posterior)
         model.observations = observations
+        model.stays, model.stay_mean, model.stay_m2 = stays, stay_mean, stay_m2
         return model
 
     def save(self, path: str | Path) -> Path:

@@ -25,7 +25,7 @@ import numpy as np
 
 from nco2_ros.cli import OneLineParser
 from nco2_ros.energy import EnergyModel, EnergyPrior
-from nco2_ros.energy.legs import Leg, LegLog
+from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.ros.bags import BagMessage, read_bag
 from nco2_ros.ros.inputs import battery_energy, energy_samples, InputError, SiteTable
 
@@ -59,10 +59,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def bag_legs(messages: Iterable[BagMessage], capacity_wh: float = 0.0,
-             arrival_radius: float = 1.0, rise_tolerance: float = 0.0) -> list[Leg]:
-    """Replay a bag's messages as the node reads them; return the legs its readings close."""
-    sites, log = SiteTable(), LegLog(rise_tolerance)
-    legs: list[Leg] = []
+             arrival_radius: float = 1.0, rise_tolerance: float = 0.0) -> list[Leg | Stay]:
+    """Replay a bag's messages as the node reads them; return the legs and stays closed."""
+    sites, log = SiteTable(), LegLog(rise_tolerance, 2.0 * arrival_radius)
+    legs: list[Leg | Stay] = []
     here = depot = None
     for item in messages:
         name, message = item.topic.rsplit('/', 1)[-1], item.message
@@ -80,7 +80,7 @@ def bag_legs(messages: Iterable[BagMessage], capacity_wh: float = 0.0,
             here = point
             reached = sites.mark_visited(point, arrival_radius)
             if reached or (depot is not None and math.dist(point[:2], depot) <= arrival_radius):
-                log.arrive()
+                log.arrive(site=bool(reached))
         elif name in ENERGY_TOPICS:
             energy = _reading(name, message, capacity_wh)
             if energy is not None and (leg := log.read(energy)) is not None:
@@ -107,8 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.bag.exists():
             raise ValueError(f'{args.bag}: no such bag')
         messages = read_bag(args.bag)
-        legs = bag_legs(messages, args.battery_capacity_wh, args.arrival_radius,
-                        4.0 * math.sqrt(2.0) * args.gauge_noise)
+        observed = bag_legs(messages, args.battery_capacity_wh, args.arrival_radius,
+                            4.0 * math.sqrt(2.0) * args.gauge_noise)
+        legs = [leg for leg in observed if isinstance(leg, Leg)]
         if not legs:
             raise ValueError(f'{args.bag}: no complete leg (energy readings before and after '
                              'an arrival at a site or the depot, and poses in between)')
@@ -119,6 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 model.update(leg.distance, leg.energy)
             except ValueError:
                 skipped += 1  # a recharge or a gauge jump: not a cost
+        for stay in observed:
+            if isinstance(stay, Stay):
+                model.update_stay(stay.energy, stay.distance)
     except (OSError, ValueError) as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
@@ -136,7 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
               f'spent: energy per meter {model.rate_mean:.4g} +- {model.rate_sd:.2g} (90 % '
               f'{summary["energy_per_meter_90_low"]:.4g} .. '
               f'{summary["energy_per_meter_90_high"]:.4g}; configured '
-              f'{args.energy_per_meter:g}), kappa {model.kappa_mean:.3g}')
+              f'{args.energy_per_meter:g}), kappa {model.kappa_mean:.3g}; per site '
+              f'{model.site_energy_mean:.4g} +- {model.site_energy_sd:.2g} '
+              f'({model.stays} stays)')
         for key in ('calibration_file', 'plot'):
             if key in summary:
                 print(f'{key}: {summary[key]}')
