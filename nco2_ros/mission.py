@@ -64,7 +64,7 @@ import torch
 
 from nco2_ros.costs import CostModel, MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyModel, EnergyPrior
-from nco2_ros.energy.legs import Leg, LegLog
+from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.policy import keeps_rest, RiskLedger, with_allowance
 from nco2_ros.problem import Problem
@@ -103,6 +103,10 @@ class MissionSettings:
     # The world: each mission a different robot, its rate and kappa drawn from the prior
     # below (then scaled by true_energy_scale; true_kappa must be None).
     true_from_prior: bool = False
+    # The world: what each visit to a site spends besides travel (budget units), and what
+    # the planner is configured to expect (the node's site_energy_wh; learning starts there).
+    true_site_energy: float = 0.0
+    site_energy: float = 0.0
     # Learn the energy rate and kappa from the legs driven (nco2_ros.energy) and plan with
     # the posterior predictive, from a prior of this coefficient of variation of the rate
     # around the configured one and this sd of kappa around the planner's (the node's).
@@ -133,6 +137,9 @@ class MissionSettings:
             raise ValueError(f'risk_margin must be in [0, 1), got {self.risk_margin!r}')
         if self.estimate_samples < 1:
             raise ValueError(f'estimate_samples must be >= 1, got {self.estimate_samples}')
+        for name in ('true_site_energy', 'site_energy'):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
+                raise ValueError(f'{name} must be >= 0, got {getattr(self, name)!r}')
         if not (math.isfinite(self.true_energy_scale) and self.true_energy_scale > 0.0):
             raise ValueError(f'true_energy_scale must be > 0, got {self.true_energy_scale!r}')
         if self.true_kappa is not None:
@@ -168,7 +175,8 @@ class MissionSettings:
 
     def prior(self, kappa: float, gauge_sd: float) -> EnergyPrior:
         """Return the learner's prior: budgets are meters at the configured rate, which is 1."""
-        return EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd, gauge_sd)
+        return EnergyPrior(1.0, self.energy_rate_cv, kappa, self.energy_kappa_sd, gauge_sd,
+                           self.site_energy)
 
     def energy_model(self, problem: Problem) -> EnergyModel | None:
         """Return a fresh learner for one mission, or None without learning."""
@@ -342,8 +350,10 @@ def run_mission(problem: Problem, policy: str, world: _World,
         nonlocal plan, decisions, decision_time, first_failure
         tick = time.perf_counter()
         cost_model = problem.cost_model if learner is None else learner.cost_model()
+        visit = settings.site_energy if learner is None else learner.site_energy_mean
         plan, failure = _decide(problem, here, visited, plan, budget, ledger,
-                                world.solver_seed + decisions, settings, cost_model, approach)
+                                world.solver_seed + decisions, settings, cost_model, visit,
+                                approach)
         decision_time += time.perf_counter() - tick
         if decisions == 0:
             first_failure = failure
@@ -364,31 +374,50 @@ def run_mission(problem: Problem, policy: str, world: _World,
         length = float(problem.distances[here, following])
         estimate.legs.append(length)
         if gauge is not None:
+            gauge.stay = None
             for left in gauge.drive(length, leg_cost, spent):
                 budget = gauge.budget()
                 if on_the_way and following != problem.goal and budget is not None:
                     decide(budget, (following, left))
+            if learner is not None and gauge.stay is not None:
+                _learn(learner, [gauge.stay])
         spent += leg_cost
         if spent > world.budget:
             return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
                                   first_failure, decision_time)
         observed = Leg(length, leg_cost)
         if gauge is not None:
-            observed = gauge.arrive(spent)
-        if learner is not None and observed is not None:
-            try:
-                learner.update(observed.distance, observed.energy)
-            except ValueError:
-                pass  # a gauge jump the likelihood cannot explain: the node skips it too
+            observed = gauge.arrive(spent, following != problem.goal)
+        observations = [observed]
         here = following
         plan = plan[1:]
         step += 1
         visited.append(here)
         reward += float(problem.rewards[here])  # R(P) counts every vertex but the start
+        if here != problem.goal:
+            spent += settings.true_site_energy  # sampling: collected, then paid
+            if spent > world.budget:
+                return MissionOutcome(True, reward, spent, world.budget, decisions,
+                                      tuple(visited), first_failure, decision_time)
+            if gauge is None:  # with a gauge, its next reading on the way closes the stay
+                observations.append(Stay(settings.true_site_energy, 0.0))
+        if learner is not None:
+            _learn(learner, observations)
         if here == problem.goal:
             break
     return MissionOutcome(False, reward, spent, world.budget, decisions, tuple(visited),
                           first_failure, decision_time)
+
+
+def _learn(learner: EnergyModel, observations) -> None:
+    for observed in observations:
+        try:
+            if isinstance(observed, Stay):
+                learner.update_stay(observed.energy, observed.distance)
+            elif isinstance(observed, Leg):
+                learner.update(observed.distance, observed.energy)
+        except ValueError:
+            pass  # a gauge jump the likelihood cannot explain: the node skips it too
 
 
 class _Gauge:
@@ -422,18 +451,21 @@ class _Gauge:
         """
         Read the gauge along a leg, its cost spent evenly (no leg closes on the way).
 
-        Yields the distance left to the stop after each reading short of it.
+        Yields the distance left to the stop after each reading short of it.  The
+        first reading ends the stay at the stop before (``self.stay``).
         """
         steps = max(1, math.ceil(length / self.settings.gauge_every))
         for step in range(1, steps + 1):
             self.legs.drove(length / steps)
-            self.legs.read(self.read(self.energy - spent - cost * step / steps))
+            closed = self.legs.read(self.read(self.energy - spent - cost * step / steps))
+            if isinstance(closed, Stay):
+                self.stay = closed
             if step < steps:
                 yield length * (steps - step) / steps
 
-    def arrive(self, spent: float) -> Leg | None:
+    def arrive(self, spent: float, site: bool) -> Leg | None:
         """Read the gauge at a stop; return the leg that reading closes, as in the node."""
-        self.legs.arrive()
+        self.legs.arrive(site)
         return self.legs.read(self.read(self.energy - spent))
 
     def budget(self) -> np.ndarray | None:
@@ -475,7 +507,7 @@ class _Estimate:
         return samples if samples.size else None
 
 
-def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_model,
+def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_model, visit,
             approach=None):
     """
     Plan the rest of the mission from ``here`` (between ``here`` and a stop: ``approach``).
@@ -483,10 +515,12 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
     ``approach`` is ``(next stop, distance left to it)`` for a decision while the
     robot drives a leg; the robot reaches that stop first, since the world draws
     its costs per edge.  ``ledger`` (risk-budget) holds the mission's allowance,
-    as in the node; without it every plan gets ``P_f``.  Returns ``(plan,
-    failure)``, the chosen plan's conditional failure probability.
+    as in the node; without it every plan gets ``P_f``.  ``visit`` is the energy
+    a visit to a site is expected to spend.  Returns ``(plan, failure)``, the
+    chosen plan's conditional failure probability.
     """
-    vertices, residual = _residual_problem(problem, here, visited, budget, cost_model, approach)
+    vertices, residual = _residual_problem(problem, here, visited, budget, cost_model, approach,
+                                           visit)
     index = {v: k for k, v in enumerate(vertices)}
     generator = torch.Generator().manual_seed(seed)
     energy = float(np.mean(budget))
@@ -523,7 +557,8 @@ def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> l
 
 
 def _residual_problem(problem: Problem, here: int, visited: Sequence[int], budget,
-                      cost_model: CostModel, approach=None) -> tuple[list[int], Problem]:
+                      cost_model: CostModel, approach=None,
+                      visit: float = 0.0) -> tuple[list[int], Problem]:
     """Return the residual vertices and problem; vertex 0 is the robot."""
     vertices = _residual_vertices(problem, here, visited)
     picked = np.asarray(vertices)
@@ -538,5 +573,7 @@ def _residual_problem(problem: Problem, here: int, visited: Sequence[int], budge
     elif vertices[0] == vertices[-1]:  # at the goal of a loop: start and goal are one vertex
         distances, rewards = distances[:-1, :-1], rewards[:-1]
     goal = len(rewards) - 1 if approach is not None or vertices[0] != vertices[-1] else 0
+    service = np.full(len(rewards), visit)
+    service[[0, goal]] = 0.0  # the robot's own vertex and the goal are no visits
     return vertices, Problem(distances, rewards, 0, goal, budget, problem.p_f, cost_model,
-                             name=problem.name)
+                             name=problem.name, service=service)

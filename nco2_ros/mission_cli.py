@@ -69,6 +69,12 @@ def _parser() -> OneLineParser:
                         help='the world: each mission a different robot, its rate and kappa '
                              'drawn from the learner\'s prior (--energy-rate-cv, '
                              '--energy-kappa-sd), times --true-energy-scale')
+    parser.add_argument('--true-site-energy', type=float, default=0.0,
+                        help='the world: what each visit to a site spends besides travel '
+                             '(sampling, waiting; the budget\'s unit)')
+    parser.add_argument('--site-energy', type=float, default=0.0,
+                        help='what the planner expects a visit to spend (the node\'s '
+                             'site_energy_wh; learning starts there)')
     parser.add_argument('--learn-energy', action=argparse.BooleanOptionalAction, default=True,
                         help='learn the energy rate and kappa from the legs driven and plan '
                              'with the posterior predictive (nco2_ros.energy), as the node '
@@ -131,7 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             fuse_estimates=args.fuse_estimates,
             risk_margin=args.risk_margin,
             true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
-            true_from_prior=args.true_from_prior, learn_energy=args.learn_energy,
+            true_from_prior=args.true_from_prior, true_site_energy=args.true_site_energy,
+            site_energy=args.site_energy, learn_energy=args.learn_energy,
             max_allowance=args.max_plan_risk, gauge_every=args.gauge_every,
             gauge_quantum=args.gauge_quantum, gauge_noise=args.gauge_noise,
             gauge_correlation=args.gauge_correlation,
@@ -143,7 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = str(error)
         # Name the flag, not the field.
         for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
-                           'true_energy_scale', 'true_kappa', 'true_from_prior', 'gauge_every',
+                           'true_energy_scale', 'true_kappa', 'true_from_prior',
+                           'true_site_energy', 'site_energy', 'gauge_every',
                            'gauge_quantum', 'gauge_noise', 'gauge_correlation',
                            'gauge_uncertainty'):
             message = message.replace(field_name, '--' + field_name.replace('_', '-'))
@@ -181,7 +189,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             'estimate_persistence': args.estimate_persistence,
             'fuse_estimates': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
             'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
-            'true_from_prior': settings.true_from_prior, 'learn_energy': settings.learn_energy,
+            'true_from_prior': settings.true_from_prior,
+            'true_site_energy': settings.true_site_energy, 'site_energy': settings.site_energy,
+            'learn_energy': settings.learn_energy,
             'energy_rate_cv': settings.energy_rate_cv,
             'energy_kappa_sd': settings.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
             'gauge_every': args.gauge_every,

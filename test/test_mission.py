@@ -156,9 +156,11 @@ def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
               '20']
     assert main(common) == 0
     plain = json.loads(capsys.readouterr().out)
-    assert main([*common, '--true-energy-scale', '1.3', '--true-kappa', '0.2']) == 0
+    assert main([*common, '--true-energy-scale', '1.3', '--true-kappa', '0.2',
+                 '--true-site-energy', '10']) == 0
     costly = json.loads(capsys.readouterr().out)
     assert (costly['true_energy_scale'], costly['true_kappa']) == (1.3, 0.2)
+    assert (costly['true_site_energy'], costly['site_energy']) == (10.0, 0.0)
     assert (plain['true_energy_scale'], plain['true_kappa']) == (1.0, 0.5)
     assert (costly['policies']['plan-once']['failures']
             > plain['policies']['plan-once']['failures'])
@@ -206,3 +208,25 @@ def test_benchmark_quick_mode_runs():
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert '| random20_pf0.1 | 0.1 | **risk-budget (nco2, margin 0.1)** |' in done.stdout
+
+
+def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
+    problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
+    params = SolveParams(method='baseline', num_rollouts=30)
+    blind = MissionSettings(params=params, stop=MaxIterations(1), true_site_energy=0.15,
+                            learn_energy=False)
+    told = dataclasses.replace(blind, site_energy=0.15)
+    once_blind = simulate(problem, 'plan-once', 60, seed=3, settings=blind)
+    once_told = simulate(problem, 'plan-once', 60, seed=3, settings=told)
+    for outcome in once_blind.outcomes:  # each site visited cost 0.15 besides travel
+        sites = [v for v in outcome.visited[1:] if v != problem.goal]
+        assert outcome.spent >= 0.15 * len(sites)
+    # A plan that takes visits for free fails far more often than P_f; one that knows what
+    # they cost stays within it, and so does a mission that learns it from the stays.
+    assert once_blind.failure_rate > 4 * problem.p_f
+    assert once_told.failure_wilson_lo <= problem.p_f
+    learning = dataclasses.replace(blind, learn_energy=True)
+    assert simulate(problem, 'risk-budget', 60, seed=3,
+                    settings=learning).failure_wilson_lo <= problem.p_f
+    with pytest.raises(ValueError, match='true_site_energy'):
+        MissionSettings(true_site_energy=-1.0)
