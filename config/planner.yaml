@@ -19,6 +19,7 @@
     energy_rate_cv: 0.07           # learning: prior coefficient of variation of the energy per meter
     energy_kappa_sd: 0.15          # learning: prior sd of kappa (0: known)
     gauge_noise_wh: 0.0            # learning: Wh, sd of one energy reading's error
+    site_energy_wh: 0.0            # Wh a visit spends besides travel (learning: the prior's mean)
     calibration_file: ''           # learning: JSON of the learned model (read at configure, written per leg)
     battery_samples: 20            # battery_status: budget samples (normal quantiles), [1, 1000]
     max_input_age: 0.0             # s: older pose/depot/battery stamps are refused; 0: off

@@ -130,7 +130,7 @@ class Problem:
         return float(self.rewards[list(path[1:])].sum())
 
     def path_budget(self, path: Sequence[int]) -> np.ndarray:
-        """The budget samples left for travel: the budget less the path's service."""
+        """Return the budget samples left for travel: the budget less the path's service."""
         return self.budget - float(self.service[list(path[1:])].sum())
 
     def path_distances(self, path: Sequence[int]) -> np.ndarray:

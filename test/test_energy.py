@@ -188,3 +188,14 @@ def test_the_energy_of_a_visit_is_learned_from_stays_and_kept_in_the_file(tmp_pa
     assert EnergyModel.from_dict(old).stays == 0
     with pytest.raises(ValueError, match='stays'):
         EnergyModel.from_dict({**model.to_dict(), 'stays': [-1, 0.0, 0.0]})
+
+
+def test_a_gauge_read_only_at_stops_still_gives_one_leg_per_stop():
+    log = LegLog(depart_distance=1.0)
+    assert log.read(100.0) is None
+    observed = []
+    for energy in (96.0, 91.0, 85.0):  # one reading per arrival, none on the way
+        log.drove(4.0)
+        log.arrive()
+        observed.append(log.read(energy))
+    assert observed == [Leg(4.0, 4.0), Leg(4.0, 5.0), Leg(4.0, 6.0)]

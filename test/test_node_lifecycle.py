@@ -415,3 +415,41 @@ def test_the_node_learns_what_the_robot_spends_and_keeps_it_in_a_calibration_fil
     calibration.write_text('{"format": "nco2_ros energy model", "versio')
     assert first_plan_of_a_new_node('/learn3')['energy_observations'] == '0'
     assert (tmp_path / 'robot1.json.corrupt').read_text().endswith('"versio')  # kept aside
+
+
+def test_the_node_learns_what_a_visit_spends_and_plans_with_it(graph):
+    learning = {**FIRST_ONLY, 'learn_energy_model': True, 'arrival_radius': 0.5}
+    recorder, inputs = start(graph, '/visits', learning, 'sites', 'pose', 'budget')
+    inputs.send_sites()
+    inputs.send_pose(0.0, 0.0)
+    inputs.send_budget(20.0)
+    answer = next_answer(recorder, 0, 'first')
+    assert (answer['site_observations'], answer['site_energy_learned']) == ('0', '0')
+    # Drive 3 m to site 0 at (3, 0), stand there spending 4 Wh, then drive 2 m on.
+    for x in (1.0, 2.0, 3.0):
+        inputs.send_pose(x, 0.0)
+    inputs.send_budget(17.0)  # closes the leg: 3 Wh for 3 m, and opens the stay
+    next_answer(recorder, 1, 'first')  # one at a time: triggers during a plan coalesce
+    inputs.send_budget(13.0)  # still standing
+    next_answer(recorder, 2, 'first')
+    for y in (1.0, 2.0):
+        inputs.send_pose(3.0, y)
+    inputs.send_budget(11.0)  # 2 m on: the stay ends, 6 Wh less 2 m of travel
+    answer = next_answer(recorder, 3, 'first')
+    assert answer['site_observations'] == '1' and answer['energy_observations'] == '1'
+    # The prior (0) counts as one stay: (0 + 6 - 2 x the learned rate) / 2.
+    rate = float(answer['energy_per_meter_learned'])
+    assert float(answer['site_energy_learned']) == pytest.approx((6.0 - 2.0 * rate) / 2,
+                                                                 rel=1e-3)
+
+
+def test_a_visit_that_costs_energy_leaves_sites_out_of_the_plan(graph):
+    planned = {}
+    for name, visit in (('/free', 0.0), ('/costly', 3.0)):
+        parameters = {**FIRST_ONLY, 'site_energy_wh': visit}
+        recorder, inputs = start(graph, name, parameters, 'sites', 'pose', 'budget')
+        inputs.send_sites()
+        inputs.send_pose(0.0, 0.0)
+        inputs.send_budget(20.0)
+        planned[name] = int(next_answer(recorder, 0, 'first')['sites_planned'])
+    assert planned['/costly'] < planned['/free']

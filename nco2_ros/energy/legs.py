@@ -70,8 +70,9 @@ class LegLog:
 
         The first reading starts a leg; the first reading after an arrival closes
         it and, at a site, opens a stay; the first reading after driving on closes
-        the stay and starts the next leg.  A rise beyond ``rise_tolerance`` (a recharge, a
-        swapped battery) starts over.
+        the stay and starts the next leg (unless the robot arrived somewhere again
+        first: then the reading closes a leg that includes the stay).  A rise
+        beyond ``rise_tolerance`` (a recharge, a swapped battery) starts over.
         """
         if self.start is None or energy > self.start + self.rise_tolerance:
             self.reset()
@@ -81,10 +82,13 @@ class LegLog:
             if self.distance <= self.depart_distance:
                 self.arrived_since = False  # still there (another stop within reach)
                 return None
-            stay = Stay(self.start - energy, self.distance)
-            self.reset()
-            self.start = energy
-            return stay
+            if not self.arrived_since:
+                stay = Stay(self.start - energy, self.distance)
+                self.reset()
+                self.start = energy
+                return stay
+            # At the next stop before any reading on the way (a sparse gauge): one leg,
+            # the stay's energy in it.
         if not self.arrived_since:
             return None
         leg = Leg(self.distance, self.start - energy)

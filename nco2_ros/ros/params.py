@@ -91,6 +91,10 @@ PARAMETERS: dict[str, Spec] = {
                             'around kappa; 0: kappa is known', 0.0, 1.0),
     'gauge_noise_wh': Spec(0.0, 'learn_energy_model: sd of one energy reading\'s error',
                            0.0, 1.0e6, unit='Wh'),
+    'site_energy_wh': Spec(0.0, 'energy a visit to a site spends besides travel (sampling, '
+                           'waiting); with learn_energy_model the prior\'s mean, worth one '
+                           'stay, learned from the energy spent standing at sites', 0.0, 1.0e6,
+                           unit='Wh'),
     'calibration_file': Spec('', 'learn_energy_model: JSON file of the learned model, read at '
                              'configure and written after each leg and at cleanup; empty: none'),
     'battery_samples': Spec(20, 'battery_status: budget samples made of one message', 1,
@@ -213,6 +217,7 @@ class Settings:
     energy_rate_cv: float
     energy_kappa_sd: float
     gauge_noise_wh: float
+    site_energy_wh: float
     calibration_file: str
     battery_samples: int
     max_input_age: float
@@ -258,7 +263,7 @@ class Settings:
     def energy_prior(self) -> EnergyPrior:
         """Return the learned energy model's prior: the configured rate and kappa, so trusted."""
         return EnergyPrior(self.energy_per_meter, self.energy_rate_cv, self.kappa,
-                           self.energy_kappa_sd, self.gauge_noise_wh)
+                           self.energy_kappa_sd, self.gauge_noise_wh, self.site_energy_wh)
 
     @property
     def grid(self) -> GridSettings:

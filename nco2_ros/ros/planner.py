@@ -41,7 +41,7 @@ import torch
 from visualization_msgs.msg import MarkerArray
 
 from nco2_ros.energy import EnergyModel
-from nco2_ros.energy.legs import LegLog
+from nco2_ros.energy.legs import LegLog, Stay
 from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.policy import with_allowance
@@ -338,6 +338,7 @@ class PlannerNode(LifecycleNode):
                 self.get_logger().warning(f'calibration file unusable ({error}); learning '
                                           f'from the prior (the file is now {aside})')
         self._legs.rise_tolerance = 4.0 * math.sqrt(2.0) * settings.gauge_noise_wh
+        self._legs.depart_distance = 2.0 * settings.arrival_radius
         self._energy_model = model
 
     def _save_energy_model(self) -> None:
@@ -428,6 +429,9 @@ class PlannerNode(LifecycleNode):
         """Feed a reading to the leg log; learn from the leg it closes (caller holds the lock)."""
         model = self._energy_model
         leg = None if model is None else self._legs.read(energy)
+        if isinstance(leg, Stay):
+            model.update_stay(leg.energy, leg.distance)
+            return True
         if leg is None:
             return False
         try:
@@ -510,7 +514,7 @@ class PlannerNode(LifecycleNode):
                 reached = self._sites.mark_visited(point, settings.arrival_radius)
             depot = (settings.goal_x, settings.goal_y) if self._goal is None else self._goal[1]
             if reached or math.dist(point[:2], depot[:2]) <= settings.arrival_radius:
-                self._legs.arrive()
+                self._legs.arrive(site=bool(reached))
             if self._waiting_for == 'robot_pose':
                 self._waiting_for = None
                 self._trigger('robot_pose')
@@ -643,10 +647,12 @@ class PlannerNode(LifecycleNode):
             goal = self._goal[1] if self._goal is not None else (
                 settings.goal_x, settings.goal_y, 0.0)
             model = self._energy_model
+            visit = settings.site_energy_wh if model is None else model.site_energy_mean
             job.request = PlanRequest(
                 self._robot[0], self._robot[1], goal, sites, self._energy, settings, self._map,
                 frozenset(self._sites.visited),
-                None if model is None else model.cost_model(settings.energy_per_meter))
+                None if model is None else model.cost_model(settings.energy_per_meter),
+                visit / settings.energy_per_meter)
             job.energy_model = None if model is None else model.summary()
         return job
 

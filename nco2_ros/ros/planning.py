@@ -49,6 +49,7 @@ class PlanRequest:
     occupancy_map: OccupancyMap | None = None  # the latest map, when one arrived
     visited: frozenset[SiteKey] = frozenset()  # sites the robot has reached
     cost_model: CostModel | None = None  # learned predictive; None: the settings' model
+    site_energy: float = 0.0  # meters' worth of energy a visit to a site spends
 
     @property
     def budget(self) -> np.ndarray:
@@ -59,6 +60,12 @@ class PlanRequest:
         plan is the least-risk way home with an ERROR status instead of none.
         """
         return np.maximum(self.energy / self.settings.energy_per_meter, EMPTY_BUDGET)
+
+    def _service(self, vertices: int) -> np.ndarray:
+        """Return each vertex's visit energy: the sites', none for the robot and the goal."""
+        service = np.full(vertices, self.site_energy)
+        service[[0, -1]] = 0.0
+        return service
 
     def points(self) -> list[Point]:
         """Vertex positions: robot, sites, goal."""
@@ -85,7 +92,7 @@ class PlanRequest:
             # Distances that overflow become inf, which Problem refuses with a clear message.
             with np.errstate(over='ignore'):
                 problem = Problem(euclidean_distances(points), rewards, 0, goal, self.budget,
-                                  settings.p_f, cost_model)
+                                  settings.p_f, cost_model, service=self._service(goal + 1))
             return Layout(self.sites, (), self.points(), problem)
         if self.occupancy_map is None:
             raise PlanRefused('distance_source is map but no map has been received yet',
@@ -109,9 +116,11 @@ class PlanRequest:
         site_of = {v: self.sites[v - 1][0] for v in range(1, goal)}
         moved = tuple((site_of[m.index], f'{m.distance:.2f} m') for m in instance.moved
                       if m.index in site_of)
+        problem = dataclasses.replace(instance.problem,
+                                      service=self._service(instance.problem.num_vertices))
         return Layout(tuple(self.sites[v - 1] for v in instance.vertices[1:-1]),
                       tuple(site_of[v] for v in instance.unreachable), positions,
-                      instance.problem, instance, notes,
+                      problem, instance, notes,
                       {site_of[v]: reason for v, reason in instance.reasons.items()}, moved)
 
 
