@@ -180,8 +180,9 @@ def report(rows, names, truths, variants) -> str:
     for variant in variants:
         finite = [r for r in ratios[variant] if r > 0 and math.isfinite(r)]
         mean = math.exp(np.mean(np.log(finite))) if finite else math.nan
-        lines.append(f'{variant}: worst failure / P_f {worst[variant]:.2f}; reward vs today, '
-                     f'geometric mean {mean:.3f}')
+        versus = (f'; reward vs today, geometric mean {mean:.3f}' if finite
+                  else ' (no today rows to compare rewards with)')
+        lines.append(f'{variant}: worst failure / P_f {worst[variant]:.2f}{versus}')
     return '\n'.join(lines)
 
 
