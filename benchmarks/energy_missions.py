@@ -18,7 +18,7 @@ them.
 
     .venv/bin/python benchmarks/energy_missions.py [--missions 200] [--workers 2]
         [--cases ...] [--truths ...] [--variants ...] [--method baseline] [--gauge]
-        [--seed 1000]
+        [--gauge-uncertainty 0.05] [--seed 1000]
 """
 
 import argparse
@@ -64,13 +64,14 @@ def variant_fields(variant, p_f):
             'energy_rate_cv': float(match['cv'] or DEFAULT_RATE_CV)}
 
 
-def settings_for(variant, truth, problem, method, gauge):
+def settings_for(variant, truth, problem, method, gauge, gauge_uncertainty=0.05):
     """Return the problem the planner sees and the mission settings of one row."""
     extra = variant_fields(variant, problem.p_f)
     scale, kappa = TRUTHS[truth]
     if gauge:  # the issue's gauge: 50 readings per budget, 1 % quantum, 1 % correlated noise
         extra.update(gauge_every=float(problem.budget.mean()) / 50, gauge_quantum=0.01,
-                     gauge_noise=0.01, gauge_correlation=0.9)
+                     gauge_noise=0.01, gauge_correlation=0.9,
+                     gauge_uncertainty=gauge_uncertainty)
     settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
                                risk_margin=0.1, true_energy_scale=scale, true_kappa=kappa,
                                true_from_prior=truth == 'prior', **extra)
@@ -96,6 +97,9 @@ def main() -> int:
                         help='the planner and the learner see a battery gauge (50 readings per '
                              'budget, quantized to 1 %%, 1 %% noise correlated 0.9), not the '
                              'exact residual')
+    parser.add_argument('--gauge-uncertainty', type=float, default=0.05,
+                        help='--gauge: relative spread the planner gives a reading (the '
+                             'node\'s energy_uncertainty)')
     parser.add_argument('--out', type=Path, default=OUT)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -121,18 +125,20 @@ def main() -> int:
     rows = []
     with tqdm(total=len(units), desc='cases x truths x variants') as bar:
         for case, truth, variant in units:
-            key = (case, truth, variant, args.method, args.missions, args.seed, args.gauge)
+            key = (case, truth, variant, args.method, args.missions, args.seed, args.gauge,
+                   args.gauge_uncertainty)
             if key not in done and variant == 'oracle' and truth == 'prior':
                 bar.update()
                 continue
             if key not in done:
                 problem, settings = settings_for(variant, truth, table[case](), args.method,
-                                                 args.gauge)
+                                                 args.gauge, args.gauge_uncertainty)
                 tick = time.perf_counter()
                 summary = simulate(problem, 'risk-budget', args.missions, args.seed, settings,
                                    workers=args.workers)
                 row = {'case': case, 'truth': truth, 'variant': variant,
                        'method': args.method, 'seed': args.seed, 'gauge': args.gauge,
+                       'gauge_uncertainty': args.gauge_uncertainty,
                        'p_f': problem.p_f,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 done[key] = row
@@ -146,7 +152,7 @@ def main() -> int:
 
 def _key(row):
     return (row['case'], row['truth'], row['variant'], row['method'], row['missions'],
-            row['seed'], row.get('gauge', False))
+            row['seed'], row.get('gauge', False), row.get('gauge_uncertainty', 0.05))
 
 
 def report(rows, names, truths, variants) -> str:
