@@ -346,10 +346,12 @@ def run_mission(problem: Problem, policy: str, world: _World,
     # As the node: a replan on every reading, also while the robot drives a leg.
     on_the_way = gauge is not None and kind != 'plan-once' and every == 1
 
-    def decide(budget, approach=None):
+    def current_model() -> CostModel:
+        return problem.cost_model if learner is None else learner.cost_model()
+
+    def decide(budget, cost_model, approach=None):
         nonlocal plan, decisions, decision_time, first_failure
         tick = time.perf_counter()
-        cost_model = problem.cost_model if learner is None else learner.cost_model()
         visit = settings.site_energy if learner is None else learner.site_energy_mean
         plan, failure = _decide(problem, here, visited, plan, budget, ledger,
                                 world.solver_seed + decisions, settings, cost_model, visit,
@@ -361,12 +363,12 @@ def run_mission(problem: Problem, policy: str, world: _World,
 
     while True:
         if not plan or (kind != 'plan-once' and step % every == 0):
-            cost_model = problem.cost_model if learner is None else learner.cost_model()
+            cost_model = current_model()
             budget = (estimate.residual(spent, decisions, cost_model) if gauge is None
                       else gauge.budget())
             if budget is None:
                 break  # the estimator says nothing is left: the robot stops where it is
-            decide(budget)
+            decide(budget, cost_model)
         if len(plan) < 2:
             break
         following = plan[1]
@@ -374,11 +376,10 @@ def run_mission(problem: Problem, policy: str, world: _World,
         length = float(problem.distances[here, following])
         estimate.legs.append(length)
         if gauge is not None:
-            gauge.stay = None
             for left in gauge.drive(length, leg_cost, spent):
                 budget = gauge.budget()
                 if on_the_way and following != problem.goal and budget is not None:
-                    decide(budget, (following, left))
+                    decide(budget, current_model(), (following, left))
             if learner is not None and gauge.stay is not None:
                 _learn(learner, [gauge.stay])
         spent += leg_cost
@@ -434,6 +435,7 @@ class _Gauge:
         self.energy = world.budget  # what the robot really had at the start
         self.error = self.rng.standard_normal()
         self.legs = LegLog(4.0 * math.sqrt(2.0) * settings.gauge_sd(problem))
+        self.stay: Stay | None = None  # the stay the latest leg's first reading closed
         self.legs.read(self.read(self.energy))
 
     def read(self, remaining: float) -> float:
@@ -454,6 +456,7 @@ class _Gauge:
         Yields the distance left to the stop after each reading short of it.  The
         first reading ends the stay at the stop before (``self.stay``).
         """
+        self.stay = None
         steps = max(1, math.ceil(length / self.settings.gauge_every))
         for step in range(1, steps + 1):
             self.legs.drove(length / steps)
