@@ -28,7 +28,7 @@ import torch
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability, FailureEstimate
 from nco2_ros.safest import least_risk_path
-from nco2_ros.stop import MaxIterations, Progress, StoppingCriterion
+from nco2_ros.stop import Deadline, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 
 # Exact checks per insertion step: beyond the first few screened candidates the
 # remaining ones are almost always infeasible too, and each check costs ~0.3 ms.
@@ -63,8 +63,10 @@ class LocalSearchResult:
 class _Checker:
     """Screens paths with common cost samples and confirms them with the exact failure."""
 
-    def __init__(self, problem: Problem, params: LocalSearchParams, generator: torch.Generator):
+    def __init__(self, problem: Problem, params: LocalSearchParams, generator: torch.Generator,
+                 deadline: Deadline):
         self.problem = problem
+        self.deadline = deadline  # every move loop ends when it passes, keeping its path
         self.params = params
         self.generator = generator
         distances = torch.from_numpy(np.array(problem.distances))
@@ -140,6 +142,7 @@ def local_search(
     initial: tuple[int, ...] | None = None,
     insertion_weights: np.ndarray | None = None,
     hedge_direct: bool = False,
+    deadline: Deadline | None = None,
 ) -> LocalSearchResult:
     """
     Improve ``initial`` (default: the direct start-goal path) until ``stop``.
@@ -161,12 +164,14 @@ def local_search(
     vertices inserted.  When ``initial`` is missing or breaks ``P_f`` and so
     does the direct path, the search starts from the least-risk path
     (:func:`nco2_ros.safest.least_risk_path`).  A path that breaks ``P_f`` is
-    returned only when even that one breaks it.
+    returned only when even that one breaks it.  A ``deadline`` that passes
+    ends the search inside a descent, with the best path found by then.
     """
     params = params or LocalSearchParams()
     stop = stop or MaxIterations(1)
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
-    checker = _Checker(problem, params, generator)
+    deadline = deadline or Deadline()
+    checker = _Checker(problem, params, generator, deadline)
     direct, origin = [problem.start, problem.goal], 'direct'
     chains = [_Chain(direct)]
     if initial is not None and checker.feasible(list(initial)):
@@ -176,7 +181,10 @@ def local_search(
             chains.append(_Chain(direct))
     elif not checker.feasible(direct):
         # Paths through sites can be safer than the direct edge: start from the safest.
-        safest = least_risk_path(problem, generator, evaluation_samples=params.evaluation_samples,
+        safest = least_risk_path(problem, generator,
+                                 MaxRuntime(max(deadline.left(), 0.0)) if deadline.bounded
+                                 else None,
+                                 evaluation_samples=params.evaluation_samples,
                                  known=checker.failures)
         chains, origin = [_Chain(list(safest.path))], 'least_risk'
     started = time.perf_counter()
@@ -184,7 +192,7 @@ def local_search(
     while True:
         _next_chain(chains, problem).step(checker, generator, insertion_weights)
         descents += 1
-        if stop(Progress(descents, time.perf_counter() - started)):
+        if stop(Progress(descents, time.perf_counter() - started)) or deadline.passed():
             break
     best = max((chain.best for chain in chains), key=problem.path_reward)  # first on ties
     return LocalSearchResult(
@@ -203,25 +211,27 @@ def _next_chain(chains: list[_Chain], problem: Problem) -> _Chain:
 
 def _descend(path: list[int], checker: _Checker) -> list[int]:
     problem = checker.problem
-    while True:
+    while not checker.deadline.passed():
         path = _two_opt(_fill(path, checker), checker)
         traded = _drop_add(path, checker)
         if problem.path_reward(traded) <= problem.path_reward(path) + 1e-12:
             return path
         path = traded
+    return path
 
 
 def _fill(path: list[int], checker: _Checker) -> list[int]:
     """Insert vertices by reward per added length while the chance constraint allows."""
     problem = checker.problem
     d = problem.distances
-    while True:
+    while not checker.deadline.passed():
         unvisited = checker.outside(path)
         if unvisited.size == 0:
             return path
         tails, heads = np.array(path[:-1]), np.array(path[1:])
         # Added length of inserting u between tails[k] and heads[k]: shape (U, m)
-        added = d[tails][:, unvisited].T + d[unvisited][:, heads] - d[tails, heads]
+        added = (d[np.ix_(tails, unvisited)].T + d[np.ix_(unvisited, heads)]
+                 - d[tails, heads])
         position = added.argmin(1)  # shape: (U,), cheapest place for each candidate
         tail, head = tails[position], heads[position]
         sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
@@ -237,6 +247,7 @@ def _fill(path: list[int], checker: _Checker) -> list[int]:
                 break
         else:
             return path
+    return path
 
 
 def _two_opt(path: list[int], checker: _Checker) -> list[int]:
@@ -245,7 +256,7 @@ def _two_opt(path: list[int], checker: _Checker) -> list[int]:
     if len(path) < 4 or not np.array_equal(d, d.T):
         return path
     shortened = np.array(path)
-    while True:
+    while not checker.deadline.passed():
         # Reversing shortened[i..j] swaps edges (i-1, i), (j, j+1) for (i-1, j), (i, j+1).
         before, after = shortened[:-1], shortened[1:]
         gain = (d[before, after][:, None] + d[before, after][None, :]
@@ -269,6 +280,8 @@ def _drop_add(path: list[int], checker: _Checker) -> list[int]:
     # Least reward per saved length first: those are the vertices worth trading away.
     ratios = drop_ratios(path, problem.distances, problem.rewards)
     for k in np.argsort(ratios, kind='stable')[:_DROP_TRIES]:
+        if checker.deadline.passed():
+            break
         dropped = path[:k + 1] + path[k + 2:]
         refilled = _fill(dropped, checker)
         if problem.path_reward(refilled) > base + 1e-12:

@@ -32,7 +32,7 @@ import torch
 
 from nco2_ros.local_search import drop_ratios
 from nco2_ros.problem import Problem
-from nco2_ros.stop import FirstOf, MaxRuntime, Progress, StoppingCriterion
+from nco2_ros.stop import MaxRuntime, Progress, StoppingCriterion, time_limit
 
 if TYPE_CHECKING:
     import highspy
@@ -74,6 +74,7 @@ class MilpOutcome:
     warm_start_accepted: bool
     num_arcs: int
     violated_samples: int  # samples of the SAA the path exceeds the budget in
+    t_build: float = 0.0  # seconds to sample the SAA and build the model, before HiGHS ran
 
 
 class _Model:
@@ -152,7 +153,7 @@ def solve_milp(
         if stop(Progress(len(improvements), time.perf_counter() - started)):
             event.interrupt()
 
-    runtime_limit = _runtime_limit(stop)
+    runtime_limit = time_limit(stop)
     if runtime_limit is not None:
         # Counted from here, after building the model; HiGHS's presolve may overrun it.
         highs.setOptionValue('time_limit', max(runtime_limit - (time.perf_counter() - started),
@@ -169,7 +170,8 @@ def solve_milp(
         path = _path(np.asarray(highs.getSolution().col_value), model)
     if path is None:
         return MilpOutcome(None, -math.inf, float(info.mip_dual_bound), math.inf, status,
-                           None, None, runtime, accepted, model.num_arcs, 0)
+                           None, None, runtime, accepted, model.num_arcs, 0,
+                           solve_started - started)
     objective = problem.path_reward(path)
     bound = max(float(info.mip_dual_bound), objective)
     if not improvements and accepted:
@@ -181,18 +183,8 @@ def solve_milp(
         t_first=improvements[0] if improvements else None,
         t_best=improvements[-1] if improvements else None,
         runtime=runtime, warm_start_accepted=accepted, num_arcs=model.num_arcs,
-        violated_samples=violated,
+        violated_samples=violated, t_build=solve_started - started,
     )
-
-
-def _runtime_limit(stop: StoppingCriterion) -> float | None:
-    if isinstance(stop, MaxRuntime):
-        return stop.seconds
-    if isinstance(stop, FirstOf):
-        limits = [_runtime_limit(rule) for rule in stop.criteria]
-        limits = [limit for limit in limits if limit is not None]
-        return min(limits) if limits else None
-    return None
 
 
 def _big_m(model: _Model, arc_costs: np.ndarray, budgets: np.ndarray) -> np.ndarray:

@@ -51,7 +51,7 @@ class SafestPath:
     runtime: float
 
 
-class _Moments:
+class EdgeMoments:
     """Per-edge shift, excess mean and variance, and the proxy tail of a path."""
 
     def __init__(self, problem: Problem, generator: torch.Generator):
@@ -106,7 +106,7 @@ def least_risk_path(
     started = time.perf_counter()
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     known = {} if known is None else known
-    moments = _Moments(problem, generator)
+    moments = EdgeMoments(problem, generator)
 
     def check(path: tuple[int, ...]) -> float:
         if path not in known:
@@ -130,7 +130,7 @@ def least_risk_path(
     return SafestPath(best, known[best], len(known), time.perf_counter() - started)
 
 
-def _short_paths(problem: Problem, moments: _Moments) -> list[tuple[int, ...]]:
+def _short_paths(problem: Problem, moments: EdgeMoments) -> list[tuple[int, ...]]:
     """Return the one- and two-vertex paths worth checking, safest by the proxy first."""
     start, goal = problem.start, problem.goal
     inner = np.array([v for v in range(problem.num_vertices) if v not in (start, goal)])

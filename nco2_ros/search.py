@@ -14,7 +14,7 @@ from torch.optim.adamw import adamw
 from nco2_ros.losses import objective_loss
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability, FailureEstimate
-from nco2_ros.stop import Progress, StoppingCriterion
+from nco2_ros.stop import Deadline, Progress, StoppingCriterion
 from nco2_ros.walk import construct, ProblemBatch, Rollouts
 
 
@@ -50,8 +50,8 @@ class BestFeasible:
             self.eval_time += time.perf_counter() - tick
         return self.evaluated[path]
 
-    def offer(self, rollouts: Rollouts) -> None:
-        """Consider the paths of instance 0 of ``rollouts``."""
+    def offer(self, rollouts: Rollouts, deadline: Deadline | None = None) -> None:
+        """Consider the paths of instance 0 of ``rollouts`` (re-checks end at ``deadline``)."""
         fresh = []
         # One conversion to Python lists: per-rollout tensor slicing dominates otherwise.
         rows = rollouts.paths[0].tolist()
@@ -61,7 +61,7 @@ class BestFeasible:
                 self.seen.add(path)
                 fresh.append((self.problem.path_reward(path), k, path))
         for reward, _, path in sorted(fresh, key=lambda item: (-item[0], item[1])):
-            if reward <= self.reward:
+            if reward <= self.reward or (deadline is not None and deadline.passed()):
                 break
             if self.estimate(path).probability <= self.problem.p_f:
                 self.path, self.reward = path, reward
@@ -85,28 +85,32 @@ def active_search(
     objective: str = 'reinforce_pop',
     lr: float = 0.1,
     incumbent: BestFeasible | None = None,
+    deadline: Deadline | None = None,
 ) -> tuple[torch.Tensor, int]:
     """
     Fine-tune the heatmap itself on one instance (the network stays frozen).
 
     Each iteration samples ``num_rollouts`` paths with the current heatmap, offers them to
     ``incumbent`` and takes one AdamW step on the objective.  Returns the tuned heatmap
-    (1, N, N) and the number of iterations run.
+    (1, N, N) and the number of iterations run.  A ``deadline`` that passes ends
+    the walk and the iterations early.
     """
     tuned = heatmap.detach().clone().requires_grad_(True)
     optimizer = AdamW(tuned, lr=lr)
     started = time.perf_counter()
     iterations = 0
     while True:
-        rollouts = construct(batch, tuned, num_rollouts, generator, track_log_probs=True)
+        rollouts = construct(batch, tuned, num_rollouts, generator, track_log_probs=True,
+                             deadline=deadline)
         if incumbent is not None:
-            incumbent.offer(rollouts)
+            incumbent.offer(rollouts, deadline)
         loss, _ = objective_loss(objective, rollouts, tuned, batch.p_f)
         tuned.grad = None
         loss.backward()
         optimizer.step()
         iterations += 1
-        if stop(Progress(iterations, time.perf_counter() - started)):
+        if (stop(Progress(iterations, time.perf_counter() - started))
+                or (deadline is not None and deadline.passed())):
             return tuned.detach(), iterations
 
 

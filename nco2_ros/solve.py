@@ -11,20 +11,29 @@ import time
 import torch
 
 from nco2_ros.heuristics import baseline_heatmap
+from nco2_ros.insertion import greedy_insertion
 from nco2_ros.local_search import local_search, LocalSearchParams
 from nco2_ros.losses import OBJECTIVES
 from nco2_ros.milp import MilpOutcome, MilpParams, solve_milp
 from nco2_ros.model import HeatmapModel, load_model
 from nco2_ros.problem import Problem
-from nco2_ros.risk import EVALUATION_SAMPLES, failure_probability
+from nco2_ros.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
 from nco2_ros.safest import least_risk_path
 from nco2_ros.search import active_search, BestFeasible
-from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, Progress, StoppingCriterion
+from nco2_ros.stop import (Deadline, FirstOf, MaxIterations, MaxRuntime, Progress,
+                           StoppingCriterion, time_limit)
 from nco2_ros.walk import construct, ProblemBatch
 
 METHODS = ('nco2', 'baseline', 'local', 'milp', 'guided')
 MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
 LEAST_RISK_SECONDS = 0.5  # bound on the least-risk search when nothing meets p_f
+# With a time limit, the N^2 S phases (cost samples, the heatmap) may take this share of the
+# time left; the rest goes to walks, re-checks and local search.
+_PHASE_SHARE = 0.5
+_MIN_SAMPLES = 8  # fewer cost samples per edge screen too coarsely to be worth a phase
+# HiGHS's presolve overruns its time limit by up to ~0.1 s on small models: a MILP needs
+# this much time left after building its model, or it is skipped.
+_MILP_MIN_SECONDS = 0.25
 
 
 @dataclass(frozen=True)
@@ -76,6 +85,9 @@ class SolveStats:
     # The method found no path within p_f and the least-risk search ran: the path is
     # the safest found, or a local-search improvement of it when that one meets p_f.
     least_risk: bool = False
+    # The path is the greedy insertion's that a solve with a time limit builds first:
+    # the method found nothing better in time (or the limit left no time for it).
+    construction: bool = False
 
 
 @dataclass(frozen=True)
@@ -130,23 +142,42 @@ def solve(
     within ``p_f`` over all iterations is kept, so a path that passed the in-walk
     SAA check only by luck is never returned.  When nothing meets ``p_f``, the
     least-risk search runs for at most ``LEAST_RISK_SECONDS`` (see :class:`Result`).
+
+    A ``stop`` with a time limit (:func:`nco2_ros.stop.time_limit`) holds inside
+    iterations too: the solve first builds a plan by greedy insertion
+    (:mod:`nco2_ros.insertion`, milliseconds), then runs the method's phases
+    that fit in the time left (cost samples and the heatmap, predicted from
+    what this process measured; fewer samples when all would not fit), and
+    walks, re-checks and descents end when the limit passes.  The result is the
+    better of the method's path and the insertion's (``stats.construction``).
     """
     params = params or SolveParams()
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
     started = time.perf_counter()
+    deadline = Deadline.of(stop, started)
+    fallback = (greedy_insertion(problem, generator, params.evaluation_samples, deadline)
+                if deadline.bounded else None)
     if params.method in ('local', 'milp'):
-        return _search(problem, params, stop, generator, started)
-    if params.method == 'guided':
-        return _guided(problem, params, stop, generator, started)
+        result = _search(problem, params, stop, generator, started, deadline, fallback)
+    elif params.method == 'guided':
+        result = _guided(problem, params, stop, generator, started, deadline, fallback)
+    else:
+        result = _walks(problem, params, stop, generator, started, deadline, fallback)
+    return _no_worse_than(problem, result, fallback, started)
+
+
+def _walks(problem, params, stop, generator, started, deadline, fallback) -> Result:
+    """``baseline`` and ``nco2``: walks, their paths re-checked, the best kept."""
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     search = _baseline if params.method == 'baseline' else _nco2
     iterations, walks, t_model, t_as, t_path = search(problem, params, stop, generator,
-                                                      incumbent)
+                                                      incumbent, deadline)
     chosen, estimate, meets_pf, least_risk = (incumbent.best, incumbent.estimate(incumbent.best),
                                               incumbent.meets_pf, False)
-    if not meets_pf:
+    if not meets_pf and not _meets(problem, fallback):
         least_risk = True
-        chosen, estimate = _least_risk(problem, params, generator, incumbent.evaluated)
+        chosen, estimate = _least_risk(problem, params, generator, incumbent.evaluated,
+                                       deadline)
         meets_pf = estimate.probability <= problem.p_f
     stats = SolveStats(
         iterations=iterations,
@@ -186,15 +217,81 @@ def warm_up_problem(p_f: float = 0.1) -> Problem:
         [0.0, 1.0, 1.0, 1.0, 1.0, 0.0], start=0, goal=5, budget=30.0, p_f=p_f)
 
 
-def _least_risk(problem, params, generator, known):
-    safest = least_risk_path(problem, generator, MaxRuntime(LEAST_RISK_SECONDS),
+def _least_risk(problem, params, generator, known, deadline):
+    seconds = min(LEAST_RISK_SECONDS, max(deadline.left(), 0.0))
+    safest = least_risk_path(problem, generator, MaxRuntime(seconds),
                              candidates=list(known), known=known,
                              evaluation_samples=params.evaluation_samples)
-    if safest.failure.probability > problem.p_f:
+    samples = _affordable_samples(problem, LocalSearchParams.num_samples, deadline)
+    if safest.failure.probability > problem.p_f or samples is None:
         return safest.path, safest.failure
-    local = LocalSearchParams(evaluation_samples=params.evaluation_samples)
-    improved = local_search(problem, local, None, generator, initial=safest.path)
+    local = LocalSearchParams(num_samples=samples, evaluation_samples=params.evaluation_samples)
+    improved = local_search(problem, local, None, generator, initial=safest.path,
+                            deadline=deadline)
     return improved.path, improved.failure
+
+
+def _meets(problem: Problem, planned: tuple[tuple[int, ...], FailureEstimate] | None) -> bool:
+    return planned is not None and planned[1].probability <= problem.p_f
+
+
+def _no_worse_than(problem, result, fallback, started) -> Result:
+    """Return ``result``, or the insertion's plan ``fallback`` when it is better."""
+    if not _meets(problem, fallback):
+        return result
+    path, estimate = fallback
+    if result.meets_pf and problem.path_reward(path) <= result.reward + 1e-12:
+        return result
+    return dataclasses.replace(
+        result, path=path, reward=problem.path_reward(path), failure=estimate.probability,
+        failure_method=estimate.method, failure_stderr=estimate.standard_error, meets_pf=True,
+        runtime=time.perf_counter() - started,
+        stats=dataclasses.replace(result.stats, construction=True))
+
+
+class _Pace:
+    """
+    Seconds per unit of work of the ``N^2 S`` phases, as this process measures them.
+
+    A solve with a time limit predicts from these whether a phase fits (cost
+    samples: per edge and sample; the heatmap: per edge; the MILP's model: per
+    edge and SAA sample).  The first values
+    were measured on the project's 2-core machine; every phase large enough
+    to time well moves them halfway to what it took.
+    """
+
+    MEASURED = 100_000  # units below which a phase's time is mostly overhead
+
+    def __init__(self) -> None:
+        self.seconds = {'samples': 4e-8, 'heatmap': 1.5e-6, 'milp': 5e-7}
+
+    def predict(self, kind: str, units: float) -> float:
+        return self.seconds[kind] * units
+
+    def record(self, kind: str, units: float, seconds: float) -> None:
+        if units >= self.MEASURED:
+            self.seconds[kind] = 0.5 * self.seconds[kind] + 0.5 * seconds / units
+
+
+_PACE = _Pace()
+
+
+def _affordable_samples(problem: Problem, wanted: int, deadline: Deadline, heatmap: bool = False,
+                        copies: int = 1) -> int | None:
+    """
+    Return the cost samples per edge a phase may draw before ``deadline``, or None.
+
+    ``wanted`` without a deadline; with one, as many as fit in ``_PHASE_SHARE`` of
+    the time left (after the heatmap, when the phase predicts one), or None to skip
+    the phase when fewer than ``_MIN_SAMPLES`` fit.  ``copies``: sample sets drawn
+    (a walk's and a local search's).
+    """
+    if not deadline.bounded:
+        return wanted
+    edges = problem.num_vertices ** 2
+    left = _PHASE_SHARE * deadline.left() - (_PACE.predict('heatmap', edges) if heatmap else 0.0)
+    fit = math.floor(left / (copies * _PACE.predict('samples', edges)))
+    return min(wanted, fit) if fit >= min(wanted, _MIN_SAMPLES) else None
 
 
 def _result(problem, params, path, estimate, meets_pf, started, stats) -> Result:
@@ -211,58 +308,86 @@ def _result(problem, params, path, estimate, meets_pf, started, stats) -> Result
     )
 
 
-def _search(problem, params, stop, generator, started) -> Result:
+def _search(problem, params, stop, generator, started, deadline, fallback) -> Result:
     local_stop = stop if params.method == 'local' else None
-    found = local_search(problem, LocalSearchParams(evaluation_samples=params.evaluation_samples),
-                         local_stop, generator)
+    samples = _affordable_samples(problem, LocalSearchParams.num_samples, deadline)
+    initial = fallback[0] if _meets(problem, fallback) else None
+    found = None
+    if samples is not None:
+        local = LocalSearchParams(num_samples=samples,
+                                  evaluation_samples=params.evaluation_samples)
+        found = local_search(problem, local, local_stop, generator, initial=initial,
+                             deadline=deadline)
     t_local = time.perf_counter() - started
-    path, outcome, estimate, t_eval = found.path, None, found.failure, 0.0
-    if params.method == 'milp':
+    if found is None:  # no time for screening samples: the insertion's plan stands
+        path, estimate = fallback
+    else:
+        path, estimate = found.path, found.failure
+    outcome, t_eval = None, 0.0
+    arcs_samples = problem.num_vertices ** 2 * params.milp_samples
+    if params.method == 'milp' and (not deadline.bounded or deadline.left() - _PACE.predict(
+            'milp', arcs_samples) >= _MILP_MIN_SECONDS):
         outcome = solve_milp(problem, MilpParams(params.milp_samples, params.milp_alpha),
-                             stop or MaxRuntime(MILP_DEFAULT_TIME_LIMIT), generator,
-                             warm_start=found.path if params.milp_warm_start else None)
-        path = outcome.path or found.path
+                             _time_left(stop, started) or MaxRuntime(MILP_DEFAULT_TIME_LIMIT),
+                             generator, warm_start=path if params.milp_warm_start else None)
+        _PACE.record('milp', arcs_samples, outcome.t_build)
+        path = outcome.path or path
         tick = time.perf_counter()
         estimate = failure_probability(problem, path, generator, params.evaluation_samples)
         t_eval = time.perf_counter() - tick
-    stats = SolveStats(iterations=found.descents, unique_paths=found.exact_checks,
-                       evaluated_paths=found.exact_checks, t_path=t_local, t_eval=t_eval,
-                       milp=outcome, least_risk=found.origin == 'least_risk')
+    stats = SolveStats(iterations=found.descents if found else 0,
+                       unique_paths=found.exact_checks if found else 0,
+                       evaluated_paths=found.exact_checks if found else 0, t_path=t_local,
+                       t_eval=t_eval, milp=outcome,
+                       least_risk=found is not None and found.origin == 'least_risk')
     return _result(problem, params, path, estimate, estimate.probability <= problem.p_f,
                    started, stats)
 
 
-def _baseline(problem, params, stop, generator, incumbent):
+def _time_left(stop, started):
+    """``stop`` with the time a solve spent before it taken off its time limit."""
+    return _After(stop, time.perf_counter() - started) if stop is not None else None
+
+
+def _baseline(problem, params, stop, generator, incumbent, deadline):
     stop = stop or MaxIterations(1)
     started = time.perf_counter()
     iterations = 0
     while True:
-        batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
+        samples = _affordable_samples(problem, params.num_samples, deadline)
+        if samples is None:
+            break
+        batch = _sampled_batch(problem, samples, generator)
         heatmap = baseline_heatmap(batch.rewards, batch.costs)
         incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator,
-                                  greedy=params.greedy))
+                                  greedy=params.greedy, deadline=deadline), deadline)
         iterations += 1
-        if stop(Progress(iterations, time.perf_counter() - started)):
-            return iterations, iterations, 0.0, 0.0, time.perf_counter() - started
+        if stop(Progress(iterations, time.perf_counter() - started)) or deadline.passed():
+            break
+    return iterations, iterations, 0.0, 0.0, time.perf_counter() - started
 
 
-def _nco2(problem, params, stop, generator, incumbent):
-    batch, heatmap, t_model = _predicted_heatmap(problem, params, generator)
+def _nco2(problem, params, stop, generator, incumbent, deadline):
+    samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True)
+    if samples is None:
+        return 0, 0, 0.0, 0.0, 0.0
+    batch, heatmap, t_model = _predicted_heatmap(problem, params, generator, samples)
     tick = time.perf_counter()
     iterations = 0
-    if params.active_search_iterations > 0:
+    if params.active_search_iterations > 0 and not deadline.passed():
         rule = MaxIterations(params.active_search_iterations)
         heatmap, iterations = active_search(
             batch, heatmap, FirstOf(rule, stop) if stop is not None else rule, generator,
             num_rollouts=params.num_rollouts, objective=params.objective,
-            lr=params.active_search_lr, incumbent=incumbent,
+            lr=params.active_search_lr, incumbent=incumbent, deadline=deadline,
         )
     t_as = time.perf_counter() - tick
     tick = time.perf_counter()
     walks = 0
-    while True:
+    while not deadline.passed():
         # Without active search the stopping rule counts walks from the predicted heatmap.
-        incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator))
+        incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator,
+                                  deadline=deadline), deadline)
         walks += 1
         if (stop is None or params.active_search_iterations > 0
                 or stop(Progress(walks, time.perf_counter() - tick))):
@@ -271,13 +396,23 @@ def _nco2(problem, params, stop, generator, incumbent):
     return iterations or walks, iterations + walks, t_model, t_as, time.perf_counter() - tick
 
 
-def _predicted_heatmap(problem, params, generator):
+def _sampled_batch(problem, samples, generator) -> ProblemBatch:
+    """Draw the cost samples of a walk, timing them for :class:`_Pace`."""
+    tick = time.perf_counter()
+    batch = ProblemBatch.from_problems([problem], samples, generator)
+    _PACE.record('samples', problem.num_vertices ** 2 * samples, time.perf_counter() - tick)
+    return batch
+
+
+def _predicted_heatmap(problem, params, generator, samples=None):
     """Sample the costs and predict the network's heatmap: (batch, heatmap, seconds)."""
     tick = time.perf_counter()
     model = _cached_model(params.model_path)
-    batch = ProblemBatch.from_problems([problem], params.num_samples, generator)
+    batch = _sampled_batch(problem, samples or params.num_samples, generator)
+    sampled = time.perf_counter()
     with torch.no_grad():
         heatmap = model.heatmap(batch)
+    _PACE.record('heatmap', problem.num_vertices ** 2, time.perf_counter() - sampled)
     return batch, heatmap, time.perf_counter() - tick
 
 
@@ -296,8 +431,12 @@ class _After:
     def __call__(self, progress: Progress) -> bool:
         return self.stop(Progress(progress.iterations, progress.elapsed + self.offset))
 
+    def time_limit(self) -> float | None:
+        limit = time_limit(self.stop)
+        return None if limit is None else max(limit - self.offset, 0.0)
 
-def _guided(problem, params, stop, generator, started) -> Result:
+
+def _guided(problem, params, stop, generator, started, deadline, fallback) -> Result:
     """
     Neural-guided local search: the heatmap's walk, then iterated local search from it.
 
@@ -309,29 +448,50 @@ def _guided(problem, params, stop, generator, started) -> Result:
     search's own start (the direct path) hedges it, a quarter of the descents
     going to whichever chain has the poorer best path: the walk's head start
     pays when descents are few (large graphs), the direct start's basin is
-    often better when there is time for many.
+    often better when there is time for many.  With a time limit too short for
+    the walks (they and local search each draw cost samples), local search
+    starts from the insertion's plan, and with none left for its screening
+    samples that plan is the result.
     """
-    batch, heatmap, t_model = _predicted_heatmap(problem, params, generator)
-    tick = time.perf_counter()
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
-    rollouts = construct(batch, heatmap, params.num_rollouts, generator)
-    incumbent.offer(rollouts)
-    # The paper's heuristic on the same samples costs one more walk: the search starts
-    # from the better of the two, so it never ends below that heuristic's best path.
-    incumbent.offer(construct(batch, baseline_heatmap(batch.rewards, batch.costs),
-                              params.num_rollouts, generator, greedy=True))
-    paths = rollouts.paths[0]  # shape: (K, N + 1), -1 after the goal
-    visits = torch.bincount(paths[paths >= 0], minlength=problem.num_vertices).double()
-    weights = (visits / params.num_rollouts + 1.0 / problem.num_vertices).numpy()
+    samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True, copies=2)
+    weights, t_model = None, 0.0
+    if samples is not None:
+        batch, heatmap, t_model = _predicted_heatmap(problem, params, generator, samples)
+        rollouts = construct(batch, heatmap, params.num_rollouts, generator, deadline=deadline)
+        incumbent.offer(rollouts, deadline)
+        # The paper's heuristic on the same samples costs one more walk: the search starts
+        # from the better of the two, so it never ends below that heuristic's best path.
+        if not deadline.passed():
+            incumbent.offer(construct(batch, baseline_heatmap(batch.rewards, batch.costs),
+                                      params.num_rollouts, generator, greedy=True,
+                                      deadline=deadline), deadline)
+        paths = rollouts.paths[0]  # shape: (K, N + 1), -1 after the goal
+        visits = torch.bincount(paths[paths >= 0], minlength=problem.num_vertices).double()
+        weights = (visits / len(paths) + 1.0 / problem.num_vertices).numpy()
+    tick = time.perf_counter()
     initial = incumbent.best if incumbent.meets_pf else None
-    rule = _After(stop, time.perf_counter() - started) if stop is not None else None
-    found = local_search(problem, LocalSearchParams(evaluation_samples=params.evaluation_samples),
-                         rule, generator, initial=initial, insertion_weights=weights,
-                         hedge_direct=True)
-    stats = SolveStats(iterations=found.descents, rollouts=params.num_rollouts,
+    if _meets(problem, fallback) and (
+            initial is None or problem.path_reward(fallback[0]) > problem.path_reward(initial)):
+        initial = fallback[0]
+    local_samples = _affordable_samples(problem, LocalSearchParams.num_samples, deadline)
+    if local_samples is None:
+        path = initial or incumbent.best
+        estimate = (fallback[1] if fallback is not None and path == fallback[0]
+                    else incumbent.estimate(path))
+        descents, checks, least_risk = 0, 0, False
+    else:
+        local = LocalSearchParams(num_samples=local_samples,
+                                  evaluation_samples=params.evaluation_samples)
+        found = local_search(problem, local, _time_left(stop, started), generator, initial=initial,
+                             insertion_weights=weights, hedge_direct=True, deadline=deadline)
+        path, estimate = found.path, found.failure
+        descents, checks, least_risk = found.descents, found.exact_checks, \
+            found.origin == 'least_risk'
+    stats = SolveStats(iterations=descents, rollouts=params.num_rollouts if samples else 0,
                        unique_paths=len(incumbent.seen),
-                       evaluated_paths=len(incumbent.evaluated) + found.exact_checks,
+                       evaluated_paths=len(incumbent.evaluated) + checks,
                        t_model=t_model, t_path=time.perf_counter() - tick,
-                       t_eval=incumbent.eval_time, least_risk=found.origin == 'least_risk')
-    return _result(problem, params, found.path, found.failure,
-                   found.failure.probability <= problem.p_f, started, stats)
+                       t_eval=incumbent.eval_time, least_risk=least_risk)
+    return _result(problem, params, path, estimate, estimate.probability <= problem.p_f,
+                   started, stats)

@@ -46,10 +46,12 @@ import numpy as np
 import torch
 
 from nco2_ros.problem import Problem
+from nco2_ros.stop import Deadline
 
 _FLOAT = torch.float32
 # Below this many (rollout, vertex, vertex) entries a walk is too short to share out.
 _PARALLEL_WORK = 200_000
+_DEADLINE_SLICES = 20  # a walk with a deadline checks it this many times
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,7 @@ def construct(
     generator: torch.Generator,
     greedy: bool = False,
     track_log_probs: bool | None = None,
+    deadline: Deadline | None = None,
 ) -> Rollouts:
     """
     Build ``num_rollouts`` paths per instance with heuristic ``heatmap`` (B, N, N).
@@ -199,6 +202,9 @@ def construct(
     ``track_log_probs`` (default: whether ``heatmap`` requires grad) records
     the allowed set of every step, from which :meth:`Rollouts.log_probs`
     computes differentiable ``log Pr[P | H]``.
+
+    A ``deadline`` (one instance only) that passes ends the walk early: the
+    rollouts built by then are returned (at least one slice of them).
     """
     b, n, _, s = batch.costs.shape
     k = num_rollouts
@@ -231,15 +237,38 @@ def construct(
         k, greedy, uniforms.numpy(), shifts.numpy(),
         track_log_probs, allowed, paths, lengths, residual, rewards,
     )
+
     # Rollouts are independent and their random numbers are drawn above, so slices of them
-    # run on threads (the kernel releases the GIL) with the same result as one pass.
-    workers = min(torch.get_num_threads(), m) if m * n * n >= _PARALLEL_WORK else 1
-    bounds = np.linspace(0, m, workers + 1).astype(np.int64)
-    if workers == 1:
-        _walk_kernel(*arguments, 0, m)
-    else:
+    # run on threads (the kernel releases the GIL) with the same result as one pass, and a
+    # deadline can end the walk between slices.
+    def walk(first: int, last: int) -> None:
+        count = last - first
+        workers = min(torch.get_num_threads(), count) if count * n * n >= _PARALLEL_WORK else 1
+        if workers == 1:
+            _walk_kernel(*arguments, first, last)
+            return
+        bounds = np.linspace(first, last, workers + 1).astype(np.int64)
         list(_thread_pool().map(lambda i: _walk_kernel(*arguments, bounds[i], bounds[i + 1]),
                                 range(workers)))
+
+    done = m
+    if deadline is None or not deadline.bounded:
+        walk(0, m)
+    else:
+        if b != 1:
+            raise ValueError(f'a walk with a deadline takes one instance, got {b}')
+        slice_size = max(1, math.ceil(m / _DEADLINE_SLICES))
+        done = 0
+        while done < m:
+            walk(done, min(done + slice_size, m))
+            done = min(done + slice_size, m)
+            if deadline.passed():
+                break
+        k = done
+        paths, lengths, residual, rewards = (paths[:done], lengths[:done], residual[:done],
+                                             rewards[:done])
+        if track_log_probs:
+            allowed = allowed[:done]
 
     paths_t = torch.from_numpy(paths)
     residual_t = torch.from_numpy(residual)

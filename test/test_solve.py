@@ -91,7 +91,10 @@ def test_stopping_rules_bound_the_loop():
     assert solve(problem, BASELINE, MaxIterations(3)).stats.iterations == 3
     timed = solve(problem, BASELINE, FirstOf(MaxIterations(10_000), MaxRuntime(0.3)))
     assert 1 <= timed.stats.iterations < 10_000 and timed.runtime < 5.0
-    assert solve(problem, BASELINE, MaxRuntime(0.0)).stats.iterations == 1  # anytime: one pass
+    # No time at all: no walk, the direct path (checked) is the plan.
+    instant = solve(problem, BASELINE, MaxRuntime(0.0))
+    assert instant.stats.iterations == 0 and instant.path == (problem.start, problem.goal)
+    assert instant.meets_pf
 
 
 def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():

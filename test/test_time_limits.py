@@ -1,0 +1,126 @@
+"""Time limits hold inside iterations: the deadline, the fast insertion, skipped phases."""
+
+import math
+import sys
+import time
+
+import pytest
+import torch
+
+from nco2_ros import FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams
+from nco2_ros.generate import random_problem
+from nco2_ros.heuristics import baseline_heatmap
+from nco2_ros.insertion import greedy_insertion
+from nco2_ros.local_search import local_search
+from nco2_ros.risk import failure_probability
+from nco2_ros.solve import _affordable_samples, METHODS
+from nco2_ros.stop import Deadline, time_limit
+from nco2_ros.walk import construct, ProblemBatch
+
+PASSED = Deadline(0.0)  # perf_counter's epoch is long gone
+
+
+class OwnLimit:
+    def __call__(self, progress):
+        return False
+
+    def time_limit(self):
+        return 0.7
+
+
+def test_a_rule_says_its_time_limit():
+    assert time_limit(MaxRuntime(0.2)) == 0.2
+    assert time_limit(MaxIterations(3)) is None and time_limit(None) is None
+    assert time_limit(FirstOf(MaxIterations(3), MaxRuntime(0.5), MaxRuntime(0.2))) == 0.2
+    assert time_limit(FirstOf(MaxIterations(3), OwnLimit())) == 0.7
+
+
+def test_a_deadline_runs_out_on_the_clock():
+    now = time.perf_counter()
+    never = Deadline.of(MaxIterations(1), now)
+    assert not never.bounded and not never.passed() and never.left() == math.inf
+    soon = Deadline.of(MaxRuntime(60.0), now)
+    assert soon.bounded and not soon.passed() and 59.0 < soon.left() <= 60.0
+    assert Deadline.of(MaxRuntime(0.0), now).passed()
+
+
+@pytest.mark.parametrize('loop', [False, True])
+def test_greedy_insertion_returns_an_exactly_feasible_path(loop):
+    for seed in range(4):
+        base = random_problem(40, seed, budget=2.0, p_f=0.1)
+        problem = Problem.from_coordinates(base.coordinates, base.rewards, 0,
+                                           0 if loop else 39, budget=2.0, p_f=0.1)
+        path, failure = greedy_insertion(problem, torch.Generator().manual_seed(0))
+        problem.check_path(path)
+        assert (path[0], path[-1]) == (problem.start, problem.goal)
+        assert failure.probability == pytest.approx(
+            failure_probability(problem, path, torch.Generator()).probability)
+        assert failure.probability <= problem.p_f
+        assert problem.path_reward(path) > problem.path_reward((problem.start, problem.goal))
+
+
+def test_greedy_insertion_with_no_time_left_returns_the_checked_direct_path():
+    problem = random_problem(40, 1, budget=2.0, p_f=0.1)
+    path, failure = greedy_insertion(problem, torch.Generator(), deadline=PASSED)
+    assert path == (problem.start, problem.goal) and failure.probability <= problem.p_f
+
+
+def test_a_walk_with_a_passed_deadline_returns_its_first_slice_unchanged():
+    problem = random_problem(30, 2, budget=2.0, p_f=0.1)
+    batch = ProblemBatch.from_problems([problem], 50, torch.Generator().manual_seed(0))
+    heatmap = baseline_heatmap(batch.rewards, batch.costs)
+    full = construct(batch, heatmap, 40, torch.Generator().manual_seed(3))
+    cut = construct(batch, heatmap, 40, torch.Generator().manual_seed(3), deadline=PASSED)
+    assert cut.paths.shape[1] == 2  # 40 rollouts in 20 slices
+    assert torch.equal(cut.paths[0], full.paths[0, :2])
+    assert torch.equal(cut.residual[0], full.residual[0, :2])
+    same = construct(batch, heatmap, 40, torch.Generator().manual_seed(3), deadline=Deadline())
+    assert torch.equal(same.paths, full.paths)
+
+
+def test_local_search_with_a_passed_deadline_keeps_its_start():
+    problem = random_problem(40, 1, budget=2.0, p_f=0.1)
+    start, _ = greedy_insertion(problem, torch.Generator())
+    found = local_search(problem, None, MaxIterations(100), torch.Generator(), initial=start,
+                         deadline=PASSED)
+    assert found.path == start and found.descents == 1
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_with_no_time_left_every_method_returns_a_checked_plan_without_sampling(method):
+    problem = random_problem(40, 4, budget=2.0, p_f=0.1)
+    result = solve(problem, SolveParams(method=method), MaxRuntime(0.0), seed=0)
+    problem.check_path(result.path)
+    assert result.meets_pf and result.failure <= problem.p_f
+    assert result.stats.t_model == 0.0 and result.stats.rollouts == 0
+    assert result.stats.milp is None
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_a_time_limit_gives_at_least_the_insertions_plan(method):
+    problem = random_problem(60, 5, budget=2.0, p_f=0.1)
+    inserted, _ = greedy_insertion(problem, torch.Generator().manual_seed(0))
+    result = solve(problem, SolveParams(method=method), MaxRuntime(0.5), seed=0)
+    assert result.meets_pf
+    assert result.reward >= problem.path_reward(inserted) - 1e-9
+
+
+def test_phases_shrink_or_skip_to_fit_the_time_left():
+    problem = random_problem(200, 0, budget=2.0, p_f=0.1)
+    assert _affordable_samples(problem, 100, Deadline()) == 100
+    assert _affordable_samples(problem, 100, Deadline(time.perf_counter() + 3600.0)) == 100
+    fewer = _affordable_samples(problem, 100, Deadline(time.perf_counter() + 0.02))
+    assert fewer is None or fewer < 100
+    assert _affordable_samples(problem, 100, PASSED) is None
+
+
+def test_without_a_time_limit_no_insertion_runs(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError('greedy insertion without a time limit')
+
+    # nco2_ros.solve names the function in the package: the module is in sys.modules.
+    monkeypatch.setattr(sys.modules['nco2_ros.solve'], 'greedy_insertion', refuse)
+    problem = random_problem(30, 6, budget=2.0, p_f=0.1)
+    for method in ('baseline', 'nco2', 'local', 'guided'):  # the MILP's own run is long
+        result = solve(problem, SolveParams(method=method), MaxIterations(2), seed=4)
+        assert result.meets_pf and not result.stats.construction
