@@ -192,7 +192,9 @@ def hypoexponential_tail(means: np.ndarray, t: np.ndarray) -> np.ndarray:
     values, inverse = np.unique(t[positive], return_inverse=True)
     rates = 1.0 / means
     steps = rates.max() * values[-1]
-    if steps <= _UNIFORMIZATION_MAX_STEPS:
+    # Uniformization costs ~m * steps, expm ~m^3 (measured: equal near steps = m^2 / 2; a
+    # 2,146-edge path with 4e5 steps took 1.1 s against 6.0 s).
+    if steps <= max(_UNIFORMIZATION_MAX_STEPS, 0.5 * rates.size ** 2):
         alive = _uniformized_tail(rates, values)
     else:
         alive = _expm_tail(rates, values)

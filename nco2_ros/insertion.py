@@ -10,13 +10,15 @@ Vertices are inserted by reward per added length, each at its cheapest
 position, while the moment-matched proxy of the path's failure (the least-risk
 search's, :mod:`nco2_ros.safest`) stays within ``P_f``.  The proxy is not the
 exact check, so the longest prefix of the insertion sequence that the exact
-check admits is then found by bisection: a handful of exact checks instead of
-one per insertion.
+check admits is then found by galloping down from the longest one and
+bisecting: a handful of exact checks instead of one per insertion.
 
 Shapes: N vertices, U candidate vertices, m path edges.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import torch
@@ -27,6 +29,7 @@ from nco2_ros.safest import EdgeMoments
 from nco2_ros.stop import Deadline
 
 _PROXY_CHUNK = 16  # vertices scored by the proxy at a time, best ratio first
+_RESCAN_EDGES = 16  # path edges each side of an insertion that its stale vertices rescan
 
 
 def greedy_insertion(
@@ -39,12 +42,15 @@ def greedy_insertion(
     Return ``(path, failure)``: the longest exactly feasible prefix of greedy insertion.
 
     The path is the direct start-goal path when nothing else passes, and then it
-    may break ``P_f`` (the caller's least-risk search takes over).  A ``deadline``
-    that passes ends the insertions early; the exact checks still run.
+    may break ``P_f`` (the caller's least-risk search takes over).  With a
+    ``deadline``, insertions stop halfway to it and the checks at it (the
+    longest prefix checked feasible by then is returned).
     """
     deadline = deadline or Deadline()
+    # Insertions stop halfway to the deadline: the exact checks of long paths need the rest.
+    inserting = Deadline(time.perf_counter() + 0.5 * deadline.left()) if deadline.bounded \
+        else deadline
     moments = EdgeMoments(problem, generator)
-    tables = (moments.shift, moments.excess, moments.variance)  # each shape: (N, N)
     d = problem.distances
     start, goal = problem.start, problem.goal
     free = problem.rewards > 0.0  # shape: (N,), the vertices worth inserting
@@ -53,15 +59,23 @@ def greedy_insertion(
     # insertion replaces one edge by two, so only vertices whose best edge it was rescan.
     tail = np.full(len(free), start)  # shape: (N,)
     head = np.full(len(free), goal)
-    added = d[start, :] + d[:, goal] - d[start, goal]  # shape: (N,)
+    # Distances into b: a row when the graph is symmetric (a column is a strided read).
+    into = (lambda b: d[b]) if problem.symmetric else (lambda b: d[:, b])
+    added = d[start, :] + into(goal) - d[start, goal]  # shape: (N,)
     path = [start, goal]
-    sums = [float(table[start, goal]) for table in tables]
+    sums = [float(value[0]) for value in moments.edges(np.array([start]), np.array([goal]))]
     sequence = [tuple(path)]  # every insertion's path, each one vertex longer
-    while free.any() and not deadline.passed():
+    while free.any() and not inserting.passed():
         unvisited = np.flatnonzero(free)  # shape: (U,)
         ratio = problem.rewards[unvisited] / np.maximum(added[unvisited], 1e-12)
-        chosen = _best_fit(unvisited[np.argsort(-ratio, kind='stable')], tail, head, sums,
-                           tables, moments, problem.p_f)
+        # Most insertions take one of the best few: rank all only when none of them fits.
+        best = np.argpartition(-ratio, _PROXY_CHUNK)[:_PROXY_CHUNK] \
+            if ratio.size > _PROXY_CHUNK else np.arange(ratio.size)
+        best = best[np.argsort(-ratio[best], kind='stable')]
+        chosen = _best_fit(unvisited[best], tail, head, sums, moments, problem.p_f)
+        if chosen is None and ratio.size > _PROXY_CHUNK:
+            chosen = _best_fit(unvisited[np.argsort(-ratio, kind='stable')], tail, head, sums,
+                               moments, problem.p_f)
         if chosen is None:
             break
         vertex, sums = chosen
@@ -72,14 +86,17 @@ def greedy_insertion(
         free[vertex] = False
         stale = np.flatnonzero(free & (tail == before) & (head == after))
         if stale.size:
-            tails, heads = np.array(path[:-1]), np.array(path[1:])
-            # shape: (U', m), the stale vertices against every edge
+            # Their best edge is gone: rescan the edges around it (the stale vertices lie
+            # near it, and so do these; a rescan of every edge is O(U' m) per insertion).
+            window = np.array(path[max(k - _RESCAN_EDGES, 0):k + _RESCAN_EDGES + 2])
+            tails, heads = window[:-1], window[1:]
+            # shape: (U', w), the stale vertices against the edges around the insertion
             costs = (d[np.ix_(tails, stale)].T + d[np.ix_(stale, heads)] - d[tails, heads])
             position = costs.argmin(1)
             tail[stale], head[stale] = tails[position], heads[position]
             added[stale] = costs[np.arange(stale.size), position]
         for a, b in ((before, vertex), (vertex, after)):
-            through = d[a, :] + d[:, b] - d[a, b]  # shape: (N,)
+            through = d[a, :] + into(b) - d[a, b]  # shape: (N,)
             better = free & (through < added)
             tail[better], head[better], added[better] = a, b, through[better]
     checked: dict[int, FailureEstimate] = {}
@@ -89,35 +106,44 @@ def greedy_insertion(
                                              evaluation_samples)
         return checked[index].probability <= problem.p_f
 
-    # Longer prefixes are riskier almost always; the bisection trusts that, and returns
-    # only a prefix it checked.
-    low, high = -1, len(sequence)  # largest known feasible, smallest known infeasible
-    if feasible(len(sequence) - 1):
-        low = len(sequence) - 1
-    else:
-        high = len(sequence) - 1
-    while high - low > 1:
+    # Longer prefixes are riskier almost always: gallop down from the longest (the proxy is
+    # nearly right, so the answer is near the end), then bisect; only checked prefixes are
+    # returned.  Past the deadline the longest prefix checked feasible stands.
+    if not feasible(0) or len(sequence) == 1:
+        return sequence[0], checked[0]
+    low, high = 0, len(sequence)  # the longest known feasible, the shortest known infeasible
+    gap = 1
+    while not deadline.passed() and len(sequence) - gap > low:
+        probe = len(sequence) - gap
+        if feasible(probe):
+            low = probe
+            break
+        high, gap = probe, 2 * gap
+    while high - low > 1 and not deadline.passed():
         middle = (low + high) // 2
         if feasible(middle):
             low = middle
         else:
             high = middle
-    chosen = max(low, 0)
-    if chosen not in checked:
-        feasible(chosen)
-    return sequence[chosen], checked[chosen]
+    return sequence[low], checked[low]
 
 
-def _best_fit(order, tail, head, sums, tables, moments, p_f):
+def _best_fit(order, tail, head, sums, moments, p_f):
     """Return ``(vertex, path sums)`` of the first vertex in ``order`` the proxy admits."""
     # The proxy costs a regularized gamma per vertex and budget quantile: chunk by chunk.
     for first in range(0, order.size, _PROXY_CHUNK):
         chunk = order[first:first + _PROXY_CHUNK]  # shape: (U',)
         t, h = tail[chunk], head[chunk]
-        inserted = [total + table[t, chunk] + table[chunk, h] - table[t, h]
-                    for total, table in zip(sums, tables)]  # each shape: (U',)
+        inserted = inserted_sums(moments, sums, t, chunk, h)  # each shape: (U',)
         fits = np.flatnonzero(moments.tail(*inserted) <= p_f)
         if fits.size:
             best = int(fits[0])
             return int(chunk[best]), [float(values[best]) for values in inserted]
     return None
+
+
+def inserted_sums(moments: EdgeMoments, sums, tails, vertices, heads) -> list[np.ndarray]:
+    """Return a path's moment sums with ``vertices[i]`` inserted into ``tails[i] -> heads[i]``."""
+    into, out_of, replaced = (moments.edges(tails, vertices), moments.edges(vertices, heads),
+                              moments.edges(tails, heads))
+    return [total + a + b - c for total, a, b, c in zip(sums, into, out_of, replaced)]

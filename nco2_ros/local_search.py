@@ -8,8 +8,10 @@ paths while the stopping rule allows (iterated local search).
 
 Every kept path meets the chance constraint exactly (or by fresh Monte Carlo
 when the cost model has no closed form).  Exact checks cost a matrix
-exponential each, so candidate moves are first screened with ``S`` cost
-samples per edge (common random numbers): only candidates whose sample
+exponential each, so candidate moves are first screened: with ``S`` cost
+samples per edge (common random numbers) on small graphs, with the least-risk
+search's moment-matched proxy (:class:`nco2_ros.safest.EdgeMoments`, no
+``N^2 S`` samples to draw) on large ones.  Only candidates whose screened
 failure is below ``screen_factor * P_f`` are checked exactly, best first.
 
 Shapes: N vertices, S cost samples, U candidate vertices, m path edges.
@@ -17,6 +19,7 @@ Shapes: N vertices, S cost samples, U candidate vertices, m path edges.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 import time
@@ -27,7 +30,8 @@ import torch
 
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability, FailureEstimate
-from nco2_ros.safest import least_risk_path
+from nco2_ros.insertion import inserted_sums
+from nco2_ros.safest import EdgeMoments, least_risk_path
 from nco2_ros.stop import Deadline, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 
 # Exact checks per insertion step: beyond the first few screened candidates the
@@ -39,6 +43,12 @@ _PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart d
 # descent ends with a sweep that finds none (a refill per visited vertex without the cap).
 _DROP_TRIES = 10
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
+_PROXY_CHUNK = 16  # candidates the moment proxy screens at a time, best ratio first
+SCREENS = ('auto', 'samples', 'proxy')
+# screen='auto' samples up to this many edge costs (N = 200 at S = 100): beyond it, drawing
+# them takes longer than the proxy's slower moves save (ILS at equal time, TSPLIB rows:
+# the proxy makes 40 % fewer descents on berlin52, as many on tsp225 and a280).
+_SAMPLED_SCREEN_WORK = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -46,6 +56,14 @@ class LocalSearchParams:
     num_samples: int = 100  # S screening samples per edge
     screen_factor: float = 1.5  # check exactly when sample failure <= factor * P_f
     evaluation_samples: int = 10_000  # Monte Carlo check when the model has no closed form
+    # How candidates are screened: 'samples' (S cost samples per edge: N^2 S memory and
+    # time before the first move, the fastest moves), 'proxy' (the moment-matched tail of
+    # the least-risk search: no samples), 'auto' (samples up to _SAMPLED_SCREEN_WORK).
+    screen: str = 'auto'
+
+    def __post_init__(self) -> None:
+        if self.screen not in SCREENS:
+            raise ValueError(f'screen must be one of {", ".join(SCREENS)}, got {self.screen!r}')
 
 
 @dataclass(frozen=True)
@@ -69,16 +87,18 @@ class _Checker:
         self.deadline = deadline  # every move loop ends when it passes, keeping its path
         self.params = params
         self.generator = generator
-        distances = torch.from_numpy(np.array(problem.distances))
-        # shape: (N, N, S); float32 halves the memory of the largest TSPLIB graphs
-        self.costs = problem.cost_model.sample(
-            distances, params.num_samples, generator).to(torch.float32).numpy()
-        self.costs += problem.service.astype(np.float32)[None, :, None]  # paid on arrival
-        draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
-        # float32 like the costs; a budget beyond its range is as good as unlimited.
-        self.budget = np.minimum(problem.budget[draw.numpy()],
-                                 np.finfo(np.float32).max).astype(np.float32)  # shape: (S,)
+        if params.screen == 'samples':
+            distances = torch.from_numpy(np.array(problem.distances))
+            # shape: (N, N, S); float32 halves the memory of the largest TSPLIB graphs
+            self.costs = problem.cost_model.sample(
+                distances, params.num_samples, generator).to(torch.float32).numpy()
+            self.costs += problem.service.astype(np.float32)[None, :, None]  # paid on arrival
+            draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
+            # float32 like the costs; a budget beyond its range is as good as unlimited.
+            self.budget = np.minimum(problem.budget[draw.numpy()],
+                                     np.finfo(np.float32).max).astype(np.float32)  # shape: (S,)
         self.threshold = params.screen_factor * problem.p_f
+        self.moments = EdgeMoments(problem, generator)
         self.failures: dict[tuple[int, ...], FailureEstimate] = {}
         self.rewarding = problem.rewards > 0.0  # shape: (N,), the only vertices worth inserting
 
@@ -94,6 +114,29 @@ class _Checker:
     def screened(self, candidate_costs: np.ndarray) -> np.ndarray:
         """Which candidates (rows of ``[U, S]`` sampled costs) are worth an exact check."""
         return (candidate_costs > self.budget).mean(-1) <= self.threshold
+
+    def promising(self, path: list[int], unvisited: np.ndarray, tails: np.ndarray,
+                  heads: np.ndarray, added: np.ndarray) -> np.ndarray:
+        """
+        Return the indices into ``unvisited`` worth an exact check, best ratio first.
+
+        Inserting ``unvisited[i]`` between ``tails[i]`` and ``heads[i]`` adds ``added[i]``;
+        the moment proxy screens candidates a chunk at a time, best ratio first, until
+        enough pass.
+        """
+        order = np.argsort(-self.problem.rewards[unvisited] / np.maximum(added, 1e-12),
+                           kind='stable')
+        nodes = np.asarray(path)
+        sums = [float(v.sum()) for v in self.moments.edges(nodes[:-1], nodes[1:])]
+        passed = []
+        for first in range(0, order.size, _PROXY_CHUNK):
+            chunk = order[first:first + _PROXY_CHUNK]
+            inserted = inserted_sums(self.moments, sums, tails[chunk], unvisited[chunk],
+                                     heads[chunk])
+            passed.extend(chunk[self.moments.tail(*inserted) <= self.threshold])
+            if len(passed) >= _CHECKS_PER_STEP:
+                break
+        return np.asarray(passed, dtype=np.int64)
 
     def failure(self, path: list[int]) -> FailureEstimate:
         key = tuple(path)
@@ -171,6 +214,9 @@ def local_search(
     stop = stop or MaxIterations(1)
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     deadline = deadline or Deadline()
+    if params.screen == 'auto':
+        sampled = problem.num_vertices ** 2 * params.num_samples <= _SAMPLED_SCREEN_WORK
+        params = dataclasses.replace(params, screen='samples' if sampled else 'proxy')
     checker = _Checker(problem, params, generator, deadline)
     direct, origin = [problem.start, problem.goal], 'direct'
     chains = [_Chain(direct)]
@@ -234,12 +280,17 @@ def _fill(path: list[int], checker: _Checker) -> list[int]:
                  - d[tails, heads])
         position = added.argmin(1)  # shape: (U,), cheapest place for each candidate
         tail, head = tails[position], heads[position]
-        sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
-                   + checker.costs[unvisited, head] - checker.costs[tail, head])  # (U, S)
-        promising = np.flatnonzero(checker.screened(sampled))
-        ratio = problem.rewards[unvisited[promising]] / np.maximum(
-            added[promising, position[promising]], 1e-12)
-        for index in promising[np.argsort(-ratio, kind='stable')][:_CHECKS_PER_STEP]:
+        if checker.params.screen == 'samples':
+            sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
+                       + checker.costs[unvisited, head] - checker.costs[tail, head])  # (U, S)
+            promising = np.flatnonzero(checker.screened(sampled))
+            ratio = problem.rewards[unvisited[promising]] / np.maximum(
+                added[promising, position[promising]], 1e-12)
+            promising = promising[np.argsort(-ratio, kind='stable')]
+        else:
+            promising = checker.promising(path, unvisited, tail, head,
+                                          added[np.arange(unvisited.size), position])
+        for index in promising[:_CHECKS_PER_STEP]:
             k = position[index] + 1
             candidate = path[:k] + [int(unvisited[index])] + path[k:]
             if checker.feasible(candidate):
@@ -253,7 +304,7 @@ def _fill(path: list[int], checker: _Checker) -> list[int]:
 def _two_opt(path: list[int], checker: _Checker) -> list[int]:
     """Shorten the path by best-improvement segment reversals (symmetric distances only)."""
     d = checker.problem.distances
-    if len(path) < 4 or not np.array_equal(d, d.T):
+    if len(path) < 4 or not checker.problem.symmetric:
         return path
     shortened = np.array(path)
     while not checker.deadline.passed():

@@ -47,6 +47,9 @@ def _highspy():
     return highspy
 
 
+_HIGHS_OVERRUN = 0.25  # seconds HiGHS may run past its time limit
+
+
 @dataclass(frozen=True)
 class MilpParams:
     num_samples: int = 100  # Q cost samples of the SAA
@@ -155,9 +158,10 @@ def solve_milp(
 
     runtime_limit = time_limit(stop)
     if runtime_limit is not None:
-        # Counted from here, after building the model; HiGHS's presolve may overrun it.
-        highs.setOptionValue('time_limit', max(runtime_limit - (time.perf_counter() - started),
-                                               0.01))
+        # Counted from here, after building the model.  HiGHS overruns its own limit by up
+        # to ~0.2 s (presolve; its interrupt is checked between nodes): it gets a margin less.
+        left = runtime_limit - (time.perf_counter() - started)
+        highs.setOptionValue('time_limit', max(left - min(0.2 * left, _HIGHS_OVERRUN), 0.01))
     highs.cbMipImprovingSolution.subscribe(on_improving)
     if not isinstance(stop, MaxRuntime):  # HiGHS's time limit covers that one itself
         highs.cbMipInterrupt.subscribe(on_interrupt)

@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import functools
 from typing import Sequence
 
 import numpy as np
+import scipy.spatial.distance
 
 from nco2_ros.costs import CostModel, ShiftedExponentialCost
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
+    """Return a read-only float64 copy; an array frozen before is no one else's: kept as is."""
+    if (isinstance(array, np.ndarray) and array.dtype == np.float64 and array.base is None
+            and not array.flags.writeable):
+        return array  # no second N x N copy of a large graph's distances
     array = np.array(array, dtype=np.float64, copy=True)
     array.setflags(write=False)
     return array
@@ -121,6 +127,11 @@ class Problem:
             name=name,
         )
 
+    @functools.cached_property
+    def symmetric(self) -> bool:
+        """Whether every edge is as long both ways (checked once: N^2 work)."""
+        return bool(np.array_equal(self.distances, self.distances.T))
+
     @property
     def num_vertices(self) -> int:
         return self.distances.shape[0]
@@ -154,6 +165,7 @@ class Problem:
 
 
 def euclidean_distances(points: np.ndarray) -> np.ndarray:
-    """Pairwise Euclidean distances ``[N, 2] -> [N, N]``."""
-    delta = points[:, None, :] - points[None, :, :]
-    return np.sqrt((delta * delta).sum(-1))
+    """Pairwise Euclidean distances ``[N, 2] -> [N, N]``, read-only (no N x N x 2 temporary)."""
+    distances = scipy.spatial.distance.cdist(points, points)
+    distances.setflags(write=False)
+    return distances

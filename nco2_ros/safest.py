@@ -52,26 +52,49 @@ class SafestPath:
 
 
 class EdgeMoments:
-    """Per-edge shift, excess mean and variance, and the proxy tail of a path."""
+    """
+    Per-edge shift, excess mean and variance, and the proxy tail of a path.
+
+    :meth:`edges` computes them for the edges asked (closed-form moments: memory
+    as the edges), :attr:`tables` for every edge at once (``N^2``, on first use);
+    a cost model without closed-form moments is sampled into the tables.
+    """
 
     def __init__(self, problem: Problem, generator: torch.Generator):
-        moments = problem.cost_model.moments(problem.distances)
-        if moments is None:
-            samples = problem.cost_model.sample(
-                torch.from_numpy(np.array(problem.distances)), _MOMENT_SAMPLES,
-                generator).numpy()  # shape: (N, N, S)
-            moments = (np.zeros_like(problem.distances), samples.mean(-1), samples.var(-1))
-        shift, mean, variance = moments
-        # A vertex's service is paid on arrival: deterministic, part of every edge into it.
-        shift = shift + problem.service[None, :]
-        mean = mean + problem.service[None, :]
-        self.shift = shift
-        self.excess = mean - shift  # shape: (N, N), mean of the random part
-        self.variance = variance
+        self.problem = problem
+        self.generator = generator
+        self.closed_form = problem.cost_model.moments(problem.distances[:1, :1]) is not None
+        self._tables: tuple[np.ndarray, ...] | None = None
         budget = np.sort(problem.budget)
         if budget.size > _BUDGET_QUANTILES:
             budget = np.quantile(budget, (np.arange(_BUDGET_QUANTILES) + 0.5) / _BUDGET_QUANTILES)
         self.budget = budget  # shape: (Q,)
+
+    def edges(self, tails: np.ndarray, heads: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Return ``(shift, excess, variance)`` of the edges ``tails[i] -> heads[i]``."""
+        if not self.closed_form:
+            return tuple(table[tails, heads] for table in self.tables)
+        problem = self.problem
+        shift, mean, variance = problem.cost_model.moments(problem.distances[tails, heads])
+        # A vertex's service is paid on arrival: deterministic, part of every edge into it.
+        return shift + problem.service[heads], mean - shift, variance
+
+    @property
+    def tables(self) -> tuple[np.ndarray, ...]:
+        """``(shift, excess, variance)`` of every edge, each shape (N, N)."""
+        if self._tables is None:
+            problem = self.problem
+            moments = problem.cost_model.moments(problem.distances)
+            if moments is None:
+                samples = problem.cost_model.sample(
+                    torch.from_numpy(np.array(problem.distances)), _MOMENT_SAMPLES,
+                    self.generator).numpy()  # shape: (N, N, S)
+                moments = (np.zeros_like(problem.distances), samples.mean(-1), samples.var(-1))
+            shift, mean, variance = moments
+            shift = shift + problem.service[None, :]
+            mean = mean + problem.service[None, :]
+            self._tables = (shift, mean - shift, variance)
+        return self._tables
 
     def tail(self, shift: np.ndarray, excess: np.ndarray, variance: np.ndarray) -> np.ndarray:
         """Proxy ``Pr[shift + Gamma(excess, variance) > B]`` for paths: ``(U,) -> (U,)``."""
@@ -137,7 +160,7 @@ def _short_paths(problem: Problem, moments: EdgeMoments) -> list[tuple[int, ...]
     if inner.size == 0:
         return []
     sums = []
-    for table in (moments.shift, moments.excess, moments.variance):
+    for table in moments.tables:
         one = table[start, inner] + table[inner, goal]  # shape: (I,)
         # Two vertices u then w: shape (I, I); u == w is no path and is ranked last below.
         two = table[start, inner][:, None] + table[np.ix_(inner, inner)] + table[inner, goal][None]
@@ -158,7 +181,7 @@ def _best_move(problem, moments, path, check) -> tuple[int, ...] | None:
     """Return the checked-safest proxy-best insertion or removal, or None if none helps."""
     nodes = np.asarray(path)
     tails, heads = nodes[:-1], nodes[1:]
-    tables = (moments.shift, moments.excess, moments.variance)
+    tables = moments.tables
     # The goal may close a loop onto the start: the start is never inserted again.
     outside = np.setdiff1d(np.arange(problem.num_vertices), nodes)
     edges = len(path) - 1

@@ -222,12 +222,10 @@ def _least_risk(problem, params, generator, known, deadline):
     safest = least_risk_path(problem, generator, MaxRuntime(seconds),
                              candidates=list(known), known=known,
                              evaluation_samples=params.evaluation_samples)
-    samples = _affordable_samples(problem, LocalSearchParams.num_samples, deadline)
-    if safest.failure.probability > problem.p_f or samples is None:
+    if safest.failure.probability > problem.p_f:
         return safest.path, safest.failure
-    local = LocalSearchParams(num_samples=samples, evaluation_samples=params.evaluation_samples)
-    improved = local_search(problem, local, None, generator, initial=safest.path,
-                            deadline=deadline)
+    improved = local_search(problem, _local_params(problem, params, deadline), None, generator,
+                            initial=safest.path, deadline=deadline)
     return improved.path, improved.failure
 
 
@@ -310,19 +308,11 @@ def _result(problem, params, path, estimate, meets_pf, started, stats) -> Result
 
 def _search(problem, params, stop, generator, started, deadline, fallback) -> Result:
     local_stop = stop if params.method == 'local' else None
-    samples = _affordable_samples(problem, LocalSearchParams.num_samples, deadline)
     initial = fallback[0] if _meets(problem, fallback) else None
-    found = None
-    if samples is not None:
-        local = LocalSearchParams(num_samples=samples,
-                                  evaluation_samples=params.evaluation_samples)
-        found = local_search(problem, local, local_stop, generator, initial=initial,
-                             deadline=deadline)
+    found = local_search(problem, _local_params(problem, params, deadline), local_stop,
+                         generator, initial=initial, deadline=deadline)
     t_local = time.perf_counter() - started
-    if found is None:  # no time for screening samples: the insertion's plan stands
-        path, estimate = fallback
-    else:
-        path, estimate = found.path, found.failure
+    path, estimate = found.path, found.failure
     outcome, t_eval = None, 0.0
     arcs_samples = problem.num_vertices ** 2 * params.milp_samples
     if params.method == 'milp' and (not deadline.bounded or deadline.left() - _PACE.predict(
@@ -335,11 +325,9 @@ def _search(problem, params, stop, generator, started, deadline, fallback) -> Re
         tick = time.perf_counter()
         estimate = failure_probability(problem, path, generator, params.evaluation_samples)
         t_eval = time.perf_counter() - tick
-    stats = SolveStats(iterations=found.descents if found else 0,
-                       unique_paths=found.exact_checks if found else 0,
-                       evaluated_paths=found.exact_checks if found else 0, t_path=t_local,
-                       t_eval=t_eval, milp=outcome,
-                       least_risk=found is not None and found.origin == 'least_risk')
+    stats = SolveStats(iterations=found.descents, unique_paths=found.exact_checks,
+                       evaluated_paths=found.exact_checks, t_path=t_local, t_eval=t_eval,
+                       milp=outcome, least_risk=found.origin == 'least_risk')
     return _result(problem, params, path, estimate, estimate.probability <= problem.p_f,
                    started, stats)
 
@@ -450,8 +438,8 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     pays when descents are few (large graphs), the direct start's basin is
     often better when there is time for many.  With a time limit too short for
     the walks (they and local search each draw cost samples), local search
-    starts from the insertion's plan, and with none left for its screening
-    samples that plan is the result.
+    starts from the insertion's plan, screening with the moment proxy when its
+    samples do not fit either.
     """
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True, copies=2)
@@ -474,24 +462,22 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     if _meets(problem, fallback) and (
             initial is None or problem.path_reward(fallback[0]) > problem.path_reward(initial)):
         initial = fallback[0]
-    local_samples = _affordable_samples(problem, LocalSearchParams.num_samples, deadline)
-    if local_samples is None:
-        path = initial or incumbent.best
-        estimate = (fallback[1] if fallback is not None and path == fallback[0]
-                    else incumbent.estimate(path))
-        descents, checks, least_risk = 0, 0, False
-    else:
-        local = LocalSearchParams(num_samples=local_samples,
-                                  evaluation_samples=params.evaluation_samples)
-        found = local_search(problem, local, _time_left(stop, started), generator, initial=initial,
-                             insertion_weights=weights, hedge_direct=True, deadline=deadline)
-        path, estimate = found.path, found.failure
-        descents, checks, least_risk = found.descents, found.exact_checks, \
-            found.origin == 'least_risk'
-    stats = SolveStats(iterations=descents, rollouts=params.num_rollouts if samples else 0,
+    found = local_search(problem, _local_params(problem, params, deadline),
+                         _time_left(stop, started), generator, initial=initial,
+                         insertion_weights=weights, hedge_direct=True, deadline=deadline)
+    stats = SolveStats(iterations=found.descents, rollouts=params.num_rollouts if samples else 0,
                        unique_paths=len(incumbent.seen),
-                       evaluated_paths=len(incumbent.evaluated) + checks,
+                       evaluated_paths=len(incumbent.evaluated) + found.exact_checks,
                        t_model=t_model, t_path=time.perf_counter() - tick,
-                       t_eval=incumbent.eval_time, least_risk=least_risk)
-    return _result(problem, params, path, estimate, estimate.probability <= problem.p_f,
-                   started, stats)
+                       t_eval=incumbent.eval_time, least_risk=found.origin == 'least_risk')
+    return _result(problem, params, found.path, found.failure,
+                   found.failure.probability <= problem.p_f, started, stats)
+
+
+def _local_params(problem, params, deadline) -> LocalSearchParams:
+    """Local search's screening: its cost samples when they fit the time left, else the proxy."""
+    local = LocalSearchParams(evaluation_samples=params.evaluation_samples)
+    samples = _affordable_samples(problem, local.num_samples, deadline)
+    if samples is None:
+        return dataclasses.replace(local, screen='proxy')
+    return dataclasses.replace(local, num_samples=samples)

@@ -10,7 +10,8 @@ import torch
 from nco2_ros import MaxIterations, MaxRuntime, Problem, solve, SolveParams
 from nco2_ros.costs import CostModel
 from nco2_ros.generate import random_problem
-from nco2_ros.local_search import _Chain, _next_chain, local_search
+from nco2_ros import local_search as local_search_module
+from nco2_ros.local_search import _Chain, _next_chain, local_search, LocalSearchParams
 from nco2_ros.milp import MilpParams, solve_milp
 from test_risk import UniformCost
 
@@ -128,6 +129,41 @@ def test_local_search_on_a_loop_with_budget_samples_and_a_sampled_only_model():
     problem.check_path(result.path)
     assert result.path[0] == result.path[-1] == 3 and len(result.path) > 3
     assert result.failure_method == 'monte_carlo' and result.meets_pf
+
+
+@pytest.mark.parametrize('cost_model', [None, UniformCost()])
+def test_the_moment_proxy_screens_as_well_as_cost_samples(cost_model):
+    # Large graphs screen with the proxy (no N^2 S samples); on a small one both run.
+    rewards = {}
+    for screen in ('samples', 'proxy'):
+        for seed in range(3):
+            base = random_problem(40, seed=seed, budget=2.0, p_f=0.1)
+            problem = Problem.from_coordinates(base.coordinates, base.rewards, 0, 39,
+                                               budget=[1.9, 2.0, 2.1], p_f=0.1,
+                                               **({'cost_model': cost_model} if cost_model
+                                                  else {}))
+            found = local_search(problem, LocalSearchParams(screen=screen), MaxIterations(5),
+                                 torch.Generator().manual_seed(seed))
+            problem.check_path(found.path)
+            assert found.failure.probability <= problem.p_f
+            rewards.setdefault(screen, []).append(found.reward)
+    assert np.mean(rewards['proxy']) >= 0.95 * np.mean(rewards['samples'])
+
+
+def test_auto_screening_samples_small_graphs_only(monkeypatch):
+    seen = []
+    original = local_search_module._Checker.__init__
+
+    def spy(self, problem, params, generator, deadline):
+        seen.append(params.screen)
+        original(self, problem, params, generator, deadline)
+
+    monkeypatch.setattr(local_search_module._Checker, '__init__', spy)
+    for n in (30, 250):
+        local_search(random_problem(n, seed=1, budget=2.0, p_f=0.1))
+    assert seen == ['samples', 'proxy']
+    with pytest.raises(ValueError, match='screen'):
+        LocalSearchParams(screen='exact')
 
 
 def test_hopeless_budget_returns_the_direct_path_flagged():

@@ -5,6 +5,7 @@ import pytest
 
 from nco2_ros import Problem, ShiftedExponentialCost
 from nco2_ros.generate import BUDGET_RANGE, FAILURE_LEVELS, random_problem, random_problems
+from nco2_ros.problem import euclidean_distances
 
 SQUARE = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
 
@@ -155,3 +156,17 @@ def test_mixed_draws_every_family():
 def test_the_papers_family_draws_what_it_drew_before():
     assert np.array_equal(random_problem(10, 5).distances,
                           random_problem(10, 5, family='uniform').distances)
+
+
+def test_a_frozen_distance_matrix_is_kept_not_copied_and_symmetry_is_known():
+    points = np.random.default_rng(0).random((6, 2))
+    frozen = euclidean_distances(points)
+    assert not frozen.flags.writeable
+    problem = Problem(frozen, np.ones(6), 0, 5, 2.0, 0.1)
+    assert problem.distances is frozen and problem.symmetric
+    writable = frozen.copy()
+    writable[0, 1] = 0.5
+    skewed = Problem(writable, np.ones(6), 0, 5, 2.0, 0.1)
+    assert skewed.distances is not writable and not skewed.symmetric
+    writable[0, 2] = 9.0  # the caller's array is not the problem's
+    assert skewed.distances[0, 2] == frozen[0, 2]

@@ -4,6 +4,7 @@ import math
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 
@@ -124,3 +125,15 @@ def test_without_a_time_limit_no_insertion_runs(monkeypatch):
     for method in ('baseline', 'nco2', 'local', 'guided'):  # the MILP's own run is long
         result = solve(problem, SolveParams(method=method), MaxIterations(2), seed=4)
         assert result.meets_pf and not result.stats.construction
+
+
+def test_long_paths_take_uniformization_and_it_matches_the_matrix_exponential():
+    from nco2_ros import costs
+
+    means = np.random.default_rng(3).uniform(0.5, 1.5, 700)
+    means[0] = 0.0035  # one short edge: many uniformization steps
+    times = np.array([means.sum() * 0.9, means.sum() * 1.1])
+    steps = (1.0 / means).max() * times.max()
+    assert costs._UNIFORMIZATION_MAX_STEPS < steps <= 0.5 * means.size ** 2  # the new range
+    assert costs.hypoexponential_tail(means, times) == pytest.approx(
+        costs._expm_tail(1.0 / means, times), abs=1e-9)
