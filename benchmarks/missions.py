@@ -12,7 +12,9 @@ start at 1000, away from the seeds the policy was tried on (0-3).  Every
 finished (case, policy) goes to ``records.jsonl`` at once; a rerun skips them.
 
     .venv/bin/python benchmarks/missions.py [--missions 1000] [--cases ...] [--seed S]
-        [--estimate-noise 0.05 [--fuse]] [--policies all|default] [--quick]
+        [--estimate-noise 0.05 [--fuse]] [--policies all|default] [--workers 2] [--quick]
+
+``--workers N`` runs each row's missions in N processes: the same numbers as one.
 """
 
 import argparse
@@ -72,6 +74,8 @@ def main() -> int:
     parser.add_argument('--cases', default='', help='comma-separated case names (default all)')
     parser.add_argument('--out', type=Path, default=OUT)
     parser.add_argument('--quick', action='store_true', help='one small case, 5 missions')
+    parser.add_argument('--workers', type=int, default=1,
+                        help='processes per row (same results as one)')
     parser.add_argument('--estimate-noise', type=float, default=0.0)
     parser.add_argument('--seed', type=int, default=SEED,
                         help='first mission seed (the instances stay those of the record)')
@@ -113,7 +117,8 @@ def main() -> int:
                                            fuse_estimates=args.fuse,
                                            risk_margin=margin)
                 tick = time.perf_counter()
-                summary = simulate(problem, policy, args.missions, args.seed, settings)
+                summary = simulate(problem, policy, args.missions, args.seed, settings,
+                                   workers=args.workers)
                 row = {'case': case, 'policy': policy, 'method': method, 'risk_margin': margin,
                        'estimate_noise': args.estimate_noise, 'fuse_estimates': key[-2],
                        'seed': args.seed,

@@ -26,6 +26,7 @@ import time
 from typing import Sequence
 
 import numpy as np
+import scipy.spatial
 import torch
 
 from nco2_ros.problem import Problem
@@ -45,6 +46,10 @@ _DROP_TRIES = 10
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
 _PROXY_CHUNK = 16  # candidates the moment proxy screens at a time, best ratio first
 SCREENS = ('auto', 'samples', 'proxy')
+# Beyond this many vertices an insertion step scans only the nearest neighbours of the path
+# (the dense scan is O(N m) per step: 2.6 of a descent's 5.1 s at 2,000 sites).
+_DENSE_INSERTION_SITES = 500
+_NEIGHBOURS = 24
 # screen='auto' samples up to this many edge costs (N = 200 at S = 100): beyond it, drawing
 # them takes longer than the proxy's slower moves save (ILS at equal time, TSPLIB rows:
 # the proxy makes 40 % fewer descents on berlin52, as many on tsp225 and a280).
@@ -101,6 +106,10 @@ class _Checker:
         self.moments = EdgeMoments(problem, generator)
         self.failures: dict[tuple[int, ...], FailureEstimate] = {}
         self.rewarding = problem.rewards > 0.0  # shape: (N,), the only vertices worth inserting
+        self.longest = max(float(problem.distances.max()), 1.0)
+        # Large graphs insert only near the path: each vertex's nearest neighbours (N, K).
+        self.nearest = (nearest_neighbours(problem, _NEIGHBOURS)
+                        if problem.num_vertices > _DENSE_INSERTION_SITES else None)
 
     def outside(self, path: list[int], rewarding_only: bool = True) -> np.ndarray:
         """Vertices not on ``path``, ascending (a mask: np.setdiff1d sorts, ~40 % of a descent)."""
@@ -215,8 +224,8 @@ def local_search(
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
     deadline = deadline or Deadline()
     if params.screen == 'auto':
-        sampled = problem.num_vertices ** 2 * params.num_samples <= _SAMPLED_SCREEN_WORK
-        params = dataclasses.replace(params, screen='samples' if sampled else 'proxy')
+        params = dataclasses.replace(
+            params, screen='samples' if screens_with_samples(problem, params) else 'proxy')
     checker = _Checker(problem, params, generator, deadline)
     direct, origin = [problem.start, problem.goal], 'direct'
     chains = [_Chain(direct)]
@@ -247,6 +256,13 @@ def local_search(
     )
 
 
+def screens_with_samples(problem: Problem, params: LocalSearchParams) -> bool:
+    """Whether local search screens ``problem`` with cost samples (else the moment proxy)."""
+    if params.screen != 'auto':
+        return params.screen == 'samples'
+    return problem.num_vertices ** 2 * params.num_samples <= _SAMPLED_SCREEN_WORK
+
+
 def _next_chain(chains: list[_Chain], problem: Problem) -> _Chain:
     if len(chains) == 1:
         return chains[0]
@@ -275,21 +291,25 @@ def _fill(path: list[int], checker: _Checker) -> list[int]:
         if unvisited.size == 0:
             return path
         tails, heads = np.array(path[:-1]), np.array(path[1:])
-        # Added length of inserting u between tails[k] and heads[k]: shape (U, m)
-        added = (d[np.ix_(tails, unvisited)].T + d[np.ix_(unvisited, heads)]
-                 - d[tails, heads])
-        position = added.argmin(1)  # shape: (U,), cheapest place for each candidate
+        if checker.nearest is None:
+            # Added length of inserting u between tails[k] and heads[k]: shape (U, m)
+            every = (d[np.ix_(tails, unvisited)].T + d[np.ix_(unvisited, heads)]
+                     - d[tails, heads])
+            position = every.argmin(1)  # shape: (U,), cheapest place for each candidate
+            added = every[np.arange(unvisited.size), position]
+        else:
+            unvisited, position, added = _near_insertions(path, checker)
+            if unvisited.size == 0:
+                return path
         tail, head = tails[position], heads[position]
         if checker.params.screen == 'samples':
             sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
                        + checker.costs[unvisited, head] - checker.costs[tail, head])  # (U, S)
             promising = np.flatnonzero(checker.screened(sampled))
-            ratio = problem.rewards[unvisited[promising]] / np.maximum(
-                added[promising, position[promising]], 1e-12)
+            ratio = problem.rewards[unvisited[promising]] / np.maximum(added[promising], 1e-12)
             promising = promising[np.argsort(-ratio, kind='stable')]
         else:
-            promising = checker.promising(path, unvisited, tail, head,
-                                          added[np.arange(unvisited.size), position])
+            promising = checker.promising(path, unvisited, tail, head, added)
         for index in promising[:_CHECKS_PER_STEP]:
             k = position[index] + 1
             candidate = path[:k] + [int(unvisited[index])] + path[k:]
@@ -299,6 +319,34 @@ def _fill(path: list[int], checker: _Checker) -> list[int]:
         else:
             return path
     return path
+
+
+def _near_insertions(path: list[int], checker: _Checker) -> tuple[np.ndarray, ...]:
+    """
+    Return ``(vertices, position, added)``: each free near vertex's cheapest insertion.
+
+    Only the nearest neighbours of path vertices are candidates, each into an
+    edge at one of its neighbours: O(m K) work instead of O(N m).
+    """
+    d = checker.problem.distances
+    nodes = np.asarray(path)
+    edges = len(nodes) - 1
+    near = checker.nearest[nodes]  # shape: (m + 1, K)
+    at = np.repeat(np.arange(nodes.size), near.shape[1])  # the path position beside each
+    # Into the edge before the neighbour's position and the one after it.
+    position = np.concatenate([at - 1, at])
+    vertex = np.concatenate([near.ravel(), near.ravel()])
+    free = checker.rewarding.copy()
+    free[nodes] = False
+    keep = (position >= 0) & (position < edges) & free[vertex]
+    position, vertex = position[keep], vertex[keep]
+    tail, head = nodes[position], nodes[position + 1]
+    added = d[tail, vertex] + d[vertex, head] - d[tail, head]  # shape: (P,)
+    order = np.lexsort((added, vertex))  # by vertex, cheapest first
+    vertex, position, added = vertex[order], position[order], added[order]
+    first = np.ones(vertex.size, dtype=bool)
+    first[1:] = vertex[1:] != vertex[:-1]
+    return vertex[first], position[first], added[first]
 
 
 def _two_opt(path: list[int], checker: _Checker) -> list[int]:
@@ -314,7 +362,7 @@ def _two_opt(path: list[int], checker: _Checker) -> list[int]:
                 - d[before[:, None], before[None, :]] - d[after[:, None], after[None, :]])
         gain = np.triu(gain, 1)  # shape: (m, m), edge pairs a < b
         a, b = np.unravel_index(gain.argmax(), gain.shape)
-        if gain[a, b] <= 1e-9 * max(d.max(), 1.0):
+        if gain[a, b] <= 1e-9 * checker.longest:
             break
         shortened[a + 1:b + 1] = shortened[a + 1:b + 1][::-1].copy()
     candidate = shortened.tolist()
@@ -373,3 +421,19 @@ def _perturb(path: list[int], checker: _Checker, generator: torch.Generator,
         if checker.feasible(candidate):
             path = candidate
     return path
+
+
+def nearest_neighbours(problem: Problem, count: int) -> np.ndarray:
+    """Return each vertex's ``count`` nearest other vertices by distance: shape (N, K)."""
+    count = min(count, problem.num_vertices - 1)
+    if problem.coordinates is not None and problem.symmetric:
+        # Euclidean problems (the node's maps are geodesic: no coordinates shortcut there).
+        tree = scipy.spatial.cKDTree(problem.coordinates)
+        _, found = tree.query(problem.coordinates, count + 1)
+        return found[:, 1:]
+    found = np.empty((problem.num_vertices, count), dtype=np.int64)
+    for first in range(0, problem.num_vertices, 512):  # rows a block at a time: no N^2 copy
+        rows = np.array(problem.distances[first:first + 512])
+        rows[np.arange(rows.shape[0]), np.arange(first, first + rows.shape[0])] = np.inf
+        found[first:first + rows.shape[0]] = np.argpartition(rows, count - 1, axis=1)[:, :count]
+    return found

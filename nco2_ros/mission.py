@@ -291,16 +291,26 @@ def simulate(problem: Problem, policy: str, missions: int, seed: int = 0,
                 progress(1)
         return summarize(policy, outcomes)
     task = functools.partial(_mission, problem, policy, seed, settings)
-    context = multiprocessing.get_context('spawn')  # torch and numba dislike fork
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
-                                                initializer=_one_thread) as pool:
-        outcomes = []
-        for outcome in pool.map(task, range(missions), chunksize=max(1, missions // (
-                8 * workers))):
-            outcomes.append(outcome)
-            if progress is not None:
-                progress(1)
+    outcomes = []
+    for outcome in _pool(workers).map(task, range(missions),
+                                      chunksize=max(1, missions // (8 * workers))):
+        outcomes.append(outcome)
+        if progress is not None:
+            progress(1)
     return summarize(policy, outcomes)
+
+
+@functools.lru_cache(maxsize=1)
+def _pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+    """
+    Return this process's pool of ``workers`` processes, kept for later calls.
+
+    Starting a worker (spawn, imports, numba's kernels, the model) costs seconds:
+    a benchmark of many rows pays it once, not per row.
+    """
+    context = multiprocessing.get_context('spawn')  # torch and numba dislike fork
+    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
+                                                  initializer=_one_thread)
 
 
 def _mission(problem: Problem, policy: str, seed: int, settings: MissionSettings,

@@ -12,7 +12,7 @@ import torch
 
 from nco2_ros.heuristics import baseline_heatmap
 from nco2_ros.insertion import greedy_insertion
-from nco2_ros.local_search import local_search, LocalSearchParams
+from nco2_ros.local_search import local_search, LocalSearchParams, screens_with_samples
 from nco2_ros.losses import OBJECTIVES
 from nco2_ros.milp import MilpOutcome, MilpParams, solve_milp
 from nco2_ros.model import HeatmapModel, load_model
@@ -442,7 +442,10 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     samples do not fit either.
     """
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
-    samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True, copies=2)
+    # The walks' samples, and local search's own when it screens with samples (small graphs).
+    copies = 2 if screens_with_samples(problem, LocalSearchParams()) else 1
+    samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True,
+                                  copies=copies)
     weights, t_model = None, 0.0
     if samples is not None:
         batch, heatmap, t_model = _predicted_heatmap(problem, params, generator, samples)

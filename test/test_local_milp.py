@@ -207,3 +207,22 @@ def test_the_trailing_chain_gets_a_quarter_of_the_descents():
     # On equal rewards the given start (the first chain) leads.
     tied = [_Chain(poor), _Chain(list(poor))]
     assert _next_chain(tied, problem) is tied[0]
+
+
+def test_nearest_neighbours_agree_with_and_without_coordinates():
+    from nco2_ros.local_search import nearest_neighbours
+
+    base = random_problem(700, seed=2, budget=2.0, p_f=0.1)
+    plain = Problem(base.distances, base.rewards, base.start, base.goal, 2.0, 0.1)
+    by_tree, by_rows = nearest_neighbours(base, 8), nearest_neighbours(plain, 8)
+    assert by_tree.shape == by_rows.shape == (700, 8)
+    assert all(set(a) == set(b) for a, b in zip(by_tree.tolist(), by_rows.tolist()))
+    assert not any(v in row for v, row in enumerate(by_rows.tolist()))
+
+
+def test_large_graphs_insert_near_the_path_and_stay_within_pf():
+    # 700 vertices: insertions scan the path's nearest neighbours, the proxy screens them.
+    problem = random_problem(700, seed=5, budget=6.0, p_f=0.1)
+    found = local_search(problem, stop=MaxIterations(2), generator=torch.Generator())
+    problem.check_path(found.path)
+    assert found.failure.probability <= problem.p_f and len(found.path) > 20

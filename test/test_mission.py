@@ -208,6 +208,14 @@ def test_benchmark_quick_mode_runs():
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert '| random20_pf0.1 | 0.1 | **risk-budget (nco2, margin 0.1)** |' in done.stdout
+    parallel = subprocess.run([sys.executable, str(script), '--quick', '--workers', '2'],
+                              capture_output=True, text=True, timeout=300)
+    assert parallel.returncode == 0, parallel.stderr
+
+    def without_timing(table):  # ms / decision is the one column a run's own
+        return [line.split('|')[:-3] + line.split('|')[-2:] for line in table.splitlines()]
+
+    assert without_timing(parallel.stdout) == without_timing(done.stdout)
 
 
 def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
