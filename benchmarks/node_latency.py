@@ -9,6 +9,7 @@ first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 ``plan_status`` (target: within ``planning_time_limit``, 1 s).
 
     .venv/bin/python benchmarks/node_latency.py [--updates 30] [--method guided|nco2|baseline]
+        [--sites 50]
 """
 
 import argparse
@@ -41,7 +42,8 @@ def main() -> int:
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
 
-    overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}']
+    overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}',
+                 f'max_sites:={max(args.sites, 200)}']
     overrides += [f'model_path:={args.model_path}'] if args.model_path else []
     bench = Bench(overrides, 'node_latency')
     log_dir, node = bench.log_dir, bench.node

@@ -144,7 +144,8 @@ def solve(
     least-risk search runs for at most ``LEAST_RISK_SECONDS`` (see :class:`Result`).
 
     A ``stop`` with a time limit (:func:`nco2_ros.stop.time_limit`) holds inside
-    iterations too: the solve first builds a plan by greedy insertion
+    iterations too: unless the method's first iteration surely fits (a small
+    graph, a long limit), the solve first builds a plan by greedy insertion
     (:mod:`nco2_ros.insertion`, milliseconds), then runs the method's phases
     that fit in the time left (cost samples and the heatmap, predicted from
     what this process measured; fewer samples when all would not fit), and
@@ -156,7 +157,7 @@ def solve(
     started = time.perf_counter()
     deadline = Deadline.of(stop, started)
     fallback = (greedy_insertion(problem, generator, params.evaluation_samples, deadline)
-                if deadline.bounded else None)
+                if _may_not_fit(problem, params, deadline) else None)
     if params.method in ('local', 'milp'):
         result = _search(problem, params, stop, generator, started, deadline, fallback)
     elif params.method == 'guided':
@@ -272,6 +273,20 @@ class _Pace:
 
 
 _PACE = _Pace()
+
+
+def _may_not_fit(problem: Problem, params: SolveParams, deadline: Deadline) -> bool:
+    """Whether the method's first iteration may not fit before ``deadline`` (predicted)."""
+    if not deadline.bounded:
+        return False
+    if params.method == 'milp':
+        return True  # HiGHS's run is the limit's own
+    edges = problem.num_vertices ** 2
+    first = _PACE.predict('samples', edges * params.num_samples)
+    if params.method in ('nco2', 'guided'):
+        first += _PACE.predict('heatmap', edges)
+    # A quarter of the share: walks, their checks and the first descent need time too.
+    return first > 0.25 * _PHASE_SHARE * deadline.left()
 
 
 def _affordable_samples(problem: Problem, wanted: int, deadline: Deadline, heatmap: bool = False,

@@ -241,10 +241,10 @@ def construct(
     # Rollouts are independent and their random numbers are drawn above, so slices of them
     # run on threads (the kernel releases the GIL) with the same result as one pass, and a
     # deadline can end the walk between slices.
+    workers = min(torch.get_num_threads(), m) if m * n * n >= _PARALLEL_WORK else 1
+
     def walk(first: int, last: int) -> None:
-        count = last - first
-        workers = min(torch.get_num_threads(), count) if count * n * n >= _PARALLEL_WORK else 1
-        if workers == 1:
+        if workers == 1 or last - first < workers:
             _walk_kernel(*arguments, first, last)
             return
         bounds = np.linspace(first, last, workers + 1).astype(np.int64)
@@ -257,7 +257,7 @@ def construct(
     else:
         if b != 1:
             raise ValueError(f'a walk with a deadline takes one instance, got {b}')
-        slice_size = max(1, math.ceil(m / _DEADLINE_SLICES))
+        slice_size = max(workers, math.ceil(m / _DEADLINE_SLICES))
         done = 0
         while done < m:
             walk(done, min(done + slice_size, m))

@@ -150,7 +150,7 @@ def test_parameters_are_validated_with_reasons(tmp_path):
     assert validate('energy_per_meter', 0.0) and validate('goal_x', math.nan)
     assert validate('seed', True)
     assert descriptor('p_f').floating_point_range[0].to_value == 1.0
-    assert descriptor('max_sites').integer_range[0].to_value == 1000
+    assert descriptor('max_sites').integer_range[0].to_value == 10000
     assert descriptor('method').additional_constraints == 'one of: guided, nco2, baseline'
     with pytest.raises(ValueError, match='p_f'):
         Settings.from_mapping({'p_f': 2.0})

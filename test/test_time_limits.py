@@ -98,10 +98,11 @@ def test_with_no_time_left_every_method_returns_a_checked_plan_without_sampling(
 
 
 @pytest.mark.parametrize('method', METHODS)
-def test_a_time_limit_gives_at_least_the_insertions_plan(method):
-    problem = random_problem(60, 5, budget=2.0, p_f=0.1)
+def test_a_short_limit_on_a_large_graph_gives_at_least_the_insertions_plan(method):
+    # 300 vertices, 0.1 s: the first iteration's samples alone would take ~0.4 s.
+    problem = random_problem(300, 5, budget=4.0, p_f=0.1)
     inserted, _ = greedy_insertion(problem, torch.Generator().manual_seed(0))
-    result = solve(problem, SolveParams(method=method), MaxRuntime(0.5), seed=0)
+    result = solve(problem, SolveParams(method=method), MaxRuntime(0.1), seed=0)
     assert result.meets_pf
     assert result.reward >= problem.path_reward(inserted) - 1e-9
 
@@ -137,3 +138,12 @@ def test_long_paths_take_uniformization_and_it_matches_the_matrix_exponential():
     assert costs._UNIFORMIZATION_MAX_STEPS < steps <= 0.5 * means.size ** 2  # the new range
     assert costs.hypoexponential_tail(means, times) == pytest.approx(
         costs._expm_tail(1.0 / means, times), abs=1e-9)
+
+
+def test_a_small_graph_with_a_long_limit_skips_the_insertion(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError('greedy insertion where the first iteration fits')
+
+    monkeypatch.setattr(sys.modules['nco2_ros.solve'], 'greedy_insertion', refuse)
+    problem = random_problem(20, 6, budget=2.0, p_f=0.1)
+    assert solve(problem, SolveParams(method='nco2'), MaxRuntime(5.0), seed=0).meets_pf

@@ -104,7 +104,7 @@ PARAMETERS: dict[str, Spec] = {
                           'robot pose is older; 0: off', 0.0, 3600.0, unit='s'),
     'default_reward': Spec(1.0, 'reward of a site whose marker text is not a number >= 0',
                            0.0, 1.0e6),
-    'max_sites': Spec(200, 'most unvisited sites planned over; more are refused', 1, 1000),
+    'max_sites': Spec(200, 'most unvisited sites planned over; more are refused', 1, 10000),
     'arrival_radius': Spec(1.0, 'a site this close to the robot counts as visited',
                            0.0, 100.0, unit='m'),
     'goal_x': Spec(0.0, 'goal (depot) x in the sites\' frame while no depot_pose arrived',

@@ -698,7 +698,7 @@ class PlannerNode(LifecycleNode):
             return
         # From when the graph was ready: a new map's grid and geodesics can take longer
         # than the whole limit, and the plan made on them would never be refined.
-        seconds = time_left(settings, job.prepared, result.runtime)
+        seconds = time_left(settings, job.prepared)
         if seconds <= 0.0:
             self._publish_status(job, OK, 'refined', 'no time left to refine', first,
                                  published=False)

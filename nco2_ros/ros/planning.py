@@ -293,12 +293,24 @@ class WhenSet:
         return self.event.is_set()
 
 
+FIRST_PLAN_SHARE = 0.5  # of planning_time_limit: the first plan's, the rest refines
+
+
 def plan_first(problem: Problem, settings: Settings) -> Plan:
-    """Return the fast plan: one baseline walk, or the heatmap without active search."""
+    """
+    Return the fast plan: one baseline walk, or the heatmap without active search.
+
+    Within half of ``planning_time_limit`` (when it is > 0): on a large graph the
+    cost samples and the heatmap do not fit, and the first plan is the greedy
+    insertion's (``nco2_ros.insertion``) or what a share of the samples gives.
+    """
     # guided starts from nco2's walk: its first plan is nco2's, as fast.
     method = 'nco2' if settings.method == 'guided' else settings.method
     params = _params(settings, method, 0)
-    return _solve(problem, params, MaxIterations(1), settings, 'first')
+    stop = MaxIterations(1)
+    if settings.planning_time_limit > 0.0:
+        stop = FirstOf(stop, MaxRuntime(FIRST_PLAN_SHARE * settings.planning_time_limit))
+    return _solve(problem, params, stop, settings, 'first')
 
 
 def plan_refined(
@@ -340,16 +352,15 @@ def _solve(problem, params, stop, settings, stage) -> Plan:
     return Plan(solve(problem, params, stop, seed=settings.seed), stage, params.method, '')
 
 
-def time_left(settings: Settings, since: float, first_duration: float) -> float:
+def time_left(settings: Settings, since: float) -> float:
     """
     Return the search time left to the refined plan, ``planning_time_limit`` after ``since``.
 
-    The refined solve predicts the heatmap again, checks the clock only between
-    iterations and ends with one more walk and its failure checks: about three
-    times what the first plan took (measured with 50 sites), kept in reserve.
+    A solve returns within its limit + max(10 ms, 10 %) (``benchmarks/time_limits.py``):
+    that much is kept in reserve.
     """
-    elapsed = time.monotonic() - since
-    return settings.planning_time_limit - elapsed - 3.0 * first_duration
+    remaining = settings.planning_time_limit - (time.monotonic() - since)
+    return (remaining - 0.010) / 1.1
 
 
 def warm_up(settings: Settings) -> Plan:
