@@ -355,19 +355,48 @@ def _two_opt(path: list[int], checker: _Checker) -> list[int]:
     if len(path) < 4 or not checker.problem.symmetric:
         return path
     shortened = np.array(path)
+    position = np.full(checker.problem.num_vertices, -1)
+    position[shortened] = np.arange(shortened.size)  # a loop's start: its last position
     while not checker.deadline.passed():
-        # Reversing shortened[i..j] swaps edges (i-1, i), (j, j+1) for (i-1, j), (i, j+1).
+        # Reversing shortened[a+1..b] swaps edges (a, a+1), (b, b+1) for (a, b), (a+1, b+1).
         before, after = shortened[:-1], shortened[1:]
-        gain = (d[before, after][:, None] + d[before, after][None, :]
-                - d[before[:, None], before[None, :]] - d[after[:, None], after[None, :]])
-        gain = np.triu(gain, 1)  # shape: (m, m), edge pairs a < b
-        a, b = np.unravel_index(gain.argmax(), gain.shape)
-        if gain[a, b] <= 1e-9 * checker.longest:
+        if checker.nearest is None:
+            gain = (d[before, after][:, None] + d[before, after][None, :]
+                    - d[before[:, None], before[None, :]] - d[after[:, None], after[None, :]])
+            gain = np.triu(gain, 1)  # shape: (m, m), edge pairs a < b
+            a, b = np.unravel_index(gain.argmax(), gain.shape)
+            best = gain[a, b]
+        else:
+            a, b, best = _near_two_opt(before, after, position, checker)
+        if best <= 1e-9 * checker.longest:
             break
         shortened[a + 1:b + 1] = shortened[a + 1:b + 1][::-1].copy()
+        position[shortened[a + 1:b + 1]] = np.arange(a + 1, b + 1)
     candidate = shortened.tolist()
     # A shorter path is almost always less risky; confirm rather than assume.
     return candidate if checker.feasible(candidate) else path
+
+
+def _near_two_opt(before, after, position, checker) -> tuple[int, int, float]:
+    """
+    Return ``(a, b, gain)``: the best reversal whose new edge (a, b) joins near neighbours.
+
+    O(m K) instead of the dense O(m^2): on large graphs a shortening reversal
+    almost always joins a vertex to one of its nearest.
+    """
+    d = checker.problem.distances
+    edges = before.size
+    near = checker.nearest[before]  # shape: (m, K)
+    a = np.repeat(np.arange(edges), near.shape[1])
+    b = position[near.ravel()]  # where each neighbour stands on the path (-1: not on it)
+    keep = (b > a) & (b < edges)
+    a, b = a[keep], b[keep]
+    if a.size == 0:
+        return 0, 0, 0.0
+    gain = (d[before[a], after[a]] + d[before[b], after[b]]
+            - d[before[a], before[b]] - d[after[a], after[b]])  # shape: (P,)
+    best = int(gain.argmax())
+    return int(a[best]), int(b[best]), float(gain[best])
 
 
 def _drop_add(path: list[int], checker: _Checker) -> list[int]:

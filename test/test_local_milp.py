@@ -226,3 +226,21 @@ def test_large_graphs_insert_near_the_path_and_stay_within_pf():
     found = local_search(problem, stop=MaxIterations(2), generator=torch.Generator())
     problem.check_path(found.path)
     assert found.failure.probability <= problem.p_f and len(found.path) > 20
+
+
+def test_two_opt_on_near_neighbours_undoes_a_crossing():
+    from nco2_ros.insertion import greedy_insertion
+    from nco2_ros.local_search import _Checker, _two_opt
+    from nco2_ros.stop import Deadline
+
+    problem = random_problem(700, seed=7, budget=6.0, p_f=0.1)
+    path, _ = greedy_insertion(problem, torch.Generator())
+    path = list(path)
+    crossed = path[:5] + path[5:15][::-1] + path[15:]  # two long edges: a crossing
+    checker = _Checker(problem, LocalSearchParams(screen='proxy'), torch.Generator(),
+                       Deadline())
+    assert checker.nearest is not None
+    shortened = _two_opt(crossed, checker)
+    assert sorted(shortened) == sorted(crossed)
+    length = lambda p: problem.path_distances(p).sum()  # noqa: E731
+    assert length(shortened) <= length(path) + 1e-9 < length(crossed)

@@ -128,7 +128,7 @@ def test_without_a_time_limit_no_insertion_runs(monkeypatch):
         assert result.meets_pf and not result.stats.construction
 
 
-def test_long_paths_take_uniformization_and_it_matches_the_matrix_exponential():
+def test_uniformization_matches_the_matrix_exponential_in_its_widened_range():
     from nco2_ros import costs
 
     means = np.random.default_rng(3).uniform(0.5, 1.5, 700)
@@ -136,7 +136,7 @@ def test_long_paths_take_uniformization_and_it_matches_the_matrix_exponential():
     times = np.array([means.sum() * 0.9, means.sum() * 1.1])
     steps = (1.0 / means).max() * times.max()
     assert costs._UNIFORMIZATION_MAX_STEPS < steps <= 0.5 * means.size ** 2  # the new range
-    assert costs.hypoexponential_tail(means, times) == pytest.approx(
+    assert costs._uniformized_tail(1.0 / means, times) == pytest.approx(
         costs._expm_tail(1.0 / means, times), abs=1e-9)
 
 
@@ -147,3 +147,32 @@ def test_a_small_graph_with_a_long_limit_skips_the_insertion(monkeypatch):
     monkeypatch.setattr(sys.modules['nco2_ros.solve'], 'greedy_insertion', refuse)
     problem = random_problem(20, 6, budget=2.0, p_f=0.1)
     assert solve(problem, SolveParams(method='nco2'), MaxRuntime(5.0), seed=0).meets_pf
+
+
+def test_the_laplace_inversion_matches_the_matrix_exponential_on_varied_paths():
+    from nco2_ros import costs
+
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for trial in range(24):
+        m = int(rng.integers(1, 250))
+        means = [rng.uniform(0.01, 2.0, m), rng.lognormal(0.0, 1.5, m),
+                 0.7 + rng.uniform(0.0, 1e-6, m), rng.lognormal(0.0, 3.0, m)][trial % 4]
+        total, spread = means.sum(), math.sqrt((means ** 2).sum())
+        times = np.concatenate([total + spread * np.array([-2.0, -1.0, 0.0, 1.0, 2.0, 4.0]),
+                                [total * 1e-3]])
+        times = times[times > 0.0]
+        got = costs._laplace_tail(means, times, costs._laplace_terms(means, times))
+        worst = max(worst, float(np.abs(got - costs._expm_tail(1.0 / means, times)).max()))
+    assert worst < 1e-8
+
+
+def test_a_long_stiff_path_is_inverted_fast_and_right():
+    from nco2_ros import costs
+
+    means = np.random.default_rng(2).uniform(0.002, 2.0, 1500)
+    budget = np.array([means.sum() * 1.05])
+    steps = (1.0 / means).max() * budget[0]
+    assert costs._LAPLACE_COST * costs._laplace_terms(means, budget) < steps  # takes Laplace
+    assert costs.hypoexponential_tail(means, budget) == pytest.approx(
+        costs._uniformized_tail(1.0 / means, budget), abs=1e-8)
