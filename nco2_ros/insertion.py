@@ -30,6 +30,7 @@ from nco2_ros.stop import Deadline
 
 _PROXY_CHUNK = 16  # vertices scored by the proxy at a time, best ratio first
 _RESCAN_EDGES = 16  # path edges each side of an insertion that its stale vertices rescan
+_INSERTING = 0.8  # share of a deadline's time the insertions may take
 
 
 def greedy_insertion(
@@ -43,13 +44,14 @@ def greedy_insertion(
 
     The path is the direct start-goal path when nothing else passes, and then it
     may break ``P_f`` (the caller's least-risk search takes over).  With a
-    ``deadline``, insertions stop halfway to it and the checks at it (the
-    longest prefix checked feasible by then is returned).
+    ``deadline``, insertions stop at ``_INSERTING`` of the way to it and the
+    checks at it (the longest prefix checked feasible by then is returned).
     """
     deadline = deadline or Deadline()
-    # Insertions stop halfway to the deadline: the exact checks of long paths need the rest.
-    inserting = Deadline(time.perf_counter() + 0.5 * deadline.left()) if deadline.bounded \
-        else deadline
+    # Insertions stop at _INSERTING of the time left: the exact checks need the rest (on
+    # a 2,000-edge path a check takes ~25 ms and the search for the prefix a handful).
+    inserting = Deadline(time.perf_counter() + _INSERTING * deadline.left()) \
+        if deadline.bounded else deadline
     moments = EdgeMoments(problem, generator)
     d = problem.distances
     start, goal = problem.start, problem.goal
