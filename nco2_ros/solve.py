@@ -30,6 +30,10 @@ LEAST_RISK_SECONDS = 0.5  # bound on the least-risk search when nothing meets p_
 # With a time limit, the N^2 S phases (cost samples, the heatmap) may take this share of the
 # time left; the rest goes to walks, re-checks and local search.
 _PHASE_SHARE = 0.5
+# guided: no heatmap when it would take more of the time left than this.  Its walk is a head
+# start for local search: at 5 s it paid at 200-500 sites (heatmap 12-19 % of the limit:
+# guided 1.13 / 1.02 x ILS) and cost at 1,000 (30 %: 0.97 x).
+_HEATMAP_SHARE = 0.25
 _MIN_SAMPLES = 8  # fewer cost samples per edge screen too coarsely to be worth a phase
 # HiGHS's presolve overruns its time limit by up to ~0.1 s on small models: a MILP needs
 # this much time left after building its model, or it is skipped.
@@ -461,6 +465,8 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     copies = 2 if screens_with_samples(problem, LocalSearchParams()) else 1
     samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True,
                                   copies=copies)
+    if _PACE.predict('heatmap', problem.num_vertices ** 2) > _HEATMAP_SHARE * deadline.left():
+        samples = None  # the head start would cost more of the time than it gives back
     weights, t_model = None, 0.0
     if samples is not None:
         batch, heatmap, t_model = _predicted_heatmap(problem, params, generator, samples)
