@@ -74,10 +74,10 @@ def greedy_insertion(
         best = np.argpartition(-ratio, _PROXY_CHUNK)[:_PROXY_CHUNK] \
             if ratio.size > _PROXY_CHUNK else np.arange(ratio.size)
         best = best[np.argsort(-ratio[best], kind='stable')]
-        chosen = _best_fit(unvisited[best], tail, head, sums, moments, problem.p_f)
+        chosen = _first_fit(unvisited[best], tail, head, sums, moments, problem.p_f)
         if chosen is None and ratio.size > _PROXY_CHUNK:
-            chosen = _best_fit(unvisited[np.argsort(-ratio, kind='stable')], tail, head, sums,
-                               moments, problem.p_f)
+            chosen = _first_fit(unvisited[np.argsort(-ratio, kind='stable')], tail, head, sums,
+                                moments, problem.p_f)
         if chosen is None:
             break
         vertex, sums = chosen
@@ -130,18 +130,33 @@ def greedy_insertion(
     return sequence[low], checked[low]
 
 
-def _best_fit(order, tail, head, sums, moments, p_f):
+def _first_fit(order, tail, head, sums, moments, p_f):
     """Return ``(vertex, path sums)`` of the first vertex in ``order`` the proxy admits."""
-    # The proxy costs a regularized gamma per vertex and budget quantile: chunk by chunk.
-    for first in range(0, order.size, _PROXY_CHUNK):
-        chunk = order[first:first + _PROXY_CHUNK]  # shape: (U',)
-        t, h = tail[chunk], head[chunk]
-        inserted = inserted_sums(moments, sums, t, chunk, h)  # each shape: (U',)
-        fits = np.flatnonzero(moments.tail(*inserted) <= p_f)
-        if fits.size:
-            best = int(fits[0])
-            return int(chunk[best]), [float(values[best]) for values in inserted]
-    return None
+    index, inserted = proxy_screen(moments, sums, order, tail[order], head[order], p_f, 1)
+    return (int(order[index[0]]), inserted[0]) if index.size else None
+
+
+def proxy_screen(moments: EdgeMoments, sums, vertices: np.ndarray, tails: np.ndarray,
+                 heads: np.ndarray, limit: float, wanted: int) -> tuple[np.ndarray, list]:
+    """
+    Return the first ``wanted`` candidates, in their order, that the moment proxy admits.
+
+    Candidate i inserts ``vertices[i]`` into the edge ``tails[i] -> heads[i]`` of a path
+    whose moment sums are ``sums``; it passes when the proxy failure is <= ``limit``.
+    Returns their indices and each one's moment sums after the insertion.
+    """
+    # The proxy costs a regularized gamma per candidate and budget quantile: chunk by
+    # chunk, best first, until enough pass.
+    passed, passed_sums = [], []
+    for first in range(0, vertices.size, _PROXY_CHUNK):
+        chunk = slice(first, first + _PROXY_CHUNK)
+        inserted = inserted_sums(moments, sums, tails[chunk], vertices[chunk], heads[chunk])
+        fits = np.flatnonzero(moments.tail(*inserted) <= limit)
+        passed.extend(first + fits)
+        passed_sums.extend([float(values[k]) for values in inserted] for k in fits)
+        if len(passed) >= wanted:
+            break
+    return np.asarray(passed[:wanted], dtype=np.int64), passed_sums[:wanted]
 
 
 def inserted_sums(moments: EdgeMoments, sums, tails, vertices, heads) -> list[np.ndarray]:

@@ -31,7 +31,7 @@ import torch
 
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability, FailureEstimate
-from nco2_ros.insertion import inserted_sums
+from nco2_ros.insertion import proxy_screen
 from nco2_ros.safest import EdgeMoments, least_risk_path
 from nco2_ros.stop import Deadline, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 
@@ -44,7 +44,6 @@ _PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart d
 # descent ends with a sweep that finds none (a refill per visited vertex without the cap).
 _DROP_TRIES = 10
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
-_PROXY_CHUNK = 16  # candidates the moment proxy screens at a time, best ratio first
 SCREENS = ('auto', 'samples', 'proxy')
 # Beyond this many vertices an insertion step scans only the nearest neighbours of the path
 # (the dense scan is O(N m) per step: 2.6 of a descent's 5.1 s at 2,000 sites).
@@ -130,22 +129,15 @@ class _Checker:
         Return the indices into ``unvisited`` worth an exact check, best ratio first.
 
         Inserting ``unvisited[i]`` between ``tails[i]`` and ``heads[i]`` adds ``added[i]``;
-        the moment proxy screens candidates a chunk at a time, best ratio first, until
-        enough pass.
+        the moment proxy screens them best ratio first until enough pass.
         """
         order = np.argsort(-self.problem.rewards[unvisited] / np.maximum(added, 1e-12),
                            kind='stable')
         nodes = np.asarray(path)
         sums = [float(v.sum()) for v in self.moments.edges(nodes[:-1], nodes[1:])]
-        passed = []
-        for first in range(0, order.size, _PROXY_CHUNK):
-            chunk = order[first:first + _PROXY_CHUNK]
-            inserted = inserted_sums(self.moments, sums, tails[chunk], unvisited[chunk],
-                                     heads[chunk])
-            passed.extend(chunk[self.moments.tail(*inserted) <= self.threshold])
-            if len(passed) >= _CHECKS_PER_STEP:
-                break
-        return np.asarray(passed, dtype=np.int64)
+        passed, _ = proxy_screen(self.moments, sums, unvisited[order], tails[order],
+                                 heads[order], self.threshold, _CHECKS_PER_STEP)
+        return order[passed]
 
     def failure(self, path: list[int]) -> FailureEstimate:
         key = tuple(path)
