@@ -258,9 +258,9 @@ class _Pace:
 
     A solve with a time limit predicts from these whether a phase fits (cost
     samples: per edge and sample; the heatmap: per edge; the MILP's model: per
-    edge and SAA sample).  The first values
-    were measured on the project's 2-core machine; every phase large enough
-    to time well moves them halfway to what it took.
+    edge and SAA sample).  The first values were measured on the project's
+    2-core machine; every phase large enough to time well moves them halfway to
+    what it took.
     """
 
     MEASURED = 100_000  # units below which a phase's time is mostly overhead
