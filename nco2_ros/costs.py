@@ -250,11 +250,13 @@ def _uniformized_tail(rates: np.ndarray, times: np.ndarray) -> np.ndarray:
     # Poisson(horizon) mass beyond this many jumps is below 1e-16.
     jumps = int(horizon.max() + 10.0 * math.sqrt(horizon.max()) + 40.0)
     alive = _alive_after_jumps(rates / uniform_rate, jumps)  # shape: (J,)
-    k = np.arange(alive.size)
+    # Nor is there mass below this many: budgets near each other share one short band of k.
+    fewest = max(int(horizon.min() - 10.0 * math.sqrt(horizon.min()) - 40.0), 0)
+    k = np.arange(fewest, max(alive.size, fewest))
     log_pmf = (k * np.log(np.maximum(horizon[:, None], 1e-300)) - horizon[:, None]
                - scipy.special.gammaln(k + 1.0))  # shape: (U, J)
     # Jumps past the kernel's early exit leave nothing alive: their terms are 0.
-    return (np.exp(log_pmf) @ alive).clip(0.0, 1.0)
+    return (np.exp(log_pmf) @ alive[fewest:]).clip(0.0, 1.0)
 
 
 @numba.njit(cache=True, nogil=True)
