@@ -44,7 +44,7 @@ import scipy.sparse
 from scipy.sparse.csgraph import dijkstra
 import yaml
 
-from nco2_ros.problem import Problem
+from nco2_ros.problem import euclidean_distances, Problem, with_first_moved
 
 LATTICE_NODES = 80_000  # target drivable lattice size on large maps
 _CONNECTOR_REACH = 2  # lattice steps around a point that its connectors may reach
@@ -496,7 +496,8 @@ class GeodesicCache:
     A map of new content (its ``digest``) or new grid settings rebuild the grid
     and drop the fields, while the same map republished as a new message keeps
     them; a new site costs one field; a robot that moved costs none (it is
-    joined to the fields of the sites and the goal by lookups).
+    joined to the fields of the sites and the goal by lookups).  Without a map,
+    :meth:`straight` keeps the last straight-line matrix the same way.
     """
 
     def __init__(self, max_fields: int = 500):  # ~1 MB a field at LATTICE_NODES
@@ -505,6 +506,25 @@ class GeodesicCache:
         self._grid: DrivableGrid | None = None
         self._fields: dict[tuple[float, float], tuple[Joint, SourceField | None]] = {}
         self.computed = 0  # fields computed so far (for tests and benchmarks)
+        self._straight: tuple[np.ndarray, np.ndarray] | None = None  # points, distances
+
+    def straight(self, points: np.ndarray) -> np.ndarray:
+        """
+        Return the straight-line distances of ``points`` (the robot first).
+
+        When only the robot moved since the last call, its row is all that is
+        computed (at 2,000 sites: 3 ms for a copy against 15-40 ms for every pair).
+        """
+        if self._straight is not None:
+            known, distances = self._straight
+            if known.shape == points.shape and np.array_equal(known[1:], points[1:]):
+                if not np.array_equal(known[0], points[0]):
+                    distances = with_first_moved(distances, points)
+                    self._straight = (points.copy(), distances)
+                return distances
+        distances = euclidean_distances(points)
+        self._straight = (points.copy(), distances)
+        return distances
 
     def grid(self, occupancy_map: OccupancyMap, settings: GridSettings) -> DrivableGrid:
         key = (occupancy_map.digest, settings)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-import functools
 from typing import Sequence
+import weakref
 
 import numpy as np
 import scipy.spatial.distance
@@ -13,6 +13,19 @@ from nco2_ros.costs import CostModel, ShiftedExponentialCost
 
 
 _TILE = 256  # Problem.symmetric compares tiles of this size
+# What is known of each frozen distance matrix alive ('valid', 'symmetric'): a problem copied
+# with another budget or allowance (dataclasses.replace) checks its N x N distances once.
+_KNOWN: dict[int, dict[str, bool]] = {}
+
+
+def _known(distances: np.ndarray) -> dict[str, bool]:
+    """Return what was found out about a frozen matrix so far (forgotten when it is freed)."""
+    key = id(distances)
+    facts = _KNOWN.get(key)
+    if facts is None:
+        facts = _KNOWN[key] = {}
+        weakref.finalize(distances, _KNOWN.pop, key, None)
+    return facts
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -61,10 +74,13 @@ class Problem:
         n = distances.shape[0]
         if n < 2:
             raise ValueError(f'a problem needs at least 2 vertices, got {n}')
-        if not np.all(np.isfinite(distances)) or np.any(distances < 0.0):
-            raise ValueError('distances must be finite and non-negative')
-        if np.any(np.diag(distances) != 0.0):
-            raise ValueError('distances must have a zero diagonal')
+        facts = _known(distances)
+        if not facts.get('valid'):
+            if not np.all(np.isfinite(distances)) or np.any(distances < 0.0):
+                raise ValueError('distances must be finite and non-negative')
+            if np.any(np.diag(distances) != 0.0):
+                raise ValueError('distances must have a zero diagonal')
+            facts['valid'] = True
         if rewards.shape != (n,):
             raise ValueError(f'rewards must have shape ({n},), got {rewards.shape}')
         if not np.all(np.isfinite(rewards)) or np.any(rewards < 0.0):
@@ -130,13 +146,17 @@ class Problem:
             name=name,
         )
 
-    @functools.cached_property
+    @property
     def symmetric(self) -> bool:
-        """Whether every edge is as long both ways (checked once, tile by tile)."""
-        d, n = self.distances, self.num_vertices
-        # Square tiles against their mirror: cache-friendly (one pass over d.T is ~8x slower).
-        return all(np.array_equal(d[i:i + _TILE, j:j + _TILE], d[j:j + _TILE, i:i + _TILE].T)
-                   for i in range(0, n, _TILE) for j in range(i, n, _TILE))
+        """Whether every edge is as long both ways (checked once per matrix, tile by tile)."""
+        facts = _known(self.distances)
+        if 'symmetric' not in facts:
+            d, n = self.distances, self.num_vertices
+            # Square tiles against their mirror: cache-friendly (a pass over d.T is ~8x slower).
+            facts['symmetric'] = all(
+                np.array_equal(d[i:i + _TILE, j:j + _TILE], d[j:j + _TILE, i:i + _TILE].T)
+                for i in range(0, n, _TILE) for j in range(i, n, _TILE))
+        return facts['symmetric']
 
     @property
     def num_vertices(self) -> int:
@@ -174,4 +194,23 @@ def euclidean_distances(points: np.ndarray) -> np.ndarray:
     """Pairwise Euclidean distances ``[N, 2] -> [N, N]``, read-only (no N x N x 2 temporary)."""
     distances = scipy.spatial.distance.cdist(points, points)
     distances.setflags(write=False)
+    # (a - b)^2 and (b - a)^2 are the same float: cdist's matrix is exactly symmetric.
+    _known(distances)['symmetric'] = True
     return distances
+
+
+def with_first_moved(distances: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """
+    Return Euclidean ``distances`` of ``points`` after the first point moved (the robot).
+
+    The other points must be the matrix's own: only the first row and column are
+    recomputed, and what was known of the matrix holds for the copy.
+    """
+    moved = distances.copy()
+    row = np.sqrt(((points - points[0]) ** 2).sum(-1))  # shape: (N,)
+    row[0] = 0.0
+    moved[0, :] = moved[:, 0] = row
+    moved.setflags(write=False)
+    if np.all(np.isfinite(row)):
+        _known(moved).update(_known(distances))
+    return moved

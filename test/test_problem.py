@@ -170,3 +170,33 @@ def test_a_frozen_distance_matrix_is_kept_not_copied_and_symmetry_is_known():
     assert skewed.distances is not writable and not skewed.symmetric
     writable[0, 2] = 9.0  # the caller's array is not the problem's
     assert skewed.distances[0, 2] == frozen[0, 2]
+
+
+def test_a_copy_with_another_budget_shares_the_checked_matrix(monkeypatch):
+    import dataclasses
+
+    problem = random_problem(30, 2, budget=2.0, p_f=0.1)
+    assert problem.symmetric
+    calls = []
+    monkeypatch.setattr(np, 'array_equal', lambda *a: calls.append(a) or True)
+    copy = dataclasses.replace(problem, budget=np.array([1.0, 1.5]), p_f=0.2)
+    assert copy.distances is problem.distances and copy.symmetric and not calls
+
+
+def test_a_moved_robot_gets_its_row_and_nothing_else():
+    from nco2_ros.grid import GeodesicCache
+    from nco2_ros.problem import with_first_moved
+
+    points = np.random.default_rng(1).uniform(-10, 10, (7, 2))
+    before = euclidean_distances(points)
+    points[0] += (0.3, -0.2)
+    moved = with_first_moved(before, points)
+    assert np.array_equal(moved, euclidean_distances(points)) and not moved.flags.writeable
+    assert Problem(moved, np.ones(7), 0, 6, 2.0, 0.1).symmetric
+    cache = GeodesicCache()
+    first = cache.straight(points)
+    assert cache.straight(points.copy()) is first  # nothing moved: the same matrix
+    points[0] += 1.0
+    assert np.array_equal(cache.straight(points), euclidean_distances(points))
+    points[3] += 1.0  # a site moved: every pair again
+    assert np.array_equal(cache.straight(points), euclidean_distances(points))
