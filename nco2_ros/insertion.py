@@ -19,6 +19,7 @@ Shapes: N vertices, U candidate vertices, m path edges.
 from __future__ import annotations
 
 import time
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -31,6 +32,7 @@ from nco2_ros.stop import Deadline
 _PROXY_CHUNK = 16  # vertices scored by the proxy at a time, best ratio first
 _RESCAN_EDGES = 16  # path edges each side of an insertion that its stale vertices rescan
 _INSERTING = 0.8  # share of a deadline's time the insertions may take
+_DROPPED_PROXY = 0.5  # of P_f: a repair drops vertices until the proxy is this far below
 
 
 def greedy_insertion(
@@ -38,6 +40,7 @@ def greedy_insertion(
     generator: torch.Generator,
     evaluation_samples: int = EVALUATION_SAMPLES,
     deadline: Deadline | None = None,
+    initial: Sequence[int] | None = None,
 ) -> tuple[tuple[int, ...], FailureEstimate]:
     """
     Return ``(path, failure)``: the longest exactly feasible prefix of greedy insertion.
@@ -46,6 +49,11 @@ def greedy_insertion(
     may break ``P_f`` (the caller's least-risk search takes over).  With a
     ``deadline``, insertions stop at ``_INSERTING`` of the way to it and the
     checks at it (the longest prefix checked feasible by then is returned).
+
+    ``initial`` (a start-goal path, e.g. the plan being followed) is where the
+    insertions start instead of the direct path; when it breaks ``P_f``, its
+    vertices of least reward per length saved are dropped instead, as few as the
+    exact check allows.
     """
     deadline = deadline or Deadline()
     # Insertions stop at _INSERTING of the time left: the exact checks need the rest (on
@@ -53,20 +61,52 @@ def greedy_insertion(
     inserting = Deadline(time.perf_counter() + _INSERTING * deadline.left()) \
         if deadline.bounded else deadline
     moments = EdgeMoments(problem, generator)
+    checked: dict[tuple[int, ...], FailureEstimate] = {}
+
+    def check(path: tuple[int, ...]) -> bool:
+        if path not in checked:
+            checked[path] = failure_probability(problem, path, generator, evaluation_samples)
+        return checked[path].probability <= problem.p_f
+
+    base = (problem.start, problem.goal) if initial is None else \
+        _repaired(problem, tuple(initial), moments, check, deadline)
+    if not check(base) or deadline.passed():
+        return base, checked[base]
+    sequence = _insertions(problem, base, moments, inserting,
+                           None if initial is None else checked[base].probability)
+
+    def feasible(index: int) -> bool:
+        return check(sequence[index])
+
+    index = _longest_feasible(len(sequence), feasible, len(sequence) - 1, deadline, low=0)
+    return sequence[index], checked[sequence[index]]
+
+
+def _insertions(problem: Problem, base: tuple[int, ...], moments: EdgeMoments,
+                inserting: Deadline, failure: float | None = None) -> list[tuple[int, ...]]:
+    """
+    Return greedy insertion's paths from ``base`` on, each one vertex longer.
+
+    With ``failure``, the exact failure of ``base``, the proxy is held to ``P_f``
+    corrected by its error there (on a long path the proxy is off by about as
+    much for one more vertex: fewer insertions that the exact check turns down).
+    """
     d = problem.distances
-    start, goal = problem.start, problem.goal
     free = problem.rewards > 0.0  # shape: (N,), the vertices worth inserting
-    free[[start, goal]] = False
+    free[list(base)] = False
     # Every vertex's cheapest insertion into the path, kept up to date edge by edge: an
     # insertion replaces one edge by two, so only vertices whose best edge it was rescan.
-    tail = np.full(len(free), start)  # shape: (N,)
-    head = np.full(len(free), goal)
+    tails, heads = np.array(base[:-1]), np.array(base[1:])
+    tail, head, added = _cheapest_edges(d, tails, heads)  # each shape: (N,)
     # Distances into b: a row when the graph is symmetric (a column is a strided read).
     into = (lambda b: d[b]) if problem.symmetric else (lambda b: d[:, b])
-    added = d[start, :] + into(goal) - d[start, goal]  # shape: (N,)
-    path = [start, goal]
-    sums = [float(value[0]) for value in moments.edges(np.array([start]), np.array([goal]))]
-    sequence = [tuple(path)]  # every insertion's path, each one vertex longer
+    path = list(base)
+    sums = [float(value.sum()) for value in moments.edges(tails, heads)]
+    limit = problem.p_f
+    if failure is not None:
+        proxy = float(moments.tail(*(np.array([value]) for value in sums))[0])
+        limit = max(problem.p_f + proxy - failure, 0.0)
+    sequence = [tuple(path)]
     while free.any() and not inserting.passed():
         unvisited = np.flatnonzero(free)  # shape: (U,)
         ratio = problem.rewards[unvisited] / np.maximum(added[unvisited], 1e-12)
@@ -74,10 +114,14 @@ def greedy_insertion(
         best = np.argpartition(-ratio, _PROXY_CHUNK)[:_PROXY_CHUNK] \
             if ratio.size > _PROXY_CHUNK else np.arange(ratio.size)
         best = best[np.argsort(-ratio[best], kind='stable')]
-        chosen = _first_fit(unvisited[best], tail, head, sums, moments, problem.p_f)
+        chosen = _first_fit(unvisited[best], tail, head, sums, moments, limit)
         if chosen is None and ratio.size > _PROXY_CHUNK:
-            chosen = _first_fit(unvisited[np.argsort(-ratio, kind='stable')], tail, head, sums,
-                                moments, problem.p_f)
+            # The proxy grows with the length added: when the shortest insertions fail, all
+            # do, and the end of the insertions costs one chunk instead of a screen of all.
+            shortest = np.argpartition(added[unvisited], _PROXY_CHUNK)[:_PROXY_CHUNK]
+            if _first_fit(unvisited[shortest], tail, head, sums, moments, limit):
+                chosen = _first_fit(unvisited[np.argsort(-ratio, kind='stable')], tail, head,
+                                    sums, moments, limit)
         if chosen is None:
             break
         vertex, sums = chosen
@@ -101,33 +145,104 @@ def greedy_insertion(
             through = d[a, :] + into(b) - d[a, b]  # shape: (N,)
             better = free & (through < added)
             tail[better], head[better], added[better] = a, b, through[better]
-    checked: dict[int, FailureEstimate] = {}
+    return sequence
+
+
+def _cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return each vertex's cheapest edge of a path to be inserted into, and its added length."""
+    n = d.shape[0]
+    tail, head, added = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n)
+    # Blocks of vertices keep the (edges, vertices) temporary small on long paths.
+    block = max(1, 4_000_000 // max(tails.size, 1))
+    for first in range(0, n, block):
+        columns = slice(first, first + block)
+        # shape: (m, block), inserting each vertex into each path edge
+        costs = d[tails, columns] + d[columns, heads].T - d[tails, heads][:, None]
+        position = costs.argmin(0)
+        tail[columns], head[columns] = tails[position], heads[position]
+        added[columns] = costs[position, np.arange(position.size)]
+    return tail, head, added
+
+
+def _repaired(problem: Problem, initial: tuple[int, ...], moments: EdgeMoments, check,
+              deadline: Deadline) -> tuple[int, ...]:
+    """
+    Return ``initial``, or it with the fewest drops the exact ``check`` admits.
+
+    Vertices go by least reward per length saved, the path's ends never; the
+    result is the direct path when no drop is few enough.
+    """
+    if len(initial) < 2 or initial[0] != problem.start or initial[-1] != problem.goal:
+        raise ValueError(f'initial path must run from start {problem.start} to goal '
+                         f'{problem.goal}, got {initial}')
+    if len(initial) == 2 or check(initial) or deadline.passed():
+        return initial
+    d, rewards = problem.distances, problem.rewards
+    path = list(initial)
+    sums = [value.sum() for value in moments.edges(np.array(path[:-1]), np.array(path[1:]))]
+    shrinking, proxies = [], []  # each path one vertex shorter than the one before
+    # Far below P_f the proxy is right: no need to drop (and check) further.
+    while len(path) > 2 and not deadline.passed():
+        inner = np.array(path[1:-1])
+        before, after = np.array(path[:-2]), np.array(path[2:])
+        saved = d[before, inner] + d[inner, after] - d[before, after]  # shape: (m - 1,)
+        k = int(np.argmin(rewards[inner] / np.maximum(saved, 1e-12)))
+        a, v, b = path[k], path[k + 1], path[k + 2]
+        into, out_of, bridge = (moments.edges(np.array([p]), np.array([q]))
+                                for p, q in ((a, v), (v, b), (a, b)))
+        sums = [total - x[0] - y[0] + z[0] for total, x, y, z in zip(sums, into, out_of, bridge)]
+        del path[k + 1]
+        shrinking.append(tuple(path))
+        proxies.append(moments.tail(*(np.array([value]) for value in sums))[0])
+        if proxies[-1] <= _DROPPED_PROXY * problem.p_f:
+            break
+    # Grown back from the most dropped: the longest feasible one has the fewest drops.
+    growing = shrinking[::-1]
+    admitted = np.flatnonzero(np.array(proxies[::-1]) <= problem.p_f)
 
     def feasible(index: int) -> bool:
-        checked[index] = failure_probability(problem, sequence[index], generator,
-                                             evaluation_samples)
-        return checked[index].probability <= problem.p_f
+        return check(growing[index])
 
-    # Longer prefixes are riskier almost always: gallop down from the longest (the proxy is
-    # nearly right, so the answer is near the end), then bisect; only checked prefixes are
-    # returned.  Past the deadline the longest prefix checked feasible stands.
-    if not feasible(0) or len(sequence) == 1:
-        return sequence[0], checked[0]
-    low, high = 0, len(sequence)  # the longest known feasible, the shortest known infeasible
+    guess = int(admitted[-1]) if admitted.size else 0
+    index = _longest_feasible(len(growing), feasible, guess, deadline)
+    return growing[index] if index >= 0 else (problem.start, problem.goal)
+
+
+def _longest_feasible(count: int, feasible, guess: int, deadline: Deadline,
+                      low: int = -1) -> int:
+    """
+    Return the index of the longest feasible path of ``count`` growing ones (-1: none).
+
+    Longer paths are riskier almost always: gallop from ``guess`` (the proxy's answer,
+    nearly right), then bisect; only checked paths are returned, ``low`` is known
+    feasible.  Past the deadline the longest one checked feasible stands.
+    """
+    high = count  # the shortest known infeasible
     gap = 1
-    while not deadline.passed() and len(sequence) - gap > low:
-        probe = len(sequence) - gap
+    probe = guess
+    if probe > low and not deadline.passed():
         if feasible(probe):
             low = probe
-            break
-        high, gap = probe, 2 * gap
+            while low + gap < high and not deadline.passed():  # longer ones, doubling
+                if not feasible(low + gap):
+                    high = low + gap
+                    break
+                low, gap = low + gap, 2 * gap
+        else:
+            high = probe
+            while high - gap > low and not deadline.passed():  # shorter ones, doubling
+                if feasible(high - gap):
+                    low = high - gap
+                    break
+                high, gap = high - gap, 2 * gap
     while high - low > 1 and not deadline.passed():
         middle = (low + high) // 2
         if feasible(middle):
             low = middle
         else:
             high = middle
-    return sequence[low], checked[low]
+    return low
 
 
 def _first_fit(order, tail, head, sums, moments, p_f):

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import functools
 import math
 import time
+from typing import Sequence
 
 import torch
 
@@ -126,6 +127,7 @@ def solve(
     params: SolveParams | None = None,
     stop: StoppingCriterion | None = None,
     seed: int | torch.Generator = 0,
+    initial: Sequence[int] | None = None,
 ) -> Result:
     """
     Plan a start-to-goal path for ``problem``.
@@ -155,13 +157,18 @@ def solve(
     what this process measured; fewer samples when all would not fit), and
     walks, re-checks and descents end when the limit passes.  The result is the
     better of the method's path and the insertion's (``stats.construction``).
+
+    ``initial`` (a start-to-goal path, e.g. the rest of the plan being followed)
+    is where that insertion starts, with any limit: its vertices of least reward
+    per length saved are dropped until it meets ``p_f``, then more are inserted.
+    A replan after a small change then costs milliseconds on any graph.
     """
     params = params or SolveParams()
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
     started = time.perf_counter()
     deadline = Deadline.of(stop, started)
-    fallback = (greedy_insertion(problem, generator, params.evaluation_samples, deadline)
-                if _may_not_fit(problem, params, deadline) else None)
+    fallback = (greedy_insertion(problem, generator, params.evaluation_samples, deadline, initial)
+                if initial is not None or _may_not_fit(problem, params, deadline) else None)
     if params.method in ('local', 'milp'):
         result = _search(problem, params, stop, generator, started, deadline, fallback)
     elif params.method == 'guided':

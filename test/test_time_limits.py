@@ -60,6 +60,49 @@ def test_greedy_insertion_returns_an_exactly_feasible_path(loop):
         assert problem.path_reward(path) > problem.path_reward((problem.start, problem.goal))
 
 
+def _replanned(problem, scale):
+    """Return ``problem`` with its budget scaled: a budget update of the same graph."""
+    return Problem(problem.distances, problem.rewards, problem.start, problem.goal,
+                   problem.budget * scale, problem.p_f)
+
+
+@pytest.mark.parametrize('scale', [0.9, 1.0, 1.1])
+def test_insertion_from_a_followed_plan_keeps_it_where_it_fits(scale):
+    problem = random_problem(200, 3, budget=4.0, p_f=0.1)
+    followed, _ = greedy_insertion(problem, torch.Generator().manual_seed(0))
+    update = _replanned(problem, scale)
+    path, failure = greedy_insertion(update, torch.Generator().manual_seed(0),
+                                     initial=followed)
+    update.check_path(path)
+    assert failure.probability == pytest.approx(
+        failure_probability(update, path, torch.Generator()).probability)
+    assert failure.probability <= update.p_f
+    if scale >= 1.0:  # it still fits: nothing dropped, the rest in its order
+        assert [v for v in path if v in followed] == list(followed)
+    else:  # the fewest drops (a dropped vertex may come back elsewhere)
+        assert len(set(followed) & set(path)) >= 0.8 * len(followed)
+    cold, _ = greedy_insertion(update, torch.Generator().manual_seed(0))
+    assert update.path_reward(path) >= 0.97 * update.path_reward(cold)
+
+
+def test_insertion_refuses_a_followed_plan_between_other_ends():
+    problem = random_problem(20, 0, budget=2.0, p_f=0.1)
+    with pytest.raises(ValueError, match='initial path must run from start'):
+        greedy_insertion(problem, torch.Generator(), initial=(1, 2, problem.goal))
+
+
+def test_a_solve_from_a_plan_is_no_worse_and_repeats_itself():
+    problem = random_problem(300, 7, budget=5.0, p_f=0.1)
+    followed, _ = greedy_insertion(problem, torch.Generator().manual_seed(0))
+    limit = FirstOf(MaxIterations(1), MaxRuntime(0.05))
+    for method in ('nco2', 'guided', 'local'):
+        result = solve(problem, SolveParams(method=method), limit, 1, initial=followed)
+        assert result.meets_pf and result.reward >= problem.path_reward(followed) - 1e-9
+    again = [solve(problem, SolveParams(method='local'), MaxIterations(1), 1, initial=followed)
+             for _ in range(2)]
+    assert again[0].path == again[1].path
+
+
 def test_greedy_insertion_with_no_time_left_returns_the_checked_direct_path():
     problem = random_problem(40, 1, budget=2.0, p_f=0.1)
     path, failure = greedy_insertion(problem, torch.Generator(), deadline=PASSED)
