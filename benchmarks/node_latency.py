@@ -2,8 +2,9 @@
 Latency of the planner node from a budget update to its first and its refined path.
 
 Starts the ``planner`` executable, publishes 50 sample sites (latched) and a
-robot pose, then ``--updates`` budget updates one after another; each waits
-for the refined plan of the one before, so every figure is one update's own.
+robot pose, then a first budget (the site set's first plan, reported apart)
+and ``--updates`` budget updates one after another; each waits for the
+refined plan of the one before, so every figure is one update's own.
 Measured in this process: publish of ``budget_samples`` to receipt of the
 first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 ``plan_status`` (target: within ``planning_time_limit``, 1 s).
@@ -67,8 +68,9 @@ def main() -> int:
         # A pose stream, as a localization node would publish it (best effort may lose one).
         node.create_timer(0.1, lambda: pose_pub.publish(pose))
         time.sleep(1.0)
-        first, refined, planning = [], [], []
-        for update in range(1, args.updates + 1):
+        first, refined, planning, preparation, inside = [], [], [], [], []
+        # Update 1 plans the site set from scratch; the others replan what the robot follows.
+        for update in range(1, args.updates + 2):
             budget = rng.normal(150.0, 5.0, size=args.samples)
             paths_before = len(bench.path_arrivals())
             sent = time.monotonic()
@@ -83,7 +85,10 @@ def main() -> int:
                 return 1
             first.append(bench.path_arrivals()[paths_before] - sent)
             refined.append(status('refined').monotonic - sent)
-            planning.append(float(status_values(status('first').message)['planning_time_s']))
+            values = status_values(status('first').message)
+            planning.append(float(values['planning_time_s']))
+            preparation.append(float(values['preparation_s']))
+            inside.append(float(values['latency_s']))
         ran = (status_values(status('first').message)['method'],
                status_values((status('refined') or status('first')).message)['method'])
     finally:
@@ -91,7 +96,12 @@ def main() -> int:
     print(f'{args.updates} budget updates, {args.sites} sites, {args.samples} budget samples, '
           f'method {args.method} (first plan ran {ran[0]}, refined {ran[1]}), planning_time_limit '
           f'{args.planning_time_limit:g} s, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
+    print(f'first budget -> first path on this site set: {first.pop(0) * 1e3:.1f} ms '
+          f'(first solve {planning.pop(0) * 1e3:.1f} ms); {args.updates} updates after it:')
+    refined.pop(0), preparation.pop(0), inside.pop(0)
     print(f'update -> first path:      {percentiles(first)}   (target p95 <= 100 ms)')
+    print(f'  in the node (trigger to status): {percentiles(inside)}')
+    print(f'  of which the graph:      {percentiles(preparation)}')
     print(f'  of which first solve:    {percentiles(planning)}')
     print(f'update -> refined status:  {percentiles(refined)}   '
           f'(target <= {args.planning_time_limit:g} s)')

@@ -232,6 +232,29 @@ def test_huge_budgets_and_rewards_are_planned_not_emptied(energy, energy_per_met
     assert plan.result.meets_pf and len(plan.result.path) == 5  # all three sites
 
 
+def test_a_replan_starts_from_the_plan_followed():
+    rng = np.random.default_rng(4)
+    entries = tuple((('s', i), (float(x), float(y), 0.0), float(rng.uniform(0.2, 1.0)))
+                    for i, (x, y) in enumerate(rng.uniform(-20.0, 20.0, (300, 2))))
+    settings = Settings.from_mapping({'max_sites': 1000})
+    risk = MissionRisk()
+    assert risk.followed_on(None) is None  # nothing followed yet
+
+    def request(energy):
+        return PlanRequest('map', (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), entries,
+                           np.full(20, energy * settings.energy_per_meter), settings)
+
+    layout = request(160.0).layout()
+    plan = plan_first(layout.problem, settings)
+    risk.follow(request(160.0), layout, plan.result, settings.p_f)
+    update = request(165.0)
+    layout = update.layout()
+    followed = risk.followed_on(layout)
+    assert layout.path_keys(followed) == layout.path_keys(plan.result.path)
+    again = plan_first(layout.problem, settings, followed)
+    assert again.result.meets_pf and again.result.reward >= plan.result.reward
+
+
 def test_the_mission_allowance_is_not_moved_by_a_map_glitch():
     occupancy_map, alleys = orchard_map(30.0, 24.0, 0.1, 4.0, 0.6, 3.0)
     entries = tuple((('s', i), (float(x), float(y), 0.0), 1.0)

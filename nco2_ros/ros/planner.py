@@ -682,7 +682,9 @@ class PlannerNode(LifecycleNode):
         if settings.risk_policy == 'mission':
             job.allowance, rest = self._risk.allowance(request, job.layout)
             problem = with_allowance(problem, job.allowance)
-        first = keep_rest(plan_first(problem, settings), problem, rest)
+        # The plan followed is where the search starts, also when a new mission begins.
+        initial = rest if rest is not None else self._risk.followed_on(job.layout)
+        first = keep_rest(plan_first(problem, settings, initial), problem, rest)
         self._log_fallback(first)
         result = first.result
         if not result.meets_pf:
@@ -703,7 +705,7 @@ class PlannerNode(LifecycleNode):
             self._publish_status(job, OK, 'refined', 'no time left to refine', first,
                                  published=False)
             return
-        refined = plan_refined(problem, settings, seconds, self._interrupt)
+        refined = plan_refined(problem, settings, seconds, self._interrupt, result.path)
         if self._interrupt.is_set():
             self._publish_status(job, OK, 'refined', 'superseded by newer data', refined,
                                  published=False)

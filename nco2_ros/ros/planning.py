@@ -26,7 +26,6 @@ from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Re
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
 from nco2_ros.policy import keeps_rest, RiskLedger
-from nco2_ros.problem import euclidean_distances
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import Settings
@@ -91,8 +90,9 @@ class PlanRequest:
             points = np.asarray(self.points(), dtype=np.float64)[:, :2]
             # Distances that overflow become inf, which Problem refuses with a clear message.
             with np.errstate(over='ignore'):
-                problem = Problem(euclidean_distances(points), rewards, 0, goal, self.budget,
-                                  settings.p_f, cost_model, service=self._service(goal + 1))
+                distances = (cache or GeodesicCache()).straight(points)
+                problem = Problem(distances, rewards, 0, goal, self.budget, settings.p_f,
+                                  cost_model, service=self._service(goal + 1))
             return Layout(self.sites, (), self.points(), problem)
         if self.occupancy_map is None:
             raise PlanRefused('distance_source is map but no map has been received yet',
@@ -225,11 +225,15 @@ class MissionRisk:
         allowance, continuing = self.ledger.allowance(
             settings.p_f, float(request.energy.mean()), lambda: self.rest_failure(request),
             settings.risk_margin, settings.max_plan_risk)
-        if not continuing:
-            return allowance, None
+        return allowance, self.followed_on(layout) if continuing else None
+
+    def followed_on(self, layout: Layout) -> tuple[int, ...] | None:
+        """Return the rest of the followed plan on ``layout``'s graph (None: nothing followed)."""
+        if self.layout is None:
+            return None
         vertex = {key: v for v, (key, _, _) in enumerate(layout.sites, start=1)}
         goal = layout.problem.num_vertices - 1
-        return allowance, (0, *(vertex[key] for key in self.followed if key in vertex), goal)
+        return (0, *(vertex[key] for key in self.followed if key in vertex), goal)
 
     def rest_failure(self, request: PlanRequest) -> float:
         """Return the failure of the followed rest on its own graph, from the robot, now."""
@@ -260,7 +264,7 @@ class MissionRisk:
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
     """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
-    if rest is None:
+    if rest is None or plan.result.path == rest:
         return plan
     failure = problem.cost_model.exceedance(problem.path_distances(rest),
                                             problem.path_budget(rest))
@@ -296,13 +300,15 @@ class WhenSet:
 FIRST_PLAN_SHARE = 0.5  # of planning_time_limit: the first plan's, the rest refines
 
 
-def plan_first(problem: Problem, settings: Settings) -> Plan:
+def plan_first(problem: Problem, settings: Settings, initial: tuple | None = None) -> Plan:
     """
     Return the fast plan: one baseline walk, or the heatmap without active search.
 
     Within half of ``planning_time_limit`` (when it is > 0): on a large graph the
     cost samples and the heatmap do not fit, and the first plan is the greedy
     insertion's (``nco2_ros.insertion``) or what a share of the samples gives.
+    ``initial`` (the rest of the plan followed) is where the insertion starts:
+    after a budget update it is repaired and extended in milliseconds.
     """
     # guided starts from nco2's walk: its first plan is nco2's, as fast.
     method = 'nco2' if settings.method == 'guided' else settings.method
@@ -310,19 +316,25 @@ def plan_first(problem: Problem, settings: Settings) -> Plan:
     stop = MaxIterations(1)
     if settings.planning_time_limit > 0.0:
         stop = FirstOf(stop, MaxRuntime(FIRST_PLAN_SHARE * settings.planning_time_limit))
-    return _solve(problem, params, stop, settings, 'first')
+    return _solve(problem, params, stop, settings, 'first', initial)
 
 
 def plan_refined(
     problem: Problem, settings: Settings, seconds: float, interrupt: threading.Event,
+    initial: tuple | None = None,
 ) -> Plan:
-    """Search for ``seconds`` at most (and ``active_search_iterations``), or until interrupted."""
+    """
+    Search for ``seconds`` at most (and ``active_search_iterations``), or until interrupted.
+
+    From ``initial`` (the first plan's path) when given: the search goes on from
+    where the plans before it got to.
+    """
     iterations = settings.active_search_iterations
     rules = [MaxRuntime(max(seconds, 0.0)), WhenSet(interrupt)]
     if settings.method in ('baseline', 'guided'):  # walks, local-search descents
         rules.append(MaxIterations(iterations))
     params = _params(settings, settings.method, iterations)
-    return _solve(problem, params, FirstOf(*rules), settings, 'refined')
+    return _solve(problem, params, FirstOf(*rules), settings, 'refined', initial)
 
 
 def _params(settings: Settings, method: str, iterations: int) -> SolveParams:
@@ -332,11 +344,11 @@ def _params(settings: Settings, method: str, iterations: int) -> SolveParams:
         model_path=settings.model_path or None)
 
 
-def _solve(problem, params, stop, settings, stage) -> Plan:
+def _solve(problem, params, stop, settings, stage, initial=None) -> Plan:
     if params.method in ('nco2', 'guided'):
         try:
-            return Plan(solve(problem, params, stop, seed=settings.seed), stage, params.method,
-                        '')
+            return Plan(solve(problem, params, stop, settings.seed, initial), stage,
+                        params.method, '')
         except ValueError as error:
             # The only ValueError of a validated problem is a missing or unreadable model.
             fallback = str(error)
@@ -347,9 +359,9 @@ def _solve(problem, params, stop, settings, stage) -> Plan:
                                   num_samples=params.num_samples)
         if stage == 'refined' and method == 'baseline':
             stop = FirstOf(stop, MaxIterations(max(settings.active_search_iterations, 1)))
-        return Plan(solve(problem, replacement, stop, seed=settings.seed), stage, method,
+        return Plan(solve(problem, replacement, stop, settings.seed, initial), stage, method,
                     fallback)
-    return Plan(solve(problem, params, stop, seed=settings.seed), stage, params.method, '')
+    return Plan(solve(problem, params, stop, settings.seed, initial), stage, params.method, '')
 
 
 def time_left(settings: Settings, since: float) -> float:
