@@ -50,11 +50,8 @@ Shapes: N vertices, M missions.
 
 from __future__ import annotations
 
-import concurrent.futures
 from dataclasses import dataclass, field
-import functools
 import math
-import multiprocessing
 import time
 from typing import Callable, Iterator, Sequence
 
@@ -66,6 +63,7 @@ from nco2_ros.costs import CostModel, MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.estimate import energy_spread, EnergyFilter
+from nco2_ros.parallel import map_cases
 from nco2_ros.policy import keeps_rest, RiskLedger, with_allowance
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
@@ -270,57 +268,33 @@ class _World:
 
 def simulate(problem: Problem, policy: str, missions: int, seed: int = 0,
              settings: MissionSettings | None = None,
-             progress: Callable[[int], None] | None = None, workers: int = 1) -> PolicySummary:
+             progress: Callable[[int], None] | None = None, workers: int = 1,
+             ray_address: str | None = None) -> PolicySummary:
     """
     Run ``missions`` missions of ``policy`` on ``problem``; mission m is the same world.
 
     With ``workers`` > 1 the missions run in that many processes (one torch thread
-    each); a mission depends only on its seed, so the outcomes are the serial ones.
+    each), with ``ray_address`` on a Ray cluster (``nco2_ros.parallel``); a mission
+    depends only on its seed, so the outcomes are the serial ones.
     """
     settings = settings or MissionSettings()
     parse_policy(policy)
     if missions < 1:
         raise ValueError(f'missions must be >= 1, got {missions}')
-    if workers < 1:
-        raise ValueError(f'workers must be >= 1, got {workers}')
-    if workers == 1:
-        outcomes = []
-        for m in range(missions):
-            outcomes.append(_mission(problem, policy, seed, settings, m))
-            if progress is not None:
-                progress(1)
-        return summarize(policy, outcomes)
-    task = functools.partial(_mission, problem, policy, seed, settings)
     outcomes = []
-    for outcome in _pool(workers).map(task, range(missions),
-                                      chunksize=max(1, missions // (8 * workers))):
+    for outcome in map_cases(mission_case,
+                             [(problem, policy, seed, settings, m) for m in range(missions)],
+                             workers, ray_address):
         outcomes.append(outcome)
         if progress is not None:
             progress(1)
     return summarize(policy, outcomes)
 
 
-@functools.lru_cache(maxsize=1)
-def _pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
-    """
-    Return this process's pool of ``workers`` processes, kept for later calls.
-
-    Starting a worker (spawn, imports, numba's kernels, the model) costs seconds:
-    a benchmark of many rows pays it once, not per row.
-    """
-    context = multiprocessing.get_context('spawn')  # torch and numba dislike fork
-    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
-                                                  initializer=_one_thread)
-
-
-def _mission(problem: Problem, policy: str, seed: int, settings: MissionSettings,
-             mission: int) -> MissionOutcome:
+def mission_case(case: tuple[Problem, str, int, MissionSettings, int]) -> MissionOutcome:
+    """Run mission m of ``(problem, policy, seed, settings, m)``: a case of ``map_cases``."""
+    problem, policy, seed, settings, mission = case
     return run_mission(problem, policy, _World(problem, seed, mission, settings), settings)
-
-
-def _one_thread() -> None:
-    """Let each worker process use one core: several torch threads each would stall."""
-    torch.set_num_threads(1)
 
 
 def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:

@@ -12,6 +12,7 @@ from typing import Sequence
 from tqdm import tqdm
 
 from nco2_ros.cli import OneLineParser, tsplib_problem
+from nco2_ros.parallel import add_arguments, check
 from nco2_ros.stop import MaxIterations
 
 PROG = 'nco2-mission'
@@ -103,8 +104,7 @@ def _parser() -> OneLineParser:
     parser.add_argument('--gauge-uncertainty', type=float, default=0.05,
                         help='--gauge-every: relative sd the planner spreads a reading by (the '
                              'node\'s energy_uncertainty)')
-    parser.add_argument('--workers', type=int, default=1,
-                        help='processes running missions in parallel (same results as one)')
+    add_arguments(parser)  # missions stop after one iteration per decision, not on a clock
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
     parser.add_argument('--markdown', type=Path, help='write a Markdown table here')
     parser.add_argument('--plot', type=Path, help='PNG: reward distribution, failure vs P_f')
@@ -128,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f'--missions must be >= 1, got {args.missions}')
         if args.workers < 1:
             raise ValueError(f'--workers must be >= 1, got {args.workers}')
+        check(args.workers, args.ray)
         problem = tsplib_problem(args)
         settings = MissionSettings(
             params=SolveParams(method=args.method, num_rollouts=args.rollouts,
@@ -146,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
                                                ('energy_kappa_sd', args.energy_kappa_sd))
                if value is not None})
-    except (OSError, ValueError) as error:
+    except (ImportError, OSError, ValueError) as error:
         message = str(error)
         # Name the flag, not the field.
         for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
@@ -164,7 +165,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in policies:
             bar.set_postfix_str(name)
             summaries.append(simulate(problem, name, args.missions, args.seed, settings,
-                                      progress=bar.update, workers=args.workers))
+                                      progress=bar.update, workers=args.workers,
+                                      ray_address=args.ray))
     rows = [summary.as_dict() for summary in summaries]
     if args.csv is not None:
         args.csv.parent.mkdir(parents=True, exist_ok=True)

@@ -130,6 +130,24 @@ def test_missions_in_parallel_are_the_serial_ones():
     assert parallel.outcomes == serial.outcomes
 
 
+def test_cli_missions_in_parallel_are_the_serial_ones(capsys, tsplib_dir, tmp_path):
+    common = ['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', '--method',
+              'baseline', '--rollouts', '20', '--missions', '6', '--policy',
+              'plan-once,risk-budget', '--json']
+    runs = []
+    for workers in ('1', '2'):
+        table = tmp_path / f'{workers}.md'
+        assert main([*common, '--workers', workers, '--markdown', str(table)]) == 0
+        rows = json.loads(capsys.readouterr().out)['policies']
+        for row in rows.values():
+            del row['decision_time_mean']  # a clock, not an outcome
+        # ms / decision, the table's last column, likewise
+        runs.append((rows, [line.rsplit('|', 2)[0] for line in table.read_text().splitlines()]))
+    assert runs[1] == runs[0]
+    assert main([*common, '--workers', '0']) == 2
+    assert '--workers must be >= 1' in capsys.readouterr().err
+
+
 def test_a_perfect_gauge_is_the_exact_residual_and_a_real_one_repeats():
     problem = small_problem(seed=2, n=12, budget=2.0, p_f=0.1)
     params = SolveParams(method='baseline', num_rollouts=20)
