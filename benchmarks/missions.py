@@ -12,9 +12,11 @@ start at 1000, away from the seeds the policy was tried on (0-3).  Every
 finished (case, policy) goes to ``records.jsonl`` at once; a rerun skips them.
 
     .venv/bin/python benchmarks/missions.py [--missions 1000] [--cases ...] [--seed S]
-        [--estimate-noise 0.05 [--fuse]] [--policies all|default] [--workers 2] [--quick]
+        [--estimate-noise 0.05 [--fuse]] [--policies all|default] [--workers 2]
+        [--ray local|auto|ADDRESS] [--quick]
 
-``--workers N`` runs each row's missions in N processes: the same numbers as one.
+``--workers N`` runs the missions in N processes, ``--ray`` on a Ray cluster: the same
+numbers as one (a row's ``seconds`` is then the wall time from the row before to its end).
 """
 
 import argparse
@@ -30,7 +32,8 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.generate import random_problem
-from nco2_ros.mission import MissionSettings, simulate
+from nco2_ros.mission import mission_case, MissionSettings, summarize
+from nco2_ros.parallel import add_arguments, check, map_cases
 from nco2_ros.ros.field_demo import field_problem, orchard
 from nco2_ros.stop import MaxIterations
 from nco2_ros.tsplib import benchmark_rewards, read_tsplib
@@ -74,8 +77,7 @@ def main() -> int:
     parser.add_argument('--cases', default='', help='comma-separated case names (default all)')
     parser.add_argument('--out', type=Path, default=OUT)
     parser.add_argument('--quick', action='store_true', help='one small case, 5 missions')
-    parser.add_argument('--workers', type=int, default=1,
-                        help='processes per row (same results as one)')
+    add_arguments(parser)  # missions stop after one iteration per decision, not on a clock
     parser.add_argument('--estimate-noise', type=float, default=0.0)
     parser.add_argument('--seed', type=int, default=SEED,
                         help='first mission seed (the instances stay those of the record)')
@@ -85,6 +87,10 @@ def main() -> int:
     parser.add_argument('--policies', choices=('all', 'default'), default='all',
                         help='default: only plan-once (nco2) and the node\'s default policy')
     args = parser.parse_args()
+    try:
+        check(args.workers, args.ray)
+    except (ImportError, ValueError) as error:
+        parser.error(str(error))
     torch.set_num_threads(1)
     table = cases()
     names = [n for n in args.cases.split(',') if n] or list(table)
@@ -105,31 +111,37 @@ def main() -> int:
     policies = [p for p in POLICIES if args.policies == 'all' or p == DEFAULT
                 or p[:2] == ('plan-once', 'nco2')]
     units = [(case, *policy) for case in names for policy in policies]
-    with tqdm(total=len(units), desc='cases x policies') as bar:
-        for case, policy, method, margin in units:
+    todo = [unit for unit in units if _key(*unit, args.missions, args.estimate_noise, args.fuse,
+                                           args.seed) not in done]
+    problems = {case: table[case]() for case in dict.fromkeys(unit[0] for unit in todo)}
+    settings_of = {unit: MissionSettings(params=SolveParams(method=unit[2]),
+                                         stop=MaxIterations(1),
+                                         estimate_noise=args.estimate_noise,
+                                         fuse_estimates=args.fuse, risk_margin=unit[3])
+                   for unit in todo}
+    # Every row's missions in one stream of cases: the workers never wait for a row to end.
+    outcomes = map_cases(mission_case, [(problems[unit[0]], unit[1], args.seed, settings, m)
+                                        for unit, settings in settings_of.items()
+                                        for m in range(args.missions)],
+                         args.workers, args.ray)
+    tick = time.perf_counter()
+    with tqdm(total=len(todo) * args.missions, desc='missions') as bar:
+        for case, policy, method, margin in todo:
             key = _key(case, policy, method, margin, args.missions, args.estimate_noise,
                        args.fuse, args.seed)
-            if key not in done:
-                problem = table[case]()
-                settings = MissionSettings(params=SolveParams(method=method),
-                                           stop=MaxIterations(1),
-                                           estimate_noise=args.estimate_noise,
-                                           fuse_estimates=args.fuse,
-                                           risk_margin=margin)
-                tick = time.perf_counter()
-                summary = simulate(problem, policy, args.missions, args.seed, settings,
-                                   workers=args.workers)
-                row = {'case': case, 'policy': policy, 'method': method, 'risk_margin': margin,
-                       'estimate_noise': args.estimate_noise, 'fuse_estimates': key[-2],
-                       'seed': args.seed,
-                       'p_f': problem.p_f,
-                       'seconds': time.perf_counter() - tick, **summary.as_dict()}
-                row['policy'], row['missions'] = policy, args.missions
-                done[key] = row
-                if not args.quick:
-                    with open(records, 'a') as handle:
-                        handle.write(json.dumps(row) + '\n')
-            bar.update()
+            summary = summarize(policy, [next(outcomes) for _ in range(args.missions)])
+            bar.update(args.missions)
+            now = time.perf_counter()
+            seconds, tick = now - tick, now
+            row = {'case': case, 'policy': policy, 'method': method, 'risk_margin': margin,
+                   'estimate_noise': args.estimate_noise, 'fuse_estimates': key[-2],
+                   'seed': args.seed, 'p_f': problems[case].p_f, 'seconds': seconds,
+                   'workers': args.workers, 'ray': args.ray, **summary.as_dict()}
+            row['policy'], row['missions'] = policy, args.missions
+            done[key] = row
+            if not args.quick:
+                with open(records, 'a') as handle:
+                    handle.write(json.dumps(row) + '\n')
     print(report([done[_key(c, p, m, r, args.missions, args.estimate_noise, args.fuse,
                             args.seed)] for c, p, m, r in units], names))
     return 0
