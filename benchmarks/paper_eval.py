@@ -3,6 +3,7 @@ Reproduce the paper's evaluation: Table I, the compliance, active-search and a28
 
     .venv/bin/python benchmarks/paper_eval.py [--quick] [--parts table,compliance,...]
                                               [--milp-time-limit S] [--runs N] [--out DIR]
+                                              [--workers N] [--ray local|auto|ADDRESS]
 
 Every finished unit of work (one method, instance, P_f and seed; one figure point) is
 appended to ``DIR/records.jsonl`` at once, so an interrupted run resumes where it stopped
@@ -10,6 +11,11 @@ appended to ``DIR/records.jsonl`` at once, so an interrupted run resumes where i
 ``table.csv``, ``table.md`` (with the paper's figures beside ours), ``compliance.png``,
 ``active_search.png`` and ``paths.png`` (plus their CSVs).  ``--quick`` runs a small
 version of everything (berlin52 only, short limits) in about a minute, for CI.
+
+``--workers N`` runs the units in N processes (one torch thread each), ``--ray`` on a Ray
+cluster; the records are those of a serial run, in its order, except for the units that
+stop on a clock (``local_ils``, ``milp``, ``milp_cold``), which share the cores, and the
+measured times.
 
 Methods: ``baseline`` (the paper's heuristic: best of 100 greedy paths), ``local`` (the
 practitioner's insertion + 2-opt + drop/add search, one descent), ``local_ils`` (the same,
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import os
 from pathlib import Path
@@ -39,6 +46,7 @@ import yaml
 from nco2_ros import MaxIterations, MaxRuntime, read_tsplib, solve, SolveParams
 from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.model import load_model, PAPER_WEIGHTS
+from nco2_ros.parallel import add_arguments, check, map_cases
 from nco2_ros.plotting import draw_path, plt
 from nco2_ros.risk import failure_probability
 from nco2_ros.search import active_search, BestFeasible
@@ -66,13 +74,21 @@ class Records:
                     self.done[record['key']] = record
         self.resumed = len(self.done)
 
-    def get(self, key: str, compute) -> dict:
-        if key not in self.done:
-            record = {'key': key, **compute()}
+    def run(self, jobs: dict, fn, args, desc: str) -> list[dict]:
+        """
+        Return the records of ``jobs`` (key -> ``fn``'s case), computing those not on record.
+
+        The missing ones run in parallel as ``args.workers`` and ``args.ray`` ask; each is
+        appended as soon as it and those before it are done, so a rerun resumes.
+        """
+        todo = [key for key in jobs if key not in self.done]
+        computed = map_cases(fn, [jobs[key] for key in todo], args.workers, args.ray)
+        for key, record in zip(todo, tqdm(computed, desc=desc, unit='run', total=len(todo))):
+            record = {'key': key, **record}
             with self.path.open('a') as handle:
                 handle.write(json.dumps(record) + '\n')
             self.done[key] = record
-        return self.done[key]
+        return [self.done[key] for key in jobs]
 
 
 def tsplib_problem(args, name, p_f):
@@ -81,7 +97,8 @@ def tsplib_problem(args, name, p_f):
                                PAPER['instances'][name]['budget'], p_f)
 
 
-def solve_record(problem, method, seed, args, nco2_time=None) -> dict:
+def solve_record(case) -> dict:
+    problem, method, seed, args, nco2_time = case
     if method == 'nco2':
         iterations = args.as_iters or PAPER['instances'][problem.name]['as_iterations']
         params, stop = SolveParams(active_search_iterations=iterations,
@@ -114,18 +131,28 @@ def table_part(args, records, out: Path) -> dict:
             'local_ils': args.runs, 'milp': args.milp_runs, 'milp_cold': args.milp_runs}
     units = [(name, p_f, method, seed) for name, p_f in cases for method in METHODS
              for seed in range(runs[method])]
-    results: dict[tuple, list[dict]] = {}
-    problems = {}
-    for name, p_f, method, seed in tqdm(units, desc='table', unit='run'):
-        problem = problems.setdefault((name, p_f), tsplib_problem(args, name, p_f))
-        key = f'table/{name}/{p_f}/{method}/{seed}'
+    problems = {case: tsplib_problem(args, *case) for case in cases}
+
+    def key(name, p_f, method, seed):
+        text = f'table/{name}/{p_f}/{method}/{seed}'
         if method.startswith('milp'):
-            key += f'/t{args.milp_time_limit:g}/q{args.milp_samples}'
-        nco2_time = None
-        if method == 'local_ils':
-            nco2_time = results[(name, p_f, 'nco2')][seed]['runtime']
-        record = records.get(key, lambda: solve_record(problem, method, seed, args, nco2_time))
-        results.setdefault((name, p_f, method), []).append(record)
+            text += f'/t{args.milp_time_limit:g}/q{args.milp_samples}'
+        return text
+
+    # local_ils runs for as long as nco2 took on its seed: after the nco2 runs are on record.
+    for methods in ([m for m in METHODS if m != 'local_ils'], ['local_ils']):
+        jobs = {}
+        for name, p_f, method, seed in units:
+            if method in methods:
+                nco2_time = None
+                if method == 'local_ils':
+                    nco2_time = records.done[key(name, p_f, 'nco2', seed)]['runtime']
+                jobs[key(name, p_f, method, seed)] = (problems[name, p_f], method, seed, args,
+                                                      nco2_time)
+        records.run(jobs, solve_record, args, 'table')
+    results: dict[tuple, list[dict]] = {}
+    for unit in units:
+        results.setdefault(unit[:3], []).append(records.done[key(*unit)])
 
     rows, lines = [], []
     header = ['instance', 'budget', 'P_f'] + [f'{m}_{col}' for m in METHODS
@@ -198,25 +225,40 @@ def table_part(args, records, out: Path) -> dict:
     return results
 
 
+@functools.lru_cache(maxsize=None)
+def model_of(path: str):
+    """Return the model of a weights file, loaded once per process."""
+    return load_model(path)
+
+
+@functools.lru_cache(maxsize=None)
+def dataset_of(spec):
+    """Return an evaluation dataset's problems, loaded once per process."""
+    return load_dataset(spec)
+
+
+def compliance_record(case) -> dict:
+    spec, index, num_samples, model_path = case
+    problem = dataset_of(spec)[index]
+    generator = torch.Generator().manual_seed(index)
+    batch = ProblemBatch.from_problems([problem], num_samples, generator)
+    with torch.no_grad():
+        heatmap = model_of(model_path).heatmap(batch)
+    rollouts = construct(batch, heatmap, 100, generator)
+    paths = {tuple(row[:length]) for row, length in
+             zip(rollouts.paths[0].tolist(), rollouts.lengths[0].tolist())}
+    return {'failures': [failure_probability(problem, p, generator).probability
+                         for p in sorted(paths)]}
+
+
 def compliance_part(args, records, out: Path) -> None:
-    model = load_model(args.model)
     specs = EVALUATION_DATASETS[:2]  # the N = 50 datasets, P_f 0.1 and 0.05
     units = [(spec, index, s) for spec in specs for index in range(args.compliance_graphs)
              for s in args.compliance_samples]
+    got = records.run({f'compliance/{spec.name}/{index}/{s}': (spec, index, s, args.model)
+                       for spec, index, s in units}, compliance_record, args, 'compliance')
     failures: dict[tuple, list[float]] = {}
-    for spec, index, num_samples in tqdm(units, desc='compliance', unit='walk'):
-        def compute(spec=spec, index=index, num_samples=num_samples):
-            problem = load_dataset(spec)[index]
-            generator = torch.Generator().manual_seed(index)
-            batch = ProblemBatch.from_problems([problem], num_samples, generator)
-            with torch.no_grad():
-                heatmap = model.heatmap(batch)
-            rollouts = construct(batch, heatmap, 100, generator)
-            paths = {tuple(row[:length]) for row, length in
-                     zip(rollouts.paths[0].tolist(), rollouts.lengths[0].tolist())}
-            return {'failures': [failure_probability(problem, p, generator).probability
-                                 for p in sorted(paths)]}
-        record = records.get(f'compliance/{spec.name}/{index}/{num_samples}', compute)
+    for (spec, _, num_samples), record in zip(units, got):
         failures.setdefault((spec.name, num_samples), []).extend(record['failures'])
 
     figure, axes = plt.subplots(figsize=(6, 4), dpi=120)
@@ -243,35 +285,35 @@ def compliance_part(args, records, out: Path) -> None:
                 f'Compliance: {args.compliance_graphs} graphs x 100 paths per point')
 
 
+def active_search_record(case) -> dict:
+    spec, index, checkpoints, model_path = case
+    problem = dataset_of(spec)[index]
+    generator = torch.Generator().manual_seed(index)
+    batch = ProblemBatch.from_problems([problem], 100, generator)
+    with torch.no_grad():
+        heatmap = model_of(model_path).heatmap(batch)
+    incumbent = BestFeasible(problem, generator, 10_000)
+    incumbent.offer(construct(batch, heatmap, 100, generator))
+    best = [incumbent.reward if incumbent.meets_pf else 0.0]
+
+    def record_best(progress):
+        if progress.iterations in checkpoints:
+            best.append(incumbent.reward if incumbent.meets_pf else 0.0)
+        return progress.iterations >= checkpoints[-1]
+
+    active_search(batch, heatmap, record_best, generator, incumbent=incumbent)
+    return {'best': best}
+
+
 def active_search_part(args, records, out: Path) -> None:
-    model = load_model(args.model)
     specs = EVALUATION_DATASETS[2:]  # the N = 100 datasets
     checkpoints = args.as_checkpoints
     curves = {}
     for spec in specs:
-        problems = load_dataset(spec)[:args.as_graphs]
-        rewards = []
-        for index, problem in enumerate(tqdm(problems, desc=f'active search {spec.name}',
-                                             unit='graph')):
-            def compute(problem=problem, index=index):
-                generator = torch.Generator().manual_seed(index)
-                batch = ProblemBatch.from_problems([problem], 100, generator)
-                with torch.no_grad():
-                    heatmap = model.heatmap(batch)
-                incumbent = BestFeasible(problem, generator, 10_000)
-                incumbent.offer(construct(batch, heatmap, 100, generator))
-                best = [incumbent.reward if incumbent.meets_pf else 0.0]
-
-                def record_best(progress):
-                    if progress.iterations in checkpoints:
-                        best.append(incumbent.reward if incumbent.meets_pf else 0.0)
-                    return progress.iterations >= checkpoints[-1]
-
-                active_search(batch, heatmap, record_best, generator, incumbent=incumbent)
-                return {'best': best}
-            key = f'active_search/{spec.name}/{index}/{"-".join(map(str, checkpoints))}'
-            rewards.append(records.get(key, compute)['best'])
-        curves[spec.name] = np.array(rewards).mean(0)
+        jobs = {f'active_search/{spec.name}/{index}/{"-".join(map(str, checkpoints))}':
+                (spec, index, checkpoints, args.model) for index in range(args.as_graphs)}
+        got = records.run(jobs, active_search_record, args, f'active search {spec.name}')
+        curves[spec.name] = np.array([record['best'] for record in got]).mean(0)
 
     iterations = [0, *checkpoints]
     figure, axes = plt.subplots(figsize=(6, 4), dpi=120)
@@ -341,10 +383,16 @@ def main() -> None:
     parser.add_argument('--tsplib', type=Path, default=TSPLIB)
     parser.add_argument('--quick', action='store_true',
                         help='berlin52, P_f 0.1, 1-2 runs, 5 s MILP, few graphs (CI smoke run)')
+    add_arguments(parser, timed='the times t and local_ils, milp and milp_cold, which stop '
+                                'on a clock (local_ils at nco2\'s time)')
     parser.add_argument('--out', type=Path, default=None,
                         help='output folder (default: benchmarks/results/paper_eval, '
                              'or runs/paper_eval_quick with --quick)')
     args = parser.parse_args()
+    try:
+        check(args.workers, args.ray)
+    except (ImportError, ValueError) as error:
+        parser.error(str(error))
     if args.quick:
         args.instances, args.pf, args.runs, args.baseline_runs = 'berlin52', '0.1', 1, 2
         args.milp_time_limit, args.as_iters = 5.0, 5
