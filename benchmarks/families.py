@@ -11,9 +11,17 @@ largest exact failure.  Every method is warmed up first and runs with one torch
 thread, as the node does.
 
     .venv/bin/python benchmarks/families.py [--models paper,default,PATH] [--sizes 50,100,200]
+        [--workers N] [--ray local|auto|ADDRESS]
+
+``--workers N`` runs one method on one graph per case in N processes (one torch thread
+each, warmed up as above), ``--ray`` on a Ray cluster: the baseline and nco2 columns are a
+serial run's; ``guided`` and ``local`` stop on a clock, and in parallel each gets the core
+its process gets beside the others (on this 2-core machine, one each, as one serial
+process has).
 """
 
 import argparse
+import functools
 import math
 from pathlib import Path
 import sys
@@ -25,6 +33,7 @@ from tqdm import tqdm
 from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
 from nco2_ros.generate import random_problem
 from nco2_ros.model import DEFAULT_WEIGHTS, PAPER_WEIGHTS
+from nco2_ros.parallel import add_arguments, check, map_cases
 from nco2_ros.solve import warm_up
 
 SEED = 5000
@@ -36,6 +45,32 @@ def geometric(ratios) -> float:
     return math.exp(float(np.mean(np.log(ratios))))
 
 
+@functools.lru_cache(maxsize=1)
+def warmed_up(models: tuple[tuple[str, str], ...]) -> None:
+    """Pay this process's one-time costs (compiled kernels, model loading), not a search's."""
+    for params in (SolveParams(method='baseline'), SolveParams(method='local'),
+                   *(SolveParams(method=method, model_path=path) for _, path in models
+                     for method in ('nco2', 'guided'))):
+        warm_up(params)
+
+
+def solve_case(case) -> tuple[float, float]:
+    """Return the reward and exact failure of one method on one graph."""
+    family, n, k, method, models = case
+    warmed_up(models)
+    problem = random_problem(n, np.random.default_rng([SEED, n, k]), budget=2.0, p_f=0.1,
+                             family=family)
+    runs = {'baseline': (SolveParams(method='baseline'), MaxIterations(1)),
+            'local': (SolveParams(method='local'), MaxRuntime(SECONDS[n]))}
+    for name, path in models:
+        runs[f'nco2[{name}]'] = (SolveParams(method='nco2', model_path=path), MaxIterations(1))
+        runs[f'guided[{name}]'] = (SolveParams(method='guided', model_path=path),
+                                   MaxRuntime(SECONDS[n]))
+    params, stop = runs[method]
+    result = solve(problem, params, stop, seed=k)
+    return result.reward, result.failure
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--models', default='paper,default',
@@ -43,7 +78,12 @@ def main() -> int:
                              'shipped nco2_pop.pt and the default model')
     parser.add_argument('--sizes', default='50,100,200')
     parser.add_argument('--instances', type=int, default=10)
+    add_arguments(parser, timed='guided and local, which stop on a clock')
     args = parser.parse_args()
+    try:
+        check(args.workers, args.ray)
+    except (ImportError, ValueError) as error:
+        parser.error(str(error))
     # One intra-op thread, as the node runs: with two, a busy core stalls every parallel op
     # of the model (a 20 ms heatmap took 0.8 s beside one other process).
     torch.set_num_threads(1)
@@ -54,29 +94,16 @@ def main() -> int:
     methods = ['baseline', *(f'nco2[{m}]' for m in models), *(f'guided[{m}]' for m in models),
                'local']
     guided = [f'guided[{m}]' for m in models]
+    units = [(f, n, k) for f in FAMILIES for n in sizes for k in range(args.instances)]
+    shared = tuple(models.items())
+    cases = [(family, n, k, method, shared) for family, n, k in units for method in methods]
     rewards: dict[tuple, list[float]] = {}
     worst = 0.0
-    units = [(f, n, k) for f in FAMILIES for n in sizes for k in range(args.instances)]
-    # A process's one-time costs (compiled kernels, model loading) are not search.
-    for params in (SolveParams(method='baseline'), SolveParams(method='local'),
-                   *(SolveParams(method=method, model_path=path) for path in models.values()
-                     for method in ('nco2', 'guided'))):
-        warm_up(params)
-    for family, n, k in tqdm(units, desc='instances'):
-        problem = random_problem(n, np.random.default_rng([SEED, n, k]), budget=2.0, p_f=0.1,
-                                 family=family)
-        runs = {'baseline': (SolveParams(method='baseline'), MaxIterations(1)),
-                'local': (SolveParams(method='local'), MaxRuntime(SECONDS[n]))}
-        for name, path in models.items():
-            runs[f'nco2[{name}]'] = (SolveParams(method='nco2', model_path=path),
-                                     MaxIterations(1))
-            runs[f'guided[{name}]'] = (SolveParams(method='guided', model_path=path),
-                                       MaxRuntime(SECONDS[n]))
-        for method in methods:
-            params, stop = runs[method]
-            result = solve(problem, params, stop, seed=k)
-            worst = max(worst, result.failure)
-            rewards.setdefault((family, n, method), []).append(result.reward)
+    for (family, n, _, method, _), (reward, failure) in zip(cases, tqdm(
+            map_cases(solve_case, cases, args.workers, args.ray), total=len(cases),
+            desc='graphs x methods')):
+        worst = max(worst, failure)
+        rewards.setdefault((family, n, method), []).append(reward)
     print(f'{args.instances} graphs per family and size (seeds from {SEED}), budget 2, P_f 0.1; '
           'guided and local (ILS) at equal MaxRuntime ' +
           ', '.join(f'{SECONDS[n]:g} s (N {n})' for n in sizes))
