@@ -12,10 +12,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_quick(out):
+def run_quick(out, *extra):
     env = {**os.environ, 'TQDM_DISABLE': '1'}
     return subprocess.run([sys.executable, str(REPO / 'benchmarks' / 'paper_eval.py'), '--quick',
-                           '--out', str(out)], capture_output=True, text=True, env=env,
+                           '--out', str(out), *extra], capture_output=True, text=True, env=env,
                           timeout=300)
 
 
@@ -41,6 +41,22 @@ def test_quick_mode_writes_the_table_and_the_figures(quick_run):
         assert (out / figure).read_bytes()[:4] == b'\x89PNG'
     with (out / 'compliance.csv').open() as handle:
         assert {int(r['S']) for r in csv.DictReader(handle)} == {10, 100}
+
+
+def test_units_in_parallel_are_the_serial_ones_but_for_the_clocks(quick_run, tmp_path):
+    out, _ = quick_run
+    done = run_quick(tmp_path, '--workers', '2')
+    assert done.returncode == 0, done.stderr[-2000:]
+    timed = ('/local_ils/', '/milp/', '/milp_cold/')  # MaxRuntime: they share the cores
+    clocks = {'runtime', 't_model', 't_as', 't_path', 't_first', 't_best'}
+
+    def outcomes(folder):
+        lines = (folder / 'records.jsonl').read_text().splitlines()
+        records = [json.loads(line) for line in lines]
+        return [{k: v for k, v in r.items() if k not in clocks}
+                if not any(t in r['key'] for t in timed) else r['key'] for r in records]
+
+    assert outcomes(tmp_path) == outcomes(out)
 
 
 def test_an_interrupted_run_resumes_without_redoing_finished_units(quick_run):
