@@ -12,10 +12,13 @@ site-set changes (target <= 1 s after the trigger), then budget updates with a
 moving robot (target: first path p95 <= 50 ms).  Warehouse node: the executable
 on the warehouse map with 100 sites: the map-triggered plan is refined within
 ``planning_time_limit`` after the map's preparation, the same map republished is
-not replanned, one changed cell is.
+not replanned, one changed cell is.  Field node: as the node part on a 100 m x
+100 m orchard with 2,000 sites (fields bounded to each site's neighbours and
+hubs, ``nco2_ros.grid.GeodesicCache``; targets: first path <= 2 s, budget
+updates p95 <= 100 ms).
 
     .venv/bin/python benchmarks/map_geodesics.py [--updates 30]
-        [--parts library,warehouse,node,warehouse_node]
+        [--parts library,warehouse,node,warehouse_node,field_node]
 """
 
 import argparse
@@ -168,9 +171,9 @@ def markers(sites, ns):
     return MarkerArray(markers=items)
 
 
-def node(updates):
+def node(updates, width=60.0, height=50.0, count=50, first_target=1000, update_target=50):
     overrides = ['distance_source:=map', 'robot_radius:=0.3', f'goal_x:={DEPOT[0]}',
-                 f'goal_y:={DEPOT[1]}', 'energy_per_meter:=1.0']
+                 f'goal_y:={DEPOT[1]}', 'energy_per_meter:=1.0', f'max_sites:={max(count, 200)}']
     bench = Bench(overrides, 'map_geodesics')
     log_dir, tester, recorder = bench.log_dir, bench.node, bench.recorder
     map_pub = bench.publisher(OccupancyGrid, 'map', LATCHED)
@@ -178,7 +181,7 @@ def node(updates):
     pose_pub = bench.publisher(PoseStamped, 'robot_pose', POSE_QOS)
     budget_pub = bench.publisher(Float64MultiArray, 'budget_samples', BUDGET_QOS)
     rng = np.random.default_rng(1)
-    occupancy_map, sites = field(60.0, 50.0, 50)
+    occupancy_map, sites = field(width, height, count)
     pose = PoseStamped()
     pose.header.frame_id = 'map'
     pose.pose.position.x, pose.pose.position.y = ROBOT
@@ -227,7 +230,7 @@ def node(updates):
             paths_before = len(bench.path_arrivals())
             sent = time.monotonic()
             sites_pub.publish(markers(orchard_sites(
-                np.arange(2.0, 60.0, 4.0), 50, 50.0, HEADLAND, seed=10 + change), 'site'))
+                np.arange(2.0, width, 4.0), count, height, HEADLAND, seed=10 + change), 'site'))
             after_sites.append(planned_after(sent, paths_before, update, 'sample_sites'))
         first, solving = [], []
         for _ in tqdm(range(updates), desc='budget updates', leave=False):
@@ -239,17 +242,19 @@ def node(updates):
         status = settled(lambda s: s['stage'] == 'first' and s['budget_updates'] == str(update))
     finally:
         bench.close()
-    print(f'node: 60 x 50 m orchard at 0.1 m ({occupancy_map.occupancy.size} cells), 50 sites, '
-          f'method {status["method"]}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
+    print(f'node: {width:g} x {height:g} m orchard at 0.1 m ({occupancy_map.occupancy.size} '
+          f'cells), {count} sites, method {status["method"]}, {os.cpu_count()} CPUs, load '
+          f'{os.getloadavg()[0]:.1f}')
     print('first path = arrival of the serialized path at a subscriber (in brackets: after '
           'this Python tester turned it into a message)')
     print(f'map arrives -> first path:           {after_map[0][0] * 1e3:7.1f} ms   '
-          f'[{after_map[0][1] * 1e3:.1f}]   (target <= 1000 ms)')
+          f'[{after_map[0][1] * 1e3:.1f}]   (target <= {first_target} ms)')
     print(f'site-set change -> first path (x3):  '
           f'{", ".join(f"{t * 1e3:.1f}" for t, _ in after_sites)} ms   [' +
-          ', '.join(f'{t * 1e3:.1f}' for _, t in after_sites) + ']   (target <= 1000 ms)')
+          ", ".join(f"{t * 1e3:.1f}" for _, t in after_sites)
+          + f"]   (target <= {first_target} ms)")
     print(f'budget update, robot moved -> first path ({updates}): '
-          f'{percentiles([t for t, _ in first])}   (target p95 <= 50 ms)')
+          f'{percentiles([t for t, _ in first])}   (target p95 <= {update_target} ms)')
     print(f'  as a message in this tester:        {percentiles([t for _, t in first])}')
     print(f'  of which first solve:               {percentiles(solving)}')
     print(f'last plan: {status["sites_planned"]} sites, route {status["route_length_m"]} m, '
@@ -337,7 +342,8 @@ def warehouse_node(count=100, limit=1.0):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--updates', type=int, default=30)
-    parser.add_argument('--parts', default='library,warehouse,node,warehouse_node')
+    parser.add_argument('--parts',
+                        default='library,warehouse,node,warehouse_node,field_node')
     args = parser.parse_args()
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
@@ -347,6 +353,8 @@ def main() -> int:
     if 'warehouse' in parts:
         warehouse()
     if 'node' in parts and node(args.updates):
+        return 1
+    if 'field_node' in parts and node(args.updates, 100.0, 100.0, 2000, 2000, 100):
         return 1
     if 'warehouse_node' in parts:
         return warehouse_node()

@@ -34,21 +34,31 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 import hashlib
+import heapq
 import math
 from pathlib import Path
 
+import numba
 import numpy as np
 from PIL import Image
 import scipy.ndimage
 import scipy.sparse
+import scipy.spatial
 from scipy.sparse.csgraph import dijkstra
 import yaml
 
-from nco2_ros.problem import euclidean_distances, Problem, with_first_moved
+from nco2_ros.problem import euclidean_distances, Problem, with_first_moved, with_first_row
 
 LATTICE_NODES = 80_000  # target drivable lattice size on large maps
 _CONNECTOR_REACH = 2  # lattice steps around a point that its connectors may reach
 SHORT_LEG = 2.0  # meters: points this close are joined straight when nothing is in between
+_JOIN_SLACK = 2 * _CONNECTOR_REACH  # lattice steps a point's connectors add to a route, at most
+DENSE_FIELDS = 200  # up to this many sites, every site's field covers the whole lattice
+CANDIDATES = 16  # beyond, each site's field reaches at least this many others (if it can)
+HUBS = 8  # sites spread over the map that get whole fields too, with the goal
+_DETOUR = 2.0  # a field first searches this many times the crow's way to its CANDIDATES-th
+_FURTHER = 3.0  # and this much further when that reached fewer
+_MAX_BOUNDED = 20_000  # bounded fields cached (~50 kB each on a 100 x 100 m map)
 
 
 class MapError(ValueError):
@@ -220,6 +230,9 @@ class DrivableGrid:
                            f'{settings.robot_radius} m')
         # For each cell, the nearest drivable cell (for snapping points out of obstacles).
         _, self._nearest = scipy.ndimage.distance_transform_edt(~self.free, return_indices=True)
+        # Blocked cells summed over every box from the origin: any box checked in O(1).
+        self._blocked = np.zeros((height + 1, width + 1), dtype=np.int64)
+        self._blocked[1:, 1:] = np.cumsum(np.cumsum(~self.free, axis=0), axis=1)
         self.block = max(1, math.ceil(math.sqrt(self.free.sum() / LATTICE_NODES)))
         self._build_lattice()
 
@@ -256,6 +269,15 @@ class DrivableGrid:
                                                                   else 1.0)))
         self._lattice_edges = (np.concatenate(tails), np.concatenate(heads),
                                np.concatenate(lengths))
+
+    @cached_property
+    def _lattice(self) -> scipy.sparse.csr_matrix:
+        """Return the lattice as an undirected graph: shape (L, L)."""
+        tails, heads, lengths = self._lattice_edges
+        return scipy.sparse.csr_matrix(
+            (np.concatenate([lengths, lengths]),
+             (np.concatenate([tails, heads]), np.concatenate([heads, tails]))),
+            shape=(self.num_nodes, self.num_nodes))
 
     def cell_of(self, point) -> tuple[int, int] | None:
         """Grid cell (row, col) containing a world point, or None outside the map."""
@@ -298,12 +320,11 @@ class DrivableGrid:
         rows, cols = self.node_of.shape
         r0, r1 = max(row - _CONNECTOR_REACH + 1, 0), min(row + _CONNECTOR_REACH + 1, rows)
         c0, c1 = max(col - _CONNECTOR_REACH + 1, 0), min(col + _CONNECTOR_REACH + 1, cols)
-        nodes, lengths = [], []
-        for node in self.node_of[r0:r1, c0:c1].ravel():
-            if node >= 0 and self.box_free(xy, self.node_xy[node]):
-                nodes.append(node)
-                lengths.append(float(np.hypot(*(self.node_xy[node] - xy))))
-        return np.array(nodes, dtype=np.int64), np.array(lengths)
+        nodes = self.node_of[r0:r1, c0:c1].ravel()
+        nodes = nodes[nodes >= 0]
+        ends = self.node_xy[nodes]  # shape: (c, 2)
+        nodes = nodes[self.boxes_free(np.broadcast_to(xy, ends.shape), ends)]
+        return nodes, np.hypot(*(self.node_xy[nodes] - xy).T)
 
     @property
     def straight_reach(self) -> float:
@@ -312,12 +333,19 @@ class DrivableGrid:
 
     def box_free(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether every cell the axis-aligned box of segment a-b touches is drivable."""
-        low = np.floor((np.minimum(a, b) - self.origin) / self.resolution).astype(int)
-        high = np.floor((np.maximum(a, b) - self.origin) / self.resolution).astype(int)
+        return bool(self.boxes_free(np.asarray(a)[None], np.asarray(b)[None])[0])
+
+    def boxes_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """:meth:`box_free` of many segments ``a[i]-b[i]``: shapes (K, 2) -> (K,)."""
+        low = np.floor((np.minimum(a, b) - self.origin) / self.resolution).astype(np.int64)
+        high = np.floor((np.maximum(a, b) - self.origin) / self.resolution).astype(np.int64) + 1
         height, width = self.free.shape
-        if low.min() < 0 or high[0] >= width or high[1] >= height:
-            return False
-        return bool(self.free[low[1]:high[1] + 1, low[0]:high[0] + 1].all())
+        inside = (low.min(1) >= 0) & (high[:, 0] <= width) & (high[:, 1] <= height)
+        low, high = (np.clip(corner, 0, [width, height]) for corner in (low, high))
+        s = self._blocked
+        blocked = (s[high[:, 1], high[:, 0]] - s[low[:, 1], high[:, 0]]
+                   - s[high[:, 1], low[:, 0]] + s[low[:, 1], low[:, 0]])
+        return inside & (blocked == 0)
 
     def join(self, point) -> Joint:
         """Place a point on the drivable grid and find its connectors to the lattice."""
@@ -329,41 +357,112 @@ class DrivableGrid:
             note = (note + '; ' if note else '') + 'no free straight way onto the lattice'
         return Joint(snapped, nodes, lengths, note)
 
-    def fields(self, joints: list[Joint]) -> list[SourceField | None]:
+    def fields(self, joints: list[Joint], reach: np.ndarray | None = None
+               ) -> list[SourceField | None]:
         """
         One distance field per joined point (None where it cannot be placed).
 
         Each source is an extra node with edges *out* onto the lattice only, so no
         search passes through another source and each field depends on its own
-        point alone (the node caches them per site).  One batched Dijkstra.
+        point alone (the node caches them per site).  Batched Dijkstras.  With
+        ``reach`` (meters, one per joint; inf: everywhere) a search stops there
+        and its field keeps the nodes it reached only: a few thousand instead
+        of the lattice, for fields that need to reach their neighbours only.
         """
         placed = [m for m, joint in enumerate(joints) if joint.reachable]
         fields: list[SourceField | None] = [None] * len(joints)
         if not placed:
             return fields
-        lattice_tails, lattice_heads, lattice_lengths = self._lattice_edges
-        tails = [lattice_tails, lattice_heads]
-        heads = [lattice_heads, lattice_tails]
-        lengths = [lattice_lengths, lattice_lengths]
-        for offset, m in enumerate(placed):
-            tails.append(np.full(joints[m].nodes.size, self.num_nodes + offset))
-            heads.append(joints[m].nodes)
-            lengths.append(joints[m].lengths)
-        size = self.num_nodes + len(placed)
-        graph = scipy.sparse.csr_matrix(
-            (np.concatenate(lengths), (np.concatenate(tails), np.concatenate(heads))),
-            shape=(size, size))
-        distance, predecessor = dijkstra(graph, directed=True,
-                                         indices=self.num_nodes + np.arange(len(placed)),
-                                         return_predecessors=True)
-        for offset, m in enumerate(placed):
-            row = predecessor[offset, :self.num_nodes].astype(np.int32)
-            row[row >= self.num_nodes] = _FROM_SOURCE
-            fields[m] = SourceField(joints[m].position, distance[offset, :self.num_nodes], row)
+        reach = np.full(len(joints), np.inf) if reach is None else np.asarray(reach, float)
+        whole = [m for m in placed if math.isinf(reach[m])]
+        if whole:
+            lattice_tails, lattice_heads, lattice_lengths = self._lattice_edges
+            sizes = [joints[m].nodes.size for m in whole]
+            tails = [lattice_tails, lattice_heads,
+                     np.repeat(self.num_nodes + np.arange(len(whole)), sizes)]
+            heads = [lattice_heads, lattice_tails, *(joints[m].nodes for m in whole)]
+            lengths = [lattice_lengths, lattice_lengths, *(joints[m].lengths for m in whole)]
+            size = self.num_nodes + len(whole)
+            graph = scipy.sparse.csr_matrix(
+                (np.concatenate(lengths), (np.concatenate(tails), np.concatenate(heads))),
+                shape=(size, size))
+            # SciPy's rows are dense (B, L + M): a batch is kept to ~64 MB.
+            batch = max(1, (64 << 20) // (12 * size))
+            for first in range(0, len(whole), batch):
+                offsets = np.arange(first, min(first + batch, len(whole)))
+                distance, predecessor = dijkstra(graph, directed=True,
+                                                 indices=self.num_nodes + offsets,
+                                                 return_predecessors=True)
+                for row, offset in enumerate(offsets):
+                    previous = predecessor[row, :self.num_nodes].astype(np.int32)
+                    previous[previous >= self.num_nodes] = _FROM_SOURCE
+                    fields[whole[offset]] = SourceField(
+                        joints[whole[offset]].position, distance[row, :self.num_nodes],
+                        previous)
+        # A bounded search settles a few hundred nodes: a dense row per source would cost
+        # more than the search (SciPy's limit still fills all L), so these run here.
+        lattice = self._lattice
+        scratch = np.full(self.num_nodes, np.inf)
+        for m in placed:
+            if math.isinf(reach[m]):
+                continue
+            nodes, lengths, previous = _bounded_search(
+                lattice.indptr, lattice.indices, lattice.data, joints[m].nodes,
+                joints[m].lengths, float(reach[m]), scratch)
+            fields[m] = SourceField(joints[m].position, lengths, previous, nodes,
+                                    float(reach[m]))
         return fields
 
 
 _FROM_SOURCE = -1  # predecessor of the lattice nodes a source connects to directly
+
+
+def warm_up() -> None:
+    """Load the compiled bounded search (~0.4 s the first time in a process)."""
+    graph = scipy.sparse.csr_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))
+    _bounded_search(graph.indptr, graph.indices, graph.data, np.array([0]), np.array([0.5]),
+                    2.0, np.full(2, np.inf))
+
+
+@numba.njit(cache=True, nogil=True)
+def _bounded_search(indptr, indices, weights, starts, start_lengths, limit, scratch):
+    """
+    Dijkstra from a point joined to lattice ``starts``, up to ``limit`` meters.
+
+    Returns the nodes settled (sorted), their distances and predecessors
+    (``_FROM_SOURCE`` for the starts).  ``scratch`` (shape (L,), all inf) holds
+    tentative distances and is left all inf again.
+    """
+    heap = [(0.0, 0, 0)]  # (distance, node, predecessor)
+    heap.pop()
+    touched = []
+    for k in range(starts.size):
+        if start_lengths[k] <= limit and start_lengths[k] < scratch[starts[k]]:
+            scratch[starts[k]] = start_lengths[k]
+            touched.append(starts[k])
+            heapq.heappush(heap, (start_lengths[k], np.int64(starts[k]), np.int64(-1)))
+    settled_nodes, settled_lengths, settled_previous = [], [], []
+    while heap:
+        length, node, previous = heapq.heappop(heap)
+        if length > scratch[node]:
+            continue  # a stale entry: the node was settled shorter (weights are >= 0)
+        settled_nodes.append(node)
+        settled_lengths.append(length)
+        settled_previous.append(previous)
+        for edge in range(indptr[node], indptr[node + 1]):
+            step = np.int64(indices[edge])
+            further = length + weights[edge]
+            if further <= limit and further < scratch[step]:
+                if scratch[step] == np.inf:
+                    touched.append(step)
+                scratch[step] = further
+                heapq.heappush(heap, (further, step, np.int64(node)))
+    for node in touched:
+        scratch[node] = np.inf
+    nodes = np.array(settled_nodes, dtype=np.int32)
+    order = np.argsort(nodes)
+    return (nodes[order], np.array(settled_lengths)[order],
+            np.array(settled_previous, dtype=np.int32)[order])
 
 
 @dataclass(frozen=True, eq=False)
@@ -382,18 +481,42 @@ class Joint:
 
 @dataclass(frozen=True, eq=False)
 class SourceField:
-    """Geodesic distances from one source point to every lattice node."""
+    """
+    Geodesic distances from one source point to every lattice node, or to those in reach.
+
+    A bounded field (``nodes`` given) holds the nodes its search reached within
+    ``reach`` meters, sorted; every other node is inf to it.
+    """
 
     position: np.ndarray  # drivable position of the source
-    distance: np.ndarray  # shape: (L,), inf where unreachable
-    predecessor: np.ndarray  # shape: (L,), previous node towards the source (-1: the source)
+    distance: np.ndarray  # shape: (L,) or (F,) at nodes, inf where unreachable
+    predecessor: np.ndarray  # previous node towards the source (-1: the source), as distance
+    nodes: np.ndarray | None = None  # shape: (F,), the nodes a bounded field holds
+    reach: float = math.inf  # meters the search went (inf: the whole lattice)
+
+    def at(self, nodes: np.ndarray) -> np.ndarray:
+        """Return the distances to lattice ``nodes`` (inf where this field does not reach)."""
+        if self.nodes is None:
+            return self.distance[nodes]
+        if self.nodes.size == 0:
+            return np.full(len(nodes), np.inf)
+        index = np.searchsorted(self.nodes, nodes).clip(max=self.nodes.size - 1)
+        return np.where(self.nodes[index] == nodes, self.distance[index], np.inf)
+
+    def _previous(self, node: int) -> int:
+        if self.nodes is None:
+            return int(self.predecessor[node])
+        return int(self.predecessor[np.searchsorted(self.nodes, node)])
 
     def distance_to(self, joint: Joint) -> tuple[float, int]:
         """Geodesic distance to a joined point and the lattice node the route enters it from."""
         if not joint.reachable:
             return math.inf, -1
-        via = self.distance[joint.nodes] + joint.lengths
+        via = self.at(joint.nodes) + joint.lengths
         best = int(via.argmin())
+        if via[best] > self.reach:
+            # Beyond its reach a bounded field may miss the shortest connector: not exact.
+            return math.inf, -1
         return float(via[best]), int(joint.nodes[best])
 
     def route_from(self, joint: Joint, grid: DrivableGrid) -> np.ndarray:
@@ -404,31 +527,54 @@ class SourceField:
         chain = [joint.position]
         while node != _FROM_SOURCE:
             chain.append(grid.node_xy[node])
-            node = int(self.predecessor[node])
+            node = self._previous(node)
         chain.append(self.position)
         return simplify(np.array(chain))
 
 
 @dataclass(frozen=True, eq=False)
 class Geodesics:
-    """Drivable distances between points and the routes between them."""
+    """
+    Drivable distances between points and the routes between them.
+
+    With bounded fields, a pair that neither field reaches is joined through a
+    hub (a point with a field over the whole lattice: the goal and a few
+    sites spread over the map): ``via[i, j]`` names it, and the distance is the
+    length of that two-leg route, longer than the geodesic but drivable.
+    """
 
     grid: DrivableGrid
     joints: list[Joint]
     fields: list[SourceField | None]  # one per point, or None where only routes *from* it matter
     distances: np.ndarray  # shape: (n, n), inf where unreachable
     direct: frozenset[tuple[int, int]] = frozenset()  # pairs joined by one straight segment
+    via: np.ndarray | None = None  # shape: (n, n), the hub a pair's route passes (-1: none)
+
+    @property
+    def hubs(self) -> list[int]:
+        """Return the points whose fields cover the whole lattice."""
+        return [i for i, field in enumerate(self.fields)
+                if field is not None and field.nodes is None]
 
     def distance_from(self, point, b: int) -> float:
         """
         Drivable distance from a new point to point ``b`` (which must have a field).
 
         The same rules as :func:`geodesics`: through the lattice, or straight when
-        the two are near and nothing is in between; inf if it cannot be placed.
+        the two are near and nothing is in between, or through a hub when ``b``'s
+        field does not reach the point; inf if it cannot be placed.
         """
         joint = self.grid.join(point)
         if not joint.reachable or self.fields[b] is None:
             return math.inf
+        distance = self._joined_to(joint, b)
+        if not math.isfinite(distance) and self.via is not None:
+            distance = min((self._joined_to(joint, h) + self.distances[h, b]
+                            for h in self.hubs), default=math.inf)
+        return distance
+
+    def _joined_to(self, joint: Joint, b: int) -> float:
+        """Return the distance from a joined point to point ``b`` by ``b``'s field or straight."""
         distance, _ = self.fields[b].distance_to(joint)
         target = self.joints[b].position
         straight = float(np.hypot(*(target - joint.position)))
@@ -438,12 +584,19 @@ class Geodesics:
         return distance
 
     def route(self, a: int, b: int) -> np.ndarray:
-        """Simplified polyline from point ``a`` to point ``b`` (b must have a field)."""
+        """Simplified polyline from point ``a`` to point ``b``."""
         if a == b:
             return np.array([self.joints[a].position])
         if (a, b) in self.direct:
             return np.array([self.joints[a].position, self.joints[b].position])
-        return self.fields[b].route_from(self.joints[a], self.grid)
+        hub = -1 if self.via is None else int(self.via[a, b])
+        if hub >= 0:
+            return np.vstack([self.route(a, hub), self.route(hub, b)[1:]])
+        into = self.fields[b]
+        if into is not None and math.isfinite(into.distance_to(self.joints[a])[0]):
+            return into.route_from(self.joints[a], self.grid)
+        # The lattice is undirected: a's field, which reaches b, gives the route backwards.
+        return self.fields[a].route_from(self.joints[b], self.grid)[::-1]
 
 
 def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | None = None,
@@ -454,7 +607,9 @@ def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | Non
     ``fields`` (one per point, None where a point needs none, e.g. the robot:
     routes only start there) may come from a cache; without them all are
     computed.  Entry ``[i, j]`` is the route length from ``i`` to ``j`` measured by
-    the field of ``j`` (or of ``i``); inf where neither reaches.
+    the field of ``j`` (or of ``i``); inf where neither reaches.  Bounded fields
+    are read for the points within their reach only, and pairs neither reaches
+    are joined through the best hub (see :class:`Geodesics`).
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     joints = joints if joints is not None else [grid.join(point) for point in points]
@@ -462,31 +617,149 @@ def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | Non
         fields = grid.fields(joints)
     n = len(points)
     distances = np.full((n, n), np.inf)
-    placed = [i for i, joint in enumerate(joints) if joint.reachable]
-    if placed:
+    placed = np.array([i for i, joint in enumerate(joints) if joint.reachable], dtype=np.int64)
+    positions = np.array([joint.position if joint.reachable else (np.nan, np.nan)
+                          for joint in joints])  # shape: (n, 2)
+    if placed.size:
         # All connectors of all placed points in one array, cut per point by reduceat.
+        counts = np.array([joints[i].nodes.size for i in placed])
         nodes = np.concatenate([joints[i].nodes for i in placed])
         lengths = np.concatenate([joints[i].lengths for i in placed])
-        cuts = np.cumsum([0] + [joints[i].nodes.size for i in placed[:-1]])
+        cuts = np.cumsum(counts) - counts
         for j, field in enumerate(fields):
-            if field is not None:
-                distances[placed, j] = np.minimum.reduceat(field.distance[nodes] + lengths, cuts)
+            if field is not None and field.nodes is None:
+                distances[placed, j] = np.minimum.reduceat(field.at(nodes) + lengths, cuts)
+        bounded = [j for j, field in enumerate(fields)
+                   if field is not None and field.nodes is not None]
+        if bounded:
+            _read_bounded(grid, fields, bounded, placed, positions, counts, nodes, lengths,
+                          distances)
     distances = np.fmin(distances, distances.T)  # the lattice is undirected
     # Near points see each other: a free straight segment beats the lattice's detour via
     # block centres, which matters on short legs.
     reach = grid.straight_reach
+    pairs = scipy.spatial.cKDTree(positions[placed]).query_pairs(
+        reach, output_type='ndarray') if placed.size else np.zeros((0, 2), dtype=np.int64)
     direct = set()
-    positions = np.array([joint.position if joint.reachable else (np.nan, np.nan)
-                          for joint in joints])  # shape: (n, 2)
-    straight = np.hypot(*(positions[:, None, :] - positions[None, :, :]).transpose(2, 0, 1))
-    with np.errstate(invalid='ignore'):
-        near = np.triu((straight <= reach) & (straight < distances), 1)
-    for i, j in zip(*np.nonzero(near)):
-        if grid.box_free(positions[i], positions[j]):
-            distances[i, j] = distances[j, i] = straight[i, j]
-            direct |= {(int(i), int(j)), (int(j), int(i))}
+    if pairs.size:
+        i, j = placed[pairs[:, 0]], placed[pairs[:, 1]]
+        straight = np.hypot(*(positions[i] - positions[j]).T)
+        shorter = straight < distances[i, j]
+        i, j, straight = i[shorter], j[shorter], straight[shorter]
+        free = grid.boxes_free(positions[i], positions[j])
+        i, j, straight = i[free], j[free], straight[free]
+        distances[i, j] = distances[j, i] = straight
+        direct = {(int(a), int(b)) for a, b in zip(i, j)} | {(int(b), int(a))
+                                                             for a, b in zip(i, j)}
     np.fill_diagonal(distances, [0.0 if joint.reachable else np.inf for joint in joints])
-    return Geodesics(grid, joints, fields, distances, frozenset(direct))
+    via = _through_hubs(distances, [h for h, field in enumerate(fields)
+                                    if field is not None and field.nodes is None]) \
+        if any(field is not None and field.nodes is not None for field in fields) else None
+    distances.setflags(write=False)  # a problem on every point keeps it, no copy
+    return Geodesics(grid, joints, fields, distances, frozenset(direct), via)
+
+
+def _read_bounded(grid, fields, bounded, placed, positions, counts, nodes, lengths, distances):
+    """
+    Enter into ``distances[i, j]`` what bounded field ``j`` says of each point ``i`` it reaches.
+
+    All fields at once: a route of length <= reach is no longer than reach as the
+    crow flies (connectors add at most a few lattice steps at each end), so the
+    points to read lie in a ball around each source; their connectors are
+    looked up in every field's sorted nodes, keyed ``field * L + node``.
+    """
+    slack = _JOIN_SLACK * grid.block * grid.resolution
+    reach = np.array([fields[j].reach for j in bounded]) + slack
+    balls = scipy.spatial.cKDTree(positions[placed]).query_ball_point(positions[bounded], reach)
+    near = np.concatenate([np.asarray(ball, dtype=np.int64) for ball in balls])  # into placed
+    source = np.repeat(np.arange(len(bounded)), [len(ball) for ball in balls])  # into bounded
+    if near.size == 0:
+        return
+    sizes = counts[near]
+    cuts = np.cumsum(counts) - counts
+    # shape: (C,), every connector of every near point, gathered out of the ragged arrays
+    picked = np.repeat(cuts[near] - np.cumsum(sizes) + sizes, sizes) + np.arange(sizes.sum())
+    owner = np.repeat(source, sizes)  # shape: (C,)
+    size = grid.num_nodes
+    keys = np.concatenate([k * size + fields[j].nodes.astype(np.int64)
+                           for k, j in enumerate(bounded)])
+    values = np.concatenate([fields[j].distance for j in bounded])
+    if keys.size == 0:
+        return
+    asked = owner * size + nodes[picked]
+    index = np.searchsorted(keys, asked).clip(max=keys.size - 1)
+    found = np.where(keys[index] == asked, values[index], np.inf) + lengths[picked]
+    best = np.minimum.reduceat(found, np.cumsum(sizes) - sizes)  # shape: (pairs,)
+    # Beyond its reach a field may miss a point's shortest connector: only what is within.
+    best[best > reach[source] - slack] = np.inf
+    distances[placed[near], np.asarray(bounded)[source]] = best
+
+
+def _index_type(points: int) -> type:
+    """Return the smallest integer type for a point index (an N x N table of them is kept)."""
+    return np.int16 if points < 2 ** 15 else np.int32
+
+
+def _through_hubs(distances: np.ndarray, hubs: list[int]) -> np.ndarray:
+    """
+    Join the pairs no field reached through their best hub, in place; return the hubs used.
+
+    A hub's field covers the lattice: every point it can reach has a finite
+    distance to it, so a pair left inf after this is in different components.
+    """
+    via = np.full(distances.shape, -1, dtype=_index_type(len(distances)))
+    if not hubs or not np.isinf(distances).any():
+        return via
+    hub_rows = distances[hubs]  # shape: (H, n)
+    # Row blocks keep the (H, rows, n) sums in cache.
+    rows = max(1, (16 << 20) // (8 * len(hubs) * distances.shape[1]))
+    for first in range(0, len(distances), rows):
+        block = slice(first, first + rows)
+        missing = np.isinf(distances[block])  # shape: (rows, n)
+        if not missing.any():
+            continue
+        # shape: (H, rows, n), the route through each hub
+        through = distances[block, hubs].T[:, :, None] + hub_rows[:, None, :]
+        best = through.argmin(0)
+        length = np.take_along_axis(through, best[None], 0)[0]
+        distances[block] = np.where(missing, length, distances[block])
+        via[block] = np.where(missing & np.isfinite(length), np.asarray(hubs)[best], -1)
+    return via
+
+
+def _joined_row(grid: DrivableGrid, joint: Joint, found: Geodesics) -> tuple[np.ndarray, ...]:
+    """
+    Return a new point's distances, hubs and straight joins to ``found``'s points.
+
+    The new point replaces the first.  The rules of :func:`geodesics` for one point: the fields that reach it, a
+    straight segment to near points, the best hub for the rest.
+    """
+    n = len(found.joints)
+    row, via = np.full(n, np.inf), np.full(n, -1, dtype=_index_type(n))
+    if not joint.reachable:
+        return row, via, np.zeros(0, dtype=np.int64)
+    positions = np.array([j.position if j.reachable else (np.inf, np.inf)
+                          for j in found.joints])
+    crow = np.hypot(*(positions - joint.position).T)  # shape: (n,)
+    slack = _JOIN_SLACK * grid.block * grid.resolution
+    for j, field in enumerate(found.fields):
+        if field is not None and (field.nodes is None or crow[j] <= field.reach + slack):
+            row[j] = field.distance_to(joint)[0]
+    near = np.flatnonzero((crow <= grid.straight_reach) & (crow < row))
+    near = near[near != 0]  # the point it replaces
+    free = near[grid.boxes_free(np.broadcast_to(joint.position, (near.size, 2)),
+                                positions[near])] if near.size else near
+    row[free] = crow[free]
+    row[0] = 0.0
+    hubs = [h for h in found.hubs if h != 0]
+    missing = np.isinf(row)
+    if hubs and missing.any():
+        through = row[hubs][:, None] + found.distances[hubs]  # shape: (H, n)
+        best = through.argmin(0)
+        length = through[best, np.arange(n)]
+        via = np.where(missing & np.isfinite(length), np.asarray(hubs)[best], -1).astype(via.dtype)
+        row = np.where(missing, length, row)
+    return row, via, free
 
 
 class GeodesicCache:
@@ -505,6 +778,9 @@ class GeodesicCache:
         self._key: tuple | None = None
         self._grid: DrivableGrid | None = None
         self._fields: dict[tuple[float, float], tuple[Joint, SourceField | None]] = {}
+        self._bounded: dict[tuple[float, float], tuple[Joint, SourceField | None]] = {}
+        self._last: tuple | None = None  # grid, keys and geodesics of the last bounded call
+        self._without_start: frozenset = frozenset()  # its straight pairs but the robot's
         self.computed = 0  # fields computed so far (for tests and benchmarks)
         self._straight: tuple[np.ndarray, np.ndarray] | None = None  # points, distances
 
@@ -529,15 +805,62 @@ class GeodesicCache:
     def grid(self, occupancy_map: OccupancyMap, settings: GridSettings) -> DrivableGrid:
         key = (occupancy_map.digest, settings)
         if key != self._key:
-            self._key, self._grid, self._fields = None, None, {}
+            self._key, self._grid, self._fields, self._bounded = None, None, {}, {}
+            self._last = None
             self._grid = DrivableGrid(occupancy_map, settings)
             self._key = key
         return self._grid
 
     def geodesics(self, grid: DrivableGrid, start, targets) -> Geodesics:
-        """Distances between ``start`` (no field) and ``targets`` (cached fields)."""
+        """
+        Distances between ``start`` (no field) and ``targets`` (cached fields).
+
+        Up to ``DENSE_FIELDS`` targets every field covers the lattice: the
+        geodesic of every pair.  Beyond, the goal (the last target) and ``HUBS``
+        sites spread over the map get such fields, and every other site a field
+        that reaches about its ``CANDIDATES`` nearest (:class:`Geodesics`).
+        """
         points = np.asarray([start[:2], *(target[:2] for target in targets)], dtype=np.float64)
         keys = [(float(x), float(y)) for x, y in points[1:]]
+        last = self._last
+        if len(keys) > DENSE_FIELDS and last is not None and last[0] is grid \
+                and last[1] == keys:
+            return self._robot_moved(grid, last[2], points[0])
+        if len(keys) <= DENSE_FIELDS:
+            cached = self._full(grid, keys)
+            return geodesics(grid, points, [None] + [field for _, field in cached],
+                             [grid.join(points[0])] + [joint for joint, _ in cached])
+        hubs = set(_spread(points[1:], HUBS, first=len(keys) - 1))
+        reach = _reach(points[1:], CANDIDATES) + grid.straight_reach
+        for attempt in range(2):
+            full = dict(zip(sorted(hubs), self._full(grid, [keys[h] for h in sorted(hubs)])))
+            bounded = self._within(grid, keys, reach, hubs)
+            cached = [full[i] if i in hubs else bounded[i] for i in range(len(keys))]
+            found = geodesics(grid, points, [None] + [field for _, field in cached],
+                              [grid.join(points[0])] + [joint for joint, _ in cached])
+            # Sites that reached fewer than CANDIDATES others search again, further.
+            joined = found.via if found.via is not None else np.full(found.distances.shape, -1)
+            reached = (np.isfinite(found.distances) & (joined < 0)).sum(1)[1:] - 1
+            short = [i for i in range(len(keys)) if i not in hubs and reached[i] < CANDIDATES
+                     and cached[i][1] is not None]
+            if attempt or not short:
+                self._last = (grid, keys, found)
+                self._without_start = frozenset(pair for pair in found.direct if 0 not in pair)
+                return found
+            reach[short] *= _FURTHER
+
+    def _robot_moved(self, grid: DrivableGrid, found: Geodesics, start) -> Geodesics:
+        """Return ``found`` with the robot at ``start``: its row is all that changes."""
+        joint = grid.join(start)
+        row, via_row, straight = _joined_row(grid, joint, found)
+        via = found.via.copy()
+        via[0, :] = via[:, 0] = via_row
+        direct = self._without_start | {(0, int(j)) for j in straight} \
+            | {(int(j), 0) for j in straight}
+        return Geodesics(grid, [joint, *found.joints[1:]], found.fields,
+                         with_first_row(found.distances, row), direct, via)
+
+    def _full(self, grid: DrivableGrid, keys: list) -> list[tuple[Joint, SourceField | None]]:
         missing = list(dict.fromkeys(key for key in keys if key not in self._fields))
         if len(self._fields) + len(missing) > self.max_fields:
             self._fields, missing = {}, list(dict.fromkeys(keys))
@@ -545,9 +868,42 @@ class GeodesicCache:
         for key, joint, field in zip(missing, joints, grid.fields(joints)):
             self._fields[key] = (joint, field)
         self.computed += len(missing)
-        cached = [self._fields[key] for key in keys]
-        return geodesics(grid, points, [None] + [field for _, field in cached],
-                         [grid.join(points[0])] + [joint for joint, _ in cached])
+        return [self._fields[key] for key in keys]
+
+    def _within(self, grid: DrivableGrid, keys: list, reach: np.ndarray, skip: set
+                ) -> dict[int, tuple[Joint, SourceField | None]]:
+        """Return bounded fields of ``keys`` (but ``skip``) reaching ``reach`` at least."""
+        def enough(i: int) -> bool:
+            joint, field = self._bounded.get(keys[i], (None, None))
+            return joint is not None and (field is None or field.reach >= reach[i])
+
+        missing = [i for i in range(len(keys)) if i not in skip and not enough(i)]
+        if len(self._bounded) + len(missing) > _MAX_BOUNDED:
+            self._bounded = {}
+            missing = [i for i in range(len(keys)) if i not in skip]
+        joints = [self._bounded[keys[i]][0] if keys[i] in self._bounded else grid.join(keys[i])
+                  for i in missing]
+        for i, joint, field in zip(missing, joints, grid.fields(joints, reach[missing])):
+            self._bounded[keys[i]] = (joint, field)
+        self.computed += len(missing)
+        return {i: self._bounded[keys[i]] for i in range(len(keys)) if i not in skip}
+
+
+def _spread(points: np.ndarray, count: int, first: int) -> list[int]:
+    """Return ``first`` and ``count`` more points, each the farthest from those before."""
+    chosen = [first]
+    nearest = np.hypot(*(points - points[first]).T)  # shape: (n,), to the chosen so far
+    for _ in range(min(count, len(points) - 1)):
+        chosen.append(int(nearest.argmax()))
+        nearest = np.minimum(nearest, np.hypot(*(points - points[chosen[-1]]).T))
+    return chosen
+
+
+def _reach(points: np.ndarray, neighbours: int) -> np.ndarray:
+    """Return how far each point's field searches: a detour's worth past its neighbours."""
+    k = min(neighbours + 1, len(points))
+    crow, _ = scipy.spatial.cKDTree(points).query(points, k)
+    return _DETOUR * crow.reshape(len(points), -1)[:, -1]
 
 
 def simplify(polyline: np.ndarray) -> np.ndarray:
@@ -627,11 +983,12 @@ def map_instance(grid: DrivableGrid, points, rewards, start: int, goal: int, bud
             raise MapError(f'the {label} cannot be placed on the map: {found.joints[index].note}')
     if not math.isfinite(distances[start, goal]):
         raise MapError(f'the {names[1]} is not reachable from the {names[0]} on the map')
-    others = [v for v in range(len(distances)) if v not in (start, goal)]
-    kept = [v for v in others if math.isfinite(distances[start, v])
-            and math.isfinite(distances[v, goal])]
+    ends = {start, goal}
+    others = [v for v in range(len(distances)) if v not in ends]
+    usable = np.isfinite(distances[start]) & np.isfinite(distances[:, goal])
+    kept = [v for v in others if usable[v]]
     vertices = [start, *kept] + ([] if goal == start else [goal])
-    unreachable = [v for v in others if v not in kept]
+    unreachable = [v for v in others if not usable[v]]
     reasons = {}
     for v in unreachable:
         if not found.joints[v].reachable:
@@ -641,14 +998,17 @@ def map_instance(grid: DrivableGrid, points, rewards, start: int, goal: int, bud
         else:
             reasons[v] = f'no drivable way on to the {names[1]}'
     moved = []
-    for v in sorted(set(vertices)):
-        position = found.joints[v].position
-        if not np.array_equal(position, points[v]):
-            moved.append(Moved(v, (float(points[v, 0]), float(points[v, 1])),
-                               (float(position[0]), float(position[1])),
-                               float(np.hypot(*(position - points[v])))))
+    chosen = sorted(set(vertices))
+    positions = np.array([found.joints[v].position for v in chosen])  # shape: (V, 2)
+    for k in np.flatnonzero(np.any(positions != points[chosen], axis=1)):
+        v, position = chosen[k], positions[k]
+        moved.append(Moved(v, (float(points[v, 0]), float(points[v, 1])),
+                           (float(position[0]), float(position[1])),
+                           float(np.hypot(*(position - points[v])))))
     rewards = np.asarray(rewards, dtype=np.float64)[vertices]
-    problem = Problem(distances[np.ix_(vertices, vertices)], rewards, 0,
+    # Every point kept, in order (a loop keeps its start once): the matrix as it is.
+    every = vertices == list(range(len(distances)))
+    problem = Problem(distances if every else distances[np.ix_(vertices, vertices)], rewards, 0,
                       0 if goal == start else len(vertices) - 1, budget, p_f,
                       **({} if cost_model is None else {'cost_model': cost_model}))
     return MapInstance(problem, points, vertices, unreachable, found, reasons, moved)

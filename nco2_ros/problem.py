@@ -204,13 +204,22 @@ def with_first_moved(distances: np.ndarray, points: np.ndarray) -> np.ndarray:
     Return Euclidean ``distances`` of ``points`` after the first point moved (the robot).
 
     The other points must be the matrix's own: only the first row and column are
-    recomputed, and what was known of the matrix holds for the copy.
+    recomputed (:func:`with_first_row`).
+    """
+    return with_first_row(distances, np.sqrt(((points - points[0]) ** 2).sum(-1)))
+
+
+def with_first_row(distances: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """
+    Return a read-only copy of ``distances`` whose first row and column are ``row``.
+
+    What was known of the matrix (valid, symmetric) holds for the copy when the
+    row is finite and non-negative: its N x N checks are not repeated.
     """
     moved = distances.copy()
-    row = np.sqrt(((points - points[0]) ** 2).sum(-1))  # shape: (N,)
-    row[0] = 0.0
     moved[0, :] = moved[:, 0] = row
+    moved[0, 0] = 0.0
     moved.setflags(write=False)
-    if np.all(np.isfinite(row)):
+    if np.all(np.isfinite(row)) and np.all(row >= 0.0):
         _known(moved).update(_known(distances))
     return moved

@@ -254,3 +254,88 @@ def test_distance_from_a_new_point_matches_the_pairwise_geodesics(orchard):
         looked_up = [found.distance_from(robot, b) for b in range(1, len(points))]
         np.testing.assert_allclose(looked_up, pairwise[1:], rtol=1e-12)
     assert found.distance_from([4.0, 12.0], 1) == np.inf  # inside a tree row
+
+
+@pytest.fixture(scope='module')
+def field_of_sites():
+    occupancy_map, alleys = orchard_map(40.0, 30.0, 0.1, 4.0, 0.6, 3.0)
+    sites = orchard_sites(alleys, 120, 30.0, 3.0, seed=2)
+    return occupancy_map, np.vstack([[1.0, 1.0], sites, [1.0, 1.5]])
+
+
+def test_many_boxes_are_checked_as_one_at_a_time(field_of_sites):
+    occupancy_map, _ = field_of_sites
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(-1.0, 41.0, (300, 2)), rng.uniform(-1.0, 31.0, (300, 2))
+    b = a + (b - a) * rng.uniform(0.0, 0.2, (300, 1))  # short and long, some off the map
+
+    def slow(p, q):
+        low = np.floor((np.minimum(p, q) - grid.origin) / grid.resolution).astype(int)
+        high = np.floor((np.maximum(p, q) - grid.origin) / grid.resolution).astype(int)
+        height, width = grid.free.shape
+        if low.min() < 0 or high[0] >= width or high[1] >= height:
+            return False
+        return bool(grid.free[low[1]:high[1] + 1, low[0]:high[0] + 1].all())
+
+    expected = [slow(p, q) for p, q in zip(a, b)]
+    assert list(grid.boxes_free(a, b)) == expected and any(expected) and not all(expected)
+
+
+def test_a_bounded_field_is_the_whole_field_within_its_reach(field_of_sites):
+    occupancy_map, points = field_of_sites
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    joints = [grid.join(p) for p in points[1:6]]
+    whole = grid.fields(joints)
+    bounded = grid.fields(joints, np.full(len(joints), 6.0))
+    for full, near in zip(whole, bounded):
+        inside = np.flatnonzero(full.distance <= 6.0)
+        assert np.array_equal(near.nodes, inside) and near.reach == 6.0
+        np.testing.assert_allclose(near.at(inside), full.distance[inside], rtol=1e-12)
+        outside = np.flatnonzero(full.distance > 6.0)[:50]
+        assert np.isinf(near.at(outside)).all()
+
+
+def test_large_site_sets_get_neighbour_fields_and_hubs(field_of_sites, monkeypatch):
+    occupancy_map, points = field_of_sites
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    exact = geodesics(grid, points)  # every field whole
+    monkeypatch.setattr(grid_module, 'DENSE_FIELDS', 20)
+    cache = GeodesicCache()
+    found = cache.geodesics(grid, points[0], points[1:])
+    bounded = [f for f in found.fields if f is not None and f.nodes is not None]
+    assert len(found.hubs) == grid_module.HUBS + 1 and len(bounded) == len(points) - 10
+    d, e = found.distances, exact.distances
+    assert not d.flags.writeable and np.array_equal(d, d.T)
+    through = found.via >= 0
+    # Pairs a field reached are the geodesic; the others the route through the best hub.
+    np.testing.assert_allclose(d[~through], e[~through], rtol=1e-9)
+    # (a straight leg to a hub can beat the lattice's own detour via block centres)
+    assert through.any() and np.all(d[through] >= 0.97 * e[through])
+    for i, j in np.argwhere(through)[:5]:
+        h = found.via[i, j]
+        assert d[i, j] == pytest.approx(d[i, h] + d[h, j])
+    rng = np.random.default_rng(1)
+    for i, j in rng.integers(0, len(points), (30, 2)):
+        if i != j:
+            route = found.route(int(i), int(j))
+            assert polyline_length(route) == pytest.approx(d[i, j], rel=1e-9)
+            assert blocked_cells_touched(grid, route) == 0
+    # Each site reaches its neighbours: the nearest few by geodesic are read, not via hubs.
+    nearest = np.argsort(e[1:-1, 1:-1], axis=1)[:, 1:6] + 1
+    assert (found.via[np.arange(1, len(points) - 1)[:, None], nearest] < 0).mean() > 0.95
+    # The robot moves: its row only, as a fresh computation gives it.
+    computed = cache.computed
+    moved = cache.geodesics(grid, points[0] + [0.4, 0.3], points[1:])
+    assert cache.computed == computed
+    fresh = GeodesicCache().geodesics(grid, points[0] + [0.4, 0.3], points[1:])
+    np.testing.assert_allclose(moved.distances, fresh.distances, rtol=1e-12)
+    assert np.array_equal(moved.via, fresh.via) and moved.direct == fresh.direct
+    target = int(np.argmax(moved.distances[0]))
+    assert moved.distance_from(points[0] + [0.4, 0.3], target) == pytest.approx(
+        moved.distances[0, target])
+    instance = map_instance(grid, moved_points := np.vstack([points[0] + [0.4, 0.3],
+                                                            points[1:]]),
+                            np.ones(len(points)), 0, len(points) - 1, 60.0, 0.1, found=moved)
+    assert instance.problem.distances is moved.distances  # every point kept: no copy
+    assert len(moved_points) == instance.problem.num_vertices

@@ -25,6 +25,7 @@ from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Re
                       SolveParams)
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
+from nco2_ros.grid import warm_up as warm_up_grid
 from nco2_ros.policy import keeps_rest, RiskLedger
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
@@ -380,9 +381,12 @@ def warm_up(settings: Settings) -> Plan:
     Plan the library's warm-up problem once, first and refined.
 
     The first solve of a process loads the compiled walk, the model and the
-    autograd kernels of active search; doing it before any trigger keeps that
-    out of the latency of the first real plans.
+    autograd kernels of active search (and on a map the bounded search of
+    large site sets); doing it before any trigger keeps that out of the
+    latency of the first real plans.
     """
+    if settings.distance_source == 'map':
+        warm_up_grid()
     problem = warm_up_problem(settings.p_f)
     first = plan_first(problem, settings)
     if settings.refines:
