@@ -3,8 +3,9 @@ Latency of the planner node from a budget update to its first and its refined pa
 
 Starts the ``planner`` executable, publishes 50 sample sites (latched) and a
 robot pose, then a first budget (the site set's first plan, reported apart)
-and ``--updates`` budget updates one after another; each waits for the
-refined plan of the one before, so every figure is one update's own.
+and ``--updates`` budget updates one after another, the robot 0.2 m further
+each time; each waits for the refined plan of the one before, so every
+figure is one update's own.
 Measured in this process: publish of ``budget_samples`` to receipt of the
 first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 ``plan_status`` (target: within ``planning_time_limit``, 1 s).
@@ -71,7 +72,10 @@ def main() -> int:
         first, refined, planning, preparation, inside = [], [], [], [], []
         # Update 1 plans the site set from scratch; the others replan what the robot follows.
         for update in range(1, args.updates + 2):
-            budget = rng.normal(150.0, 5.0, size=args.samples)
+            # The robot drives on between updates (0.2 m a time, the pose stream says so).
+            pose.pose.position.x = 0.2 * update
+            time.sleep(0.15)
+            budget = rng.normal(150.0 - 0.2 * update, 5.0, size=args.samples)
             paths_before = len(bench.path_arrivals())
             sent = time.monotonic()
             budget_pub.publish(Float64MultiArray(data=budget.tolist()))
