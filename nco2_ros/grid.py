@@ -731,8 +731,9 @@ def _joined_row(grid: DrivableGrid, joint: Joint, found: Geodesics) -> tuple[np.
     """
     Return a new point's distances, hubs and straight joins to ``found``'s points.
 
-    The new point replaces the first.  The rules of :func:`geodesics` for one point: the fields that reach it, a
-    straight segment to near points, the best hub for the rest.
+    The new point replaces the first.  The rules of :func:`geodesics` for one
+    point: the fields that reach it, a straight segment to near points, the best
+    hub for the rest.
     """
     n = len(found.joints)
     row, via = np.full(n, np.inf), np.full(n, -1, dtype=_index_type(n))

@@ -26,7 +26,6 @@ import time
 from typing import Sequence
 
 import numpy as np
-import scipy.spatial
 import torch
 
 from nco2_ros.problem import Problem
@@ -105,10 +104,12 @@ class _Checker:
         self.moments = EdgeMoments(problem, generator)
         self.failures: dict[tuple[int, ...], FailureEstimate] = {}
         self.rewarding = problem.rewards > 0.0  # shape: (N,), the only vertices worth inserting
-        self.longest = max(float(problem.distances.max()), 1.0)
         # Large graphs insert only near the path: each vertex's nearest neighbours (N, K).
-        self.nearest = (nearest_neighbours(problem, _NEIGHBOURS)
-                        if problem.num_vertices > _DENSE_INSERTION_SITES else None)
+        self.near_only = problem.num_vertices > _DENSE_INSERTION_SITES
+
+    @property
+    def nearest(self) -> np.ndarray | None:
+        return self.problem.nearest(_NEIGHBOURS) if self.near_only else None
 
     def outside(self, path: list[int], rewarding_only: bool = True) -> np.ndarray:
         """Vertices not on ``path``, ascending (a mask: np.setdiff1d sorts, ~40 % of a descent)."""
@@ -236,7 +237,10 @@ def local_search(
         chains, origin = [_Chain(list(safest.path))], 'least_risk'
     started = time.perf_counter()
     descents = 0
-    while True:
+    # Moves near the path need the neighbour lists: on a large graph they may not fit at all.
+    fits = not (checker.near_only and deadline.bounded
+                and problem.nearest_cost(_NEIGHBOURS) > deadline.left())
+    while fits:
         _next_chain(chains, problem).step(checker, generator, insertion_weights)
         descents += 1
         if stop(Progress(descents, time.perf_counter() - started)) or deadline.passed():
@@ -360,7 +364,7 @@ def _two_opt(path: list[int], checker: _Checker) -> list[int]:
             best = gain[a, b]
         else:
             a, b, best = _near_two_opt(before, after, position, checker)
-        if best <= 1e-9 * checker.longest:
+        if best <= 1e-9 * max(float(d[before, after].max()), 1.0):
             break
         shortened[a + 1:b + 1] = shortened[a + 1:b + 1][::-1].copy()
         position[shortened[a + 1:b + 1]] = np.arange(a + 1, b + 1)
@@ -442,19 +446,3 @@ def _perturb(path: list[int], checker: _Checker, generator: torch.Generator,
         if checker.feasible(candidate):
             path = candidate
     return path
-
-
-def nearest_neighbours(problem: Problem, count: int) -> np.ndarray:
-    """Return each vertex's ``count`` nearest other vertices by distance: shape (N, K)."""
-    count = min(count, problem.num_vertices - 1)
-    if problem.coordinates is not None and problem.symmetric:
-        # Euclidean problems (the node's maps are geodesic: no coordinates shortcut there).
-        tree = scipy.spatial.cKDTree(problem.coordinates)
-        _, found = tree.query(problem.coordinates, count + 1)
-        return found[:, 1:]
-    found = np.empty((problem.num_vertices, count), dtype=np.int64)
-    for first in range(0, problem.num_vertices, 512):  # rows a block at a time: no N^2 copy
-        rows = np.array(problem.distances[first:first + 512])
-        rows[np.arange(rows.shape[0]), np.arange(first, first + rows.shape[0])] = np.inf
-        found[first:first + rows.shape[0]] = np.argpartition(rows, count - 1, axis=1)[:, :count]
-    return found

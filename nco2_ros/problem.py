@@ -7,6 +7,7 @@ from typing import Sequence
 import weakref
 
 import numpy as np
+import scipy.spatial
 import scipy.spatial.distance
 
 from nco2_ros.costs import CostModel, ShiftedExponentialCost
@@ -158,6 +159,28 @@ class Problem:
                 for i in range(0, n, _TILE) for j in range(i, n, _TILE))
         return facts['symmetric']
 
+    def nearest(self, count: int) -> np.ndarray:
+        """
+        Return each vertex's ``count`` nearest other vertices: shape (N, K).
+
+        Computed once per distance matrix (copies of the problem share it):
+        ~36 ms at 10,000 vertices with coordinates, a pass over the matrix
+        without (:meth:`nearest_cost` predicts it).
+        """
+        count = min(count, self.num_vertices - 1)
+        facts = _known(self.distances)
+        key = f'nearest {count}'
+        if key not in facts:
+            facts[key] = _nearest(self, count)
+        return facts[key]
+
+    def nearest_cost(self, count: int) -> float:
+        """Return the seconds :meth:`nearest` is predicted to take (0 once known)."""
+        if f'nearest {min(count, self.num_vertices - 1)}' in _known(self.distances):
+            return 0.0
+        n = self.num_vertices
+        return 4e-6 * n if self.coordinates is not None and self.symmetric else 5e-9 * n * n
+
     @property
     def num_vertices(self) -> int:
         return self.distances.shape[0]
@@ -188,6 +211,20 @@ class Problem:
         inner = nodes[:-1] if self.start == self.goal else nodes
         if len(set(inner)) != len(inner):
             raise ValueError(f'path revisits a vertex: {nodes}')
+
+
+def _nearest(problem: Problem, count: int) -> np.ndarray:
+    if problem.coordinates is not None and problem.symmetric:
+        # Euclidean problems (the node's maps are geodesic: no coordinates shortcut there).
+        _, found = scipy.spatial.cKDTree(problem.coordinates).query(problem.coordinates,
+                                                                    count + 1)
+        return found[:, 1:]
+    found = np.empty((problem.num_vertices, count), dtype=np.int64)
+    for first in range(0, problem.num_vertices, 512):  # rows a block at a time: no N^2 copy
+        rows = np.array(problem.distances[first:first + 512])
+        rows[np.arange(rows.shape[0]), np.arange(first, first + rows.shape[0])] = np.inf
+        found[first:first + rows.shape[0]] = np.argpartition(rows, count - 1, axis=1)[:, :count]
+    return found
 
 
 def euclidean_distances(points: np.ndarray) -> np.ndarray:
@@ -221,5 +258,6 @@ def with_first_row(distances: np.ndarray, row: np.ndarray) -> np.ndarray:
     moved[0, 0] = 0.0
     moved.setflags(write=False)
     if np.all(np.isfinite(row)) and np.all(row >= 0.0):
-        _known(moved).update(_known(distances))
+        facts = _known(distances)
+        _known(moved).update({key: facts[key] for key in ('valid', 'symmetric') if key in facts})
     return moved

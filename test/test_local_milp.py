@@ -210,14 +210,16 @@ def test_the_trailing_chain_gets_a_quarter_of_the_descents():
 
 
 def test_nearest_neighbours_agree_with_and_without_coordinates():
-    from nco2_ros.local_search import nearest_neighbours
-
     base = random_problem(700, seed=2, budget=2.0, p_f=0.1)
-    plain = Problem(base.distances, base.rewards, base.start, base.goal, 2.0, 0.1)
-    by_tree, by_rows = nearest_neighbours(base, 8), nearest_neighbours(plain, 8)
+    # A copy of the matrix: what is known of one matrix is not known of the other.
+    plain = Problem(base.distances.copy(), base.rewards, base.start, base.goal, 2.0, 0.1)
+    assert plain.nearest_cost(8) > 0.0 and base.nearest_cost(8) > 0.0
+    by_tree, by_rows = base.nearest(8), plain.nearest(8)
     assert by_tree.shape == by_rows.shape == (700, 8)
     assert all(set(a) == set(b) for a, b in zip(by_tree.tolist(), by_rows.tolist()))
     assert not any(v in row for v, row in enumerate(by_rows.tolist()))
+    again = Problem(base.distances, base.rewards, base.start, base.goal, 3.0, 0.2)
+    assert again.nearest(8) is by_tree and again.nearest_cost(8) == 0.0  # once per matrix
 
 
 def test_large_graphs_insert_near_the_path_and_stay_within_pf():
