@@ -18,6 +18,7 @@ Shapes: N vertices, U candidate vertices, m path edges.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Sequence
 
@@ -33,6 +34,7 @@ _PROXY_CHUNK = 16  # vertices scored by the proxy at a time, best ratio first
 _RESCAN_EDGES = 16  # path edges each side of an insertion that its stale vertices rescan
 _INSERTING = 0.8  # share of a deadline's time the insertions may take
 _DROPPED_PROXY = 0.5  # of P_f: a repair drops vertices until the proxy is this far below
+_BLIND_DROPS = 16  # drops tried at a time where the proxy sees no risk at all
 
 
 def greedy_insertion(
@@ -63,13 +65,16 @@ def greedy_insertion(
     moments = EdgeMoments(problem, generator)
     checked: dict[tuple[int, ...], FailureEstimate] = {}
 
-    def check(path: tuple[int, ...]) -> bool:
+    def failure(path: tuple[int, ...]) -> float:
         if path not in checked:
             checked[path] = failure_probability(problem, path, generator, evaluation_samples)
-        return checked[path].probability <= problem.p_f
+        return checked[path].probability
+
+    def check(path: tuple[int, ...]) -> bool:
+        return failure(path) <= problem.p_f
 
     base = (problem.start, problem.goal) if initial is None else \
-        _repaired(problem, tuple(initial), moments, check, deadline)
+        _repaired(problem, tuple(initial), moments, failure, deadline)
     if not check(base) or deadline.passed():
         return base, checked[base]
     sequence = _insertions(problem, base, moments, inserting,
@@ -165,25 +170,51 @@ def _cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray
     return tail, head, added
 
 
-def _repaired(problem: Problem, initial: tuple[int, ...], moments: EdgeMoments, check,
+def _repaired(problem: Problem, initial: tuple[int, ...], moments: EdgeMoments, failure,
               deadline: Deadline) -> tuple[int, ...]:
     """
-    Return ``initial``, or it with the fewest drops the exact ``check`` admits.
+    Return ``initial``, or it with the fewest drops the exact ``failure`` admits.
 
     Vertices go by least reward per length saved, the path's ends never; the
-    result is the direct path when no drop is few enough.
+    result is the direct path when no drop is few enough.  The proxy says when
+    to stop dropping, corrected by its error on the path dropped from (for a
+    mixture cost model it can be off by more than ``P_f``); when it stopped too
+    early, dropping goes on from the most dropped path.
     """
     if len(initial) < 2 or initial[0] != problem.start or initial[-1] != problem.goal:
         raise ValueError(f'initial path must run from start {problem.start} to goal '
                          f'{problem.goal}, got {initial}')
-    if len(initial) == 2 or check(initial) or deadline.passed():
-        return initial
+    path = initial
+    while len(path) > 2 and failure(path) > problem.p_f and not deadline.passed():
+        growing, guess = _drops(problem, path, moments, failure(path), deadline)
+        # Grown back from the most dropped: the longest feasible one has the fewest drops.
+        index = _longest_feasible(len(growing), lambda i: failure(growing[i]) <= problem.p_f,
+                                  guess, deadline)
+        if index >= 0:
+            return growing[index]
+        path = growing[0] if growing else (problem.start, problem.goal)
+    return path
+
+
+def _drops(problem: Problem, path: tuple[int, ...], moments: EdgeMoments, failure: float,
+           deadline: Deadline) -> tuple[list[tuple[int, ...]], int]:
+    """
+    Return successive drops from ``path`` (of exact ``failure``), most dropped first.
+
+    They end where the corrected proxy is ``_DROPPED_PROXY`` of ``P_f``; also
+    returned, the index of the longest one the corrected proxy admits (the
+    fewest drops when it admits none).
+    """
     d, rewards = problem.distances, problem.rewards
-    path = list(initial)
+    path = list(path)
     sums = [value.sum() for value in moments.edges(np.array(path[:-1]), np.array(path[1:]))]
+    proxy = moments.tail(*(np.array([value]) for value in sums))[0]
+    # The proxy's error is about proportional along the drops (its additive error is not);
+    # where the proxy sees no risk at all, up to _BLIND_DROPS are tried.
+    scale = failure / proxy if proxy > 1e-12 else None
     shrinking, proxies = [], []  # each path one vertex shorter than the one before
-    # Far below P_f the proxy is right: no need to drop (and check) further.
-    while len(path) > 2 and not deadline.passed():
+    while len(path) > 2 and not deadline.passed() and (
+            scale is not None or len(shrinking) < _BLIND_DROPS):
         inner = np.array(path[1:-1])
         before, after = np.array(path[:-2]), np.array(path[2:])
         saved = d[before, inner] + d[inner, after] - d[before, after]  # shape: (m - 1,)
@@ -194,19 +225,13 @@ def _repaired(problem: Problem, initial: tuple[int, ...], moments: EdgeMoments, 
         sums = [total - x[0] - y[0] + z[0] for total, x, y, z in zip(sums, into, out_of, bridge)]
         del path[k + 1]
         shrinking.append(tuple(path))
-        proxies.append(moments.tail(*(np.array([value]) for value in sums))[0])
+        proxies.append(moments.tail(*(np.array([value]) for value in sums))[0]
+                       * (scale if scale is not None else math.inf))
         if proxies[-1] <= _DROPPED_PROXY * problem.p_f:
             break
-    # Grown back from the most dropped: the longest feasible one has the fewest drops.
-    growing = shrinking[::-1]
     admitted = np.flatnonzero(np.array(proxies[::-1]) <= problem.p_f)
-
-    def feasible(index: int) -> bool:
-        return check(growing[index])
-
-    guess = int(admitted[-1]) if admitted.size else 0
-    index = _longest_feasible(len(growing), feasible, guess, deadline)
-    return growing[index] if index >= 0 else (problem.start, problem.goal)
+    guess = int(admitted[-1]) if admitted.size else len(shrinking) - 1
+    return shrinking[::-1], max(guess, 0)
 
 
 def _longest_feasible(count: int, feasible, guess: int, deadline: Deadline,

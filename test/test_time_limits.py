@@ -85,6 +85,25 @@ def test_insertion_from_a_followed_plan_keeps_it_where_it_fits(scale):
     assert update.path_reward(path) >= 0.97 * update.path_reward(cold)
 
 
+@pytest.mark.parametrize('seed', range(4))
+def test_a_followed_plan_under_a_mixture_model_loses_few_vertices(seed):
+    from nco2_ros.energy.model import EnergyModel, EnergyPrior
+
+    # An uncertain energy rate: the moment proxy's tail is far lighter than the exact one
+    # (on the node's paths it said 0.026 where the exact failure was 0.094).
+    mixture = EnergyModel(EnergyPrior(1.0)).cost_model(1.0)
+    base = random_problem(300, seed, budget=5.0, p_f=0.1)
+    problem = Problem(base.distances, base.rewards, 0, base.goal, base.budget, 0.1, mixture)
+    followed, _ = greedy_insertion(problem, torch.Generator().manual_seed(0))
+    update = Problem(base.distances, base.rewards, 0, base.goal, base.budget * 0.95, 0.1,
+                     mixture)
+    path, failure = greedy_insertion(update, torch.Generator().manual_seed(0),
+                                     initial=followed)
+    assert failure.probability <= 0.1
+    # (an additive correction of the proxy kept 0.93-0.97 of it)
+    assert update.path_reward(path) >= 0.97 * update.path_reward(followed)
+
+
 def test_insertion_refuses_a_followed_plan_between_other_ends():
     problem = random_problem(20, 0, budget=2.0, p_f=0.1)
     with pytest.raises(ValueError, match='initial path must run from start'):
