@@ -3,7 +3,9 @@ Planning on a map: geodesic distance cost (library) and the node's latency with 
 
 Library: time to build the drivable grid and the distance fields of M points on
 orchard maps of several sizes (0.1 m cells), and of a robot that moved (lookups
-into cached fields).  Warehouse: on a 65 m x 65 m warehouse at 0.05 m (1.69
+into cached fields).  Field library: 2,000 sites on a 100 m x 100 m orchard,
+bounded fields and hubs against every field whole (time, memory, distances,
+and what ``guided`` plans on each).  Warehouse: on a 65 m x 65 m warehouse at 0.05 m (1.69
 million cells), the cache's cost for a new map, for the same map republished as
 a new message (a content lookup) and for a map with one cell changed.  Node:
 the ``planner`` executable with ``distance_source: map`` on a 60 m x 50 m
@@ -18,7 +20,7 @@ hubs, ``nco2_ros.grid.GeodesicCache``; targets: first path <= 2 s, budget
 updates p95 <= 100 ms).
 
     .venv/bin/python benchmarks/map_geodesics.py [--updates 30]
-        [--parts library,warehouse,node,warehouse_node,field_node]
+        [--parts library,field_library,warehouse,node,warehouse_node,field_node]
 """
 
 import argparse
@@ -99,6 +101,44 @@ def leg_error(occupancy_map, grid, targets, count=12):
         cells = geodesics(DrivableGrid(occupancy_map, SETTINGS), points).distances
     legs = ~np.eye(len(points), dtype=bool)
     return float((np.abs(lattice - cells)[legs] / cells[legs]).max())
+
+
+def field_library(count=2000, seconds=3.0):
+    """Thousands of sites: bounded fields and hubs against every field whole, and the plans."""
+    import resource
+
+    from nco2_ros import FirstOf, MaxIterations, MaxRuntime, solve, SolveParams
+    from nco2_ros.grid import map_instance
+
+    occupancy_map, sites = field(100.0, 100.0, count)
+    targets = np.vstack([sites, [DEPOT]])
+    points = np.vstack([ROBOT, targets])
+    rewards = np.concatenate([[0.0], np.random.default_rng(3).uniform(0.2, 1.0, count), [0.0]])
+    grid = DrivableGrid(occupancy_map, SETTINGS)
+    grid_module.warm_up()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+    tick = time.perf_counter()
+    bounded = GeodesicCache().geodesics(grid, ROBOT, targets)
+    t_bounded = time.perf_counter() - tick
+    tick = time.perf_counter()
+    whole = geodesics(grid, points)  # every point's field over the whole lattice
+    t_whole = time.perf_counter() - tick
+    through = bounded.via >= 0
+    ratio = bounded.distances[through] / whole.distances[through]
+    print(f'{count} sites on a 100 x 100 m orchard at 0.1 m ({grid.num_nodes} lattice nodes): '
+          f'bounded fields + {grid_module.HUBS} hubs {t_bounded:.2f} s, every field whole '
+          f'{t_whole:.2f} s (peak RSS {rss:.2f} GB before, '
+          f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20:.2f} GB after both)')
+    print(f'  pairs read from a field: {1 - through.mean():.1%} (the geodesic); through a hub: '
+          f'{through.mean():.1%}, their length / the geodesic: median {np.median(ratio):.3f}, '
+          f'p90 {np.percentile(ratio, 90):.3f}')
+    stop = FirstOf(MaxIterations(10 ** 6), MaxRuntime(seconds))
+    for label, found in (('bounded + hubs', bounded), ('every field whole', whole)):
+        instance = map_instance(grid, points, rewards, 0, len(points) - 1, 200.0, 0.1,
+                                found=found)
+        result = solve(instance.problem, SolveParams(method='guided'), stop, seed=0)
+        print(f'  guided {seconds:g} s on {label:17s}: reward {result.reward:7.3f}, '
+              f'failure {result.failure:.4f}, {len(result.path) - 2} sites')
 
 
 def warehouse_map(resolution=0.05, cells=1300):
@@ -343,13 +383,15 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--updates', type=int, default=30)
     parser.add_argument('--parts',
-                        default='library,warehouse,node,warehouse_node,field_node')
+                        default='library,field_library,warehouse,node,warehouse_node,field_node')
     args = parser.parse_args()
     if args.updates < 20:
         parser.error('--updates must be >= 20 for a p95')
     parts = set(args.parts.split(','))
     if 'library' in parts:
         library()
+    if 'field_library' in parts:
+        field_library()
     if 'warehouse' in parts:
         warehouse()
     if 'node' in parts and node(args.updates):
