@@ -265,11 +265,13 @@ class MissionRisk:
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
     """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
-    if rest is None or plan.result.path == rest:
+    result = plan.result
+    # A plan that is the rest, or collects more within the bound, needs no check of the rest.
+    if rest is None or result.path == rest or (
+            result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9):
         return plan
     failure = problem.cost_model.exceedance(problem.path_distances(rest),
                                             problem.path_budget(rest))
-    result = plan.result
     if not keeps_rest(problem, result, rest, failure):
         return plan
     kept = dataclasses.replace(result, path=rest, reward=problem.path_reward(rest),
