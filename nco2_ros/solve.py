@@ -159,16 +159,17 @@ def solve(
     better of the method's path and the insertion's (``stats.construction``).
 
     ``initial`` (a start-to-goal path, e.g. the rest of the plan being followed)
-    is where that insertion starts, with any limit: its vertices of least reward
-    per length saved are dropped until it meets ``p_f``, then more are inserted.
-    A replan after a small change then costs milliseconds on any graph.
+    is where that insertion starts: its vertices of least reward per length
+    saved are dropped until it meets ``p_f``, then more are inserted.  A replan
+    after a small change then costs milliseconds on a large graph (on a small
+    one, where the method's first iteration fits, no insertion runs).
     """
     params = params or SolveParams()
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
     started = time.perf_counter()
     deadline = Deadline.of(stop, started)
     fallback = (greedy_insertion(problem, generator, params.evaluation_samples, deadline, initial)
-                if initial is not None or _may_not_fit(problem, params, deadline) else None)
+                if _may_not_fit(problem, params, deadline) else None)
     if params.method in ('local', 'milp'):
         result = _search(problem, params, stop, generator, started, deadline, fallback)
     elif params.method == 'guided':
