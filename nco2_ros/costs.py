@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
+import functools
 import math
 
 import numba
@@ -19,6 +20,27 @@ import numpy as np
 import scipy.linalg
 import scipy.special
 import torch
+
+
+def exact_failure(model: CostModel, path_distances, budgets) -> float | None:
+    """
+    Return ``model.exceedance(path_distances, budgets)``, the recent ones remembered.
+
+    One replan asks for the same path's exact failure several times (the mission
+    allowance, the repair of the followed plan, whether to keep it): on a long path
+    under the learned model's mixture each costs ~10 ms.
+    """
+    legs = np.ascontiguousarray(path_distances, dtype=np.float64)
+    spare = np.ascontiguousarray(budgets, dtype=np.float64)
+    try:
+        return _remembered(model, legs.tobytes(), spare.tobytes(), spare.shape)
+    except TypeError:  # a model that cannot be hashed
+        return model.exceedance(legs, spare)
+
+
+@functools.lru_cache(maxsize=256)
+def _remembered(model: CostModel, legs: bytes, budgets: bytes, shape: tuple) -> float | None:
+    return model.exceedance(np.frombuffer(legs), np.frombuffer(budgets).reshape(shape))
 
 
 class CostModel(abc.ABC):

@@ -8,6 +8,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from nco2_ros.costs import exact_failure
 from nco2_ros.problem import Problem
 
 EVALUATION_SAMPLES = 10_000  # the paper's fresh samples per edge for evaluation
@@ -56,7 +57,8 @@ def failure_probability(
     num_samples: int = EVALUATION_SAMPLES,
 ) -> FailureEstimate:
     """Exact when the cost model has a closed form, else Monte Carlo with fresh samples."""
-    exact = problem.cost_model.exceedance(problem.path_distances(path), problem.path_budget(path))
+    exact = exact_failure(problem.cost_model, problem.path_distances(path),
+                          problem.path_budget(path))
     if exact is not None:
         return FailureEstimate(float(exact), 'exact', 0.0)
     return failure_monte_carlo(problem, path, generator, num_samples)

@@ -129,3 +129,22 @@ def test_tail_of_a_huge_budget_is_zero_without_overflow():
     with np.errstate(all='raise'):
         tail = hypoexponential_tail(np.array([3.0, 1.0, 2.0]), np.array([1e300, 1e5, 1.0]))
     assert tail[0] == 0.0 and tail[1] == 0.0 and 0.0 < tail[2] < 1.0
+
+
+def test_an_exact_failure_asked_again_is_remembered(monkeypatch):
+    from nco2_ros.costs import exact_failure, MixtureCost
+
+    model = MixtureCost((0.5, 0.4), (0.9, 1.2), (0.6, 0.4))
+    legs, budgets = np.array([1.0, 2.0, 0.5]), np.array([4.0, 4.5, 5.0])
+    first = exact_failure(model, legs, budgets)
+    assert first == pytest.approx(model.exceedance(legs, budgets), abs=0.0)
+    calls = []
+    monkeypatch.setattr(MixtureCost, 'exceedance', lambda *args: calls.append(args) or 0.5)
+    assert exact_failure(model, legs.copy(), budgets.copy()) == first and not calls
+    assert exact_failure(model, legs + 1.0, budgets) == 0.5 and len(calls) == 1
+
+    class Unhashable(MixtureCost):
+        __hash__ = None
+
+    odd = Unhashable((0.5,), (1.0,), (1.0,))
+    assert exact_failure(odd, legs, budgets) == 0.5  # computed, not remembered

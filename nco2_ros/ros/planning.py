@@ -23,6 +23,7 @@ import numpy as np
 
 from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Result, solve,
                       SolveParams)
+from nco2_ros.costs import exact_failure
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
 from nco2_ros.grid import warm_up as warm_up_grid
@@ -252,7 +253,7 @@ class MissionRisk:
         # The newest cost model: what was learned since is energy information too.
         cost_model = request.cost_model or request.settings.cost_model
         service = float(followed.problem.service[rest].sum())
-        return float(cost_model.exceedance(legs, request.budget - service))
+        return float(exact_failure(cost_model, legs, request.budget - service))
 
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
                allowance: float) -> None:
@@ -270,8 +271,8 @@ def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
     if rest is None or result.path == rest or (
             result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9):
         return plan
-    failure = problem.cost_model.exceedance(problem.path_distances(rest),
-                                            problem.path_budget(rest))
+    failure = exact_failure(problem.cost_model, problem.path_distances(rest),
+                            problem.path_budget(rest))
     if not keeps_rest(problem, result, rest, failure):
         return plan
     kept = dataclasses.replace(result, path=rest, reward=problem.path_reward(rest),
