@@ -313,19 +313,6 @@ class DrivableGrid:
                           f'(snap_tolerance {self.settings.snap_tolerance:g} m)')
         return moved, f'snapped {distance:.2f} m out of an obstacle'
 
-    def connectors(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Lattice nodes a drivable point joins by a free straight segment, and their lengths."""
-        k = self.block
-        col, row = np.floor((xy - self.origin) / (k * self.resolution)).astype(int)
-        rows, cols = self.node_of.shape
-        r0, r1 = max(row - _CONNECTOR_REACH + 1, 0), min(row + _CONNECTOR_REACH + 1, rows)
-        c0, c1 = max(col - _CONNECTOR_REACH + 1, 0), min(col + _CONNECTOR_REACH + 1, cols)
-        nodes = self.node_of[r0:r1, c0:c1].ravel()
-        nodes = nodes[nodes >= 0]
-        ends = self.node_xy[nodes]  # shape: (c, 2)
-        nodes = nodes[self.boxes_free(np.broadcast_to(xy, ends.shape), ends)]
-        return nodes, np.hypot(*(self.node_xy[nodes] - xy).T)
-
     @property
     def straight_reach(self) -> float:
         """Meters within which two points are joined straight when nothing is in between."""
@@ -349,13 +336,43 @@ class DrivableGrid:
 
     def join(self, point) -> Joint:
         """Place a point on the drivable grid and find its connectors to the lattice."""
-        snapped, note = self.snap(point)
-        if snapped is None:
-            return Joint(None, np.zeros(0, np.int64), np.zeros(0), note)
-        nodes, lengths = self.connectors(snapped)
-        if nodes.size == 0:
-            note = (note + '; ' if note else '') + 'no free straight way onto the lattice'
-        return Joint(snapped, nodes, lengths, note)
+        return self.join_many([point])[0]
+
+    def join_many(self, points) -> list[Joint]:
+        """
+        Place points on the drivable grid and find their connectors, all at once.
+
+        A point's connectors are the lattice nodes within ``_CONNECTOR_REACH``
+        steps it reaches by a straight segment whose bounding box is free.
+        """
+        snapped = [self.snap(point) for point in points]
+        placed = [i for i, (position, _) in enumerate(snapped) if position is not None]
+        joints = [Joint(None, np.zeros(0, np.int64), np.zeros(0), note)
+                  for _, note in snapped]
+        if not placed:
+            return joints
+        xy = np.array([snapped[i][0] for i in placed])  # shape: (P, 2)
+        col, row = np.floor((xy - self.origin) / (self.block * self.resolution)).astype(int).T
+        rows, cols = self.node_of.shape
+        # The window of lattice nodes around each point, row by row: shape (P, W).
+        steps = np.arange(-_CONNECTOR_REACH + 1, _CONNECTOR_REACH + 1)
+        near_rows = row[:, None] + np.repeat(steps, steps.size)[None, :]
+        near_cols = col[:, None] + np.tile(steps, steps.size)[None, :]
+        inside = (near_rows >= 0) & (near_rows < rows) & (near_cols >= 0) & (near_cols < cols)
+        nodes = np.where(inside, self.node_of[near_rows.clip(0, rows - 1),
+                                              near_cols.clip(0, cols - 1)], -1)
+        owner, slot = np.nonzero(nodes >= 0)
+        nodes = nodes[owner, slot]
+        free = self.boxes_free(xy[owner], self.node_xy[nodes])
+        owner, nodes = owner[free], nodes[free]
+        lengths = np.hypot(*(self.node_xy[nodes] - xy[owner]).T)
+        cuts = np.cumsum(np.bincount(owner, minlength=len(placed)))[:-1]
+        for i, mine, length in zip(placed, np.split(nodes, cuts), np.split(lengths, cuts)):
+            note = snapped[i][1]
+            if mine.size == 0:
+                note = (note + '; ' if note else '') + 'no free straight way onto the lattice'
+            joints[i] = Joint(snapped[i][0], mine, length, note)
+        return joints
 
     def fields(self, joints: list[Joint], reach: np.ndarray | None = None
                ) -> list[SourceField | None]:
@@ -612,7 +629,7 @@ def geodesics(grid: DrivableGrid, points, fields: list[SourceField | None] | Non
     are joined through the best hub (see :class:`Geodesics`).
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    joints = joints if joints is not None else [grid.join(point) for point in points]
+    joints = joints if joints is not None else grid.join_many(points)
     if fields is None:
         fields = grid.fields(joints)
     n = len(points)
@@ -711,19 +728,24 @@ def _through_hubs(distances: np.ndarray, hubs: list[int]) -> np.ndarray:
     if not hubs or not np.isinf(distances).any():
         return via
     hub_rows = distances[hubs]  # shape: (H, n)
-    # Row blocks keep the (H, rows, n) sums in cache.
-    rows = max(1, (16 << 20) // (8 * len(hubs) * distances.shape[1]))
+    hub_rows32 = hub_rows.astype(np.float32)
+    hubs = np.asarray(hubs)
+    # Row blocks keep the (H, rows, n) sums in cache; the hub is chosen in float32 (half the
+    # memory traffic), its route's length summed in float64.
+    rows = max(1, (16 << 20) // (4 * hubs.size * distances.shape[1]))
     for first in range(0, len(distances), rows):
         block = slice(first, first + rows)
         missing = np.isinf(distances[block])  # shape: (rows, n)
         if not missing.any():
             continue
         # shape: (H, rows, n), the route through each hub
-        through = distances[block, hubs].T[:, :, None] + hub_rows[:, None, :]
-        best = through.argmin(0)
-        length = np.take_along_axis(through, best[None], 0)[0]
+        through = distances[block][:, hubs].T.astype(np.float32)[:, :, None] \
+            + hub_rows32[:, None, :]
+        best = through.argmin(0)  # shape: (rows, n)
+        length = distances[block][np.arange(best.shape[0])[:, None], hubs[best]] \
+            + hub_rows[best, np.arange(best.shape[1])[None, :]]
         distances[block] = np.where(missing, length, distances[block])
-        via[block] = np.where(missing & np.isfinite(length), np.asarray(hubs)[best], -1)
+        via[block] = np.where(missing & np.isfinite(length), hubs[best], -1)
     return via
 
 
@@ -865,7 +887,7 @@ class GeodesicCache:
         missing = list(dict.fromkeys(key for key in keys if key not in self._fields))
         if len(self._fields) + len(missing) > self.max_fields:
             self._fields, missing = {}, list(dict.fromkeys(keys))
-        joints = [grid.join(key) for key in missing]
+        joints = grid.join_many(missing)
         for key, joint, field in zip(missing, joints, grid.fields(joints)):
             self._fields[key] = (joint, field)
         self.computed += len(missing)
@@ -882,7 +904,8 @@ class GeodesicCache:
         if len(self._bounded) + len(missing) > _MAX_BOUNDED:
             self._bounded = {}
             missing = [i for i in range(len(keys)) if i not in skip]
-        joints = [self._bounded[keys[i]][0] if keys[i] in self._bounded else grid.join(keys[i])
+        fresh = iter(grid.join_many([keys[i] for i in missing if keys[i] not in self._bounded]))
+        joints = [self._bounded[keys[i]][0] if keys[i] in self._bounded else next(fresh)
                   for i in missing]
         for i, joint, field in zip(missing, joints, grid.fields(joints, reach[missing])):
             self._bounded[keys[i]] = (joint, field)
