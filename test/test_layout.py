@@ -65,13 +65,24 @@ def test_every_runtime_import_is_declared_in_package_xml():
     import re
     import xml.etree.ElementTree as ElementTree
 
-    imported = set()
+    imported, at_top = set(), set()
     for source in (REPO / 'nco2_ros').rglob('*.py'):
-        for node in ast.walk(ast.parse(source.read_text())):
+        tree = ast.parse(source.read_text())
+        for node in ast.walk(tree):
             if isinstance(node, ast.Import):
-                imported |= {alias.name.split('.')[0] for alias in node.names}
+                names = {alias.name.split('.')[0] for alias in node.names}
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
-                imported.add(node.module.split('.')[0])
+                names = {node.module.split('.')[0]}
+            else:
+                continue
+            imported |= names
+            if node in tree.body:
+                at_top |= names
+    # Optional extras (requirements-bench.txt, e.g. Ray) are imported where asked for only.
+    extras = set(re.findall(r'^([A-Za-z0-9_-]+)==', (REPO / 'requirements-bench.txt').read_text(),
+                            re.M))
+    assert not extras & at_top, f'optional extras imported at module level: {extras & at_top}'
+    imported -= extras
     third_party = {m for m in imported if m not in sys.stdlib_module_names and m != 'nco2_ros'}
     text = (REPO / 'package.xml').read_text()
     declared = {e.text for e in ElementTree.fromstring(text).iter('exec_depend')}

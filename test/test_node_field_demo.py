@@ -97,13 +97,17 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     stops_of = {(m.message.header.stamp.sec, m.message.header.stamp.nanosec): m.message
                 for m in recorded if m.topic == '/planned_waypoints'}
     assert len(stops_of) >= len(paths) - 1
-    cost = ShiftedExponentialCost(0.5)
     for route, status in zip(paths, published):
         stops = stops_of.get((route.header.stamp.sec, route.header.stamp.nanosec))
         if stops is None or status['stage'] == 'failed':
             continue
         legs = leg_lengths(route, stops)
-        budget = energies[int(status['budget_updates']) - 1] / PARAMETERS['energy_per_meter']
+        # The node plans with its learned predictive (learn_energy_model): a mixture over the
+        # energy rate, whose failure is at least that at the rate's posterior mean (the tail
+        # is convex in the rate there), so the mean's model bounds it from below.
+        rate = float(status.get('energy_per_meter_learned', PARAMETERS['energy_per_meter']))
+        cost = ShiftedExponentialCost(float(status.get('kappa_learned', 0.5)))
+        budget = energies[int(status['budget_updates']) - 1] / rate
         assert sum(legs) == pytest.approx(float(status['route_length_m']), rel=1e-4)
         assert cost.exceedance(np.array(legs), budget) <= float(
             status['risk_allowance']) * (1 + 1e-5) + 1e-9
