@@ -15,6 +15,7 @@ installed, as here.
 from __future__ import annotations
 
 import argparse
+import atexit
 import concurrent.futures
 import functools
 import importlib.util
@@ -91,8 +92,12 @@ def _pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
     a benchmark of many rows pays it once, not per row.
     """
     context = multiprocessing.get_context('spawn')  # torch and numba dislike fork
-    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
+    pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
                                                   initializer=_one_thread)
+    # Shut down before the interpreter tears its modules down (else its manager thread
+    # complains at exit: "'NoneType' object has no attribute 'util'").
+    atexit.register(pool.shutdown)
+    return pool
 
 
 def _one_thread() -> None:
