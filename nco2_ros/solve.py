@@ -465,8 +465,8 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     pays when descents are few (large graphs), the direct start's basin is
     often better when there is time for many.  With a time limit too short for
     the walks (they and local search each draw cost samples), local search
-    starts from the insertion's plan, screening with the moment proxy when its
-    samples do not fit either.
+    starts from the insertion's plan without the hedge, as ``local`` does,
+    screening with the moment proxy when its samples do not fit either.
     """
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     # The walks' samples, and local search's own when it screens with samples (small graphs).
@@ -494,9 +494,12 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     if _meets(problem, fallback) and (
             initial is None or problem.path_reward(fallback[0]) > problem.path_reward(initial)):
         initial = fallback[0]
+    # The direct path's chain hedges the walk's head start; without the walk (its heatmap did
+    # not fit) the search is iterated local search's own, from the insertion's plan.
     found = local_search(problem, _local_params(problem, params, deadline),
                          _time_left(stop, started), generator, initial=initial,
-                         insertion_weights=weights, hedge_direct=True, deadline=deadline)
+                         insertion_weights=weights, hedge_direct=samples is not None,
+                         deadline=deadline)
     stats = SolveStats(iterations=found.descents, rollouts=params.num_rollouts if samples else 0,
                        unique_paths=len(incumbent.seen),
                        evaluated_paths=len(incumbent.evaluated) + found.exact_checks,
