@@ -184,6 +184,7 @@ def _repaired(problem: Problem, initial: tuple[int, ...], moments: EdgeMoments, 
     if len(initial) < 2 or initial[0] != problem.start or initial[-1] != problem.goal:
         raise ValueError(f'initial path must run from start {problem.start} to goal '
                          f'{problem.goal}, got {initial}')
+    problem.check_path(initial)  # vertex indices in range, no revisits
     path = initial
     while len(path) > 2 and failure(path) > problem.p_f and not deadline.passed():
         growing, guess = _drops(problem, path, moments, failure(path), deadline)
