@@ -108,10 +108,12 @@ def test_insertion_refuses_a_followed_plan_between_other_ends():
     problem = random_problem(20, 0, budget=2.0, p_f=0.1)
     with pytest.raises(ValueError, match='initial path must run from start'):
         greedy_insertion(problem, torch.Generator(), initial=(1, 2, problem.goal))
+    inner = next(v for v in range(problem.num_vertices) if v not in (problem.start, problem.goal))
     with pytest.raises(ValueError, match='outside'):
-        greedy_insertion(problem, torch.Generator(), initial=(0, 999, problem.goal))
+        greedy_insertion(problem, torch.Generator(), initial=(problem.start, 999, problem.goal))
     with pytest.raises(ValueError, match='revisits'):
-        greedy_insertion(problem, torch.Generator(), initial=(0, 3, 3, problem.goal))
+        greedy_insertion(problem, torch.Generator(),
+                         initial=(problem.start, inner, inner, problem.goal))
 
 
 def test_a_solve_from_a_plan_is_no_worse_and_repeats_itself():
