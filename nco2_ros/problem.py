@@ -14,12 +14,12 @@ from nco2_ros.costs import CostModel, ShiftedExponentialCost
 
 
 _TILE = 256  # Problem.symmetric compares tiles of this size
-# What is known of each frozen distance matrix alive ('valid', 'symmetric'): a problem copied
-# with another budget or allowance (dataclasses.replace) checks its N x N distances once.
-_KNOWN: dict[int, dict[str, bool]] = {}
+# What is known of each frozen distance matrix alive ('valid', 'symmetric', neighbour lists): a
+# problem copied with another budget or allowance (dataclasses.replace) checks it once.
+_KNOWN: dict[int, dict[str, object]] = {}
 
 
-def _known(distances: np.ndarray) -> dict[str, bool]:
+def _known(distances: np.ndarray) -> dict[str, object]:
     """Return what was found out about a frozen matrix so far (forgotten when it is freed)."""
     key = id(distances)
     facts = _KNOWN.get(key)
@@ -243,7 +243,7 @@ def with_first_moved(distances: np.ndarray, points: np.ndarray) -> np.ndarray:
     The other points must be the matrix's own: only the first row and column are
     recomputed (:func:`with_first_row`).
     """
-    return with_first_row(distances, np.sqrt(((points - points[0]) ** 2).sum(-1)))
+    return with_first_row(distances, scipy.spatial.distance.cdist(points[:1], points)[0])
 
 
 def with_first_row(distances: np.ndarray, row: np.ndarray) -> np.ndarray:
