@@ -165,6 +165,8 @@ def solve(
     one, where the method's first iteration fits, no insertion runs).
     """
     params = params or SolveParams()
+    if initial is not None:
+        problem.check_path(initial)  # also where no insertion runs: a wrong path is an error
     generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
     started = time.perf_counter()
     deadline = Deadline.of(stop, started)

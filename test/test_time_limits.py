@@ -126,6 +126,9 @@ def test_a_solve_from_a_plan_is_no_worse_and_repeats_itself():
     again = [solve(problem, SolveParams(method='local'), MaxIterations(1), 1, initial=followed)
              for _ in range(2)]
     assert again[0].path == again[1].path
+    small = random_problem(10, 1, budget=2.0, p_f=0.1)  # no insertion runs: checked anyway
+    with pytest.raises(ValueError, match='outside'):
+        solve(small, SolveParams(method='nco2'), initial=(small.start, 50, small.goal))
 
 
 def test_greedy_insertion_with_no_time_left_returns_the_checked_direct_path():

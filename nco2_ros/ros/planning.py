@@ -354,7 +354,8 @@ def _solve(problem, params, stop, settings, stage, initial=None) -> Plan:
             return Plan(solve(problem, params, stop, settings.seed, initial), stage,
                         params.method, '')
         except ValueError as error:
-            # The only ValueError of a validated problem is a missing or unreadable model.
+            # The only ValueError of a validated problem (and the node's own initial path) is
+            # a missing or unreadable model.
             fallback = str(error)
         # Without the network, guided is iterated local search (stop already counts
         # its descents); nco2 becomes baseline walks.
