@@ -140,12 +140,8 @@ def _insertions(problem: Problem, base: tuple[int, ...], moments: EdgeMoments,
             # Their best edge is gone: rescan the edges around it (the stale vertices lie
             # near it, and so do these; a rescan of every edge is O(U' m) per insertion).
             window = np.array(path[max(k - _RESCAN_EDGES, 0):k + _RESCAN_EDGES + 2])
-            tails, heads = window[:-1], window[1:]
-            # shape: (U', w), the stale vertices against the edges around the insertion
-            costs = (d[np.ix_(tails, stale)].T + d[np.ix_(stale, heads)] - d[tails, heads])
-            position = costs.argmin(1)
-            tail[stale], head[stale] = tails[position], heads[position]
-            added[stale] = costs[np.arange(stale.size), position]
+            tail[stale], head[stale], added[stale] = _cheapest_edges(d, window[:-1], window[1:],
+                                                                     stale)
         for a, b in ((before, vertex), (vertex, after)):
             through = d[a, :] + into(b) - d[a, b]  # shape: (N,)
             better = free & (through < added)
@@ -153,20 +149,32 @@ def _insertions(problem: Problem, base: tuple[int, ...], moments: EdgeMoments,
     return sequence
 
 
-def _cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray
+def _cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray,
+                    vertices: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return each vertex's cheapest edge of a path to be inserted into, and its added length."""
-    n = d.shape[0]
-    tail, head, added = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n)
+    """
+    Return each vertex's cheapest edge ``tails[i] -> heads[i]`` to be inserted into.
+
+    For ``vertices`` (default: all), shape (V,) each: the edge's tail, head and
+    the length the insertion adds.
+    """
+    count = d.shape[0] if vertices is None else vertices.size
+    tail, head = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    added = np.empty(count)
     # Blocks of vertices keep the (edges, vertices) temporary small on long paths.
     block = max(1, 4_000_000 // max(tails.size, 1))
-    for first in range(0, n, block):
-        columns = slice(first, first + block)
+    for first in range(0, count, block):
+        part = slice(first, first + block)
+        # All vertices: slices (a gather of the same rows is ~2x slower at 10,000 sites).
+        if vertices is None:
+            into, out_of = d[tails, part], d[part, heads].T
+        else:
+            into, out_of = d[np.ix_(tails, vertices[part])], d[np.ix_(vertices[part], heads)].T
         # shape: (m, block), inserting each vertex into each path edge
-        costs = d[tails, columns] + d[columns, heads].T - d[tails, heads][:, None]
+        costs = into + out_of - d[tails, heads][:, None]
         position = costs.argmin(0)
-        tail[columns], head[columns] = tails[position], heads[position]
-        added[columns] = costs[position, np.arange(position.size)]
+        tail[part], head[part] = tails[position], heads[position]
+        added[part] = costs[position, np.arange(position.size)]
     return tail, head, added
 
 
