@@ -581,24 +581,10 @@ class Geodesics:
         the two are near and nothing is in between, or through a hub when ``b``'s
         field does not reach the point; inf if it cannot be placed.
         """
-        joint = self.grid.join(point)
-        if not joint.reachable or self.fields[b] is None:
+        if self.fields[b] is None:
             return math.inf
-        distance = self._joined_to(joint, b)
-        if not math.isfinite(distance) and self.via is not None:
-            distance = min((self._joined_to(joint, h) + self.distances[h, b]
-                            for h in self.hubs), default=math.inf)
-        return distance
-
-    def _joined_to(self, joint: Joint, b: int) -> float:
-        """Return the distance from a joined point to point ``b`` by ``b``'s field or straight."""
-        distance, _ = self.fields[b].distance_to(joint)
-        target = self.joints[b].position
-        straight = float(np.hypot(*(target - joint.position)))
-        if (straight < distance and straight <= self.grid.straight_reach
-                and self.grid.box_free(joint.position, target)):
-            return straight
-        return distance
+        row, _, _ = _joined_row(self.grid, self.grid.join(point), self)
+        return float(row[b])
 
     def route(self, a: int, b: int) -> np.ndarray:
         """Simplified polyline from point ``a`` to point ``b``."""
