@@ -41,6 +41,7 @@ DATA = REPO / 'test' / 'data'
 PLANNER = Path(sys.executable).with_name('planner')
 DOMAIN_ID = 10 + os.getpid() % 90
 WAIT = 60.0  # seconds for any single expected answer; generous for a loaded machine
+RESEND = 5.0  # seconds before a repeatable first request to another process is sent again
 OUTPUTS = {'/planned_path': (PathMsg, LATCHED), '/plan_status': (DiagnosticArray, STATUS_QOS),
            '/planned_sites': (MarkerArray, LATCHED), '/planned_waypoints': (PathMsg, LATCHED)}
 
@@ -86,12 +87,26 @@ class Graph:
     def recorder(self, namespace: str = '') -> Recorder:
         return Recorder(self.tester, OUTPUTS, namespace)
 
-    def call(self, client, request, timeout: float = WAIT):
-        """Call a service from the tester; return the response (the executor spins it)."""
+    def call(self, client, request, timeout: float = WAIT, resend: float | None = None):
+        """
+        Call a service from the tester; return the response (the executor spins it).
+
+        ``resend`` (seconds) sends the request again while unanswered, for a
+        client's first request to another process where repeating it changes
+        nothing: Fast DDS drops a response when the client's response reader
+        has not matched at the server within 100 ms of answering, which
+        ``wait_for_service`` does not wait for (ros2/rmw_fastrtps#390, #467).
+        """
         assert client.wait_for_service(timeout_sec=timeout)
-        future = client.call_async(request)
-        assert wait_until(future.done, timeout)
-        return future.result()
+        futures = [client.call_async(request)]
+        deadline = time.monotonic() + timeout
+        while not any(future.done() for future in futures):
+            answered = wait_until(lambda: any(future.done() for future in futures),
+                                  min(resend or timeout, max(deadline - time.monotonic(), 0.0)))
+            assert answered or (resend is not None and time.monotonic() < deadline)
+            if not answered:
+                futures.append(client.call_async(request))
+        return next(future for future in futures if future.done()).result()
 
     def close(self) -> None:
         self.executor.shutdown()

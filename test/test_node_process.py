@@ -9,7 +9,7 @@ import time
 
 import pytest
 from ros_helpers import (answers, DATA, Graph, make_bags, PLANNER, REPO, replay_lockstep,
-                         start_planner_process, stop_process, Tracker, WAIT)
+                         RESEND, start_planner_process, stop_process, Tracker, WAIT)
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from std_srvs.srv import Trigger
@@ -71,7 +71,7 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
         assert replay.failures[0] <= first and tracker.allowances[0] == pytest.approx(first)
 
         client = graph.tester.create_client(Trigger, f'{NAMESPACE}/nco2_planner/replan')
-        response = graph.call(client, Trigger.Request())
+        response = graph.call(client, Trigger.Request(), resend=RESEND)  # replanning twice: fine
         assert response.success
         assert wait_until(lambda: answers(recorder)[-1]['trigger'] == 'replan_service', WAIT)
     finally:
@@ -108,6 +108,11 @@ def test_no_lifecycle_request_stops_the_process(graph, tmp_path):
         return graph.call(change, request).success
 
     try:
+        # Each client's first answer is awaited with requests that change nothing.
+        state = graph.call(get_state, GetState.Request(), resend=RESEND).current_state
+        assert state.id == State.PRIMARY_STATE_UNCONFIGURED
+        request = ChangeState.Request(transition=Transition(id=99))
+        assert not graph.call(change, request, resend=RESEND).success
         # Not valid while unconfigured: an unknown id, create, activate, cleanup, by label too.
         for transition_id in (99, Transition.TRANSITION_CREATE, Transition.TRANSITION_ACTIVATE,
                               Transition.TRANSITION_CLEANUP):
