@@ -3,6 +3,8 @@ The learned heuristic: an Edge-augmented Graph Transformer that outputs the heat
 
 Shape legend for this module:
     B  instances    N  vertices    D  node width (d_h)    E  edge width (d_e)    A  heads
+    W  edges kept per vertex (N on a dense graph; see :mod:`nco2_ros.walk`)
+    C  head width (D / A)
 
 Inputs follow the paper: per vertex (min-max normalized reward, is-start, is-goal) and per edge
 (mean sampled cost / budget, P_f, edge leaves the start, edge enters the goal).  When the budget
@@ -79,6 +81,31 @@ class EGTLayer(nn.Module):
         edges = edges + self.edge_ffn(self.edge_ffn_norm(edges))
         return nodes, edges
 
+    def forward_sparse(self, nodes: torch.Tensor, edges: torch.Tensor, targets: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        """
+        The layer on kept edges only: ``edges`` (B, N, W, E) lead to ``targets`` (B, N, W).
+
+        Each vertex attends to its row's targets only; with every vertex a
+        target it equals :meth:`forward` (the same weights serve both graphs).
+        """
+        b, n, d = nodes.shape
+        a = self.num_heads
+        h = self.node_norm(nodes)
+        query, key, value = self.qkv(h).view(b, n, 3, a, d // a).unbind(2)  # each (B, N, A, C)
+        rows = torch.arange(b, device=nodes.device).view(b, 1, 1)
+        near_key, near_value = key[rows, targets], value[rows, targets]  # each (B, N, W, A, C)
+        gate, bias = self.gate_bias(self.edge_norm(edges)).chunk(2, dim=-1)  # each (B, N, W, A)
+        logits = torch.einsum('bihc,biwhc->biwh', query, near_key) * (d // a) ** -0.5
+        logits = logits.clamp(-self.logit_clip, self.logit_clip) + bias  # shape: (B, N, W, A)
+        attention = torch.softmax(logits, dim=2) * torch.sigmoid(gate)  # over the row's targets
+        mixed = torch.einsum('biwh,biwhc->bihc', attention, near_value).reshape(b, n, d)
+        nodes = nodes + self.node_out(mixed)
+        nodes = nodes + self.node_ffn(self.node_ffn_norm(nodes))
+        edges = edges + self.edge_out(logits)
+        edges = edges + self.edge_ffn(self.edge_ffn_norm(edges))
+        return nodes, edges
+
 
 class HeatmapModel(nn.Module):
     """EGT encoder + feed-forward decoder: SOPCC instance features -> heatmap ``H`` (B, N, N)."""
@@ -92,17 +119,20 @@ class HeatmapModel(nn.Module):
         self.layers = nn.ModuleList(EGTLayer(c) for _ in range(c.num_layers))
         self.decoder = _mlp(c.edge_dim, c.edge_dim, 1)
 
-    def forward(self, node_features: torch.Tensor, edge_features: torch.Tensor) -> torch.Tensor:
+    def forward(self, node_features: torch.Tensor, edge_features: torch.Tensor,
+                targets: torch.Tensor | None = None) -> torch.Tensor:
+        """Return the heatmap (B, N, W); ``targets`` (B, N, W) on a candidate graph."""
         nodes = self.node_embedding(node_features)  # (B, N, D)
-        edges = self.edge_embedding(edge_features)  # (B, N, N, E)
+        edges = self.edge_embedding(edge_features)  # (B, N, W, E)
         for layer in self.layers:
-            nodes, edges = layer(nodes, edges)
-        return self.decoder(edges).squeeze(-1)  # (B, N, N)
+            nodes, edges = (layer(nodes, edges) if targets is None
+                            else layer.forward_sparse(nodes, edges, targets))
+        return self.decoder(edges).squeeze(-1)  # (B, N, W)
 
     def heatmap(self, batch: ProblemBatch) -> torch.Tensor:
         """Heatmap for a batch of problems with sampled costs, on the model's device."""
         device = next(self.parameters()).device
-        return self(*(tensor.to(device) for tensor in features(batch)))
+        return self(*(tensor.to(device) for tensor in model_inputs(batch)))
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -119,8 +149,15 @@ def initialize(model: nn.Module, generator: torch.Generator) -> None:
                 module.bias.uniform_(-bound, bound, generator=generator)
 
 
+def model_inputs(batch: ProblemBatch) -> tuple[torch.Tensor, ...]:
+    """Return the model's arguments for ``batch``: its features, and its targets when sparse."""
+    if batch.neighbours is None:
+        return features(batch)
+    return (*features(batch), batch.neighbours)
+
+
 def features(batch: ProblemBatch) -> tuple[torch.Tensor, torch.Tensor]:
-    """Compute the paper's node features, shape (B, N, 3), and edge features, (B, N, N, 4)."""
+    """Compute the paper's node features, shape (B, N, 3), and edge features, (B, N, W, 4)."""
     b, n = batch.rewards.shape
     rewards = batch.rewards
     low = rewards.min(-1, keepdim=True).values
@@ -134,10 +171,11 @@ def features(batch: ProblemBatch) -> tuple[torch.Tensor, torch.Tensor]:
     node_features = torch.stack([normalized, is_start, is_goal], dim=-1)
 
     budget = batch.budgets.mean(-1).view(b, 1, 1)
-    mean_cost = batch.costs.mean(-1) / budget  # (B, N, N)
-    p_f = batch.p_f.to(rewards.dtype).view(b, 1, 1).expand(b, n, n)
-    from_start = is_start.unsqueeze(2).expand(b, n, n)  # edge (i, j) with i = start
-    to_goal = is_goal.unsqueeze(1).expand(b, n, n)  # edge (i, j) with j = goal
+    mean_cost = batch.costs.mean(-1) / budget  # (B, N, W)
+    w = mean_cost.shape[2]
+    p_f = batch.p_f.to(rewards.dtype).view(b, 1, 1).expand(b, n, w)
+    from_start = is_start.unsqueeze(2).expand(b, n, w)  # edge (i, j) with i = start
+    to_goal = (batch.targets() == batch.goal.view(b, 1, 1)).to(rewards.dtype)  # j = goal
     edge_features = torch.stack([mean_cost, p_f, from_start, to_goal], dim=-1)
     return node_features, edge_features
 

@@ -36,6 +36,10 @@ _PHASE_SHARE = 0.5
 # guided 1.13 / 1.02 x ILS) and cost at 1,000 (30 %: 0.97 x).
 _HEATMAP_SHARE = 0.25
 _MIN_SAMPLES = 8  # fewer cost samples per edge screen too coarsely to be worth a phase
+# Graphs of more vertices than this walk on candidate graphs (each vertex's nearest and the
+# goal): the dense graph's N^2 S cost samples and N^2 heatmap outgrow memory and time there.
+DENSE_VERTICES = 500
+CANDIDATES = 16
 # HiGHS's presolve overruns its time limit by up to ~0.1 s on small models: a MILP needs
 # this much time left after building its model, or it is skipped.
 _MILP_MIN_SECONDS = 0.25
@@ -57,11 +61,16 @@ class SolveParams:
     milp_samples: int = 100  # milp: Q cost samples of the SAA
     milp_alpha: float | None = None  # milp: share of samples allowed over budget (None: p_f)
     milp_warm_start: bool = True  # milp: start HiGHS from the local-search path
+    # Walks (nco2, baseline, guided) on graphs of more than dense_vertices vertices keep
+    # each vertex's `candidates` nearest and its goal edge (nco2_ros.walk).
+    dense_vertices: int = DENSE_VERTICES
+    candidates: int = CANDIDATES
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f'method must be one of {", ".join(METHODS)}, got {self.method!r}')
-        for name in ('num_rollouts', 'num_samples', 'evaluation_samples'):
+        for name in ('num_rollouts', 'num_samples', 'evaluation_samples', 'dense_vertices',
+                     'candidates'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
@@ -267,8 +276,9 @@ class _Pace:
     Seconds per unit of work of the ``N^2 S`` phases, as this process measures them.
 
     A solve with a time limit predicts from these whether a phase fits (cost
-    samples: per edge and sample; the heatmap: per edge; the MILP's model: per
-    edge and SAA sample).  The first values were measured on the project's
+    samples: per edge and sample; the heatmap: per edge, about twice as much on
+    a candidate graph, whose attention gathers its rows' targets; the MILP's
+    model: per edge and SAA sample).  The first values were measured on the project's
     2-core machine; every phase large enough to time well moves them halfway to
     what it took.
     """
@@ -276,7 +286,8 @@ class _Pace:
     MEASURED = 100_000  # units below which a phase's time is mostly overhead
 
     def __init__(self) -> None:
-        self.seconds = {'samples': 4e-8, 'heatmap': 1.5e-6, 'milp': 5e-7}
+        self.seconds = {'samples': 4e-8, 'heatmap': 1.5e-6, 'candidate heatmap': 3e-6,
+                        'milp': 5e-7}
 
     def predict(self, kind: str, units: float) -> float:
         return self.seconds[kind] * units
@@ -295,6 +306,8 @@ def _may_not_fit(problem: Problem, params: SolveParams, deadline: Deadline) -> b
         return False
     if params.method == 'milp':
         return True  # HiGHS's run is the limit's own
+    # Local search's work grows with N^2 (its moves' scans), the insertion's far less: a
+    # graph whose dense phases would not fit starts from the insertion, whatever walks on it.
     edges = problem.num_vertices ** 2
     first = _PACE.predict('samples', edges * params.num_samples)
     if params.method in ('nco2', 'guided'):
@@ -303,20 +316,36 @@ def _may_not_fit(problem: Problem, params: SolveParams, deadline: Deadline) -> b
     return first > 0.25 * _PHASE_SHARE * deadline.left()
 
 
-def _affordable_samples(problem: Problem, wanted: int, deadline: Deadline, heatmap: bool = False,
+def _walk_candidates(problem: Problem, params: SolveParams) -> int | None:
+    """The candidates per vertex of the walks' graph, or None for the dense graph."""
+    return params.candidates if problem.num_vertices > params.dense_vertices else None
+
+
+def _heatmap_kind(problem: Problem, params: SolveParams) -> str:
+    """The :class:`_Pace` entry of the network's heatmap on the walks' graph."""
+    return 'heatmap' if _walk_candidates(problem, params) is None else 'candidate heatmap'
+
+
+def _walk_edges(problem: Problem, params: SolveParams) -> int:
+    """Edges that the walks' graph keeps (cost samples and heatmap logits each)."""
+    n = problem.num_vertices
+    candidates = _walk_candidates(problem, params)
+    return n * n if candidates is None else n * (min(candidates, n - 2) + 1)
+
+
+def _affordable_samples(edges: int, wanted: int, deadline: Deadline, heatmap: str | None = None,
                         copies: int = 1) -> int | None:
     """
-    Return the cost samples per edge a phase may draw before ``deadline``, or None.
+    Return the cost samples per edge a phase on ``edges`` may draw before ``deadline``, or None.
 
     ``wanted`` without a deadline; with one, as many as fit in ``_PHASE_SHARE`` of
-    the time left (after the heatmap, when the phase predicts one), or None to skip
+    the time left (after the ``heatmap`` of that pace, if any), or None to skip
     the phase when fewer than ``_MIN_SAMPLES`` fit.  ``copies``: sample sets drawn
     (a walk's and a local search's).
     """
     if not deadline.bounded:
         return wanted
-    edges = problem.num_vertices ** 2
-    left = _PHASE_SHARE * deadline.left() - (_PACE.predict('heatmap', edges) if heatmap else 0.0)
+    left = _PHASE_SHARE * deadline.left() - (_PACE.predict(heatmap, edges) if heatmap else 0.0)
     fit = math.floor(left / (copies * _PACE.predict('samples', edges)))
     return min(wanted, fit) if fit >= min(wanted, _MIN_SAMPLES) else None
 
@@ -371,11 +400,11 @@ def _baseline(problem, params, stop, generator, incumbent, deadline):
     started = time.perf_counter()
     iterations = 0
     while True:
-        samples = _affordable_samples(problem, params.num_samples, deadline)
+        samples = _affordable_samples(_walk_edges(problem, params), params.num_samples, deadline)
         if samples is None:
             break
-        batch = _sampled_batch(problem, samples, generator)
-        heatmap = baseline_heatmap(batch.rewards, batch.costs)
+        batch = _sampled_batch(problem, samples, generator, _walk_candidates(problem, params))
+        heatmap = baseline_heatmap(batch.rewards, batch.costs, batch.neighbours)
         incumbent.offer(construct(batch, heatmap, params.num_rollouts, generator,
                                   greedy=params.greedy, deadline=deadline), deadline)
         iterations += 1
@@ -385,7 +414,8 @@ def _baseline(problem, params, stop, generator, incumbent, deadline):
 
 
 def _nco2(problem, params, stop, generator, incumbent, deadline):
-    samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True)
+    samples = _affordable_samples(_walk_edges(problem, params), params.num_samples, deadline,
+                                  heatmap=_heatmap_kind(problem, params))
     if samples is None:
         return 0, 0, 0.0, 0.0, 0.0
     batch, heatmap, t_model = _predicted_heatmap(problem, params, generator, samples)
@@ -413,11 +443,12 @@ def _nco2(problem, params, stop, generator, incumbent, deadline):
     return iterations or walks, iterations + walks, t_model, t_as, time.perf_counter() - tick
 
 
-def _sampled_batch(problem, samples, generator) -> ProblemBatch:
+def _sampled_batch(problem, samples, generator, candidates) -> ProblemBatch:
     """Draw the cost samples of a walk, timing them for :class:`_Pace`."""
     tick = time.perf_counter()
-    batch = ProblemBatch.from_problems([problem], samples, generator)
-    _PACE.record('samples', problem.num_vertices ** 2 * samples, time.perf_counter() - tick)
+    batch = ProblemBatch.from_problems([problem], samples, generator, candidates)
+    edges = batch.costs.shape[1] * batch.costs.shape[2]
+    _PACE.record('samples', edges * samples, time.perf_counter() - tick)
     return batch
 
 
@@ -425,11 +456,12 @@ def _predicted_heatmap(problem, params, generator, samples=None):
     """Sample the costs and predict the network's heatmap: (batch, heatmap, seconds)."""
     tick = time.perf_counter()
     model = _cached_model(params.model_path)
-    batch = _sampled_batch(problem, samples or params.num_samples, generator)
+    batch = _sampled_batch(problem, samples or params.num_samples, generator,
+                           _walk_candidates(problem, params))
     sampled = time.perf_counter()
     with torch.no_grad():
         heatmap = model.heatmap(batch)
-    _PACE.record('heatmap', problem.num_vertices ** 2, time.perf_counter() - sampled)
+    _PACE.record(_heatmap_kind(problem, params), heatmap.numel(), time.perf_counter() - sampled)
     return batch, heatmap, time.perf_counter() - tick
 
 
@@ -473,9 +505,10 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     # The walks' samples, and local search's own when it screens with samples (small graphs).
     copies = 2 if screens_with_samples(problem, LocalSearchParams()) else 1
-    samples = _affordable_samples(problem, params.num_samples, deadline, heatmap=True,
+    edges, kind = _walk_edges(problem, params), _heatmap_kind(problem, params)
+    samples = _affordable_samples(edges, params.num_samples, deadline, heatmap=kind,
                                   copies=copies)
-    if _PACE.predict('heatmap', problem.num_vertices ** 2) > _HEATMAP_SHARE * deadline.left():
+    if _PACE.predict(kind, edges) > _HEATMAP_SHARE * deadline.left():
         samples = None  # the head start would cost more of the time than it gives back
     weights, t_model = None, 0.0
     if samples is not None:
@@ -485,7 +518,8 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
         # The paper's heuristic on the same samples costs one more walk: the search starts
         # from the better of the two, so it never ends below that heuristic's best path.
         if not deadline.passed():
-            incumbent.offer(construct(batch, baseline_heatmap(batch.rewards, batch.costs),
+            incumbent.offer(construct(batch, baseline_heatmap(batch.rewards, batch.costs,
+                                                              batch.neighbours),
                                       params.num_rollouts, generator, greedy=True,
                                       deadline=deadline), deadline)
         paths = rollouts.paths[0]  # shape: (K, N + 1), -1 after the goal
@@ -514,7 +548,7 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
 def _local_params(problem, params, deadline) -> LocalSearchParams:
     """Local search's screening: its cost samples when they fit the time left, else the proxy."""
     local = LocalSearchParams(evaluation_samples=params.evaluation_samples)
-    samples = _affordable_samples(problem, local.num_samples, deadline)
+    samples = _affordable_samples(problem.num_vertices ** 2, local.num_samples, deadline)
     if samples is None:
         return dataclasses.replace(local, screen='proxy')
     return dataclasses.replace(local, num_samples=samples)

@@ -35,7 +35,7 @@ from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.generate import FAMILIES, random_problems
 from nco2_ros.heuristics import baseline_heatmap
 from nco2_ros.losses import objective_loss, OBJECTIVES
-from nco2_ros.model import (DEFAULT_WEIGHTS, features, HeatmapModel, initialize, load_model,
+from nco2_ros.model import (DEFAULT_WEIGHTS, HeatmapModel, initialize, load_model, model_inputs,
                             ModelConfig, PAPER_WEIGHTS, save_model)
 from nco2_ros.walk import construct, ProblemBatch
 
@@ -59,6 +59,8 @@ class TrainConfig:
     eval_rollouts: int = 100
     family: str = 'uniform'  # training graphs: a family of nco2_ros.generate
     sizes: tuple[int, ...] = ()  # vertex counts drawn per step (a size mix); () = num_vertices
+    # Train on candidate graphs: each vertex's this many nearest and the goal (None: dense).
+    candidates: int | None = None
     # Fine-tuning: start from these weights ('paper': the package's nco2_pop.pt, 'default':
     # its default model, or a file) instead of a fresh initialization; '' = fresh.
     init_weights: str = ''
@@ -75,6 +77,10 @@ class TrainConfig:
                              f"got {self.init_weights!r}")
         if any(isinstance(n, bool) or not isinstance(n, int) or n < 3 for n in self.sizes):
             raise ValueError(f'sizes must be integers >= 3, got {list(self.sizes)}')
+        if self.candidates is not None and (isinstance(self.candidates, bool) or not isinstance(
+                self.candidates, int) or self.candidates < 1):
+            raise ValueError(f'candidates must be an integer >= 1 or null, '
+                             f'got {self.candidates!r}')
         for f in fields(self):
             value = getattr(self, f.name)
             if f.type == 'int' and (not isinstance(value, int) or value < 1):
@@ -106,13 +112,17 @@ class EvaluationSet:
     batch: ProblemBatch
 
 
-@functools.lru_cache(maxsize=1)
-def evaluation_sets() -> tuple[EvaluationSet, ...]:
-    """Load the four stored datasets with fixed cost samples (once per process; read-only)."""
+@functools.lru_cache(maxsize=2)
+def evaluation_sets(candidates: int | None = None) -> tuple[EvaluationSet, ...]:
+    """
+    Load the four stored datasets with fixed cost samples (once per process; read-only).
+
+    ``candidates``: as candidate graphs, for a model trained on such graphs.
+    """
     generator = torch.Generator().manual_seed(EVAL_SEED)
-    return tuple(EvaluationSet(spec.name, ProblemBatch.from_problems(load_dataset(spec), 100,
-                                                                     generator))
-                 for spec in EVALUATION_DATASETS)
+    return tuple(EvaluationSet(spec.name, ProblemBatch.from_problems(
+        load_dataset(spec), 100, generator, candidates=candidates))
+        for spec in EVALUATION_DATASETS)
 
 
 def evaluate(model: HeatmapModel, sets: Sequence[EvaluationSet], num_rollouts: int = 100
@@ -134,7 +144,7 @@ def evaluate_baseline(sets: Sequence[EvaluationSet], num_rollouts: int = 100) ->
     results = {}
     for evaluation in sets:
         batch = evaluation.batch
-        heatmap = baseline_heatmap(batch.rewards, batch.costs)
+        heatmap = baseline_heatmap(batch.rewards, batch.costs, batch.neighbours)
         rollouts = construct(batch, heatmap, num_rollouts, generator, greedy=True)
         results[evaluation.name] = float(rollouts.rewards.max(-1).values.mean())
     return results
@@ -250,7 +260,7 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
         (out_dir / 'run.json').write_text(json.dumps(
             {'objective': config.objective, 'seed': seed, 'world_size': world_size,
              'device': device.type, 'config': asdict(config)}, indent=1))
-        sets = evaluation_sets()
+        sets = evaluation_sets(config.candidates)
         baseline_path = out_dir / 'baseline.json'
         if not baseline_path.exists():
             baseline_path.write_text(json.dumps(evaluate_baseline(sets, config.eval_rollouts)))
@@ -271,8 +281,9 @@ def _train(config: TrainConfig, seed: int, out_dir: Path, resume: bool, progress
             size = (int(rng.choice(config.sizes)) if config.sizes  # one size per step: a batch
                     else config.num_vertices)
             problems = random_problems(config.batch_size, size, rng, family=config.family)
-            batch = ProblemBatch.from_problems(problems, config.num_samples, generator)
-            heatmap = trained(*(t.to(device) for t in features(batch)))  # (B, N, N)
+            batch = ProblemBatch.from_problems(problems, config.num_samples, generator,
+                                               candidates=config.candidates)
+            heatmap = trained(*(t.to(device) for t in model_inputs(batch)))  # (B, N, W)
             rollouts = construct(batch, heatmap, config.num_rollouts, generator)
             loss, scores = objective_loss(config.objective, rollouts, heatmap, batch.p_f)
             optimizer.zero_grad()

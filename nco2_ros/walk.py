@@ -6,6 +6,14 @@ Shape legend for this module:
     K  rollouts per instance         S  cost samples per edge (SAA)
     M  = B * K rollouts, flattened   T  = N steps (transitions) at most per path
     R  rollouts selected per instance (e.g. the best one, for the population loss)
+    W  edges kept per vertex: N on a dense graph, C + 1 on a candidate graph
+
+A dense graph keeps every edge: column ``j`` of a vertex's row is the edge to
+vertex ``j``.  A candidate graph (``candidates=C``) keeps each vertex's C
+nearest other vertices (the goal excluded) and, in the last column, its edge
+to the goal: cost samples, heatmap logits and the walk's moves cover only
+those, O(N C S) memory instead of O(N^2 S), for thousands of vertices.  The
+walk goes to the goal when no candidate of its vertex passes the check.
 
 Mask convention: a boolean vertex mask is True where the vertex MAY be chosen.
 
@@ -62,13 +70,28 @@ class ProblemBatch:
     start: torch.Tensor  # shape: (B,), long
     goal: torch.Tensor  # shape: (B,), long
     p_f: torch.Tensor  # shape: (B,)
-    costs: torch.Tensor  # shape: (B, N, N, S), sampled c_ij
+    costs: torch.Tensor  # shape: (B, N, W, S), sampled cost of each kept edge
     budgets: torch.Tensor  # shape: (B, S), initial budget samples
-    via_goal: torch.Tensor  # shape: (B, N, N, S), c_ij + c_jg
-    via_goal_bound: torch.Tensor  # shape: (B, N, N), (max_violations + 1)-th largest of via_goal
-    via_goal_min: torch.Tensor  # shape: (B, N, N)
-    via_goal_max: torch.Tensor  # shape: (B, N, N)
+    via_goal: torch.Tensor  # shape: (B, N, W, S), c_ij + c_jg
+    via_goal_bound: torch.Tensor  # shape: (B, N, W), (max_violations + 1)-th largest of via_goal
+    via_goal_min: torch.Tensor  # shape: (B, N, W)
+    via_goal_max: torch.Tensor  # shape: (B, N, W)
     max_violations: torch.Tensor  # shape: (B,), long: floor(P_f * S)
+    neighbours: torch.Tensor | None = None  # shape: (B, N, W), long: the vertex of each column
+
+    @property
+    def goal_columns(self) -> torch.Tensor:
+        """The column of every vertex's edge to the goal, shape (B,)."""
+        if self.neighbours is None:
+            return self.goal
+        return torch.full_like(self.goal, self.neighbours.shape[2] - 1)
+
+    def targets(self) -> torch.Tensor:
+        """The vertex each column leads to, shape (B, N, W) (an expanded view when dense)."""
+        if self.neighbours is not None:
+            return self.neighbours
+        b, n = self.rewards.shape
+        return torch.arange(n).expand(b, n, n)
 
     @classmethod
     def from_tensors(
@@ -79,15 +102,20 @@ class ProblemBatch:
         p_f: torch.Tensor,
         costs: torch.Tensor,
         budgets: torch.Tensor,
+        neighbours: torch.Tensor | None = None,
     ) -> ProblemBatch:
-        """Derive the SAA look-up tensors from sampled costs."""
-        b, n, _, s = costs.shape
+        """Derive the SAA look-up tensors from sampled costs (of kept edges: ``neighbours``)."""
+        b, n, w, s = costs.shape
         batch_index = torch.arange(b)
-        to_goal = costs[batch_index, :, goal]  # shape: (B, N, S), c_jg
-        via_goal = costs + to_goal.unsqueeze(1)  # shape: (B, N, N, S)
+        if neighbours is None:
+            to_goal = costs[batch_index, :, goal]  # shape: (B, N, S), c_jg
+            via_goal = costs + to_goal.unsqueeze(1)  # shape: (B, N, N, S)
+        else:
+            to_goal = costs[:, :, w - 1]  # shape: (B, N, S), each vertex's goal edge last
+            via_goal = costs + to_goal[batch_index.view(b, 1, 1), neighbours]  # (B, N, W, S)
         # The epsilon keeps e.g. 0.29 * 100 == 28.999... from dropping a sample.
         max_violations = torch.floor(p_f.double() * s + 1e-9).long()  # shape: (B,)
-        bound = torch.empty((b, n, n), dtype=costs.dtype)
+        bound = torch.empty((b, n, w), dtype=costs.dtype)
         for i in range(b):
             rank = s - int(max_violations[i]) - 1  # the (violations + 1)-th largest, ascending
             # NumPy's introselect: about 5 times faster than torch.topk here (52 vertices, S 100).
@@ -96,18 +124,21 @@ class ProblemBatch:
         return cls(
             rewards=rewards, start=start, goal=goal, p_f=p_f, costs=costs, budgets=budgets,
             via_goal=via_goal, via_goal_bound=bound, via_goal_min=via_goal.amin(-1),
-            via_goal_max=via_goal.amax(-1), max_violations=max_violations,
+            via_goal_max=via_goal.amax(-1), max_violations=max_violations, neighbours=neighbours,
         )
 
     @classmethod
     def from_problems(
-        cls, problems: Sequence[Problem], num_samples: int, generator: torch.Generator
+        cls, problems: Sequence[Problem], num_samples: int, generator: torch.Generator,
+        candidates: int | None = None,
     ) -> ProblemBatch:
         """
-        Draw ``num_samples`` costs per edge for each problem (all of equal size).
+        Draw ``num_samples`` costs per kept edge for each problem (all of equal size).
 
-        A budget given as ``S`` samples is used as is; any other number of
-        budget samples is resampled with replacement to ``S``.
+        Every edge is kept, or with ``candidates`` each vertex's that many
+        nearest and its goal edge (:func:`candidate_lists`).  A budget given as
+        ``S`` samples is used as is; any other number of budget samples is
+        resampled with replacement to ``S``.
         """
         if num_samples < 1:
             raise ValueError(f'num_samples must be >= 1, got {num_samples}')
@@ -115,12 +146,16 @@ class ProblemBatch:
         if len(sizes) != 1:
             raise ValueError(f'a batch needs problems of one size, got sizes {sorted(sizes)}')
         scaled = [_float32_range(p) for p in problems]
-        # A vertex's service is paid on arriving there: part of every edge into it.
-        costs = torch.stack([
-            p.cost_model.sample(torch.tensor(distances, dtype=_FLOAT), num_samples, generator)
-            + torch.tensor(service, dtype=_FLOAT)[None, :, None]
-            for p, (distances, _, _, service) in zip(problems, scaled)
-        ])
+        kept = None if candidates is None else [candidate_lists(p, candidates) for p in problems]
+        costs = []
+        for index, (p, (distances, _, _, service)) in enumerate(zip(problems, scaled)):
+            targets = np.arange(p.num_vertices)[None, :] if kept is None else kept[index]
+            rows = np.arange(p.num_vertices)[:, None]
+            lengths = distances if kept is None else distances[rows, targets]  # (N, W)
+            # A vertex's service is paid on arriving there: part of every edge into it.
+            costs.append(p.cost_model.sample(torch.tensor(lengths, dtype=_FLOAT), num_samples,
+                                             generator)
+                         + torch.tensor(service[targets], dtype=_FLOAT)[..., None])
         budgets = torch.stack([_budget_samples(budget, num_samples, generator)
                                for _, budget, _, _ in scaled])
         return cls.from_tensors(
@@ -129,9 +164,27 @@ class ProblemBatch:
             start=torch.tensor([p.start for p in problems]),
             goal=torch.tensor([p.goal for p in problems]),
             p_f=torch.tensor([p.p_f for p in problems], dtype=torch.float64),
-            costs=costs,
+            costs=torch.stack(costs),
             budgets=budgets,
+            neighbours=None if kept is None else torch.from_numpy(np.stack(kept)),
         )
+
+
+def candidate_lists(problem: Problem, count: int) -> np.ndarray:
+    """
+    Return each vertex's ``count`` nearest other vertices but the goal, then the goal: (N, W).
+
+    Fewer when the graph has fewer (W = min(count, N - 2) + 1).
+    """
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f'candidates must be an integer >= 1, got {count!r}')
+    n = problem.num_vertices
+    count = min(count, n - 2)
+    near = problem.nearest(count + 1)  # shape: (N, count + 1); the goal may be one of them
+    # A stable sort puts the goal (where present) last; each row keeps the others.
+    kept = np.take_along_axis(near, np.argsort(near == problem.goal, axis=1, kind='stable'),
+                              axis=1)[:, :count]
+    return np.concatenate([kept, np.full((n, 1), problem.goal, dtype=kept.dtype)], axis=1)
 
 
 @dataclass(frozen=True)
@@ -139,11 +192,12 @@ class Rollouts:
     """K constructed paths per instance and what scoring and learning need."""
 
     paths: torch.Tensor  # shape: (B, K, N + 1), long, -1 after the goal
+    columns: torch.Tensor  # shape: (B, K, N + 1), long: each step's heatmap column (-1 after)
     lengths: torch.Tensor  # shape: (B, K), vertices in each path
     residual: torch.Tensor  # shape: (B, K, S), budget samples left at the goal
     rewards: torch.Tensor  # shape: (B, K), R(P)
     saa_failure: torch.Tensor  # shape: (B, K), share of residual samples below zero
-    allowed: torch.Tensor | None  # shape: (B, K, T + 1, N), the allowed set of every step
+    allowed: torch.Tensor | None  # shape: (B, K, T + 1, W), the allowed columns of every step
 
     def path(self, instance: int, rollout: int) -> list[int]:
         length = int(self.lengths[instance, rollout])
@@ -162,14 +216,15 @@ class Rollouts:
         if rollouts is None:
             rollouts = torch.arange(k).expand(b, k)
         r = rollouts.shape[1]
-        pick = rollouts.unsqueeze(-1)
-        paths = self.paths.gather(1, pick.expand(b, r, n_plus_1))  # shape: (B, R, N + 1)
+        pick = rollouts.unsqueeze(-1).expand(b, r, n_plus_1)
         # Only the steps some selected path took: paths are usually much shorter than N.
         width = int(self.lengths.gather(1, rollouts).max())
-        paths = paths[..., :width]  # shape: (B, R, T + 1)
-        allowed = self.allowed[torch.arange(b).unsqueeze(1), rollouts, :width]  # (B, R, T+1, N)
+        paths = self.paths.gather(1, pick)[..., :width]  # shape: (B, R, T + 1)
+        columns = self.columns.gather(1, pick)[..., :width]  # shape: (B, R, T + 1)
+        allowed = self.allowed[torch.arange(b).unsqueeze(1), rollouts, :width]  # (B, R, T+1, W)
         # The walk runs on the CPU; a model on a GPU gets the selected steps moved to it.
-        return _path_log_probs(heatmap, paths.to(heatmap.device), allowed.to(heatmap.device))
+        device = heatmap.device
+        return _path_log_probs(heatmap, paths.to(device), columns.to(device), allowed.to(device))
 
 
 def construct(
@@ -182,10 +237,10 @@ def construct(
     deadline: Deadline | None = None,
 ) -> Rollouts:
     """
-    Build ``num_rollouts`` paths per instance with heuristic ``heatmap`` (B, N, N).
+    Build ``num_rollouts`` paths per instance with heuristic ``heatmap`` (B, N, W).
 
     Each step picks the next vertex from ``softmax(H[current])`` over unvisited
-    vertices that pass the SAA check (``greedy``: the arg-max instead).  An
+    vertices of its row that pass the SAA check (``greedy``: the arg-max instead).  An
     entry of ``-inf`` in ``H`` is never chosen.  When no vertex is left, the
     walk goes to the goal and ends: rewards are non-negative, so stopping
     earlier never collects more (this is also how the paper's code runs
@@ -206,11 +261,11 @@ def construct(
     A ``deadline`` (one instance only) that passes ends the walk early: the
     rollouts built by then are returned (at least one slice of them).
     """
-    b, n, _, s = batch.costs.shape
+    b, n, w, s = batch.costs.shape
     k = num_rollouts
     m = b * k
-    if heatmap.shape != (b, n, n):
-        raise ValueError(f'heatmap must have shape {(b, n, n)}, got {tuple(heatmap.shape)}')
+    if heatmap.shape != (b, n, w):
+        raise ValueError(f'heatmap must have shape {(b, n, w)}, got {tuple(heatmap.shape)}')
     if k < 1:
         raise ValueError(f'num_rollouts must be >= 1, got {k}')
     if track_log_probs is None:
@@ -219,11 +274,12 @@ def construct(
     uniforms = torch.rand((m, n + 1), generator=generator, dtype=torch.float64)
     shifts = torch.randint(0, s, (m, n + 1), generator=generator)
     paths = np.full((m, n + 1), -1, dtype=np.int64)
+    columns = np.full((m, n + 1), -1, dtype=np.int64)
     lengths = np.zeros(m, dtype=np.int64)
     residual = np.empty((m, s), dtype=np.float32)
     rewards = np.zeros(m, dtype=np.float64)
-    # allowed[r, t, j]: vertex j could be chosen at step t of rollout r.
-    allowed = np.zeros((m, n + 1, n) if track_log_probs else (1, 1, 1), dtype=np.bool_)
+    # allowed[r, t, c]: column c of the row could be chosen at step t of rollout r.
+    allowed = np.zeros((m, n + 1, w) if track_log_probs else (1, 1, 1), dtype=np.bool_)
     arguments = (
         heatmap.detach().to('cpu', torch.float64).contiguous().numpy(),  # a GPU model's too
         batch.costs.contiguous().numpy(),
@@ -232,16 +288,17 @@ def construct(
         batch.via_goal_min.contiguous().numpy(),
         batch.via_goal_max.contiguous().numpy(),
         batch.rewards.to(torch.float64).contiguous().numpy(),
+        batch.targets().numpy(), batch.goal_columns.numpy(),
         batch.start.numpy(), batch.goal.numpy(), batch.max_violations.numpy(),
         batch.budgets.contiguous().numpy(),
         k, greedy, uniforms.numpy(), shifts.numpy(),
-        track_log_probs, allowed, paths, lengths, residual, rewards,
+        track_log_probs, allowed, paths, columns, lengths, residual, rewards,
     )
 
     # Rollouts are independent and their random numbers are drawn above, so slices of them
     # run on threads (the kernel releases the GIL) with the same result as one pass, and a
     # deadline can end the walk between slices.
-    workers = min(torch.get_num_threads(), m) if m * n * n >= _PARALLEL_WORK else 1
+    workers = min(torch.get_num_threads(), m) if m * n * w >= _PARALLEL_WORK else 1
 
     def walk(first: int, last: int) -> None:
         if workers == 1 or last - first < workers:
@@ -265,8 +322,8 @@ def construct(
             if deadline.passed():
                 break
         k = done
-        paths, lengths, residual, rewards = (paths[:done], lengths[:done], residual[:done],
-                                             rewards[:done])
+        paths, columns, lengths, residual, rewards = (
+            paths[:done], columns[:done], lengths[:done], residual[:done], rewards[:done])
         if track_log_probs:
             allowed = allowed[:done]
 
@@ -274,24 +331,25 @@ def construct(
     residual_t = torch.from_numpy(residual)
     return Rollouts(
         paths=paths_t.view(b, k, n + 1),
+        columns=torch.from_numpy(columns).view(b, k, n + 1),
         lengths=torch.from_numpy(lengths).view(b, k),
         residual=residual_t.view(b, k, s),
         rewards=torch.from_numpy(rewards).to(_FLOAT).view(b, k),
         saa_failure=(residual_t < 0).to(_FLOAT).mean(-1).view(b, k),
-        allowed=torch.from_numpy(allowed).view(b, k, n + 1, n) if track_log_probs else None,
+        allowed=torch.from_numpy(allowed).view(b, k, n + 1, w) if track_log_probs else None,
     )
 
 
-def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.Tensor
-                    ) -> torch.Tensor:
+def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, columns: torch.Tensor,
+                    allowed: torch.Tensor) -> torch.Tensor:
     """Sum over steps of ``log softmax(H[from] restricted to allowed)[to]``, shape (B, R)."""
-    b, n, _ = heatmap.shape
+    b, n, w = heatmap.shape
     steps = paths.shape[2] - 1
     origin = paths[..., :-1].clamp_min(0)  # shape: (B, R, T)
-    target = paths[..., 1:]  # shape: (B, R, T), -1 after the goal
+    target = columns[..., 1:]  # shape: (B, R, T), -1 after the goal
     # Flat (instance, from) row of every step, shape (B, R, T); on the heatmap's device.
     rows = torch.arange(b, device=heatmap.device).view(b, 1, 1) * n + origin
-    logits = heatmap.reshape(b * n, n)[rows]  # shape: (B, R, T, N)
+    logits = heatmap.reshape(b * n, w)[rows]  # shape: (B, R, T, W)
     masked = logits.masked_fill(~allowed[:, :, :steps], -math.inf)
     # A step whose allowed set has no finite logit was forced (to the goal): log-prob 0.
     # Zeroing such rows keeps logsumexp and its gradient finite.
@@ -304,25 +362,28 @@ def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, allowed: torch.T
 
 @numba.njit(cache=True, nogil=True)
 def _walk_kernel(
-    heat, costs, via_goal, bound, via_min, via_max, vertex_rewards, start, goal, max_violations,
-    budgets,
-    num_rollouts, greedy, uniforms, shifts, record, allowed, paths, lengths, residual, rewards,
-    first, stop,
+    heat, costs, via_goal, bound, via_min, via_max, vertex_rewards, targets, goal_columns,
+    start, goal, max_violations, budgets,
+    num_rollouts, greedy, uniforms, shifts, record, allowed, paths, columns, lengths, residual,
+    rewards, first, stop,
 ):  # pragma: no cover - compiled; exercised through construct()
     s = residual.shape[1]
     n = heat.shape[1]
-    candidates = np.empty(n, dtype=np.int64)  # allowed vertices of the current step
-    weights = np.empty(n)  # their unnormalized softmax weights
+    w = heat.shape[2]
+    candidates = np.empty(w, dtype=np.int64)  # allowed columns of the current step
+    weights = np.empty(w)  # their unnormalized softmax weights
     scratch = np.empty(s, dtype=residual.dtype)
     for r in range(first, stop):
         b = r // num_rollouts
         g = goal[b]
+        goal_column = goal_columns[b]
         current = start[b]
         budget = residual[r]
         budget[:] = budgets[b]
         visited = np.zeros(n, dtype=np.bool_)
         visited[current] = True
         paths[r, 0] = current
+        columns[r, 0] = current
         length = 1
         reward = 0.0
         last_shift = 0
@@ -333,23 +394,23 @@ def _walk_kernel(
             pivot = np.partition(budget, limit)[limit]  # the (m + 1)-th smallest residual
             count = 0
             top = -np.inf
-            for j in range(n):
-                if j == g or visited[j]:
+            for c in range(w):
+                if c == goal_column or visited[targets[b, current, c]]:
                     continue
-                q = bound[b, current, j]
-                ok = q <= low or via_max[b, current, j] <= pivot
-                if not ok and q <= high and via_min[b, current, j] <= pivot:
-                    ok = _count_above(via_goal[b, current, j], budget) <= limit
-                if ok and heat[b, current, j] > -np.inf:
-                    candidates[count] = j
-                    weights[count] = heat[b, current, j]
+                q = bound[b, current, c]
+                ok = q <= low or via_max[b, current, c] <= pivot
+                if not ok and q <= high and via_min[b, current, c] <= pivot:
+                    ok = _count_above(via_goal[b, current, c], budget) <= limit
+                if ok and heat[b, current, c] > -np.inf:
+                    candidates[count] = c
+                    weights[count] = heat[b, current, c]
                     count += 1
-                    if heat[b, current, j] > top:
-                        top = heat[b, current, j]
-            choice = g
+                    if heat[b, current, c] > top:
+                        top = heat[b, current, c]
+            choice = goal_column
             if record:
                 if count == 0:
-                    allowed[r, step, g] = True
+                    allowed[r, step, goal_column] = True
                 for c in range(count):
                     allowed[r, step, candidates[c]] = True
             if count > 0:
@@ -370,22 +431,24 @@ def _walk_kernel(
                         cumulative += weights[c]
                         if cumulative > threshold:
                             break
-            paths[r, length] = choice
+            vertex = g if choice == goal_column else targets[b, current, choice]
+            paths[r, length] = vertex
+            columns[r, length] = choice
             length += 1
-            reward += vertex_rewards[b, choice]
-            if choice == g:
+            reward += vertex_rewards[b, vertex]
+            if vertex == g:
                 # Undo the last shift for the goal edge: the residual then is a permutation of
                 # the vector the SAA check admitted `current` with, so it passes the check too.
                 for t in range(s):
-                    budget[t] -= costs[b, current, g, (t + last_shift) % s]
+                    budget[t] -= costs[b, current, goal_column, (t + last_shift) % s]
                 break
             last_shift = shifts[r, step]
             for t in range(s):
                 scratch[t] = budget[t] - costs[b, current, choice, t]
             for t in range(s):
                 budget[t] = scratch[(t + last_shift) % s]
-            visited[choice] = True
-            current = choice
+            visited[vertex] = True
+            current = vertex
         lengths[r] = length
         rewards[r] = reward
 

@@ -39,30 +39,34 @@ def reference_walk(batch: ProblemBatch, heatmap: torch.Tensor, num_rollouts: int
     Draws its random numbers exactly as ``construct`` does, so with a cloned
     generator both must give identical paths, residuals and log-probabilities.
     """
-    b, n, _, s = batch.costs.shape
+    b, n, w, s = batch.costs.shape
     m = b * num_rollouts
     uniforms = torch.rand((m, n + 1), generator=generator, dtype=torch.float64).numpy()
     shifts = torch.randint(0, s, (m, n + 1), generator=generator).numpy()
     costs = batch.costs.numpy()
+    targets = batch.targets().numpy()  # columns of a candidate graph lead to these vertices
     heat = heatmap.detach().double().numpy()
     results = []
     for r in range(m):
         i = r // num_rollouts
         goal = int(batch.goal[i])
+        home = int(batch.goal_columns[i])
         current = int(batch.start[i])
         budget = batch.budgets[i].numpy().copy()
         limit = int(batch.max_violations[i])
         path, log_prob, last_shift = [current], 0.0, 0
         for step in range(n + 1):
-            allowed = []
-            for j in range(n):
-                if j == goal or j in path:
+            allowed = []  # columns of the current vertex's row
+            for column in range(w):
+                j = int(targets[i, current, column])
+                if column == home or j in path:
                     continue
-                violations = int(np.sum(costs[i, current, j] + costs[i, j, goal] > budget))
-                if violations <= limit and heat[i, current, j] > -math.inf:
-                    allowed.append(j)
+                via_goal = costs[i, current, column] + costs[i, j, home]
+                violations = int(np.sum(via_goal > budget))
+                if violations <= limit and heat[i, current, column] > -math.inf:
+                    allowed.append(column)
             if not allowed:
-                budget = budget - np.roll(costs[i, current, goal], -last_shift)
+                budget = budget - np.roll(costs[i, current, home], -last_shift)
                 path.append(goal)
                 break
             logits = heat[i, current, allowed]
@@ -75,10 +79,10 @@ def reference_walk(batch: ProblemBatch, heatmap: torch.Tensor, num_rollouts: int
                                            side='right'))
                 pick = min(pick, len(allowed) - 1)
             log_prob += float(np.log(weights[pick] / weights.sum()))
-            choice = allowed[pick]
+            column = allowed[pick]
             last_shift = int(shifts[r, step])
-            budget = np.roll(budget - costs[i, current, choice], -last_shift)
-            path.append(choice)
-            current = choice
+            budget = np.roll(budget - costs[i, current, column], -last_shift)
+            current = int(targets[i, current, column])
+            path.append(current)
         results.append((path, budget, log_prob))
     return results

@@ -56,6 +56,24 @@ def test_heatmap_is_equivariant_to_vertex_order():
                                    model.heatmap(batch)[0][order][:, order], atol=1e-5, rtol=0)
 
 
+def test_the_model_on_kept_edges_is_the_dense_model_read_at_them():
+    batch = batch_of(2, 9, seed=6)
+    model = load_model()
+    nodes, edges = features(batch)
+    with torch.no_grad():
+        everyone = model(nodes, edges, torch.arange(9).expand(2, 9, 9))
+        torch.testing.assert_close(everyone, model(nodes, edges), atol=1e-5, rtol=0)
+    sparse = ProblemBatch.from_problems(random_problems(2, 9, seed=6), 50, generator(6),
+                                        candidates=3)
+    with torch.no_grad():
+        heatmap = model.heatmap(sparse)
+    assert heatmap.shape == (2, 9, 4) and torch.isfinite(heatmap).all()
+    _, edges = features(sparse)
+    assert edges[..., -1, 3].eq(1).all() and edges[..., :-1, 3].eq(0).all()  # goal edge last
+    torch.testing.assert_close(edges[..., 0], sparse.costs.mean(-1) / sparse.budgets.mean(-1)
+                               .view(2, 1, 1))
+
+
 def test_initialization_is_reproducible_from_a_generator():
     a, b = HeatmapModel(), HeatmapModel()
     initialize(a, generator(4))

@@ -107,8 +107,30 @@ def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():
     assert result.meets_pf
 
 
+@pytest.mark.parametrize('method', ['nco2', 'baseline', 'guided'])
+def test_large_graphs_walk_on_candidate_graphs(method, monkeypatch):
+    problem = random_problem(60, seed=8, budget=3.0, p_f=0.1)
+    params = SolveParams(method=method, num_rollouts=20, dense_vertices=40, candidates=6)
+    drawn = []
+    walk = sys.modules['nco2_ros.solve'].ProblemBatch.from_problems
+
+    def recorded(*args, **kwargs):
+        batch = walk(*args, **kwargs)
+        drawn.append(batch.costs.shape)
+        return batch
+
+    monkeypatch.setattr(sys.modules['nco2_ros.solve'].ProblemBatch, 'from_problems', recorded)
+    first, again = solve(problem, params, seed=2), solve(problem, params, seed=2)
+    assert drawn and all(shape[:3] == (1, 60, 7) for shape in drawn)
+    assert first.path == again.path and first.meets_pf and len(first.path) > 3
+    problem.check_path(first.path)
+    dense = solve(problem, dataclasses.replace(params, dense_vertices=60), seed=2)
+    assert drawn[-1][:3] == (1, 60, 60) and dense.meets_pf
+
+
 def test_bad_parameters_are_rejected():
     for bad in (dict(method='tabu'), dict(num_rollouts=0), dict(num_samples=-1),
+                dict(candidates=0), dict(dense_vertices=True),
                 dict(num_rollouts=2.5), dict(active_search_iterations=-1),
                 dict(active_search_lr=0.0), dict(objective='adam')):
         with pytest.raises(ValueError):

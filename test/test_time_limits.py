@@ -179,12 +179,12 @@ def test_a_short_limit_on_a_large_graph_gives_at_least_the_insertions_plan(metho
 
 
 def test_phases_shrink_or_skip_to_fit_the_time_left():
-    problem = random_problem(200, 0, budget=2.0, p_f=0.1)
-    assert _affordable_samples(problem, 100, Deadline()) == 100
-    assert _affordable_samples(problem, 100, Deadline(time.perf_counter() + 3600.0)) == 100
-    fewer = _affordable_samples(problem, 100, Deadline(time.perf_counter() + 0.02))
+    edges = 200 ** 2
+    assert _affordable_samples(edges, 100, Deadline()) == 100
+    assert _affordable_samples(edges, 100, Deadline(time.perf_counter() + 3600.0)) == 100
+    fewer = _affordable_samples(edges, 100, Deadline(time.perf_counter() + 0.02), 'heatmap')
     assert fewer is None or fewer < 100
-    assert _affordable_samples(problem, 100, PASSED) is None
+    assert _affordable_samples(edges, 100, PASSED) is None
 
 
 def test_without_a_time_limit_no_insertion_runs(monkeypatch):

@@ -134,6 +134,18 @@ def test_training_on_a_mix_of_families_and_sizes(tmp_path):
         TrainConfig(sizes=[2])
 
 
+def test_training_on_candidate_graphs(tmp_path):
+    config = TrainConfig(epochs=1, candidates=4, sizes=[12, 40], **TINY)
+    weights = train(config, seed=6, out_dir=tmp_path / 'sparse', progress=False)
+    trained = load_model(weights)
+    assert any(not torch.equal(p, q) for p, q in zip(
+        trained.parameters(), load_model(PAPER_WEIGHTS).parameters()))
+    with open(tmp_path / 'sparse' / 'log.csv') as handle:
+        assert len(list(csv.DictReader(handle))) == 1
+    with pytest.raises(ValueError, match='candidates must be an integer >= 1 or null'):
+        TrainConfig(candidates=0)
+
+
 def test_fine_tuning_starts_from_the_given_weights(tmp_path):
     frozen = dict(TINY, lr=0.0, weight_decay=0.0)  # no step moves the weights
     weights = train(TrainConfig(epochs=1, init_weights='paper', **frozen), seed=5,

@@ -8,16 +8,16 @@ import torch
 from nco2_ros import Problem
 from nco2_ros.generate import random_problems
 from nco2_ros.heuristics import baseline_heatmap
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.walk import candidate_lists, construct, ProblemBatch
 
 
 def generator(seed=0):
     return torch.Generator().manual_seed(seed)
 
 
-def make_batch(count=3, n=9, seed=0, samples=40, **kwargs):
+def make_batch(count=3, n=9, seed=0, samples=40, candidates=None, **kwargs):
     problems = random_problems(count, n, seed=seed, **kwargs)
-    return problems, ProblemBatch.from_problems(problems, samples, generator(seed))
+    return problems, ProblemBatch.from_problems(problems, samples, generator(seed), candidates)
 
 
 def clone(g):
@@ -30,11 +30,12 @@ def assert_valid(problem, path):
     problem.check_path(path)
 
 
+@pytest.mark.parametrize('candidates', [None, 3])
 @pytest.mark.parametrize('greedy', [False, True])
 @pytest.mark.parametrize('seed', [0, 1, 2])
-def test_walk_matches_a_step_by_step_reference(greedy, seed):
-    _, batch = make_batch(count=4, n=9, seed=seed, budget=2.0)
-    heat = torch.randn(4, 9, 9, generator=generator(seed + 10))
+def test_walk_matches_a_step_by_step_reference(greedy, seed, candidates):
+    _, batch = make_batch(count=4, n=9, seed=seed, budget=2.0, candidates=candidates)
+    heat = torch.randn(batch.costs.shape[:3], generator=generator(seed + 10))
     g = generator(seed + 20)
     expected = reference_walk(batch, heat, 5, clone(g), greedy)
     rollouts = construct(batch, heat, 5, g, greedy=greedy, track_log_probs=True)
@@ -167,3 +168,40 @@ def test_bad_arguments_are_rejected():
     problems = random_problems(2, 5, seed=0) + random_problems(1, 6, seed=0)
     with pytest.raises(ValueError, match='one size'):
         ProblemBatch.from_problems(problems, 10, generator())
+
+
+def test_candidate_lists_keep_the_nearest_others_and_the_goal_last():
+    problem = random_problems(1, 12, seed=3)[0]
+    kept = candidate_lists(problem, 4)
+    assert kept.shape == (12, 5) and (kept[:, -1] == problem.goal).all()
+    for vertex, row in enumerate(kept):
+        others = [j for j in np.argsort(problem.distances[vertex], kind='stable')
+                  if j not in (vertex, problem.goal)]
+        assert sorted(row[:-1]) == sorted(others[:4])
+    assert candidate_lists(problem, 50).shape == (12, 11)  # every other vertex, then the goal
+    with pytest.raises(ValueError, match='candidates must be an integer >= 1'):
+        candidate_lists(problem, 0)
+
+
+def test_a_candidate_graph_samples_only_its_edges_and_walks_like_the_dense_one():
+    problems, dense = make_batch(count=2, n=30, seed=5, samples=64, budget=2.5)
+    sparse = ProblemBatch.from_problems(problems, 64, generator(5), candidates=6)
+    assert sparse.costs.shape == (2, 30, 7, 64) and sparse.via_goal.shape == (2, 30, 7, 64)
+    # Every other vertex a candidate: the greedy walk of the same heuristic takes the same
+    # paths (the costs drawn in another order: compare on the same samples).
+    every = ProblemBatch.from_problems(problems, 64, generator(5), candidates=28)
+    targets = every.targets()
+    rows = torch.arange(2).view(2, 1, 1), torch.arange(30).view(1, 30, 1)
+    costs = torch.zeros(2, 30, 30, 64)
+    costs[rows[0], rows[1], targets] = every.costs
+    dense = ProblemBatch.from_tensors(dense.rewards, dense.start, dense.goal, dense.p_f, costs,
+                                      every.budgets)
+    dense_heat = baseline_heatmap(dense.rewards, dense.costs)
+    sparse_heat = baseline_heatmap(every.rewards, every.costs, every.neighbours)
+    moving = torch.arange(30) != dense.goal.view(2, 1)  # the goal's row: never walked from
+    torch.testing.assert_close(sparse_heat[moving], dense_heat[rows[0], rows[1], targets][moving])
+    g = generator(7)
+    walked = construct(every, sparse_heat.requires_grad_(), 4, clone(g), greedy=True)
+    expected = construct(dense, dense_heat.requires_grad_(), 4, g, greedy=True)
+    assert torch.equal(walked.paths, expected.paths)
+    torch.testing.assert_close(walked.log_probs(sparse_heat), expected.log_probs(dense_heat))
