@@ -26,6 +26,8 @@ EDGE_FEATURES = 4
 WEIGHTS = Path(__file__).parent / 'weights'
 PAPER_WEIGHTS = WEIGHTS / 'nco2_pop.pt'  # the paper's setup: uniform graphs, N = 50
 DEFAULT_WEIGHTS = WEIGHTS / 'nco2_fields.pt'  # fine-tuned from it on field layouts (MODEL_CARD)
+# The default of candidate graphs (nco2_ros.walk): fine-tuned from nco2_fields.pt on them.
+CANDIDATE_WEIGHTS = WEIGHTS / 'nco2_candidates.pt'
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,11 @@ class EGTLayer(nn.Module):
         logits = logits.clamp(-self.logit_clip, self.logit_clip) + bias
         attention = torch.softmax(logits, dim=2) * torch.sigmoid(gate)  # softmax over targets j
         mixed = torch.einsum('bijh,bjhc->bihc', attention, value).reshape(b, n, d)
+        return self._updated(nodes, edges, mixed, logits)
+
+    def _updated(self, nodes: torch.Tensor, edges: torch.Tensor, mixed: torch.Tensor,
+                 logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Apply the residual updates: nodes from the attention, edges from its logits."""
         nodes = nodes + self.node_out(mixed)
         nodes = nodes + self.node_ffn(self.node_ffn_norm(nodes))
         edges = edges + self.edge_out(logits)
@@ -100,11 +107,7 @@ class EGTLayer(nn.Module):
         logits = logits.clamp(-self.logit_clip, self.logit_clip) + bias  # shape: (B, N, W, A)
         attention = torch.softmax(logits, dim=2) * torch.sigmoid(gate)  # over the row's targets
         mixed = torch.einsum('biwh,biwhc->bihc', attention, near_value).reshape(b, n, d)
-        nodes = nodes + self.node_out(mixed)
-        nodes = nodes + self.node_ffn(self.node_ffn_norm(nodes))
-        edges = edges + self.edge_out(logits)
-        edges = edges + self.edge_ffn(self.edge_ffn_norm(edges))
-        return nodes, edges
+        return self._updated(nodes, edges, mixed, logits)
 
 
 class HeatmapModel(nn.Module):

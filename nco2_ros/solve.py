@@ -16,7 +16,7 @@ from nco2_ros.insertion import greedy_insertion
 from nco2_ros.local_search import local_search, LocalSearchParams, screens_with_samples
 from nco2_ros.losses import OBJECTIVES
 from nco2_ros.milp import MilpOutcome, MilpParams, solve_milp
-from nco2_ros.model import HeatmapModel, load_model
+from nco2_ros.model import CANDIDATE_WEIGHTS, HeatmapModel, load_model
 from nco2_ros.problem import Problem
 from nco2_ros.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
 from nco2_ros.safest import least_risk_path
@@ -35,6 +35,10 @@ _PHASE_SHARE = 0.5
 # start for local search: at 5 s it paid at 200-500 sites (heatmap 12-19 % of the limit:
 # guided 1.13 / 1.02 x ILS) and cost at 1,000 (30 %: 0.97 x).
 _HEATMAP_SHARE = 0.25
+# On a candidate graph, no walk when its samples and heatmap would take more of the time left
+# than this.  At 5 s (benchmarks/candidate_graphs.py) it paid at 1,000 sites (3 % of the limit:
+# 1.09 x ILS), was level at 2,000 and 5,000 (6 %, 16 %) and cost at 10,000 (38 %: 0.97 x).
+_CANDIDATE_WALK_SHARE = 0.1
 _MIN_SAMPLES = 8  # fewer cost samples per edge screen too coarsely to be worth a phase
 # Graphs of more vertices than this walk on candidate graphs (each vertex's nearest and the
 # goal): the dense graph's N^2 S cost samples and N^2 heatmap outgrow memory and time there.
@@ -57,7 +61,8 @@ class SolveParams:
     active_search_iterations: int = 0  # nco2: Algorithm 3 iterations before the final walk
     active_search_lr: float = 0.1
     objective: str = 'reinforce_pop'  # active-search objective
-    model_path: str | None = None  # nco2: weights file (default: the shipped model)
+    # nco2, guided: weights file (default: the shipped model of the walks' graph, dense or not)
+    model_path: str | None = None
     milp_samples: int = 100  # milp: Q cost samples of the SAA
     milp_alpha: float | None = None  # milp: share of samples allowed over budget (None: p_f)
     milp_warm_start: bool = True  # milp: start HiGHS from the local-search path
@@ -455,9 +460,10 @@ def _sampled_batch(problem, samples, generator, candidates) -> ProblemBatch:
 def _predicted_heatmap(problem, params, generator, samples=None):
     """Sample the costs and predict the network's heatmap: (batch, heatmap, seconds)."""
     tick = time.perf_counter()
-    model = _cached_model(params.model_path)
-    batch = _sampled_batch(problem, samples or params.num_samples, generator,
-                           _walk_candidates(problem, params))
+    candidates = _walk_candidates(problem, params)
+    default = None if candidates is None else str(CANDIDATE_WEIGHTS)
+    model = _cached_model(params.model_path or default)
+    batch = _sampled_batch(problem, samples or params.num_samples, generator, candidates)
     sampled = time.perf_counter()
     with torch.no_grad():
         heatmap = model.heatmap(batch)
@@ -508,7 +514,11 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     edges, kind = _walk_edges(problem, params), _heatmap_kind(problem, params)
     samples = _affordable_samples(edges, params.num_samples, deadline, heatmap=kind,
                                   copies=copies)
-    if _PACE.predict(kind, edges) > _HEATMAP_SHARE * deadline.left():
+    cost, share = _PACE.predict(kind, edges), _HEATMAP_SHARE
+    if _walk_candidates(problem, params) is not None:
+        cost += _PACE.predict('samples', edges * (samples or 0))
+        share = _CANDIDATE_WALK_SHARE
+    if cost > share * deadline.left():
         samples = None  # the head start would cost more of the time than it gives back
     weights, t_model = None, 0.0
     if samples is not None:

@@ -128,6 +128,26 @@ def test_large_graphs_walk_on_candidate_graphs(method, monkeypatch):
     assert drawn[-1][:3] == (1, 60, 60) and dense.meets_pf
 
 
+def test_candidate_graphs_walk_with_the_model_trained_on_them(monkeypatch):
+    from nco2_ros.model import CANDIDATE_WEIGHTS, DEFAULT_WEIGHTS
+
+    module = sys.modules['nco2_ros.solve']
+    loaded = []
+    cached = module._cached_model
+
+    def recorded(path):
+        loaded.append(path)
+        return cached(path)
+
+    monkeypatch.setattr(module, '_cached_model', recorded)
+    problem = random_problem(30, seed=9, budget=3.0, p_f=0.1)
+    solve(problem, SolveParams(num_rollouts=5, dense_vertices=20), seed=0)
+    solve(problem, SolveParams(num_rollouts=5), seed=0)
+    solve(problem, SolveParams(num_rollouts=5, dense_vertices=20,
+                               model_path=str(DEFAULT_WEIGHTS)), seed=0)
+    assert loaded == [str(CANDIDATE_WEIGHTS), None, str(DEFAULT_WEIGHTS)]
+
+
 def test_bad_parameters_are_rejected():
     for bad in (dict(method='tabu'), dict(num_rollouts=0), dict(num_samples=-1),
                 dict(candidates=0), dict(dense_vertices=True),
