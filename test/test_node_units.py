@@ -15,6 +15,7 @@ from std_msgs.msg import Float64
 from visualization_msgs.msg import Marker
 import yaml
 
+from nco2_ros import Problem
 from nco2_ros.ros.bags import BagMessage, read_bag, write_bag
 from nco2_ros.estimate import energy_spread
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
@@ -219,6 +220,18 @@ def test_guided_plans_first_like_nco2_then_refines_by_local_search(tmp_path):
     fallback = plan_refined(problem, broken, 0.2, threading.Event())
     assert fallback.method == 'local' and 'broken.pt' in fallback.fallback
     assert fallback.result.meets_pf
+
+
+def test_the_first_plan_of_a_large_field_is_the_insertion_and_the_refined_one_walks():
+    problem = Problem.from_coordinates(np.random.default_rng(4).random((800, 2)) * 28.0,
+                                       np.random.default_rng(5).random(800), 0, 799,
+                                       budget=120.0, p_f=0.1)
+    settings = Settings.from_mapping({'method': 'guided', 'planning_time_limit': 4.0})
+    first = plan_first(problem, settings)
+    assert first.result.stats.construction and first.result.stats.t_model == 0.0
+    refined = plan_refined(problem, settings, 3.0, threading.Event(), first.result.path)
+    assert refined.result.stats.t_model > 0.0  # the candidate graph's walk, its heatmap
+    assert refined.result.meets_pf and refined.result.reward >= first.result.reward
 
 
 @pytest.mark.parametrize('energy, energy_per_meter, reward', [

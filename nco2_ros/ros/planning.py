@@ -31,7 +31,7 @@ from nco2_ros.policy import keeps_rest, RiskLedger
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import Settings
-from nco2_ros.solve import warm_up_problem
+from nco2_ros.solve import DENSE_VERTICES, warm_up_problem
 from nco2_ros.stop import Progress
 
 EMPTY_BUDGET = 1e-9  # meters: a Problem's budget must be > 0
@@ -316,7 +316,11 @@ def plan_first(problem: Problem, settings: Settings, initial: tuple | None = Non
     """
     # guided starts from nco2's walk: its first plan is nco2's, as fast.
     method = 'nco2' if settings.method == 'guided' else settings.method
-    params = _params(settings, method, 0)
+    # No candidate graph: its walk would fit the share (0.4 s at 2,000 sites), and the first
+    # plan is the fast one; beyond DENSE_VERTICES the dense phases do not fit, so it is the
+    # insertion's (milliseconds from the plan followed), and the refined plan walks.
+    params = dataclasses.replace(_params(settings, method, 0),
+                                 dense_vertices=max(problem.num_vertices, DENSE_VERTICES))
     stop = MaxIterations(1)
     if settings.planning_time_limit > 0.0:
         stop = FirstOf(stop, MaxRuntime(FIRST_PLAN_SHARE * settings.planning_time_limit))
