@@ -91,7 +91,7 @@ class EGTLayer(nn.Module):
     def forward_sparse(self, nodes: torch.Tensor, edges: torch.Tensor, targets: torch.Tensor
                        ) -> tuple[torch.Tensor, torch.Tensor]:
         """
-        The layer on kept edges only: ``edges`` (B, N, W, E) lead to ``targets`` (B, N, W).
+        Apply the layer on kept edges only: ``edges`` (B, N, W, E) lead to ``targets`` (B, N, W).
 
         Each vertex attends to its row's targets only; with every vertex a
         target it equals :meth:`forward` (the same weights serve both graphs).

@@ -322,17 +322,17 @@ def _may_not_fit(problem: Problem, params: SolveParams, deadline: Deadline) -> b
 
 
 def _walk_candidates(problem: Problem, params: SolveParams) -> int | None:
-    """The candidates per vertex of the walks' graph, or None for the dense graph."""
+    """Return the candidates per vertex of the walks' graph, or None for the dense graph."""
     return params.candidates if problem.num_vertices > params.dense_vertices else None
 
 
 def _heatmap_kind(problem: Problem, params: SolveParams) -> str:
-    """The :class:`_Pace` entry of the network's heatmap on the walks' graph."""
+    """Return the :class:`_Pace` entry of the network's heatmap on the walks' graph."""
     return 'heatmap' if _walk_candidates(problem, params) is None else 'candidate heatmap'
 
 
 def _walk_edges(problem: Problem, params: SolveParams) -> int:
-    """Edges that the walks' graph keeps (cost samples and heatmap logits each)."""
+    """Return the edges that the walks' graph keeps (cost samples and heatmap logits each)."""
     n = problem.num_vertices
     candidates = _walk_candidates(problem, params)
     return n * n if candidates is None else n * (min(candidates, n - 2) + 1)

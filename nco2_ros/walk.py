@@ -81,13 +81,13 @@ class ProblemBatch:
 
     @property
     def goal_columns(self) -> torch.Tensor:
-        """The column of every vertex's edge to the goal, shape (B,)."""
+        """Return the column of every vertex's edge to the goal, shape (B,)."""
         if self.neighbours is None:
             return self.goal
         return torch.full_like(self.goal, self.neighbours.shape[2] - 1)
 
     def targets(self) -> torch.Tensor:
-        """The vertex each column leads to, shape (B, N, W) (an expanded view when dense)."""
+        """Return the vertex each column leads to, (B, N, W) (an expanded view when dense)."""
         if self.neighbours is not None:
             return self.neighbours
         b, n = self.rewards.shape
