@@ -18,6 +18,7 @@ from nco2_ros.grid import DrivableGrid, GridSettings, map_instance, MapInstance,
 from nco2_ros.problem import Problem
 from nco2_ros.solve import METHODS, solve, SolveParams, warm_up
 from nco2_ros.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
+from nco2_ros.team import DEFAULT_SECONDS, solve_team, Team, TEAM_METHODS, TeamParams
 from nco2_ros.tsplib import (benchmark_rewards, read_rewards, read_tour, read_tsplib,
                              TsplibInstance)
 
@@ -114,6 +115,18 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
+    team = parser.add_argument_group('a fleet (--tsplib): K robots share the sites')
+    team.add_argument('--robots', type=int, default=1,
+                      help='robots planned together (each within --pf; default 1)')
+    team.add_argument('--starts', help='comma-separated start vertex per robot '
+                                       '(default 0..K-1)')
+    team.add_argument('--goals', help='comma-separated goal vertex per robot (default: the '
+                                      'starts, each robot back to its depot)')
+    team.add_argument('--budgets', help='comma-separated budget per robot (default: --budget '
+                                        'or the tour-derived one, for each)')
+    team.add_argument('--team-method', choices=TEAM_METHODS, default='joint',
+                      help='joint: assign and route together; sequential: one robot after '
+                           'another on what the ones before left')
     return parser
 
 
@@ -197,10 +210,90 @@ def _map_instance(args: argparse.Namespace) -> tuple[MapInstance, float]:
     return instance, time.perf_counter() - tick
 
 
+def _vertex_list(text: str | None, flag: str, default: list[int], n: int) -> list[int]:
+    if text is None:
+        return default
+    try:
+        values = [int(v) for v in text.split(',')]
+    except ValueError:
+        raise ValueError(f'{flag} must be comma-separated vertex numbers, got {text!r}') from None
+    if len(values) != len(default):
+        raise ValueError(f'{flag} needs one vertex per robot ({len(default)}), got {len(values)}')
+    for v in values:
+        if not 0 <= v < n:
+            raise ValueError(f'{flag}: vertex {v} is not in 0..{n - 1}')
+    return values
+
+
+def team_problem(args: argparse.Namespace) -> Team:
+    """Build the fleet the TSPLIB and team options describe (depots carry no reward)."""
+    if args.robots < 1:
+        raise ValueError(f'--robots must be >= 1, got {args.robots}')
+    if args.map is not None:
+        raise ValueError('--robots > 1 needs --tsplib (maps plan one robot)')
+    tsp = read_tsplib(args.tsplib)
+    n = tsp.num_vertices
+    k = args.robots
+    starts = _vertex_list(args.starts, '--starts', list(range(k)), n)
+    goals = _vertex_list(args.goals, '--goals', starts, n)
+    if args.budgets is None:
+        budgets = [_budget(args, tsp)] * k
+    else:
+        try:
+            budgets = [float(v) for v in args.budgets.split(',')]
+        except ValueError:
+            raise ValueError(f'--budgets must be comma-separated numbers, '
+                             f'got {args.budgets!r}') from None
+        if len(budgets) != k:
+            raise ValueError(f'--budgets needs one budget per robot ({k}), got {len(budgets)}')
+    rewards = np.array(read_rewards(args.rewards_file, n) if args.rewards_file is not None
+                       else benchmark_rewards(n, args.rewards_seed), dtype=np.float64)
+    rewards[starts + goals] = 0.0  # a depot is no one's site
+    cost_model = ShiftedExponentialCost(args.kappa)
+    return Team(tuple(tsp.to_problem(rewards, budget, args.pf, start=start, goal=goal,
+                                     cost_model=cost_model)
+                      for start, goal, budget in zip(starts, goals, budgets)))
+
+
+def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
+    """Plan a fleet (``--robots`` > 1); print each robot's path and the totals."""
+    team = team_problem(args)
+    limit = args.time_limit if args.time_limit is not None else DEFAULT_SECONDS * team.size
+    result = solve_team(team, TeamParams(args.team_method, params), MaxRuntime(limit),
+                        seed=args.seed)
+    robots = [{'name': name, 'start': robot.start, 'goal': robot.goal,
+               'budget': float(np.mean(robot.budget)), 'path': list(path), 'reward': reward,
+               'failure': failure, 'meets_pf': meets}
+              for name, robot, path, reward, failure, meets in zip(
+                  team.names, team.robots, result.paths, result.rewards, result.failures,
+                  result.meets_pf)]
+    summary = {'instance': team.robots[0].name, 'num_vertices': team.robots[0].num_vertices,
+               'p_f': args.pf, 'method': result.method, 'robot_method': params.method,
+               'seed': args.seed, 'robots': robots, 'total_reward': result.total_reward,
+               'all_meet_pf': all(result.meets_pf), 'time_s': result.runtime,
+               'exchanges_tried': result.moves, 'exchanges_kept': result.accepted}
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f'{summary["instance"]}: {summary["num_vertices"]} vertices, {team.size} robots, '
+          f'P_f {args.pf}, {result.method}')
+    for robot in robots:
+        print(f'{robot["name"]} (budget {robot["budget"]:g}): reward {robot["reward"]:.3f}  '
+              f'failure {robot["failure"]:.4f}  path {" ".join(map(str, robot["path"]))}')
+    print(f'total reward {result.total_reward:.3f}  every robot within P_f: '
+          f'{"yes" if all(result.meets_pf) else "NO"}  time {result.runtime:.3f} s')
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     instance = None
     try:
+        if args.robots != 1 or args.starts or args.goals or args.budgets:
+            torch.set_num_threads(max(args.threads, 1))
+            return _team_main(args, SolveParams(
+                method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
+                model_path=str(args.model) if args.model is not None else None))
         if args.map is not None:
             instance, t_map = _map_instance(args)
             problem, n = instance.problem, len(instance.geodesics.joints)

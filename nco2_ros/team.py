@@ -93,7 +93,7 @@ class Team:
 
     @property
     def sites(self) -> tuple[int, ...]:
-        """The vertices a robot may visit for their reward."""
+        """Return the vertices a robot may visit for their reward."""
         depots = self.depots
         return tuple(v for v in range(self.robots[0].num_vertices) if v not in depots)
 
@@ -266,7 +266,7 @@ def _best_order(team, params, deadline, rng, generator) -> list[_Route]:
 
 
 def _total(routes) -> float:
-    """The reward of the routes that meet their robot's ``P_f``."""
+    """Return the reward of the routes that meet their robot's ``P_f``."""
     return sum(route.reward for route in routes if route.meets_pf)
 
 
@@ -305,5 +305,5 @@ def _improve(team, params, routes, deadline, rng, generator) -> tuple[int, int]:
 
 
 def _visited(routes, skip=()) -> set[int]:
-    """The sites on the routes of robots not in ``skip``."""
+    """Return the sites on the routes of robots not in ``skip``."""
     return {v for k, route in enumerate(routes) if k not in skip for v in route.path[1:-1]}

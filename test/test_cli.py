@@ -234,3 +234,42 @@ def test_the_one_time_costs_are_paid_before_the_timed_solve(capsys, tsplib_dir, 
     assert warmed == ['baseline']
     assert main([*args, '--cold']) == 0
     assert warmed == ['baseline']
+
+
+def write_tsp(path: Path, points) -> Path:
+    lines = ['NAME : field', 'TYPE : TSP', f'DIMENSION : {len(points)}',
+             'EDGE_WEIGHT_TYPE : EUC_2D', 'NODE_COORD_SECTION']
+    lines += [f'{i + 1} {x:.3f} {y:.3f}' for i, (x, y) in enumerate(points)]
+    path.write_text('\n'.join(lines + ['EOF']) + '\n')
+    return path
+
+
+def test_a_fleet_plans_one_path_per_robot_without_shared_sites(capsys, tmp_path):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((30, 2)) * 100.0)
+    code, out, _ = run(capsys, '--tsplib', tsp, '--robots', 3, '--starts', '0,1,2',
+                       '--budgets', '150,200,250', '--time-limit', 1.5, '--json')
+    assert code == 0
+    summary = json.loads(out)
+    robots = summary['robots']
+    assert [r['start'] for r in robots] == [r['goal'] for r in robots] == [0, 1, 2]
+    assert [r['budget'] for r in robots] == [150.0, 200.0, 250.0]
+    sites = [v for r in robots for v in r['path'][1:-1]]
+    assert len(sites) == len(set(sites)) and not set(sites) & {0, 1, 2}
+    assert all(r['failure'] <= 0.1 for r in robots) and summary['all_meet_pf']
+    assert summary['total_reward'] == pytest.approx(sum(r['reward'] for r in robots))
+    code, out, _ = run(capsys, '--tsplib', tsp, '--robots', 2, '--budgets', '150,200',
+                       '--team-method', 'sequential', '--time-limit', 1)
+    assert code == 0 and 'robot1 (budget 200)' in out and 'total reward' in out
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--robots', '2', '--starts', '0'], 'one vertex per robot'),
+    (['--robots', '2', '--starts', '0,99'], 'vertex 99 is not in'),
+    (['--robots', '2', '--budgets', '1,x'], 'comma-separated numbers'),
+    (['--robots', '2', '--budgets', '100'], 'one budget per robot'),
+    (['--robots', '0'], '--robots must be >= 1'),
+])
+def test_bad_fleet_arguments_give_one_line_and_exit_2(capsys, tmp_path, args, message):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((10, 2)) * 100.0)
+    code, _, err = run(capsys, '--tsplib', tsp, '--budget', 100, *args)
+    assert code == 2 and err.count('\n') == 1 and message in err, err
