@@ -115,19 +115,25 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
     parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
+    team = add_fleet_arguments(parser)
+    team.add_argument('--team-method', choices=TEAM_METHODS, default='joint',
+                      help='joint: assign and route together; sequential: one robot after '
+                           'another on what the ones before left')
+    return parser
+
+
+def add_fleet_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """Add ``--robots``, ``--starts``, ``--goals`` and ``--budgets`` (read by team_problem)."""
     team = parser.add_argument_group('a fleet (--tsplib): K robots share the sites')
     team.add_argument('--robots', type=int, default=1,
-                      help='robots planned together (each within --pf; default 1)')
+                      help='robots on one set of sites (each within --pf; default 1)')
     team.add_argument('--starts', help='comma-separated start vertex per robot '
                                        '(default 0..K-1)')
     team.add_argument('--goals', help='comma-separated goal vertex per robot (default: the '
                                       'starts, each robot back to its depot)')
     team.add_argument('--budgets', help='comma-separated budget per robot (default: --budget '
                                         'or the tour-derived one, for each)')
-    team.add_argument('--team-method', choices=TEAM_METHODS, default='joint',
-                      help='joint: assign and route together; sequential: one robot after '
-                           'another on what the ones before left')
-    return parser
+    return team
 
 
 def _budget(args: argparse.Namespace,
@@ -229,7 +235,7 @@ def team_problem(args: argparse.Namespace) -> Team:
     """Build the fleet the TSPLIB and team options describe (depots carry no reward)."""
     if args.robots < 1:
         raise ValueError(f'--robots must be >= 1, got {args.robots}')
-    if args.map is not None:
+    if getattr(args, 'map', None) is not None:
         raise ValueError('--robots > 1 needs --tsplib (maps plan one robot)')
     tsp = read_tsplib(args.tsplib)
     n = tsp.num_vertices

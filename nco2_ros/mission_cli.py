@@ -11,7 +11,7 @@ from typing import Sequence
 
 from tqdm import tqdm
 
-from nco2_ros.cli import OneLineParser, tsplib_problem
+from nco2_ros.cli import add_fleet_arguments, OneLineParser, team_problem, tsplib_problem
 from nco2_ros.parallel import add_arguments, check
 from nco2_ros.stop import MaxIterations
 
@@ -104,6 +104,11 @@ def _parser() -> OneLineParser:
     parser.add_argument('--gauge-uncertainty', type=float, default=0.05,
                         help='--gauge-every: relative sd the planner spreads a reading by (the '
                              'node\'s energy_uncertainty)')
+    add_fleet_arguments(parser).add_argument(
+        '--fleet-policy', default='independent,joint',
+        help='--robots > 1: comma-separated fleet policies (nco2_ros.fleet_mission: '
+             'independent, joint); every robot replans risk-budget on arrival, with the '
+             'configured energy model')
     add_arguments(parser)  # missions stop after one iteration per decision, not on a clock
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
     parser.add_argument('--markdown', type=Path, help='write a Markdown table here')
@@ -118,6 +123,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                   simulate)  # heavy imports after the argument checks
     from nco2_ros.solve import SolveParams
 
+    if args.robots != 1 or args.starts or args.goals or args.budgets:
+        return _fleet_main(args)
     try:
         policies = [name.strip() for name in args.policy.split(',') if name.strip()]
         if not policies:
@@ -202,6 +209,55 @@ def main(argv: Sequence[str] | None = None) -> int:
             'policies': {row['policy']: row for row in rows}}))
     else:
         print(markdown(problem, args, rows), end='')
+    return 0
+
+
+def _fleet_main(args) -> int:
+    """``--robots`` > 1: fleet missions per fleet policy; a table of each robot's failure."""
+    from nco2_ros.fleet_mission import FLEET_POLICIES, FleetSettings, simulate_fleet
+    from nco2_ros.mission import MissionSettings
+    from nco2_ros.solve import SolveParams
+
+    try:
+        policies = [name.strip() for name in args.fleet_policy.split(',') if name.strip()]
+        for name in policies:
+            if name not in FLEET_POLICIES:
+                raise ValueError(f'--fleet-policy must name {", ".join(FLEET_POLICIES)}, '
+                                 f'got {name!r}')
+        if args.missions < 1:
+            raise ValueError(f'--missions must be >= 1, got {args.missions}')
+        check(args.workers, args.ray)
+        team = team_problem(args)
+        settings = FleetSettings(MissionSettings(
+            params=SolveParams(method=args.method, num_rollouts=args.rollouts,
+                               num_samples=args.samples),
+            stop=MaxIterations(1), risk_margin=args.risk_margin, learn_energy=False,
+            max_allowance=args.max_plan_risk))
+    except (ImportError, OSError, ValueError) as error:
+        print(f'{PROG}: error: {str(error).replace("risk_margin", "--risk-margin")}',
+              file=sys.stderr)
+        return 2
+    summaries = [simulate_fleet(team, name, args.missions, args.seed, settings, args.workers,
+                                args.ray) for name in policies]
+    if args.json:
+        print(json.dumps({'instance': team.robots[0].name, 'robots': list(team.names),
+                          'p_f': args.pf, 'seed': args.seed, 'policies': {
+                              s.policy: {'missions': s.missions, 'reward_mean': s.reward_mean,
+                                         'failure_rates': list(s.failure_rates),
+                                         'failure_wilson_hi': list(s.failure_wilson_hi),
+                                         'sites_visited_twice': s.sites_visited_twice}
+                              for s in summaries}}))
+        return 0
+    print(f'{team.robots[0].name}, {team.size} robots, P_f {args.pf:g}, method {args.method}, '
+          f'seed {args.seed}\n')
+    print('| fleet policy | missions | fleet reward | failure per robot (95% Wilson upper) | '
+          'sites visited twice |')
+    print('|---|---|---|---|---|')
+    for s in summaries:
+        failures = ', '.join(f'{rate:.3f} ({high:.3f})'
+                             for rate, high in zip(s.failure_rates, s.failure_wilson_hi))
+        print(f'| {s.policy} | {s.missions} | {s.reward_mean:.2f} | {failures} | '
+              f'{s.sites_visited_twice} |')
     return 0
 
 

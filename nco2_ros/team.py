@@ -18,12 +18,13 @@ Methods (``TeamParams.method``):
 - ``joint``: assigns and routes together.  Which robot plans first decides
   most of the assignment: sequential plans in the robots' own order and in
   the order of the reward each would collect alone (most first) share
-  ``_ORDERS_SHARE`` of the time; the better one's routes are then improved:
-  each robot in turn replans from its route on the sites no other robot
-  visits, and a large-neighbourhood move takes a stretch of one robot's
-  sites away, lets another replan with them offered, then the first from
+  ``_ORDERS_SHARE`` of the time; the better one's routes are then improved
+  by a large-neighbourhood search: a move takes a stretch of one robot's
+  sites away, lets another insert with them offered, then the first from
   what is left, kept when the two together collect more, each within its
-  ``P_f``.  The team's reward never falls below the better order's.
+  ``P_f``; at the end each robot's route is polished by iterated local
+  search on the sites no other robot visits.  The team's reward never falls
+  below the better order's.
 
 One robot: ``solve_team`` is ``solve`` on that robot's problem.
 """
@@ -51,6 +52,7 @@ _ORDERS_SHARE = 0.7
 # A move's replans get this many seconds each at least: shorter ones only repeat the start.
 _MIN_REPLAN = 0.02
 _INSERTING = 0.3  # of a replan from a route: its insertion's share, local search the rest
+_POLISH_SHARE = 0.4  # joint: of the improvement's time, the final local search's
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,14 +209,15 @@ def robot_problem(team: Team, k: int, allowed: Sequence[int]) -> tuple[list[int]
     return vertices, sub
 
 
-def _replan(team, k, allowed, params, seconds, generator, initial=None) -> _Route:
+def _replan(team, k, allowed, params, seconds, generator, initial=None,
+            polish=True) -> _Route:
     """
     Plan robot ``k`` on ``allowed`` sites for ``seconds``.
 
     From scratch with ``params`` (the robot's method), or from ``initial`` (a
     global path on allowed sites): the insertion extends or repairs it, then
-    iterated local search goes on from there (a method's own start would forget
-    the route being improved).
+    (``polish``) iterated local search goes on from there (a method's own
+    start would forget the route being improved).
     """
     vertices, sub = robot_problem(team, k, allowed)
     if initial is None:
@@ -224,8 +227,12 @@ def _replan(team, k, allowed, params, seconds, generator, initial=None) -> _Rout
         index = {v: i for i, v in enumerate(vertices)}
         deadline = Deadline(time.perf_counter() + seconds)
         inserting = Deadline(time.perf_counter() + _INSERTING * seconds)
-        extended, _ = greedy_insertion(sub, generator, params.evaluation_samples, inserting,
-                                       [index[v] for v in initial])
+        extended, estimate = greedy_insertion(sub, generator, params.evaluation_samples,
+                                              inserting if polish else deadline,
+                                              [index[v] for v in initial])
+        if not polish:
+            return _Route(tuple(vertices[v] for v in extended), sub.path_reward(extended),
+                          estimate.probability, estimate.probability <= sub.p_f)
         found = local_search(sub, LocalSearchParams(evaluation_samples=params.evaluation_samples),
                              MaxRuntime(seconds), generator, initial=extended, deadline=deadline)
         path, failure = found.path, found.failure.probability
@@ -271,15 +278,16 @@ def _total(routes) -> float:
 
 
 def _improve(team, params, routes, deadline, rng, generator) -> tuple[int, int]:
-    """Exchange stretches of sites between robots while time is left; routes are updated."""
+    """
+    Exchange stretches of sites between robots, then polish each route; routes are updated.
+
+    A move is judged by insertion alone (milliseconds: hundreds of moves a
+    second); the last ``_POLISH_SHARE`` of the time runs iterated local search
+    on each robot's route, on the sites no other robot visits.
+    """
     moves = accepted = 0
-    for k in range(team.size):  # each robot on the sites the others leave, from its route
-        seconds = max(_MIN_REPLAN, deadline.left() / (2 * team.size))
-        offered = [v for v in team.sites if v not in _visited(routes, skip=(k,))]
-        again = _replan(team, k, offered, params, seconds, generator, routes[k].path)
-        if again.meets_pf and again.reward > routes[k].reward + 1e-9:
-            routes[k] = again
-    while deadline.left() > 4 * _MIN_REPLAN:
+    polish = Deadline(time.perf_counter() + (1.0 - _POLISH_SHARE) * deadline.left())
+    while not polish.passed():
         givers = [k for k, route in enumerate(routes) if len(route.path) > 2]
         if not givers:
             break
@@ -290,17 +298,24 @@ def _improve(team, params, routes, deadline, rng, generator) -> tuple[int, int]:
         first = int(rng.integers(0, len(inner) - length + 1))
         kept_path = (routes[giver].path[0], *inner[:first], *inner[first + length:],
                      routes[giver].path[-1])
-        seconds = max(_MIN_REPLAN, min(0.05, 0.02 * deadline.left()))
+        seconds = max(_MIN_REPLAN, min(0.05, 0.02 * polish.left()))
         others = _visited(routes, skip=(giver, taker))
         offered = [v for v in team.sites if v not in others and v not in kept_path]
-        taken = _replan(team, taker, offered, params, seconds, generator, routes[taker].path)
+        taken = _replan(team, taker, offered, params, seconds, generator, routes[taker].path,
+                        polish=False)
         left = [v for v in team.sites if v not in others and v not in taken.path]
-        given = _replan(team, giver, left, params, seconds, generator, kept_path)
+        given = _replan(team, giver, left, params, seconds, generator, kept_path, polish=False)
         moves += 1
         before = routes[giver].reward + routes[taker].reward
         if (taken.meets_pf and given.meets_pf and taken.reward + given.reward > before + 1e-9):
             routes[giver], routes[taker] = given, taken
             accepted += 1
+    for position, k in enumerate(range(team.size)):
+        seconds = max(_MIN_REPLAN, deadline.left() / (team.size - position))
+        offered = [v for v in team.sites if v not in _visited(routes, skip=(k,))]
+        again = _replan(team, k, offered, params, seconds, generator, routes[k].path)
+        if again.meets_pf and again.reward > routes[k].reward + 1e-9:
+            routes[k] = again
     return moves, accepted
 
 

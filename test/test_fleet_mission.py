@@ -1,0 +1,52 @@
+import json
+
+import numpy as np
+import pytest
+from test_cli import write_tsp
+from test_team import field
+
+from nco2_ros.fleet_mission import FleetSettings, run_fleet_mission, simulate_fleet
+from nco2_ros.mission import MissionSettings
+from nco2_ros.mission_cli import main as mission_main
+from nco2_ros.solve import SolveParams
+from nco2_ros.stop import MaxIterations
+
+FAST = FleetSettings(MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1),
+                                     learn_energy=False), first_plan_seconds=0.2)
+
+
+@pytest.mark.parametrize('policy', ['independent', 'joint'])
+def test_robots_drive_at_once_and_never_visit_a_site_twice(policy):
+    team = field(robots=3, sites=24, seed=5, budget=1.0)
+    summary = simulate_fleet(team, policy, 6, seed=1, settings=FAST)
+    assert summary.sites_visited_twice == 0 and len(summary.failure_rates) == 3
+    for outcome in summary.outcomes:
+        for robot, visited, reward, failed in zip(team.robots, outcome.visited,
+                                                  outcome.rewards, outcome.failed):
+            assert visited[0] == robot.start
+            assert reward == pytest.approx(float(robot.rewards[list(visited[1:])].sum()))
+            assert failed or visited[-1] == robot.goal or len(visited) == 1
+        stops = [v for visited in outcome.visited for v in visited[1:-1]]
+        assert len(stops) == len(set(stops)) and not set(stops) & team.depots
+    assert summary.reward_mean > 0.0
+
+
+def test_the_same_seed_gives_the_same_independent_mission():
+    team = field(robots=2, sites=16, seed=6, budget=1.0)
+    first = run_fleet_mission(team, 'independent', 3, 2, FAST)
+    assert first == run_fleet_mission(team, 'independent', 3, 2, FAST)
+    with pytest.raises(ValueError, match='policy must be one of'):
+        simulate_fleet(team, 'greedy', 1)
+
+
+def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(3).random((14, 2)) * 100.0)
+    code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budgets', '150,200',
+                         '--missions', '3', '--method', 'local', '--json'])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and set(out['policies']) == {'independent', 'joint'}
+    assert all(p['sites_visited_twice'] == 0 and len(p['failure_rates']) == 2
+               for p in out['policies'].values())
+    code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budget', '100',
+                         '--fleet-policy', 'auction'])
+    assert code == 2 and '--fleet-policy must name' in capsys.readouterr().err
