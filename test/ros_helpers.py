@@ -77,9 +77,12 @@ class Graph:
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
-    def planner(self, overrides: dict[str, object], namespace: str = '') -> PlannerNode:
-        node = PlannerNode(context=self.context, namespace=namespace, parameter_overrides=[
-            Parameter(name, value=value) for name, value in overrides.items()])
+    def planner(self, overrides: dict[str, object], namespace: str = '',
+                **kwargs) -> PlannerNode:
+        if namespace:
+            kwargs['namespace'] = namespace
+        node = PlannerNode(context=self.context, parameter_overrides=[
+            Parameter(name, value=value) for name, value in overrides.items()], **kwargs)
         self.planners.append(node)
         self.executor.add_node(node)
         return node

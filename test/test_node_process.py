@@ -150,3 +150,23 @@ def test_bad_qos_override_at_start_exits_with_a_message(graph, tmp_path, overrid
     log = (tmp_path / 'planner.log').read_text()
     assert process.returncode == 2 and 'cannot subscribe to' in log, log
     assert 'Traceback' not in log
+
+
+def test_one_process_plans_a_fleet_and_refuses_bad_robot_names(graph, tmp_path):
+    process = start_planner_process(['-p', 'robots:=[north, south]'], graph.env,
+                                    tmp_path / 'fleet.log')
+    try:
+        expected = {('nco2_planner', '/north'), ('nco2_planner', '/south')}
+        assert wait_until(lambda: expected <= set(
+            graph.tester.get_node_names_and_namespaces()), WAIT), (
+            (tmp_path / 'fleet.log').read_text())
+        assert wait_until(lambda: graph.tester.count_subscribers('/sample_sites') == 2
+                          and graph.tester.count_subscribers('/north/robot_pose') == 1, WAIT)
+    finally:
+        code = stop_process(process)
+    log = (tmp_path / 'fleet.log').read_text()
+    assert code == 0 and 'Traceback' not in log, log
+    bad = start_planner_process(['-p', 'robots:=[a, a]'], graph.env, tmp_path / 'bad.log')
+    bad.wait(timeout=WAIT)
+    log = (tmp_path / 'bad.log').read_text()
+    assert bad.returncode == 2 and 'distinct names' in log and 'Traceback' not in log, log

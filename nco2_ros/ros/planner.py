@@ -26,11 +26,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSPolicyKind, QoSProfile,
                        ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -45,6 +46,7 @@ from nco2_ros.energy.legs import LegLog, Stay
 from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.grid import GeodesicCache, OccupancyMap
 from nco2_ros.policy import with_allowance
+from nco2_ros.ros.fleet import FleetClaims, ROBOTS_PARAMETER, STALE_CHECK_PERIOD
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
                                  key_text, misstamped, occupancy_map, pose_point, SiteTable,
                                  stale)
@@ -106,8 +108,21 @@ class Job:
 class PlannerNode(LifecycleNode):
     """Plan reward-maximizing start-to-goal paths within P_f whenever the budget changes."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, fleet: FleetClaims | None = None, robot_name: str = '',
+                 **kwargs) -> None:
+        """
+        Start the planner; ``fleet``: one robot's (``robot_name``) of a fleet (``ros.fleet``).
+
+        Other keyword arguments go to the node (``namespace``, ``context``, ...).
+        """
+        if fleet is not None:
+            kwargs.setdefault('namespace', fleet.robot_namespace(robot_name))
         super().__init__(NODE_NAME, **kwargs)
+        self._fleet, self._robot_name = fleet, robot_name
+        self._fleet_timer = None
+        self._dropped = False  # fleet: this robot's plan was released (its pose went stale)
+        if fleet is not None:
+            fleet.join(robot_name, self)
         self._wake = threading.Condition()
         self._interrupt = threading.Event()
         self._active = False
@@ -214,13 +229,13 @@ class PlannerNode(LifecycleNode):
         # qos_overrides./sample_sites.subscription.durability:=volatile
         overridable = QoSOverridingOptions([QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH,
                                             QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY])
-        inputs = [(MarkerArray, 'sample_sites', self._on_sites, SITES_QOS),
+        inputs = [(MarkerArray, self._shared('sample_sites'), self._on_sites, SITES_QOS),
                   (Float64MultiArray, 'budget_samples', self._on_budget_samples, BUDGET_QOS),
                   (Float64, 'remaining_energy', self._on_remaining_energy, BUDGET_QOS),
                   (BatteryState, 'battery_status', self._on_battery, BATTERY_QOS),
                   (PoseStamped, 'robot_pose', self._on_robot_pose, POSE_QOS),
                   (PoseStamped, 'depot_pose', self._on_depot_pose, DEPOT_QOS),
-                  (OccupancyGrid, 'map', self._on_map, LATCHED)]
+                  (OccupancyGrid, self._shared('map'), self._on_map, LATCHED)]
         try:
             for kind, topic, callback, qos in inputs:
                 self._inputs.append(self.create_subscription(
@@ -232,6 +247,8 @@ class PlannerNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._service = self.create_service(Trigger, '~/replan', self._on_replan,
                                             qos_profile=SERVICE_QOS)
+        if self._fleet is not None:
+            self._fleet_timer = self.create_timer(STALE_CHECK_PERIOD, self._check_fleet_pose)
         self._guard_responses(self._service)
         try:
             self._log_fallback(warm_up(self._settings))
@@ -286,6 +303,9 @@ class PlannerNode(LifecycleNode):
         if self._service is not None:
             self.destroy_service(self._service)
             self._service = None
+        if self._fleet_timer is not None:
+            self.destroy_timer(self._fleet_timer)
+            self._fleet_timer = None
         for name in ('_path_pub', '_waypoints_pub', '_markers_pub', '_status_pub'):
             if getattr(self, name) is not None:
                 self.destroy_lifecycle_publisher(getattr(self, name))
@@ -512,6 +532,8 @@ class PlannerNode(LifecycleNode):
             reached = []
             if frame == self._sites.frame:
                 reached = self._sites.mark_visited(point, settings.arrival_radius)
+                if reached and self._fleet is not None:
+                    self._fleet.visit(self._robot_name, self._sites.visited)
             depot = (settings.goal_x, settings.goal_y) if self._goal is None else self._goal[1]
             if reached or math.dist(point[:2], depot[:2]) <= settings.arrival_radius:
                 self._legs.arrive(site=bool(reached))
@@ -572,6 +594,27 @@ class PlannerNode(LifecycleNode):
             self._interrupt.set()
             self._wake.notify_all()
 
+    def _shared(self, topic: str) -> str:
+        """Return an input's topic: in a fleet, the sites and the map are everyone's."""
+        return topic if self._fleet is None else self._fleet.shared_topic(topic)
+
+    def _check_fleet_pose(self) -> None:
+        """Drop this robot from the fleet's claims when its pose went stale; wake the others."""
+        with self._wake:
+            if self._robot_stamp is None or self._dropped:
+                return
+            old = stale(self._robot_stamp, self._now_ns(), self._settings.max_input_age,
+                        'robot_pose')
+            if old is None:
+                return
+            self._dropped = True
+        peers = self._fleet.release(self._robot_name)
+        if peers:
+            self.get_logger().warning(f'{old}: this robot\'s planned sites go back to the fleet')
+        for peer in peers:
+            with peer._wake:
+                peer._trigger(f'fleet: {self._robot_name} dropped')
+
     def _input_problem(self, reason: str, shapes_plans: bool = False,
                        code: ErrorCode = ErrorCode.INVALID_INPUT) -> None:
         """Warn and publish an ``input`` status; repeat it in the next plan's if it shapes it."""
@@ -613,6 +656,10 @@ class PlannerNode(LifecycleNode):
         self._seq += 1
         settings = self._settings
         sites = self._sites.unvisited(settings.default_reward)
+        if self._fleet is not None:  # what another robot plans or visited is not ours
+            taken = self._fleet.taken(self._robot_name)
+            sites = tuple(site for site in sites if site[0] not in taken)
+            self._dropped = False
         counts = {'sites_known': len(self._sites.sites), 'sites_visited': len(self._sites.visited),
                   'sites_unvisited': len(sites), 'budget_updates': self._budget_updates}
         issues = [text if count == 1 else f'{text} (x{count})'
@@ -695,8 +742,8 @@ class PlannerNode(LifecycleNode):
             job.code = ErrorCode.NO_VALID_PATH
             self._publish_plan(job, first, level=ERROR, stage='failed', reason=reason)
             return
-        self._publish_plan(job, first)
-        if not settings.refines or self._interrupt.is_set():
+        if not self._publish_plan(job, first) or not settings.refines \
+                or self._interrupt.is_set():
             return
         # From when the graph was ready: a new map's grid and geodesics can take longer
         # than the whole limit, and the plan made on them would never be refined.
@@ -710,16 +757,24 @@ class PlannerNode(LifecycleNode):
             self._publish_status(job, OK, 'refined', 'superseded by newer data', refined,
                                  published=False)
         elif refined.result.meets_pf and refined.result.reward > result.reward + 1e-9:
-            self._publish_plan(job, refined)
+            if not self._publish_plan(job, refined):
+                self._publish_status(job, OK, 'refined', 'superseded: a fleet robot took one '
+                                     'of its sites', refined, published=False)
         else:
             self._publish_status(job, OK, 'refined', 'no better path found', refined,
                                  published=False)
 
     def _publish_plan(self, job: Job, plan: Plan, level: bytes | None = None,
-                      stage: str | None = None, reason: str = '') -> None:
+                      stage: str | None = None, reason: str = '') -> bool:
+        """Publish ``plan`` and follow it; False when not (inactive, or a fleet's site taken)."""
         if not self._active:
-            return  # deactivated while planning: nothing is published, nothing followed
+            return False  # deactivated while planning: nothing is published, nothing followed
         request, layout, path = job.request, job.layout, plan.result.path
+        if self._fleet is not None and not self._fleet.hold(self._robot_name,
+                                                            layout.path_keys(path)):
+            with self._wake:  # another robot planned one of these sites meanwhile
+                self._trigger('fleet: a planned site was taken meanwhile')
+            return False
         self._risk.follow(request, layout, plan.result, job.allowance)
         route = layout.route(path, request.settings.route_resolution)
         stamp = self.get_clock().now().to_msg()
@@ -735,12 +790,13 @@ class PlannerNode(LifecycleNode):
                              '; '.join(filter(None, [reason, issues])), plan, published=True)
         result = plan.result
         if stage == 'failed':
-            return
+            return True
         self.get_logger().info(
             f'plan {job.seq} ({plan.stage}, {plan.method}): {len(points) - 2} sites, reward '
             f'{result.reward:.3f}, failure {result.failure:.4f} ({result.failure_method}) '
             f'<= {bound_text(request.settings, job.allowance)}, '
             f'{result.runtime * 1e3:.0f} ms')
+        return True
 
     def _publish_status(self, job: Job, level: bytes, stage: str, reason: str,
                         plan: Plan | None = None, published: bool | None = None) -> None:
@@ -840,16 +896,44 @@ def main(args=None) -> None:
         # about 100 times slower (measured on 2 loaded cores).
         torch.set_num_threads(1)
     rclpy.init(args=args)
+    nodes = []
     try:
-        node = PlannerNode()
-    except (ParameterException, StartupError) as error:
+        robots, namespace = fleet_robots()
+        fleet = FleetClaims(robots, namespace) if robots else None
+        nodes = ([PlannerNode(fleet, name) for name in robots] if fleet is not None
+                 else [PlannerNode()])
+    except (ParameterException, StartupError, ValueError) as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(f'bad parameter: {error}')
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         raise SystemExit(2) from None
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
     try:
-        rclpy.spin(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
+
+
+def fleet_robots() -> tuple[list[str], str]:
+    """Return the ``robots`` parameter (empty: one robot) and the namespace the process runs in."""
+    probe = rclpy.create_node(f'{NODE_NAME}_fleet')
+    try:
+        probe.declare_parameter(ROBOTS_PARAMETER, Parameter.Type.STRING_ARRAY,
+                                ParameterDescriptor(
+                                    description='robot names of a fleet: one planner each, in '
+                                                'namespace /<name>, sharing /sample_sites '
+                                                'and /map (empty: one robot)', read_only=True))
+        try:
+            robots = list(probe.get_parameter(ROBOTS_PARAMETER).value or [])
+        except ParameterUninitializedException:
+            robots = []
+        return robots, probe.get_namespace()
+    finally:
+        probe.destroy_node()
