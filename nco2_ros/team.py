@@ -16,13 +16,14 @@ Methods (``TeamParams.method``):
 - ``sequential``: the robots one after another, each planned on the sites the
   robots before it left, the time split evenly (the comparator);
 - ``joint``: assigns and routes together.  Which robot plans first decides
-  most of the assignment: sequential plans in the robots' own order and in
-  the order of the reward each would collect alone (most first) share
-  ``_ORDERS_SHARE`` of the time; the better one's routes are then improved
-  by a large-neighbourhood search: a move takes a stretch of one robot's
-  sites away, lets another insert with them offered, then the first from
-  what is left, kept when the two together collect more, each within its
-  ``P_f``; at the end each robot's route is polished by iterated local
+  most of the assignment: every order of up to 4 robots (24 of more) is
+  screened by quick sequential plans (iterated local search), then the
+  robots' own order and the best screened one are planned with the robots'
+  method, in ``_ORDERS_SHARE`` of the time; the better one's routes are then
+  improved by a large-neighbourhood search: a move takes a stretch of one
+  robot's sites away, lets another insert with them offered, then the first
+  from what is left, kept when the two together collect more, each within
+  its ``P_f``; at the end each robot's route is polished by iterated local
   search on the sites no other robot visits.  The team's reward never falls
   below the better order's.
 
@@ -33,6 +34,8 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+import itertools
+import math
 import time
 from typing import Sequence
 
@@ -49,6 +52,8 @@ TEAM_METHODS = ('joint', 'sequential')
 DEFAULT_SECONDS = 2.0  # a team solve without a time limit: this long
 # joint: the share of the time spent on the two orders' plans; the rest improves the better.
 _ORDERS_SHARE = 0.7
+_SCREEN_SHARE = 0.25  # of the orders' time: screening every order quickly
+_ORDERS = 24  # orders screened at most (every order of up to 4 robots)
 # A move's replans get this many seconds each at least: shorter ones only repeat the start.
 _MIN_REPLAN = 0.02
 _INSERTING = 0.3  # of a replan from a route: its insertion's share, local search the rest
@@ -253,16 +258,34 @@ def _sequential(team, params, order, deadline, generator) -> list[_Route]:
     return routes
 
 
-def _best_order(team, params, deadline, rng, generator) -> list[_Route]:
-    """Plan sequentially in the robots' order and by their reward alone; return the better."""
-    quick = dataclasses.replace(params, method='local')
-    seconds = min(0.05, 0.05 * deadline.left() / team.size)
-    alone = [_replan(team, k, team.sites, quick, seconds, generator).reward
-             for k in range(team.size)]
+def _orders(team, rng) -> list[tuple[int, ...]]:
+    """Return every order of the robots, or ``_ORDERS`` of them (theirs first, then random)."""
+    if math.factorial(team.size) <= _ORDERS:
+        return list(itertools.permutations(range(team.size)))
     orders = [tuple(range(team.size))]
-    greedy = tuple(sorted(range(team.size), key=lambda k: -alone[k]))
-    if greedy != orders[0]:
-        orders.append(greedy)
+    while len(orders) < _ORDERS:
+        order = tuple(int(k) for k in rng.permutation(team.size))
+        if order not in orders:
+            orders.append(order)
+    return orders
+
+
+def _best_order(team, params, deadline, rng, generator) -> list[_Route]:
+    """
+    Plan sequentially in the robots' own order and in the best order screened; return the better.
+
+    The screen plans every order (``_orders``) quickly by iterated local search in
+    ``_SCREEN_SHARE`` of the time; the two orders are then planned with ``params``.
+    """
+    quick = dataclasses.replace(params, method='local')
+    candidates = _orders(team, rng)
+    screen = Deadline(time.perf_counter() + _SCREEN_SHARE * deadline.left())
+    scores = []
+    for position, order in enumerate(candidates):
+        share = Deadline(time.perf_counter() + screen.left() / (len(candidates) - position))
+        scores.append(_total(_sequential(team, quick, order, share, generator)))
+    screened = candidates[int(np.argmax(scores))]
+    orders = [tuple(range(team.size))] + ([screened] if screened != candidates[0] else [])
     best: list[_Route] | None = None
     for position, order in enumerate(orders):
         share = Deadline(time.perf_counter() + deadline.left() / (len(orders) - position))
