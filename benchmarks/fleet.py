@@ -3,20 +3,26 @@ A fleet on one field: joint planning against planning the robots one after anoth
 
 Per case, K robots (2, 3, 5) plan on one set of sites at equal wall time
 (``--seconds`` per robot): ``sequential`` (robot 0 first, each on what the
-ones before left) and ``joint`` (``nco2_ros.team``).  Cases: uniform fields of
+ones before left), ``joint`` (``nco2_ros.team``) and, where PyVRP is installed
+(``requirements-bench.txt``), PyVRP's multi-vehicle prize-collecting solver
+with a safety margin: one vehicle per robot from its depot with a distance
+limit, each robot's limit bisected (``--steps`` solves sharing the time) until
+its route's exact failure meets P_f; a robot whose route breaks P_f at the
+end drives nothing (its reward 0).  Cases: uniform fields of
 100 sites (instance seeds [9300 + i, K], not tuned on) with the robots at
 distinct random depots or all at one, robot k budget 7.5 / (K + 1) (1 + k / 4)
 so the robots differ), and the TSPLIB graphs of ``../shared/data/tsplib``
 (berlin52, st70, eil101; the paper's rewards, seed 0; robots at vertices 0..K-1,
 budgets a quarter of the graph's TSP tour bound, scaled as above).  P_f 0.1.
 
-    .venv/bin/python benchmarks/fleet.py [--instances 3] [--seconds 1] [--workers 2]
+    .venv/bin/python benchmarks/fleet.py [--instances 3] [--seconds 1] [--steps 6] [--workers 2]
 """
 
 from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
+import importlib.util
 import math
 from pathlib import Path
 
@@ -31,6 +37,10 @@ TSPLIB = Path(__file__).resolve().parents[1] / '..' / 'shared' / 'data' / 'tspli
 GRAPHS = ('berlin52', 'st70', 'eil101')
 
 
+DISTANCE_SCALE = 10_000  # PyVRP takes integers: the longest edge becomes this many units
+PRIZE = 10 * DISTANCE_SCALE  # the best site's prize (as benchmarks/pyvrp_margin.py)
+
+
 @dataclass(frozen=True)
 class Case:
     family: str  # 'distinct', 'one depot' or a TSPLIB name
@@ -38,6 +48,7 @@ class Case:
     instance: int
     method: str
     seconds: float
+    steps: int = 6
 
 
 def team_of(case: Case):
@@ -63,7 +74,70 @@ def team_of(case: Case):
                       for j in range(k)))
 
 
+def pyvrp_routes(team, factors, seconds, seed):
+    """PyVRP's prize-collecting routes, robot k's distance limited to factors[k] x its budget."""
+    import pyvrp
+    import pyvrp.stop
+
+    robots = team.robots
+    depots = sorted({v for robot in robots for v in (robot.start, robot.goal)})
+    rewards = robots[0].rewards
+    sites = [v for v in team.sites if rewards[v] > 0.0]
+    order = depots + sites  # PyVRP's locations: depots first
+    distances = robots[0].distances
+    scale = DISTANCE_SCALE / max(float(distances.max()), 1e-12)
+    matrix = np.rint(distances[np.ix_(order, order)] * scale).astype(np.int64)
+    top = float(rewards[sites].max()) if sites else 1.0
+    clients = [pyvrp.Client(location=len(depots) + i,
+                            prize=max(1, int(round(rewards[v] / top * PRIZE))), required=False)
+               for i, v in enumerate(sites)]
+    vehicles = [pyvrp.VehicleType(num_available=1, start_depot=depots.index(robot.start),
+                                  end_depot=depots.index(robot.goal),
+                                  max_distance=max(int(f * float(np.max(robot.budget)) * scale),
+                                                   0))
+                for robot, f in zip(robots, factors)]
+    data = pyvrp.ProblemData([pyvrp.Location(x=0.0, y=0.0) for _ in order], clients,
+                             [pyvrp.Depot(location=i) for i in range(len(depots))], vehicles,
+                             [matrix], [np.zeros_like(matrix)])
+    best = pyvrp.solve(data, pyvrp.stop.MaxRuntime(seconds), seed=seed, display=False).best
+    paths = [(robot.start, robot.goal) for robot in robots]
+    if best.is_feasible():
+        for route in best.routes():
+            k = route.vehicle_type()
+            visits = [sites[a.idx] for a in route if a.is_client()]
+            paths[k] = (robots[k].start, *visits, robots[k].goal)
+    return paths
+
+
+def pyvrp_with_margin(team, seconds, steps, seed):
+    """Bisect each robot's distance limit until its route meets P_f; the best team found."""
+    import torch
+
+    from nco2_ros import failure_probability
+
+    low, high = [0.0] * team.size, [1.0] * team.size
+    best, best_reward = [(r.start, r.goal) for r in team.robots], 0.0
+    for step in range(steps):
+        factors = [0.5 * (a + b) for a, b in zip(low, high)]
+        paths = pyvrp_routes(team, factors, seconds / steps, seed + step)
+        kept = []
+        for k, (robot, path) in enumerate(zip(team.robots, paths)):
+            if failure_probability(robot, path, torch.Generator()).probability <= robot.p_f:
+                low[k] = factors[k]
+                kept.append(path)
+            else:
+                high[k] = factors[k]
+                kept.append((robot.start, robot.goal))  # drives nothing: no failure
+        reward = sum(robot.path_reward(path) for robot, path in zip(team.robots, kept))
+        if reward > best_reward:
+            best, best_reward = kept, reward
+    return best
+
+
 def run(case: Case) -> dict:
+    import time
+    import warnings
+
     import torch
 
     from nco2_ros import failure_probability, MaxRuntime
@@ -71,33 +145,47 @@ def run(case: Case) -> dict:
 
     torch.set_num_threads(1)
     team = team_of(case)
-    result = solve_team(team, TeamParams(case.method), MaxRuntime(case.seconds * case.robots),
-                        seed=case.instance)
-    team.check_paths(result.paths)
+    tick = time.perf_counter()
+    if case.method == 'pyvrp':
+        warnings.filterwarnings('ignore', message='.*penalty parameter')
+        paths = pyvrp_with_margin(team, case.seconds * case.robots, case.steps,
+                                  100 + case.instance)
+        reward = sum(robot.path_reward(path) for robot, path in zip(team.robots, paths))
+    else:
+        result = solve_team(team, TeamParams(case.method),
+                            MaxRuntime(case.seconds * case.robots), seed=case.instance)
+        paths, reward = result.paths, result.total_reward
+    seconds = time.perf_counter() - tick
+    team.check_paths(paths)
     worst = max(failure_probability(robot, path, torch.Generator()).probability
-                for robot, path in zip(team.robots, result.paths))
+                for robot, path in zip(team.robots, paths))
     return {'case': (case.family, case.robots, case.instance), 'method': case.method,
-            'reward': result.total_reward, 'worst_failure': worst, 'seconds': result.runtime}
+            'reward': reward, 'worst_failure': worst, 'seconds': seconds}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--instances', type=int, default=3)
     parser.add_argument('--seconds', type=float, default=1.0, help='per robot')
+    parser.add_argument('--steps', type=int, default=6, help='PyVRP: bisection steps')
     parallel.add_arguments(parser, timed='every case')
     args = parser.parse_args()
     parallel.check(args.workers, args.ray)
     families = ['distinct', 'one depot'] + [g for g in GRAPHS if (TSPLIB / f'{g}.tsp').exists()]
-    cases = [Case(f, k, i, m, args.seconds) for f in families for k in ROBOTS
+    methods = ['sequential', 'joint'] + (['pyvrp'] if importlib.util.find_spec('pyvrp') else [])
+    cases = [Case(f, k, i, m, args.seconds, args.steps) for f in families for k in ROBOTS
              for i in range(args.instances if f in ('distinct', 'one depot') else 1)
-             for m in ('sequential', 'joint')]
+             for m in methods]
     rows = list(tqdm(parallel.map_cases(run, cases, args.workers, args.ray), total=len(cases),
                      desc='cases'))
     table = {(r['case'], r['method']): r for r in rows}
-    print(f'| family | robots | sequential | joint | joint / sequential | worst failure |  '
-          f'(equal time: {args.seconds:g} s per robot; geometric mean over instances)')
-    print('|---|---|---|---|---|---|')
-    ratios = []
+    pyvrp = 'pyvrp' in methods
+    print('| family | robots | sequential | joint | joint / sequential | '
+          + ('PyVRP + margin | joint / PyVRP | ' if pyvrp else '')
+          + f'worst failure |  (equal time: {args.seconds:g} s per robot; geometric mean over '
+          'instances)')
+    print('|---|---|---|---|---|---|' + ('---|---|' if pyvrp else ''))
+    ratios, versus = [], []
     for family in families:
         for k in ROBOTS:
             keys = sorted({r['case'] for r in rows if r['case'][:2] == (family, k)})
@@ -105,12 +193,19 @@ def main() -> int:
             joint = [table[key, 'joint']['reward'] for key in keys]
             ratio = math.exp(np.mean([math.log(j / s) for j, s in zip(joint, seq)]))
             ratios.append(ratio)
-            worst = max(table[key, m]['worst_failure'] for key in keys
-                        for m in ('sequential', 'joint'))
+            worst = max(table[key, m]['worst_failure'] for key in keys for m in methods)
+            extra = ''
+            if pyvrp:
+                other = [table[key, 'pyvrp']['reward'] for key in keys]
+                versus.append(float(np.mean(joint)) / max(float(np.mean(other)), 1e-12))
+                extra = f'{np.mean(other):.2f} | {versus[-1]:.3f} | '
             print(f'| {family} | {k} | {np.mean(seq):.2f} | {np.mean(joint):.2f} | '
-                  f'{ratio:.3f} | {worst:.4f} |')
+                  f'{ratio:.3f} | {extra}{worst:.4f} |')
     print(f'\ngeometric mean joint / sequential over the rows: '
           f'{math.exp(np.mean(np.log(ratios))):.3f}')
+    if pyvrp:
+        print(f'joint >= PyVRP + margin on {sum(v >= 1.0 - 1e-9 for v in versus)} of '
+              f'{len(versus)} rows (geometric mean {math.exp(np.mean(np.log(versus))):.3f})')
     return 0
 
 
