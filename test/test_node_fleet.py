@@ -37,8 +37,8 @@ def test_robots_plan_disjoint_sites_and_a_silent_robot_hands_its_sites_back(grap
 
     bags = make_bags()
     claims = FleetClaims(ROBOTS)
-    for name in ROBOTS:
-        graph.planner(PARAMETERS, fleet=claims, robot_name=name)
+    planners = {name: graph.planner(PARAMETERS, fleet=claims, robot_name=name)
+                for name in ROBOTS}
     recorders = {name: graph.recorder(f'/{name}') for name in ROBOTS}
     tester = graph.tester
     sites_pub = tester.create_publisher(MarkerArray, '/sample_sites', LATCHED)
@@ -89,6 +89,12 @@ def test_robots_plan_disjoint_sites_and_a_silent_robot_hands_its_sites_back(grap
     assert 'fleet: r2 dropped' in triggers
     now = {name: planned(recorders[name]) for name in ('r0', 'r1')}
     assert not now['r0'] & now['r1']
+    # A planner cleaned up holds nothing: its sites are the others' again.
+    leaving, staying = ('r1', 'r0') if now['r1'] else ('r0', 'r1')
+    assert now[leaving] and now[leaving] <= claims.taken(staying)
+    planners[leaving].trigger_deactivate()
+    planners[leaving].trigger_cleanup()
+    assert not now[leaving] & claims.taken(staying)
 
 
 def test_fleet_names_are_checked():

@@ -306,6 +306,10 @@ class PlannerNode(LifecycleNode):
         if self._fleet_timer is not None:
             self.destroy_timer(self._fleet_timer)
             self._fleet_timer = None
+        if self._fleet is not None:  # cleaned up or shut down: its sites go to the others
+            for peer in self._fleet.release(self._robot_name):
+                with peer._wake:
+                    peer._trigger(f'fleet: {self._robot_name} left')
         for name in ('_path_pub', '_waypoints_pub', '_markers_pub', '_status_pub'):
             if getattr(self, name) is not None:
                 self.destroy_lifecycle_publisher(getattr(self, name))
