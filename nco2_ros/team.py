@@ -16,7 +16,7 @@ Methods (``TeamParams.method``):
 - ``sequential``: the robots one after another, each planned on the sites the
   robots before it left, the time split evenly (the comparator);
 - ``joint``: assigns and routes together.  Which robot plans first decides
-  most of the assignment: every order of up to 4 robots (24 of more) is
+  most of the assignment: every order of up to 4 robots (8 of more) is
   screened by quick sequential plans (iterated local search), then the
   robots' own order and the best screened one are planned with the robots'
   method, in ``_ORDERS_SHARE`` of the time; the better one's routes are then
@@ -53,7 +53,8 @@ DEFAULT_SECONDS = 2.0  # a team solve without a time limit: this long
 # joint: the share of the time spent on the two orders' plans; the rest improves the better.
 _ORDERS_SHARE = 0.7
 _SCREEN_SHARE = 0.25  # of the orders' time: screening every order quickly
-_ORDERS = 24  # orders screened at most (every order of up to 4 robots)
+_ORDERS = 24  # every order of up to 4 robots is screened
+_FEW_ORDERS = 8  # the orders screened of more robots
 # A move's replans get this many seconds each at least: shorter ones only repeat the start.
 _MIN_REPLAN = 0.02
 _INSERTING = 0.3  # of a replan from a route: its insertion's share, local search the rest
@@ -259,11 +260,18 @@ def _sequential(team, params, order, deadline, generator) -> list[_Route]:
 
 
 def _orders(team, rng) -> list[tuple[int, ...]]:
-    """Return every order of the robots, or ``_ORDERS`` of them (theirs first, then random)."""
+    """
+    Return every order of the robots, or ``_FEW_ORDERS`` of many robots.
+
+    Of many: theirs, by energy (most first, and least first), then random ones;
+    fewer orders get more time each, which the screen's quick plans need.
+    """
     if math.factorial(team.size) <= _ORDERS:
         return list(itertools.permutations(range(team.size)))
-    orders = [tuple(range(team.size))]
-    while len(orders) < _ORDERS:
+    energy = [float(np.mean(robot.budget)) for robot in team.robots]
+    most = tuple(sorted(range(team.size), key=lambda k: -energy[k]))
+    orders = list(dict.fromkeys([tuple(range(team.size)), most, most[::-1]]))
+    while len(orders) < _FEW_ORDERS:
         order = tuple(int(k) for k in rng.permutation(team.size))
         if order not in orders:
             orders.append(order)
