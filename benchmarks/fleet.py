@@ -75,7 +75,7 @@ def team_of(case: Case):
 
 
 def pyvrp_routes(team, factors, seconds, seed):
-    """PyVRP's prize-collecting routes, robot k's distance limited to factors[k] x its budget."""
+    """Return PyVRP's prize-collecting routes, robot k's length at most factors[k] x budget."""
     import pyvrp
     import pyvrp.stop
 

@@ -160,8 +160,10 @@ def test_one_process_plans_a_fleet_and_refuses_bad_robot_names(graph, tmp_path):
         assert wait_until(lambda: expected <= set(
             graph.tester.get_node_names_and_namespaces()), WAIT), (
             (tmp_path / 'fleet.log').read_text())
+        # Configured (subscribed, publishing) before the interrupt: ready, not starting.
         assert wait_until(lambda: graph.tester.count_subscribers('/sample_sites') == 2
-                          and graph.tester.count_subscribers('/north/robot_pose') == 1, WAIT)
+                          and graph.tester.count_subscribers('/north/robot_pose') == 1
+                          and graph.tester.count_publishers('/south/planned_path') == 1, WAIT)
     finally:
         code = stop_process(process)
     log = (tmp_path / 'fleet.log').read_text()

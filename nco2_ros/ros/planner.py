@@ -900,25 +900,21 @@ def main(args=None) -> None:
         # about 100 times slower (measured on 2 loaded cores).
         torch.set_num_threads(1)
     rclpy.init(args=args)
-    nodes = []
+    nodes: list[PlannerNode] = []
     try:
         robots, namespace = fleet_robots()
         fleet = FleetClaims(robots, namespace) if robots else None
-        nodes = ([PlannerNode(fleet, name) for name in robots] if fleet is not None
-                 else [PlannerNode()])
+        for name in robots if fleet is not None else [None]:
+            nodes.append(PlannerNode(fleet, name) if name is not None else PlannerNode())
+        executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
     except (ParameterException, StartupError, ValueError) as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(f'bad parameter: {error}')
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
         raise SystemExit(2) from None
-    executor = SingleThreadedExecutor()
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        pass  # also while a fleet's planners are still starting
     finally:
         for node in nodes:
             node.destroy_node()
