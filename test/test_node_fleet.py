@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 import pytest
-from ros_helpers import Graph, statuses, WAIT
+from ros_helpers import statuses, WAIT
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
@@ -16,13 +16,6 @@ from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS
 ROBOTS = ('r0', 'r1', 'r2')
 PARAMETERS = {'learn_energy_model': False, 'active_search_iterations': 0, 'p_f': 0.1,
               'max_input_age': 1.5, 'energy_per_meter': 1.0}
-
-
-@pytest.fixture
-def graph(tmp_path):
-    graph = Graph(tmp_path / 'log')
-    yield graph
-    graph.close()
 
 
 def planned(recorder):

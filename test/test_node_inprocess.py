@@ -10,7 +10,7 @@ from std_msgs.msg import Float64MultiArray
 import torch
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from ros_helpers import (answers, DATA, Graph, make_bags, published_plans, replay_lockstep,
+from ros_helpers import (answers, DATA, make_bags, published_plans, replay_lockstep,
                          statuses, Tracker, WAIT)
 from std_srvs.srv import Trigger
 
@@ -23,13 +23,6 @@ from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
 # The interface is checked against the configured cost model (learning: test_energy.py and
 # test_node_lifecycle.py).
 FIRST_ONLY = {'active_search_iterations': 0, 'learn_energy_model': False}
-
-
-@pytest.fixture
-def graph(tmp_path):
-    graph = Graph(tmp_path / 'log')
-    yield graph
-    graph.close()
 
 
 def bag_items(name):

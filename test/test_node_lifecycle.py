@@ -15,7 +15,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import answers, Graph, published_plans, statuses, WAIT
+from ros_helpers import answers, published_plans, statuses, WAIT
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -29,13 +29,6 @@ from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
 FIRST_ONLY = {'active_search_iterations': 0, 'method': 'baseline', 'learn_energy_model': False}
 SITES = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0)]
 QUIET = 1.0  # seconds in which nothing may be answered
-
-
-@pytest.fixture
-def graph(tmp_path):
-    graph = Graph(tmp_path / 'log')
-    yield graph
-    graph.close()
 
 
 class Inputs:

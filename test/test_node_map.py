@@ -9,7 +9,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 import numpy as np
 import pytest
-from ros_helpers import answers, Graph, statuses, WAIT
+from ros_helpers import answers, statuses, WAIT
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -24,13 +24,6 @@ PARAMETERS = {'distance_source': 'map', 'robot_radius': 0.3, 'p_f': 0.1,
               'learn_energy_model': False, 'active_search_iterations': 0, 'method': 'baseline',
               'goal_x': 1.0, 'goal_y': 1.5, 'arrival_radius': 0.2}
 ROBOT = (1.0, 1.0)
-
-
-@pytest.fixture
-def graph(tmp_path):
-    graph = Graph(tmp_path / 'log')
-    yield graph
-    graph.close()
 
 
 def grid_message(occupancy_map, frame='map'):

@@ -8,7 +8,7 @@ outputs are recorded to an mcap bag, read back and checked.
 import time
 
 import pytest
-from ros_helpers import (answers, DATA, Graph, make_bags, PLANNER, REPO, replay_lockstep,
+from ros_helpers import (answers, DATA, make_bags, PLANNER, REPO, replay_lockstep,
                          RESEND, start_planner_process, stop_process, Tracker, WAIT)
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
@@ -20,13 +20,6 @@ from nco2_ros.ros.params import PARAMETERS
 NAMESPACE = '/robot1'
 
 pytestmark = pytest.mark.skipif(not PLANNER.exists(), reason=f'{PLANNER} is not installed')
-
-
-@pytest.fixture
-def graph(tmp_path):
-    graph = Graph(tmp_path / 'log')
-    yield graph
-    graph.close()
 
 
 def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
