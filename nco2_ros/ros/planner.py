@@ -307,9 +307,7 @@ class PlannerNode(LifecycleNode):
             self.destroy_timer(self._fleet_timer)
             self._fleet_timer = None
         if self._fleet is not None:  # cleaned up or shut down: its sites go to the others
-            for peer in self._fleet.release(self._robot_name):
-                with peer._wake:
-                    peer._trigger(f'fleet: {self._robot_name} left')
+            self._release_sites('left')
         for name in ('_path_pub', '_waypoints_pub', '_markers_pub', '_status_pub'):
             if getattr(self, name) is not None:
                 self.destroy_lifecycle_publisher(getattr(self, name))
@@ -612,12 +610,16 @@ class PlannerNode(LifecycleNode):
             if old is None:
                 return
             self._dropped = True
-        peers = self._fleet.release(self._robot_name)
-        if peers:
+        if self._release_sites('dropped'):
             self.get_logger().warning(f'{old}: this robot\'s planned sites go back to the fleet')
+
+    def _release_sites(self, why: str) -> bool:
+        """Give this robot's planned sites back to the fleet; replan the others if it held any."""
+        peers = self._fleet.release(self._robot_name)
         for peer in peers:
             with peer._wake:
-                peer._trigger(f'fleet: {self._robot_name} dropped')
+                peer._trigger(f'fleet: {self._robot_name} {why}')
+        return bool(peers)
 
     def _input_problem(self, reason: str, shapes_plans: bool = False,
                        code: ErrorCode = ErrorCode.INVALID_INPUT) -> None:
