@@ -24,8 +24,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 import math
-from typing import Sequence
-
 import numpy as np
 import scipy.stats
 
@@ -191,7 +189,7 @@ def _first_team_plans(team, robots, estimates, worlds, settings) -> None:
                                                   robot_settings.risk_margin,
                                                   robot_settings.max_allowance)
         allowances.append((allowance, energy))
-        problems.append(with_allowance(_with_budget(problem, budget), allowance))
+        problems.append(with_allowance(dataclasses.replace(problem, budget=budget), allowance))
     result = solve_team(Team(tuple(problems), team.names),
                         TeamParams('joint', robot_settings.params),
                         MaxRuntime(settings.first_plan_seconds * team.size),
@@ -201,7 +199,3 @@ def _first_team_plans(team, robots, estimates, worlds, settings) -> None:
         robot.plan = list(path)
         robot.ledger.follow(allowance, failure, problem.p_f, energy)
         robot.decisions += 1
-
-
-def _with_budget(problem, budget: Sequence[float]):
-    return dataclasses.replace(problem, budget=np.asarray(budget, dtype=np.float64))

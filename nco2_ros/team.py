@@ -341,8 +341,8 @@ def _improve(team, params, routes, deadline, rng, generator) -> tuple[int, int]:
         if (taken.meets_pf and given.meets_pf and taken.reward + given.reward > before + 1e-9):
             routes[giver], routes[taker] = given, taken
             accepted += 1
-    for position, k in enumerate(range(team.size)):
-        seconds = max(_MIN_REPLAN, deadline.left() / (team.size - position))
+    for k in range(team.size):
+        seconds = max(_MIN_REPLAN, deadline.left() / (team.size - k))
         offered = [v for v in team.sites if v not in _visited(routes, skip=(k,))]
         again = _replan(team, k, offered, params, seconds, generator, routes[k].path)
         if again.meets_pf and again.reward > routes[k].reward + 1e-9:
