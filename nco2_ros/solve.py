@@ -23,7 +23,7 @@ from nco2_ros.safest import least_risk_path
 from nco2_ros.search import active_search, BestFeasible
 from nco2_ros.stop import (Deadline, FirstOf, MaxIterations, MaxRuntime, Progress,
                            StoppingCriterion, time_limit)
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.walk import candidate_width, construct, ProblemBatch
 
 METHODS = ('nco2', 'baseline', 'local', 'milp', 'guided')
 MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
@@ -335,7 +335,7 @@ def _walk_edges(problem: Problem, params: SolveParams) -> int:
     """Return the edges that the walks' graph keeps (cost samples and heatmap logits each)."""
     n = problem.num_vertices
     candidates = _walk_candidates(problem, params)
-    return n * n if candidates is None else n * (min(candidates, n - 2) + 1)
+    return n * n if candidates is None else n * candidate_width(n, candidates)
 
 
 def _affordable_samples(edges: int, wanted: int, deadline: Deadline, heatmap: str | None = None,

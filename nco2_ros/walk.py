@@ -170,16 +170,17 @@ class ProblemBatch:
         )
 
 
-def candidate_lists(problem: Problem, count: int) -> np.ndarray:
-    """
-    Return each vertex's ``count`` nearest other vertices but the goal, then the goal: (N, W).
+def candidate_width(num_vertices: int, count: int) -> int:
+    """Return W, a candidate graph's columns: ``count`` others (or all there are) and the goal."""
+    return min(count, num_vertices - 2) + 1
 
-    Fewer when the graph has fewer (W = min(count, N - 2) + 1).
-    """
+
+def candidate_lists(problem: Problem, count: int) -> np.ndarray:
+    """Return each vertex's ``count`` nearest others but the goal, then the goal: (N, W)."""
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise ValueError(f'candidates must be an integer >= 1, got {count!r}')
     n = problem.num_vertices
-    count = min(count, n - 2)
+    count = candidate_width(n, count) - 1
     near = problem.nearest(count + 1)  # shape: (N, count + 1); the goal may be one of them
     # A stable sort puts the goal (where present) last; each row keeps the others.
     kept = np.take_along_axis(near, np.argsort(near == problem.goal, axis=1, kind='stable'),
