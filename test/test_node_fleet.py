@@ -69,7 +69,11 @@ def test_robots_plan_disjoint_sites_and_a_silent_robot_hands_its_sites_back(grap
 
     reporting(ROBOTS, lambda: True)
     time.sleep(0.3)
-    for name in ROBOTS:
+    # r2 plans first, so r0 and r1 keep room for its sites when it is dropped (planning
+    # concurrently, whoever came first could fill its budget and leave r2 a site nobody can add).
+    energy['r2'].publish(Float64(data=80.0))
+    assert reporting(ROBOTS, lambda: planned(recorders['r2']))
+    for name in ('r0', 'r1'):
         energy[name].publish(Float64(data=80.0))
     assert reporting(ROBOTS, lambda: all(planned(recorders[n]) for n in ROBOTS))
     plans = {name: planned(recorders[name]) for name in ROBOTS}
