@@ -1,15 +1,18 @@
 """
 Fleet missions: K robots drive one field at once, each within its own chance constraint.
 
-Each robot has its own world (true budget and edge costs, drawn as
-:mod:`nco2_ros.mission` draws one robot's), its own budget estimate and its
-own risk ledger (:class:`nco2_ros.policy.RiskLedger`: the mission's allowance
-across its decisions).  The robots drive concurrently: the next to arrive
-somewhere (least energy spent so far, energy standing in for time) moves
-next.  On arrival a robot replans alone, as the node would, on the sites
-nobody visited and no other robot's current plan holds (``claims``): a site
-is visited at most once, and a robot that must cut its plan short hands the
-sites it drops back to the others' next decisions.
+Each robot drives as one robot's mission does (:class:`nco2_ros.mission.RobotRun`,
+one implementation): its own world (true budget and edge costs, drawn as
+:mod:`nco2_ros.mission` draws one robot's, also from a cost model other than the
+planner's), its own budget estimate or battery gauge, its own learned energy
+model and its own risk ledger (:class:`nco2_ros.policy.RiskLedger`: the
+mission's allowance across its decisions).  The robots drive concurrently: the
+next to arrive somewhere (least energy spent so far, energy standing in for
+time) moves next.  On arrival a robot replans alone, as the node would, on the
+sites nobody visited and no other robot's current plan holds (``claims``): a
+site is visited at most once, and a robot that must cut its plan short hands
+the sites it drops back to the others' next decisions.  A fleet of one robot is
+the one-robot ``risk-budget`` mission.
 
 Policies differ in the first plans only:
 
@@ -24,17 +27,20 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 import math
+from typing import Callable, Sequence
+
 import numpy as np
 import scipy.stats
 
-from nco2_ros.mission import _decide, _Estimate, _World, MissionSettings
+from nco2_ros.mission import MissionSettings, RobotRun, World
 from nco2_ros.parallel import map_cases
-from nco2_ros.policy import RiskLedger, with_allowance
+from nco2_ros.policy import with_allowance
 from nco2_ros.stop import MaxRuntime
 from nco2_ros.team import solve_team, Team, TeamParams
 
 FLEET_POLICIES = ('independent', 'joint')
 FIRST_PLAN_SECONDS = 0.5  # joint: the first team plan's time per robot
+_NOTHING_LEFT = 1e-9  # the budget a robot is planned with whose estimate says nothing is left
 
 
 @dataclass(frozen=True)
@@ -104,98 +110,67 @@ def fleet_case(case) -> FleetOutcome:
     return run_fleet_mission(team, policy, seed, mission, settings)
 
 
-@dataclass
-class _Robot:
-    here: int
-    visited: list[int]
-    plan: list[int]
-    ledger: RiskLedger
-    spent: float = 0.0
-    reward: float = 0.0
-    failed: bool = False
-    done: bool = False
-    decisions: int = 0
-
-
 def run_fleet_mission(team: Team, policy: str, seed: int, mission: int,
                       settings: FleetSettings) -> FleetOutcome:
     """Drive one fleet mission; see the module docstring."""
     robot_settings = settings.robot
-    worlds = [_World(problem, seed, mission * team.size + k, robot_settings)
-              for k, problem in enumerate(team.robots)]
-    estimates = [_Estimate(problem, world, robot_settings)
-                 for problem, world in zip(team.robots, worlds)]
-    robots = [_Robot(p.start, [p.start], [], RiskLedger()) for p in team.robots]
     depots = team.depots
+    runs: list[RobotRun] = []
 
-    def excluded(k: int) -> list[int]:
-        """Return what robot k may not visit: every stop made, the others' plans, depots."""
-        others = {v for j, robot in enumerate(robots) if j != k
-                  for v in (*robot.visited, *robot.plan)}
+    def blocked(k: int) -> Callable[[], list[int]]:
         own = team.robots[k]
-        return [*robots[k].visited, *(others | depots) - {own.start, own.goal}]
 
-    def decide(k: int) -> None:
-        robot, problem = robots[k], team.robots[k]
-        budget = estimates[k].residual(robot.spent, robot.decisions, problem.cost_model)
-        if budget is None:  # the estimate says nothing is left: the robot stops there
-            robot.plan, robot.done = [], True
-            return
-        robot.plan, _ = _decide(problem, robot.here, excluded(k), robot.plan, budget,
-                                robot.ledger, worlds[k].solver_seed + robot.decisions,
-                                robot_settings, problem.cost_model, robot_settings.site_energy)
-        robot.decisions += 1
+        def others() -> list[int]:
+            """Return every other robot's stops and plan, and the depots not robot k's."""
+            taken = {v for j, run in enumerate(runs) if j != k
+                     for v in (*run.visited, *run.plan)}
+            return sorted((taken | depots) - {own.start, own.goal})
+        return others
 
+    for k, problem in enumerate(team.robots):
+        world = World(problem, seed, mission * team.size + k, robot_settings)
+        runs.append(RobotRun(problem, 'risk-budget', world, robot_settings, blocked(k)))
     if policy == 'joint':
-        _first_team_plans(team, robots, estimates, worlds, settings)
+        _first_team_plans(team, runs, settings)
     else:
-        for k in range(team.size):
-            decide(k)
+        for run in runs:
+            run.decide_if_due()
     while True:
-        moving = [k for k, robot in enumerate(robots) if not robot.done and len(robot.plan) > 1]
+        moving = [run for run in runs if not run.done]
         if not moving:
             break
-        k = min(moving, key=lambda j: robots[j].spent)  # the next to arrive
-        robot, problem = robots[k], team.robots[k]
-        following = robot.plan[1]
-        robot.spent += float(worlds[k].costs[robot.here, following])
-        if robot.spent > worlds[k].budget:
-            robot.failed = robot.done = True
-            robot.plan = []  # its claims go back to the others
-            continue
-        robot.here = following
-        robot.visited.append(following)
-        robot.plan = robot.plan[1:]
-        if following == problem.goal:
-            robot.done = True
-            robot.reward += float(problem.rewards[following])
-            continue
-        robot.reward += float(problem.rewards[following])
-        decide(k)
-    return FleetOutcome(failed=tuple(robot.failed for robot in robots),
-                        rewards=tuple(robot.reward for robot in robots),
-                        visited=tuple(tuple(robot.visited) for robot in robots),
-                        decisions=sum(robot.decisions for robot in robots))
+        run = min(moving, key=lambda each: each.spent)  # the next to arrive somewhere
+        run.drive()
+        run.decide_if_due()
+    return FleetOutcome(failed=tuple(run.failed for run in runs),
+                        rewards=tuple(run.reward for run in runs),
+                        visited=tuple(tuple(run.visited) for run in runs),
+                        decisions=sum(run.decisions for run in runs))
 
 
-def _first_team_plans(team, robots, estimates, worlds, settings) -> None:
-    """Plan every robot at once (solve_team), each within its first allowance."""
+def _first_team_plans(team: Team, runs: Sequence[RobotRun], settings: FleetSettings) -> None:
+    """Plan every robot at once (solve_team), each on what it sees, within its first allowance."""
     robot_settings = settings.robot
-    problems, allowances = [], []
-    for k, problem in enumerate(team.robots):
-        budget = estimates[k].residual(0.0, 0, problem.cost_model)
+    problems, allowances, stopped = [], [], []
+    for run, problem in zip(runs, team.robots):
+        cost_model = run.cost_model()
+        budget = run.budget(cost_model)
+        stopped.append(budget is None)
+        if budget is None:  # the estimator says nothing is left: planned, then not driven
+            budget = np.full(1, _NOTHING_LEFT)
         energy = float(np.mean(budget))
-        allowance, _ = robots[k].ledger.allowance(problem.p_f, energy, lambda: math.nan,
-                                                  robot_settings.risk_margin,
-                                                  robot_settings.max_allowance)
+        allowance, _ = run.ledger.allowance(problem.p_f, energy, lambda: math.nan,
+                                            robot_settings.risk_margin,
+                                            robot_settings.max_allowance)
         allowances.append((allowance, energy))
-        problems.append(with_allowance(dataclasses.replace(problem, budget=budget), allowance))
+        service = np.where(np.isin(np.arange(problem.num_vertices), team.sites),
+                           run.visit_energy, 0.0)
+        problems.append(with_allowance(dataclasses.replace(
+            problem, budget=budget, cost_model=cost_model, service=service), allowance))
     result = solve_team(Team(tuple(problems), team.names),
                         TeamParams('joint', robot_settings.params),
                         MaxRuntime(settings.first_plan_seconds * team.size),
-                        seed=worlds[0].solver_seed)
-    for robot, problem, path, failure, (allowance, energy) in zip(
-            robots, team.robots, result.paths, result.failures, allowances):
-        robot.plan = list(path)
-        robot.ledger.follow(allowance, failure, problem.p_f, energy)
-        robot.decisions += 1
+                        seed=runs[0].world.solver_seed)
+    for run, path, failure, (allowance, energy), stop in zip(
+            runs, result.paths, result.failures, allowances, stopped):
+        run.adopt([] if stop else path, failure, allowance, energy)

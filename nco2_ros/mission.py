@@ -246,7 +246,7 @@ class PolicySummary:
         return values
 
 
-class _World:
+class World:
     """One mission's randomness: its true budget, edge costs and estimator errors."""
 
     def __init__(self, problem: Problem, seed: int, mission: int, settings: MissionSettings):
@@ -294,7 +294,7 @@ def simulate(problem: Problem, policy: str, missions: int, seed: int = 0,
 def mission_case(case: tuple[Problem, str, int, MissionSettings, int]) -> MissionOutcome:
     """Run mission m of ``(problem, policy, seed, settings, m)``: a case of ``map_cases``."""
     problem, policy, seed, settings, mission = case
-    return run_mission(problem, policy, _World(problem, seed, mission, settings), settings)
+    return run_mission(problem, policy, World(problem, seed, mission, settings), settings)
 
 
 def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
@@ -313,85 +313,153 @@ def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
         outcomes=tuple(outcomes))
 
 
-def run_mission(problem: Problem, policy: str, world: _World,
+def run_mission(problem: Problem, policy: str, world: World,
                 settings: MissionSettings) -> MissionOutcome:
     """Drive one mission; see the module docstring for the policies."""
-    kind, every = parse_policy(policy)
-    here, spent, reward = problem.start, 0.0, 0.0
-    visited = [problem.start]
-    decisions, decision_time = 0, 0.0
-    plan: list[int] = []  # the rest of the followed plan, from ``here`` to the goal
-    ledger = RiskLedger() if kind == 'risk-budget' else None
-    first_failure = math.nan
-    step = 0
-    estimate = _Estimate(problem, world, settings)
-    learner = settings.energy_model(problem)
-    gauge = _Gauge(problem, world, settings) if settings.gauge_every > 0.0 else None
-    # As the node: a replan on every reading, also while the robot drives a leg.
-    on_the_way = gauge is not None and kind != 'plan-once' and every == 1
+    run = RobotRun(problem, policy, world, settings)
+    run.decide_if_due()
+    while not run.done:
+        run.drive()
+        run.decide_if_due()
+    return run.outcome()
 
-    def current_model() -> CostModel:
-        return problem.cost_model if learner is None else learner.cost_model()
 
-    def decide(budget, cost_model, approach=None):
-        nonlocal plan, decisions, decision_time, first_failure
-        tick = time.perf_counter()
-        visit = settings.site_energy if learner is None else learner.site_energy_mean
-        plan, failure = _decide(problem, here, visited, plan, budget, ledger,
-                                world.solver_seed + decisions, settings, cost_model, visit,
-                                approach)
-        decision_time += time.perf_counter() - tick
-        if decisions == 0:
-            first_failure = failure
-        decisions += 1
+class RobotRun:
+    """
+    One robot's mission, a leg at a time: it decides, drives, arrives and learns.
 
-    while True:
-        if not plan or (kind != 'plan-once' and step % every == 0):
-            cost_model = current_model()
-            budget = (estimate.residual(spent, decisions, cost_model) if gauge is None
-                      else gauge.budget())
-            if budget is None:
-                break  # the estimator says nothing is left: the robot stops where it is
-            decide(budget, cost_model)
-        if len(plan) < 2:
-            break
-        following = plan[1]
-        leg_cost = float(world.costs[here, following])
-        length = float(problem.distances[here, following])
-        estimate.legs.append(length)
+    ``blocked`` returns the vertices a decision leaves out besides the robot's own
+    stops (a fleet's: the other robots' stops, plans and depots).  A mission ends
+    (``done``) at the goal, when the robot runs out of energy (``failed``), or when
+    no plan leads on: the robot stops where it is.  A robot that is done plans
+    nothing (``plan`` empty), so a fleet's other robots may take its sites.
+    """
+
+    def __init__(self, problem: Problem, policy: str, world: World, settings: MissionSettings,
+                 blocked: Callable[[], Sequence[int]] = tuple) -> None:
+        self.kind, self.every = parse_policy(policy)
+        self.problem, self.world, self.settings, self.blocked = problem, world, settings, blocked
+        self.here, self.spent, self.reward = problem.start, 0.0, 0.0
+        self.visited = [problem.start]
+        self.decisions, self.decision_time = 0, 0.0
+        self.plan: list[int] = []  # the rest of the followed plan, from ``here`` to the goal
+        self.ledger = RiskLedger() if self.kind == 'risk-budget' else None
+        self.first_failure = math.nan
+        self.legs_driven = 0
+        self.failed = self.done = False
+        self._adopted = False  # the plan came from outside (a fleet's): followed before a replan
+        self.estimate = _Estimate(problem, world, settings)
+        self.learner = settings.energy_model(problem)
+        self.gauge = _Gauge(problem, world, settings) if settings.gauge_every > 0.0 else None
+        # As the node: a replan on every reading, also while the robot drives a leg.
+        self.on_the_way = self.gauge is not None and self.kind != 'plan-once' and self.every == 1
+
+    @property
+    def visit_energy(self) -> float:
+        """Return the energy a visit to a site is expected to spend (learned, or configured)."""
+        return self.settings.site_energy if self.learner is None else self.learner.site_energy_mean
+
+    def cost_model(self) -> CostModel:
+        """Return the cost model the robot plans with now (its learned one, if it learns)."""
+        return self.problem.cost_model if self.learner is None else self.learner.cost_model()
+
+    def budget(self, cost_model: CostModel) -> np.ndarray | None:
+        """Return the budget samples the robot sees now, or None when nothing is left."""
+        if self.gauge is not None:
+            return self.gauge.budget()
+        return self.estimate.residual(self.spent, self.decisions, cost_model)
+
+    def decide_if_due(self) -> None:
+        """Plan the rest of the mission if the policy says so now; done if no plan leads on."""
+        if self.done:
+            return
+        if self._adopted:
+            self._adopted = False
+        elif not self.plan or (self.kind != 'plan-once' and self.legs_driven % self.every == 0):
+            cost_model = self.cost_model()
+            budget = self.budget(cost_model)
+            if budget is None:  # the estimator says nothing is left: the robot stops there
+                self._stop()
+                return
+            self._decide(budget, cost_model)
+        if len(self.plan) < 2:
+            self._stop()
+
+    def adopt(self, plan: Sequence[int], failure: float, allowance: float,
+              energy: float) -> None:
+        """Follow ``plan`` made elsewhere within ``allowance`` (risk-budget), as a decision."""
+        self.plan = list(plan)
+        if self.ledger is not None:
+            self.ledger.follow(allowance, failure, self.problem.p_f, energy)
+        self._count_decision(failure, 0.0)
+        self._adopted = True
+        if len(self.plan) < 2:
+            self._stop()
+
+    def drive(self) -> None:
+        """Drive the plan's next leg and arrive (or run out of energy on the way)."""
+        problem, world, settings, gauge = self.problem, self.world, self.settings, self.gauge
+        following = self.plan[1]
+        leg_cost = float(world.costs[self.here, following])
+        length = float(problem.distances[self.here, following])
+        self.estimate.legs.append(length)
         if gauge is not None:
-            for left in gauge.drive(length, leg_cost, spent):
+            for left in gauge.drive(length, leg_cost, self.spent):
                 budget = gauge.budget()
-                if on_the_way and following != problem.goal and budget is not None:
-                    decide(budget, current_model(), (following, left))
-            if learner is not None and gauge.stay is not None:
-                _learn(learner, [gauge.stay])
-        spent += leg_cost
-        if spent > world.budget:
-            return MissionOutcome(True, reward, spent, world.budget, decisions, tuple(visited),
-                                  first_failure, decision_time)
+                if self.on_the_way and following != problem.goal and budget is not None:
+                    self._decide(budget, self.cost_model(), (following, left))
+            if self.learner is not None and gauge.stay is not None:
+                _learn(self.learner, [gauge.stay])
+        self.spent += leg_cost
+        if self.spent > world.budget:
+            self._fail()
+            return
         observed = Leg(length, leg_cost)
         if gauge is not None:
-            observed = gauge.arrive(spent, following != problem.goal)
+            observed = gauge.arrive(self.spent, following != problem.goal)
         observations = [observed]
-        here = following
-        plan = plan[1:]
-        step += 1
-        visited.append(here)
-        reward += float(problem.rewards[here])  # R(P) counts every vertex but the start
-        if here != problem.goal:
-            spent += settings.true_site_energy  # sampling: collected, then paid
-            if spent > world.budget:
-                return MissionOutcome(True, reward, spent, world.budget, decisions,
-                                      tuple(visited), first_failure, decision_time)
+        self.here = following
+        self.plan = self.plan[1:]
+        self.legs_driven += 1
+        self.visited.append(following)
+        self.reward += float(problem.rewards[following])  # R(P) counts every vertex but the start
+        if following != problem.goal:
+            self.spent += settings.true_site_energy  # sampling: collected, then paid
+            if self.spent > world.budget:
+                self._fail()
+                return
             if gauge is None:  # with a gauge, its next reading on the way closes the stay
                 observations.append(Stay(settings.true_site_energy, 0.0))
-        if learner is not None:
-            _learn(learner, observations)
-        if here == problem.goal:
-            break
-    return MissionOutcome(False, reward, spent, world.budget, decisions, tuple(visited),
-                          first_failure, decision_time)
+        if self.learner is not None:
+            _learn(self.learner, observations)
+        if following == problem.goal:
+            self.done = True
+
+    def outcome(self) -> MissionOutcome:
+        return MissionOutcome(self.failed, self.reward, self.spent, self.world.budget,
+                              self.decisions, tuple(self.visited), self.first_failure,
+                              self.decision_time)
+
+    def _decide(self, budget, cost_model, approach=None) -> None:
+        tick = time.perf_counter()
+        self.plan, failure = _decide(self.problem, self.here, [*self.visited, *self.blocked()],
+                                     self.plan, budget, self.ledger,
+                                     self.world.solver_seed + self.decisions, self.settings,
+                                     cost_model, self.visit_energy, approach)
+        self._count_decision(failure, time.perf_counter() - tick)
+
+    def _count_decision(self, failure: float, seconds: float) -> None:
+        if self.decisions == 0:
+            self.first_failure = failure
+        self.decisions += 1
+        self.decision_time += seconds
+
+    def _stop(self) -> None:
+        self.plan, self.done = [], True
+
+    def _fail(self) -> None:
+        self.failed = True
+        self._stop()
 
 
 def _learn(learner: EnergyModel, observations) -> None:
@@ -413,7 +481,7 @@ class _Gauge:
     learner would: one leg per arrival.
     """
 
-    def __init__(self, problem: Problem, world: _World, settings: MissionSettings):
+    def __init__(self, problem: Problem, world: World, settings: MissionSettings):
         self.settings, self.rng = settings, world.gauge_rng
         self.capacity = float(problem.budget.mean())  # what the quantum is a share of
         self.energy = world.budget  # what the robot really had at the start
@@ -466,7 +534,7 @@ class _Gauge:
 class _Estimate:
     """The budget samples the planner sees: conditioned on survival, or a battery estimator's."""
 
-    def __init__(self, problem: Problem, world: _World, settings: MissionSettings):
+    def __init__(self, problem: Problem, world: World, settings: MissionSettings):
         self.problem, self.world, self.settings = problem, world, settings
         self.fusion = EnergyFilter(problem.cost_model)
         self.legs: list[float] = []  # edge lengths driven since the last reading

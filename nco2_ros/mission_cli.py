@@ -119,9 +119,8 @@ def _parser() -> OneLineParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from nco2_ros.mission import (DEFAULT_POLICY, MissionSettings, parse_policy,
+    from nco2_ros.mission import (DEFAULT_POLICY, parse_policy,
                                   simulate)  # heavy imports after the argument checks
-    from nco2_ros.solve import SolveParams
 
     if args.robots != 1 or args.starts or args.goals or args.budgets:
         return _fleet_main(args)
@@ -137,34 +136,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f'--workers must be >= 1, got {args.workers}')
         check(args.workers, args.ray)
         problem = tsplib_problem(args)
-        settings = MissionSettings(
-            params=SolveParams(method=args.method, num_rollouts=args.rollouts,
-                               num_samples=args.samples),
-            stop=MaxIterations(1), estimate_noise=args.estimate_noise,
-            estimate_persistence=args.estimate_persistence,
-            fuse_estimates=args.fuse_estimates,
-            risk_margin=args.risk_margin,
-            true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
-            true_from_prior=args.true_from_prior, true_site_energy=args.true_site_energy,
-            site_energy=args.site_energy, learn_energy=args.learn_energy,
-            max_allowance=args.max_plan_risk, gauge_every=args.gauge_every,
-            gauge_quantum=args.gauge_quantum, gauge_noise=args.gauge_noise,
-            gauge_correlation=args.gauge_correlation,
-            gauge_uncertainty=args.gauge_uncertainty,
-            **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
-                                               ('energy_kappa_sd', args.energy_kappa_sd))
-               if value is not None})
+        settings = mission_settings(args)
     except (ImportError, OSError, ValueError) as error:
-        message = str(error)
-        # Name the flag, not the field.
-        for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
-                           'true_energy_scale', 'true_kappa', 'true_from_prior',
-                           'true_site_energy', 'site_energy', 'gauge_every',
-                           'gauge_quantum', 'gauge_noise', 'gauge_correlation',
-                           'gauge_uncertainty'):
-            message = message.replace(field_name, '--' + field_name.replace('_', '-'))
-        message = message.replace('max_allowance', '--max-plan-risk')
-        print(f'{PROG}: error: {message}', file=sys.stderr)
+        print(f'{PROG}: error: {flag_names(error)}', file=sys.stderr)
         return 2
     summaries = []
     with tqdm(total=len(policies) * args.missions, desc='missions', unit='mission',
@@ -212,11 +186,45 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def mission_settings(args):
+    """Return the ``MissionSettings`` the options describe (one robot's, or each fleet robot's)."""
+    from nco2_ros.mission import MissionSettings
+    from nco2_ros.solve import SolveParams
+
+    return MissionSettings(
+        params=SolveParams(method=args.method, num_rollouts=args.rollouts,
+                           num_samples=args.samples),
+        stop=MaxIterations(1), estimate_noise=args.estimate_noise,
+        estimate_persistence=args.estimate_persistence,
+        fuse_estimates=args.fuse_estimates,
+        risk_margin=args.risk_margin,
+        true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
+        true_from_prior=args.true_from_prior, true_site_energy=args.true_site_energy,
+        site_energy=args.site_energy, learn_energy=args.learn_energy,
+        max_allowance=args.max_plan_risk, gauge_every=args.gauge_every,
+        gauge_quantum=args.gauge_quantum, gauge_noise=args.gauge_noise,
+        gauge_correlation=args.gauge_correlation,
+        gauge_uncertainty=args.gauge_uncertainty,
+        **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
+                                           ('energy_kappa_sd', args.energy_kappa_sd))
+           if value is not None})
+
+
+def flag_names(error: Exception) -> str:
+    """Return ``error``'s message with the settings' field names as the flags that set them."""
+    message = str(error)
+    for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
+                       'true_energy_scale', 'true_kappa', 'true_from_prior',
+                       'true_site_energy', 'site_energy', 'gauge_every',
+                       'gauge_quantum', 'gauge_noise', 'gauge_correlation',
+                       'gauge_uncertainty'):
+        message = message.replace(field_name, '--' + field_name.replace('_', '-'))
+    return message.replace('max_allowance', '--max-plan-risk')
+
+
 def _fleet_main(args) -> int:
     """``--robots`` > 1: fleet missions per fleet policy; a table of each robot's failure."""
     from nco2_ros.fleet_mission import FLEET_POLICIES, FleetSettings, simulate_fleet
-    from nco2_ros.mission import MissionSettings
-    from nco2_ros.solve import SolveParams
 
     try:
         policies = [name.strip() for name in args.fleet_policy.split(',') if name.strip()]
@@ -228,14 +236,9 @@ def _fleet_main(args) -> int:
             raise ValueError(f'--missions must be >= 1, got {args.missions}')
         check(args.workers, args.ray)
         team = team_problem(args)
-        settings = FleetSettings(MissionSettings(
-            params=SolveParams(method=args.method, num_rollouts=args.rollouts,
-                               num_samples=args.samples),
-            stop=MaxIterations(1), risk_margin=args.risk_margin, learn_energy=False,
-            max_allowance=args.max_plan_risk))
+        settings = FleetSettings(mission_settings(args))
     except (ImportError, OSError, ValueError) as error:
-        print(f'{PROG}: error: {str(error).replace("risk_margin", "--risk-margin")}',
-              file=sys.stderr)
+        print(f'{PROG}: error: {flag_names(error)}', file=sys.stderr)
         return 2
     summaries = [simulate_fleet(team, name, args.missions, args.seed, settings, args.workers,
                                 args.ray) for name in policies]
@@ -249,7 +252,7 @@ def _fleet_main(args) -> int:
                               for s in summaries}}))
         return 0
     print(f'{team.robots[0].name}, {team.size} robots, P_f {args.pf:g}, method {args.method}, '
-          f'seed {args.seed}\n')
+          f'seed {args.seed}, estimate noise {args.estimate_noise:g}{truth(args)}\n')
     print('| fleet policy | missions | fleet reward | failure per robot (95% Wilson upper) | '
           'sites visited twice |')
     print('|---|---|---|---|---|')
@@ -261,12 +264,19 @@ def _fleet_main(args) -> int:
     return 0
 
 
+def truth(args) -> str:
+    """Return what the world spends and what the robots learn, for a table's title."""
+    gauge = (f', a gauge every {args.gauge_every:g} (quantum {args.gauge_quantum:g}, noise '
+             f'{args.gauge_noise:g})' if args.gauge_every > 0.0 else '')
+    return (f', true energy x {args.true_energy_scale:g}'
+            + (' (each mission a robot from the prior)' if args.true_from_prior else '')
+            + f', true kappa {args.kappa if args.true_kappa is None else args.true_kappa:g}'
+            + (', learning the energy model' if args.learn_energy else '') + gauge)
+
+
 def markdown(problem, args, rows) -> str:
-    truth = (f', true energy x {args.true_energy_scale:g}, true kappa '
-             f'{args.kappa if args.true_kappa is None else args.true_kappa:g}'
-             + (', learning the energy model' if args.learn_energy else ''))
     lines = [f'{problem.name}, P_f {problem.p_f:g}, method {args.method}, seed {args.seed}, '
-             f'estimate noise {args.estimate_noise:g}{truth}', '',
+             f'estimate noise {args.estimate_noise:g}{truth(args)}', '',
              '| policy | missions | failure (95% Wilson) | reward | reward, failed = 0 | '
              'decisions | ms / decision |', '|---|---|---|---|---|---|---|']
     for row in rows:

@@ -6,7 +6,7 @@ from test_cli import write_tsp
 from test_team import field
 
 from nco2_ros.fleet_mission import FleetSettings, run_fleet_mission, simulate_fleet
-from nco2_ros.mission import MissionSettings
+from nco2_ros.mission import MissionSettings, simulate
 from nco2_ros.mission_cli import main as mission_main
 from nco2_ros.solve import SolveParams
 from nco2_ros.stop import MaxIterations
@@ -50,3 +50,35 @@ def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
     code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budget', '100',
                          '--fleet-policy', 'auction'])
     assert code == 2 and '--fleet-policy must name' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('world', [
+    {'true_energy_scale': 1.3, 'learn_energy': True},
+    {'true_kappa': 0.2, 'gauge_every': 0.1, 'gauge_quantum': 0.01, 'gauge_noise': 0.02},
+    {'estimate_noise': 0.05, 'estimate_persistence': 0.5},
+])
+def test_a_fleet_robot_drives_as_one_robot_does_under_a_wrong_model_and_a_noisy_gauge(world):
+    """A fleet of one is the one-robot mission, learning, gauge and estimator included."""
+    team = field(robots=1, sites=16, seed=3, budget=3.0)
+    settings = MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1),
+                               **world)
+    alone = simulate(team.robots[0], 'risk-budget', 4, seed=5, settings=settings)
+    fleet = simulate_fleet(team, 'independent', 4, seed=5, settings=FleetSettings(settings))
+    assert [(o.failed, o.visited) for o in alone.outcomes] == [
+        (o.failed[0], o.visited[0]) for o in fleet.outcomes]
+    assert [o.reward for o in alone.outcomes] == pytest.approx(
+        [o.rewards[0] for o in fleet.outcomes])
+
+
+def test_nco2_mission_drives_a_fleet_in_a_world_other_than_its_model(capsys, tmp_path):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(3).random((14, 2)) * 100.0)
+    code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budgets', '150,200',
+                         '--missions', '2', '--method', 'local', '--fleet-policy', 'joint',
+                         '--true-energy-scale', '1.2', '--gauge-every', '20',
+                         '--gauge-noise', '0.01'])
+    out = capsys.readouterr().out
+    assert code == 0 and 'true energy x 1.2' in out and 'a gauge every 20' in out
+    assert '| joint | 2 |' in out
+    code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budgets', '150,200',
+                         '--gauge-noise', '2'])
+    assert code == 2 and '--gauge-noise must be' in capsys.readouterr().err

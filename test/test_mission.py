@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
-from nco2_ros.mission import _Estimate, _World, MissionSettings, parse_policy, simulate
+from nco2_ros.mission import _Estimate, World, MissionSettings, parse_policy, simulate
 from nco2_ros.mission_cli import main
 from nco2_ros.stop import MaxIterations
 
@@ -66,7 +66,7 @@ def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief()
 
     def readings(**fields):
         settings = MissionSettings(estimate_noise=0.05, **fields)
-        world = _World(problem, 3, 0, settings)
+        world = World(problem, 3, 0, settings)
         estimate = _Estimate(problem, world, settings)
         first = estimate.residual(0.0, 0, problem.cost_model)
         estimate.legs.append(0.3)
