@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 import numpy as np
 import scipy.stats
 
-from nco2_ros.mission import MissionSettings, RobotRun, World
+from nco2_ros.mission import MissionSettings, NOTHING_LEFT, RobotRun, World
 from nco2_ros.parallel import map_cases
 from nco2_ros.policy import with_allowance
 from nco2_ros.stop import MaxRuntime
@@ -40,7 +40,6 @@ from nco2_ros.team import solve_team, Team, TeamParams
 
 FLEET_POLICIES = ('independent', 'joint')
 FIRST_PLAN_SECONDS = 0.5  # joint: the first team plan's time per robot
-_NOTHING_LEFT = 1e-9  # the budget a robot is planned with whose estimate says nothing is left
 
 
 @dataclass(frozen=True)
@@ -157,7 +156,7 @@ def _first_team_plans(team: Team, runs: Sequence[RobotRun], settings: FleetSetti
         budget = run.budget(cost_model)
         stopped.append(budget is None)
         if budget is None:  # the estimator says nothing is left: planned, then not driven
-            budget = np.full(1, _NOTHING_LEFT)
+            budget = np.full(1, NOTHING_LEFT)
         energy = float(np.mean(budget))
         allowance, _ = run.ledger.allowance(problem.p_f, energy, lambda: math.nan,
                                             robot_settings.risk_margin,

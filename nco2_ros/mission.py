@@ -72,6 +72,7 @@ from nco2_ros.stop import StoppingCriterion
 
 POLICIES = ('plan-once', 'replan', 'risk-budget')
 DEFAULT_POLICY = 'risk-budget'
+NOTHING_LEFT = 1e-9  # the budget of a robot whose estimate says nothing is left
 
 
 @dataclass(frozen=True)
@@ -583,7 +584,8 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
     if ledger is not None:
         def measure_rest() -> float:
             nonlocal rest, rest_failure
-            rest = (0, *(index[v] for v in plan[1:]))
+            # On the way, the stop is where the robot's vertex leads: not a vertex of its own.
+            rest = (0, *(index[v] for v in plan[1 if approach is None else 2:]))
             rest_failure = failure_probability(residual, rest, generator,
                                                settings.params.evaluation_samples).probability
             return rest_failure
@@ -598,14 +600,14 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
     if ledger is not None:
         ledger.follow(allowance, failure, problem.p_f, energy)
     path = [vertices[v] for v in chosen]
-    if approach is not None and len(path) > 1 and path[1] != approach[0]:
-        path.insert(1, approach[0])  # a way on from the leg's stop drives through it
+    if approach is not None:
+        path.insert(1, approach[0])  # every way on drives through the leg's stop
     return path, failure
 
 
 def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:
     """Return ``here``, the unvisited vertices and the goal: the residual vertex order."""
-    seen = set(visited)
+    seen = set(visited)  # on the way to a stop, that stop too: the robot's vertex leads there
     inner = [v for v in range(problem.num_vertices)
              if v not in seen and v not in (here, problem.goal)]
     return [here, *inner, problem.goal]
@@ -614,17 +616,26 @@ def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> l
 def _residual_problem(problem: Problem, here: int, visited: Sequence[int], budget,
                       cost_model: CostModel, approach=None,
                       visit: float = 0.0) -> tuple[list[int], Problem]:
-    """Return the residual vertices and problem; vertex 0 is the robot."""
-    vertices = _residual_vertices(problem, here, visited)
+    """
+    Return the residual vertices and problem; vertex 0 is the robot.
+
+    On the way to a stop (``approach``), vertex 0 is the robot there: every way on
+    drives the ``left`` distance to the stop first, and the stop's visit is paid
+    from the budget, so the stop is no vertex the plan could collect again later.
+    """
+    stop = None if approach is None else approach[0]
+    vertices = _residual_vertices(problem, here, visited if stop is None else [*visited, stop])
     picked = np.asarray(vertices)
     rewards = problem.rewards[picked].copy()
     rewards[0] = 0.0
     distances = problem.distances[np.ix_(picked, picked)].copy()
-    if approach is not None:  # the robot is on its way to a stop: every way on passes it
-        stop, left = approach
-        row = left + distances[vertices.index(stop)]
+    if approach is not None:
+        row = approach[1] + problem.distances[stop, picked]
         row[0] = 0.0
         distances[0, :] = distances[:, 0] = row
+        budget = np.asarray(budget, dtype=np.float64) - visit
+        # Nothing left once the stop is sampled: planned on a sliver, it plans no site.
+        budget = budget[budget > 0.0] if np.any(budget > 0.0) else np.full(1, NOTHING_LEFT)
     elif vertices[0] == vertices[-1]:  # at the goal of a loop: start and goal are one vertex
         distances, rewards = distances[:-1, :-1], rewards[:-1]
     goal = len(rewards) - 1 if approach is not None or vertices[0] != vertices[-1] else 0

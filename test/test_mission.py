@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
-from nco2_ros.mission import _Estimate, World, MissionSettings, parse_policy, simulate
+from nco2_ros.mission import (_decide, _Estimate, _residual_problem, MissionSettings,
+                              parse_policy, simulate, World)
 from nco2_ros.mission_cli import main
+from nco2_ros.policy import RiskLedger
 from nco2_ros.stop import MaxIterations
 
 # The policies under a model that is right: no learning, no cap (the defaults guard against a
@@ -256,3 +258,28 @@ def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
                     settings=learning).failure_wilson_lo <= problem.p_f
     with pytest.raises(ValueError, match='true_site_energy'):
         MissionSettings(true_site_energy=-1.0)
+
+
+def test_a_decision_on_the_way_to_a_stop_plans_through_it_once_and_pays_its_visit():
+    problem = small_problem(seed=4)
+    here, stop, visit = problem.start, 5, 0.1
+    budget = np.array([1.0, 1.5])
+    vertices, residual = _residual_problem(problem, here, [here], budget, problem.cost_model,
+                                           (stop, 0.2), visit)
+    # The stop is where the robot's vertex leads, not a site it could collect again later.
+    assert stop not in vertices and vertices[0] == here
+    assert residual.distances[0, 1] == pytest.approx(0.2 + problem.distances[stop,
+                                                                             vertices[1]])
+    assert np.allclose(residual.budget, budget - visit)
+    settings = MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1))
+    for plan in ([here, stop, problem.goal], [here, stop, 3, 7, problem.goal]):
+        path, failure = _decide(problem, here, [here], plan, budget, None, 0, settings,
+                                problem.cost_model, visit, (stop, 0.2))
+        assert path[:2] == [here, stop] and path.count(stop) == 1 and 0.0 <= failure <= 1.0
+    # risk-budget: the followed rest is measured from the robot on its way, stop and all.
+    ledger = RiskLedger()
+    plan, _ = _decide(problem, here, [here], [], budget, ledger, 0, settings,
+                      problem.cost_model, visit)
+    path, _ = _decide(problem, here, [here], plan, budget, ledger, 1, settings,
+                      problem.cost_model, visit, (plan[1], 0.1))
+    assert path[1] == plan[1] and path.count(plan[1]) == 1
