@@ -167,18 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({
             'instance': problem.name, 'p_f': problem.p_f, 'method': args.method,
             'budget': float(problem.budget[0]) if problem.budget.size == 1
-            else problem.budget.tolist(), 'seed': args.seed,
-            'estimate_noise': args.estimate_noise,
-            'estimate_persistence': args.estimate_persistence,
-            'fuse_estimates': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
-            'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
-            'true_from_prior': settings.true_from_prior,
-            'true_site_energy': settings.true_site_energy, 'site_energy': settings.site_energy,
-            'learn_energy': settings.learn_energy,
-            'energy_rate_cv': settings.energy_rate_cv,
-            'energy_kappa_sd': settings.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
-            'gauge_every': args.gauge_every,
-            'gauge_quantum': args.gauge_quantum, 'gauge_noise': args.gauge_noise,
+            else problem.budget.tolist(), 'seed': args.seed, **world_fields(args, settings),
             'default_policy': DEFAULT_POLICY,
             'policies': {row['policy']: row for row in rows}}))
     else:
@@ -208,6 +197,21 @@ def mission_settings(args):
         **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
                                            ('energy_kappa_sd', args.energy_kappa_sd))
            if value is not None})
+
+
+def world_fields(args, settings) -> dict[str, object]:
+    """Return what a mission's JSON says of the world, the estimator and the learner."""
+    return {
+        'estimate_noise': args.estimate_noise,
+        'estimate_persistence': args.estimate_persistence,
+        'fuse_estimates': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
+        'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
+        'true_from_prior': settings.true_from_prior,
+        'true_site_energy': settings.true_site_energy, 'site_energy': settings.site_energy,
+        'learn_energy': settings.learn_energy, 'energy_rate_cv': settings.energy_rate_cv,
+        'energy_kappa_sd': settings.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
+        'gauge_every': args.gauge_every, 'gauge_quantum': args.gauge_quantum,
+        'gauge_noise': args.gauge_noise}
 
 
 def flag_names(error: Exception) -> str:
@@ -244,7 +248,8 @@ def _fleet_main(args) -> int:
                                 args.ray) for name in policies]
     if args.json:
         print(json.dumps({'instance': team.robots[0].name, 'robots': list(team.names),
-                          'p_f': args.pf, 'seed': args.seed, 'policies': {
+                          'p_f': args.pf, 'seed': args.seed,
+                          **world_fields(args, settings.robot), 'policies': {
                               s.policy: {'missions': s.missions, 'reward_mean': s.reward_mean,
                                          'failure_rates': list(s.failure_rates),
                                          'failure_wilson_hi': list(s.failure_wilson_hi),

@@ -45,6 +45,7 @@ def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
                          '--missions', '3', '--method', 'local', '--json'])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and set(out['policies']) == {'independent', 'joint'}
+    assert out['true_energy_scale'] == 1.0 and out['learn_energy']  # the world it drove
     assert all(p['sites_visited_twice'] == 0 and len(p['failure_rates']) == 2
                for p in out['policies'].values())
     code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budget', '100',
