@@ -8,6 +8,7 @@ Waits are generous and nothing is timed: the machine may be loaded.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import importlib.util
 import json
 import math
@@ -41,6 +42,8 @@ DATA = REPO / 'test' / 'data'
 PLANNER = Path(sys.executable).with_name('planner')
 DOMAIN_ID = 10 + os.getpid() % 90
 WAIT = 60.0  # seconds for any single expected answer; generous for a loaded machine
+# Importing torch, scipy and numba and a warm-up plan: 7 s here, more where the cores are shared.
+START_WAIT = 2 * WAIT
 RESEND = 5.0  # seconds before a repeatable first request to another process is sent again
 OUTPUTS = {'/planned_path': (PathMsg, LATCHED), '/plan_status': (DiagnosticArray, STATUS_QOS),
            '/planned_sites': (MarkerArray, LATCHED), '/planned_waypoints': (PathMsg, LATCHED)}
@@ -58,7 +61,8 @@ def ros_environment(log_dir: Path) -> dict[str, str]:
     """Isolate this process's ROS graph; return the environment for child processes."""
     settings = {'ROS_DOMAIN_ID': str(DOMAIN_ID), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                 'ROS_LOG_DIR': str(log_dir), 'AMENT_PREFIX_PATH': str(PLANNER.parents[1]),
-                'PYTHONUNBUFFERED': '1'}
+                # A planner that hangs dumps its threads' stacks on SIGABRT (``started``).
+                'PYTHONUNBUFFERED': '1', 'PYTHONFAULTHANDLER': '1'}
     os.environ.update(settings)
     return dict(os.environ)
 
@@ -124,6 +128,23 @@ def start_planner_process(args: list[str], env: dict[str, str], log: Path) -> su
     handle = open(log, 'w')
     return subprocess.Popen([str(PLANNER), '--ros-args', *args], env=env, stdout=handle,
                             stderr=subprocess.STDOUT)
+
+
+def started(process: subprocess.Popen, ready: Callable[[], bool], log: Path) -> str:
+    """
+    Wait until ``ready()`` holds while ``process`` runs; return '' or why not.
+
+    A process still running at the timeout is aborted, so that the log holds
+    its Python stacks: where a start hangs is the report's first question.
+    """
+    if wait_until(lambda: process.poll() is not None or ready(), START_WAIT) and (
+            process.poll() is None):
+        return ''
+    if process.poll() is None:
+        process.send_signal(signal.SIGABRT)
+        process.wait(timeout=WAIT)
+    status = process.returncode
+    return f'not ready after {START_WAIT:.0f} s, exit status {status}:\n{log.read_text()}'
 
 
 def stop_process(process: subprocess.Popen) -> int:

@@ -106,7 +106,8 @@ def test_unknown_policies_are_refused(name):
 
 def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
     code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', '--method',
-                 'local', '--missions', '4', '--policy', 'plan-once,risk-budget', '--json',
+                 'baseline', '--rollouts', '20', '--missions', '4', '--policy',
+                 'plan-once,risk-budget', '--json',
                  '--csv', str(tmp_path / 'm.csv'), '--markdown', str(tmp_path / 'm.md'),
                  '--plot', str(tmp_path / 'm.png')])
     assert code == 0

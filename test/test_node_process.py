@@ -9,7 +9,7 @@ import time
 
 import pytest
 from ros_helpers import (answers, DATA, make_bags, PLANNER, REPO, replay_lockstep,
-                         RESEND, start_planner_process, stop_process, Tracker, WAIT)
+                         RESEND, start_planner_process, started, stop_process, Tracker, WAIT)
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from std_srvs.srv import Trigger
@@ -46,8 +46,9 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
          '-p', 'learn_energy_model:=false'],
         graph.env, tmp_path / 'planner.log')
     try:
-        assert wait_until(lambda: replayer.matched() and recorder.matched(), WAIT), (
-            (tmp_path / 'planner.log').read_text())
+        failed = started(process, lambda: replayer.matched() and recorder.matched(),
+                         tmp_path / 'planner.log')
+        assert not failed, failed
         # Matched here does not yet mean matched at the planner's end, where a volatile
         # status published too early is lost: cross-process discovery can take 2-3 s.
         time.sleep(3.0)
@@ -150,9 +151,9 @@ def test_one_process_plans_a_fleet_and_refuses_bad_robot_names(graph, tmp_path):
                                     tmp_path / 'fleet.log')
     try:
         expected = {('nco2_planner', '/north'), ('nco2_planner', '/south')}
-        assert wait_until(lambda: expected <= set(
-            graph.tester.get_node_names_and_namespaces()), WAIT), (
-            (tmp_path / 'fleet.log').read_text())
+        failed = started(process, lambda: expected <= set(
+            graph.tester.get_node_names_and_namespaces()), tmp_path / 'fleet.log')
+        assert not failed, failed
         # Configured (subscribed, publishing) before the interrupt: ready, not starting.
         assert wait_until(lambda: graph.tester.count_subscribers('/sample_sites') == 2
                           and graph.tester.count_subscribers('/north/robot_pose') == 1
