@@ -8,7 +8,11 @@ ones before left), ``joint`` (``nco2_ros.team``) and, where PyVRP is installed
 with a safety margin: one vehicle per robot from its depot with a distance
 limit, each robot's limit bisected (``--steps`` solves sharing the time) until
 its route's exact failure meets P_f; a robot whose route breaks P_f at the
-end drives nothing (its reward 0).  Cases: uniform fields of
+end drives nothing (its reward 0).  ``solo sum`` plans every robot alone on all
+the sites (as if no other robot were there, the same time each) and adds their
+rewards: sharing the sites cannot collect more, so it says how much any fleet
+planner could gain over ``sequential`` on a row, as far as the one-robot search
+finds its optimum.  Cases: uniform fields of
 100 sites (instance seeds [9300 + i, K], not tuned on) with the robots at
 distinct random depots or all at one, robot k budget 7.5 / (K + 1) (1 + k / 4)
 so the robots differ), and the TSPLIB graphs of ``../shared/data/tsplib``
@@ -141,11 +145,20 @@ def run(case: Case) -> dict:
     import torch
 
     from nco2_ros import failure_probability, MaxRuntime
-    from nco2_ros.team import solve_team, TeamParams
+    from nco2_ros.team import solve_team, Team, TeamParams
 
     torch.set_num_threads(1)
     team = team_of(case)
     tick = time.perf_counter()
+    if case.method == 'solo':  # an upper estimate: nobody shares the sites
+        alone = [solve_team(Team((robot,)), TeamParams('sequential'),
+                            MaxRuntime(case.seconds * case.robots), seed=case.instance)
+                 for robot in team.robots]
+        paths = [result.paths[0] for result in alone]
+        reward = sum(result.total_reward for result in alone)
+        worst = max(result.failures[0] for result in alone)
+        return {'case': (case.family, case.robots, case.instance), 'method': case.method,
+                'reward': reward, 'worst_failure': worst, 'seconds': time.perf_counter() - tick}
     if case.method == 'pyvrp':
         warnings.filterwarnings('ignore', message='.*penalty parameter')
         paths = pyvrp_with_margin(team, case.seconds * case.robots, case.steps,
@@ -172,7 +185,8 @@ def main() -> int:
     args = parser.parse_args()
     parallel.check(args.workers, args.ray)
     families = ['distinct', 'one depot'] + [g for g in GRAPHS if (TSPLIB / f'{g}.tsp').exists()]
-    methods = ['sequential', 'joint'] + (['pyvrp'] if importlib.util.find_spec('pyvrp') else [])
+    methods = ['sequential', 'joint', 'solo'] + (
+        ['pyvrp'] if importlib.util.find_spec('pyvrp') else [])
     cases = [Case(f, k, i, m, args.seconds, args.steps) for f in families for k in ROBOTS
              for i in range(args.instances if f in ('distinct', 'one depot') else 1)
              for m in methods]
@@ -182,10 +196,11 @@ def main() -> int:
     pyvrp = 'pyvrp' in methods
     print('| family | robots | sequential | joint | joint / sequential | '
           + ('PyVRP + margin | joint / PyVRP | ' if pyvrp else '')
+          + 'solo sum | solo sum / sequential | '
           + f'worst failure |  (equal time: {args.seconds:g} s per robot; geometric mean over '
           'instances)')
-    print('|---|---|---|---|---|---|' + ('---|---|' if pyvrp else ''))
-    ratios, versus = [], []
+    print('|---|---|---|---|---|---|---|---|' + ('---|---|' if pyvrp else ''))
+    ratios, versus, reachable = [], [], 0
     for family in families:
         for k in ROBOTS:
             keys = sorted({r['case'] for r in rows if r['case'][:2] == (family, k)})
@@ -193,16 +208,23 @@ def main() -> int:
             joint = [table[key, 'joint']['reward'] for key in keys]
             ratio = math.exp(np.mean([math.log(j / s) for j, s in zip(joint, seq)]))
             ratios.append(ratio)
-            worst = max(table[key, m]['worst_failure'] for key in keys for m in methods)
+            worst = max(table[key, m]['worst_failure'] for key in keys for m in methods
+                        if m != 'solo')
+            solo = [table[key, 'solo']['reward'] for key in keys]
+            # Below 1.05, no fleet planner reaches 1.05 x sequential on the row.
+            room = math.exp(np.mean([math.log(o / s) for o, s in zip(solo, seq)]))
+            reachable += room >= 1.05
             extra = ''
             if pyvrp:
                 other = [table[key, 'pyvrp']['reward'] for key in keys]
                 versus.append(float(np.mean(joint)) / max(float(np.mean(other)), 1e-12))
                 extra = f'{np.mean(other):.2f} | {versus[-1]:.3f} | '
             print(f'| {family} | {k} | {np.mean(seq):.2f} | {np.mean(joint):.2f} | '
-                  f'{ratio:.3f} | {extra}{worst:.4f} |')
+                  f'{ratio:.3f} | {extra}{np.mean(solo):.2f} | {room:.3f} | '
+                  f'{worst:.4f} |')
     print(f'\ngeometric mean joint / sequential over the rows: '
           f'{math.exp(np.mean(np.log(ratios))):.3f}')
+    print(f'rows whose solo sum is >= 1.05 x sequential: {reachable} of {len(ratios)}')
     if pyvrp:
         print(f'joint >= PyVRP + margin on {sum(v >= 1.0 - 1e-9 for v in versus)} of '
               f'{len(versus)} rows (geometric mean {math.exp(np.mean(np.log(versus))):.3f})')
