@@ -1,0 +1,133 @@
+"""
+Missions on small graphs with tight budgets (issue 24): where a closed-loop peer is strongest.
+
+Cases: uniform random graphs of 10, 20 and 30 vertices (instance seeds [7700, N, B],
+not tuned on), budget 1.0 (tight) or 2.0 (the paper's), P_f 0.1.  Policies, all
+nco2 with one iteration per decision and the node's defaults otherwise (learning
+the energy rate, risk margin 0.1): plan once; ``risk-budget`` with the node's
+default ``max_plan_risk`` (no plan riskier than P_f: bad news cuts sites); and
+``risk-budget`` with ``max_plan_risk`` 1 (bad news may take the mission's whole
+allowance, as the ledger's bound allows), also without the margin (its first plan
+then gets P_f, as plan-once's does).  The world is the planner's cost model
+(``--true-from-prior``: each mission a robot drawn from the learner's prior);
+missions use common random numbers (mission m of every policy sees the same world),
+seeds from ``--seed`` (default 7000; the policies were looked at on 5000).  Every
+finished row goes to ``records.jsonl`` at once; a rerun skips it.
+
+    .venv/bin/python benchmarks/small_missions.py [--missions 1000] [--workers 2]
+        [--true-from-prior] [--sizes 10,20,30] [--budgets 1,2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from nco2_ros import SolveParams
+from nco2_ros.generate import random_problem
+from nco2_ros.mission import MissionSettings, simulate
+from nco2_ros.parallel import add_arguments, check
+from nco2_ros.stop import MaxIterations
+
+SEED = 7700
+OUT = Path(__file__).resolve().parent / 'results' / 'small_missions'
+P_F = 0.1
+# label -> (policy, max_allowance, risk_margin); plan-once plans at P_f itself.
+POLICIES = {'plan-once': ('plan-once', 0.0, 0.0),
+            'risk-budget': ('risk-budget', 0.0, 0.1),
+            'risk-budget, max_plan_risk 1': ('risk-budget', 1.0, 0.1),
+            'risk-budget, max_plan_risk 1, risk_margin 0': ('risk-budget', 1.0, 0.0)}
+
+
+def problem_of(n: int, budget: float):
+    """A path (start != goal) on a uniform random graph."""
+    problem = random_problem(n, np.random.default_rng([SEED, n, int(10 * budget)]),
+                             budget=budget, p_f=P_F)
+    if problem.start == problem.goal:
+        problem = random_problem(n, np.random.default_rng([SEED, n, int(10 * budget), 1]),
+                                 budget=budget, p_f=P_F)
+    return problem
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--missions', type=int, default=1000)
+    parser.add_argument('--seed', type=int, default=7000, help='first mission seed')
+    parser.add_argument('--sizes', default='10,20,30')
+    parser.add_argument('--budgets', default='1,2')
+    parser.add_argument('--true-from-prior', action='store_true',
+                        help='each mission a robot drawn from the learner\'s prior')
+    parser.add_argument('--out', type=Path, default=OUT)
+    add_arguments(parser)
+    args = parser.parse_args()
+    try:
+        check(args.workers, args.ray)
+    except (ImportError, ValueError) as error:
+        parser.error(str(error))
+    torch.set_num_threads(1)
+    sizes = [int(n) for n in args.sizes.split(',')]
+    budgets = [float(b) for b in args.budgets.split(',')]
+    base = MissionSettings(params=SolveParams(method='nco2'), stop=MaxIterations(1),
+                           true_from_prior=args.true_from_prior)
+    args.out.mkdir(parents=True, exist_ok=True)
+    records = args.out / 'records.jsonl'
+    done = {}
+    if records.exists():
+        for line in records.read_text().splitlines():
+            row = json.loads(line)
+            done[_key(row['n'], row['budget'], row['label'], row['missions'], row['seed'],
+                      row['true_from_prior'])] = row
+    units = [(n, b, label) for n in sizes for b in budgets for label in POLICIES]
+    todo = [u for u in units if _key(*u, args.missions, args.seed, args.true_from_prior)
+            not in done]
+    for n, budget, label in tqdm(todo, desc='rows'):
+        policy, cap, margin = POLICIES[label]
+        settings = dataclasses.replace(base, max_allowance=cap, risk_margin=margin)
+        summary = simulate(problem_of(n, budget), policy, args.missions, seed=args.seed,
+                           settings=settings, workers=args.workers, ray_address=args.ray)
+        row = {'n': n, 'budget': budget, 'label': label, 'missions': args.missions,
+               'seed': args.seed, 'true_from_prior': args.true_from_prior,
+               **{k: v for k, v in summary.as_dict().items() if k != 'outcomes'}}
+        done[_key(n, budget, label, args.missions, args.seed, args.true_from_prior)] = row
+        with open(records, 'a') as handle:
+            handle.write(json.dumps(row) + '\n')
+    world = 'robots from the learner\'s prior' if args.true_from_prior else 'the cost model'
+    print(f'$ benchmarks/small_missions.py --missions {args.missions} --seed {args.seed}'
+          f'  # world: {world}; P_f {P_F}\n')
+    print('| case | policy | failure (95% Wilson) | within P_f + 0.01 | reward | '
+          'ms / decision | vs risk-budget | vs plan-once |')
+    print('|---|---|---|---|---|---|---|---|')
+    ratios = {label: [] for label in POLICIES}
+    for n in sizes:
+        for budget in budgets:
+            rows = {label: done[_key(n, budget, label, args.missions, args.seed,
+                                     args.true_from_prior)] for label in POLICIES}
+            reference, once = rows['risk-budget']['reward_mean'], rows['plan-once']['reward_mean']
+            for label, row in rows.items():
+                ratios[label].append(row['reward_mean'] / reference)
+                ok = 'yes' if row['failure_wilson_hi'] <= P_F + 0.01 else '**no**'
+                print(f'| random{n}, B {budget:g} | {label} | {row["failure_rate"]:.3f} '
+                      f'[{row["failure_wilson_lo"]:.3f}, {row["failure_wilson_hi"]:.3f}] | '
+                      f'{ok} | {row["reward_mean"]:.3f} | '
+                      f'{1000 * row["decision_time_mean"]:.1f} | '
+                      f'{row["reward_mean"] / reference:.3f} | {row["reward_mean"] / once:.3f} |')
+    print()
+    for label, values in ratios.items():
+        print(f'geometric mean over the cases, {label} / risk-budget: '
+              f'{math.exp(np.mean(np.log(values))):.3f}')
+    return 0
+
+
+def _key(n, budget, label, missions, seed, prior):
+    return int(n), float(budget), label, int(missions), int(seed), bool(prior)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
