@@ -47,7 +47,7 @@ POLICIES = {'plan-once': ('plan-once', 0.0, 0.0),
 
 
 def problem_of(n: int, budget: float):
-    """A path (start != goal) on a uniform random graph."""
+    """Return the case's problem: a path (start != goal) on a uniform random graph."""
     problem = random_problem(n, np.random.default_rng([SEED, n, int(10 * budget)]),
                              budget=budget, p_f=P_F)
     if problem.start == problem.goal:
