@@ -95,8 +95,7 @@ def main() -> int:
     parser.add_argument('--weights', help='the network of the walks (default: the shipped)')
     parser.add_argument('--walks-only', action='store_true', help='only the walks, untimed')
     parallel.add_arguments(parser, timed='the timed methods')
-    args = parser.parse_args()
-    parallel.check(args.workers, args.ray)
+    args = parallel.parse_args(parser)
     sizes = [int(v) for v in args.sizes.split(',')]
     methods = [m for m in METHODS if m.endswith('walk') or not args.walks_only]
     cases = [Case(n, i, m, args.limit, args.weights)

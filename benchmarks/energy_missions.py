@@ -23,7 +23,6 @@ them.
 
 import argparse
 import dataclasses
-import json
 import math
 from pathlib import Path
 import re
@@ -38,6 +37,7 @@ from tqdm import tqdm
 from nco2_ros import SolveParams
 from nco2_ros.energy import DEFAULT_RATE_CV
 from nco2_ros.mission import MissionSettings, simulate
+from nco2_ros.parallel import append_record, read_records
 from nco2_ros.stop import MaxIterations
 
 OUT = Path(__file__).resolve().parent / 'results' / 'energy'
@@ -116,11 +116,7 @@ def main() -> int:
                      'learn<CV>, learn<CV>-cap<C>)')
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
-    done = {}
-    if records.exists():
-        for line in records.read_text().splitlines():
-            row = json.loads(line)
-            done[_key(row)] = row
+    done = read_records(records, _key)
     units = [(c, t, v) for c in names for t in truths for v in variants]
     rows = []
     with tqdm(total=len(units), desc='cases x truths x variants') as bar:
@@ -142,8 +138,7 @@ def main() -> int:
                        'p_f': problem.p_f,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 done[key] = row
-                with open(records, 'a') as handle:
-                    handle.write(json.dumps(row) + '\n')
+                append_record(records, row)
             rows.append(done[key])
             bar.update()
     print(report(rows, names, truths, variants))

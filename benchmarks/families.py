@@ -33,7 +33,7 @@ from tqdm import tqdm
 from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
 from nco2_ros.generate import random_problem
 from nco2_ros.model import DEFAULT_WEIGHTS, PAPER_WEIGHTS
-from nco2_ros.parallel import add_arguments, check, map_cases
+from nco2_ros.parallel import add_arguments, map_cases, parse_args
 from nco2_ros.solve import warm_up
 
 SEED = 5000
@@ -79,11 +79,7 @@ def main() -> int:
     parser.add_argument('--sizes', default='50,100,200')
     parser.add_argument('--instances', type=int, default=10)
     add_arguments(parser, timed='guided and local, which stop on a clock')
-    args = parser.parse_args()
-    try:
-        check(args.workers, args.ray)
-    except (ImportError, ValueError) as error:
-        parser.error(str(error))
+    args = parse_args(parser)
     # One intra-op thread, as the node runs: with two, a busy core stalls every parallel op
     # of the model (a 20 ms heatmap took 0.8 s beside one other process).
     torch.set_num_threads(1)

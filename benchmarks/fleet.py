@@ -182,8 +182,7 @@ def main() -> int:
     parser.add_argument('--seconds', type=float, default=1.0, help='per robot')
     parser.add_argument('--steps', type=int, default=6, help='PyVRP: bisection steps')
     parallel.add_arguments(parser, timed='every case')
-    args = parser.parse_args()
-    parallel.check(args.workers, args.ray)
+    args = parallel.parse_args(parser)
     families = ['distinct', 'one depot'] + [g for g in GRAPHS if (TSPLIB / f'{g}.tsp').exists()]
     methods = ['sequential', 'joint', 'solo'] + (
         ['pyvrp'] if importlib.util.find_spec('pyvrp') else [])

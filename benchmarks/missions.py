@@ -20,7 +20,6 @@ numbers as one (a row's ``seconds`` is then the wall time from the row before to
 """
 
 import argparse
-import json
 import math
 from pathlib import Path
 import sys
@@ -33,7 +32,8 @@ from tqdm import tqdm
 from nco2_ros import SolveParams
 from nco2_ros.generate import random_problem
 from nco2_ros.mission import mission_case, MissionSettings, summarize
-from nco2_ros.parallel import add_arguments, check, map_cases
+from nco2_ros.parallel import (add_arguments, append_record, map_cases, parse_args,
+                               read_records)
 from nco2_ros.ros.field_demo import field_problem, orchard
 from nco2_ros.stop import MaxIterations
 from nco2_ros.tsplib import benchmark_rewards, read_tsplib
@@ -86,11 +86,7 @@ def main() -> int:
                              'distance driven (the node\'s fuse_energy)')
     parser.add_argument('--policies', choices=('all', 'default'), default='all',
                         help='default: only plan-once (nco2) and the node\'s default policy')
-    args = parser.parse_args()
-    try:
-        check(args.workers, args.ray)
-    except (ImportError, ValueError) as error:
-        parser.error(str(error))
+    args = parse_args(parser)
     torch.set_num_threads(1)
     table = cases()
     names = [n for n in args.cases.split(',') if n] or list(table)
@@ -101,13 +97,9 @@ def main() -> int:
         parser.error(f'unknown cases: {", ".join(sorted(unknown))}')
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
-    done = {}
-    if records.exists():
-        for line in records.read_text().splitlines():
-            row = json.loads(line)
-            done[_key(row['case'], row['policy'], row['method'], row.get('risk_margin', 0.0),
-                      row['missions'], row['estimate_noise'],
-                      row.get('fuse_estimates', False), row.get('seed', SEED))] = row
+    done = read_records(records, lambda row: _key(
+        row['case'], row['policy'], row['method'], row.get('risk_margin', 0.0), row['missions'],
+        row['estimate_noise'], row.get('fuse_estimates', False), row.get('seed', SEED)))
     policies = [p for p in POLICIES if args.policies == 'all' or p == DEFAULT
                 or p[:2] == ('plan-once', 'nco2')]
     units = [(case, *policy) for case in names for policy in policies]
@@ -140,8 +132,7 @@ def main() -> int:
             row['policy'], row['missions'] = policy, args.missions
             done[key] = row
             if not args.quick:
-                with open(records, 'a') as handle:
-                    handle.write(json.dumps(row) + '\n')
+                append_record(records, row)
     print(report([done[_key(c, p, m, r, args.missions, args.estimate_noise, args.fuse,
                             args.seed)] for c, p, m, r in units], names))
     return 0

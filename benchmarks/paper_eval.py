@@ -46,7 +46,7 @@ import yaml
 from nco2_ros import MaxIterations, MaxRuntime, read_tsplib, solve, SolveParams
 from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
 from nco2_ros.model import load_model, PAPER_WEIGHTS
-from nco2_ros.parallel import add_arguments, check, map_cases
+from nco2_ros.parallel import add_arguments, map_cases, parse_args
 from nco2_ros.plotting import draw_path, plt
 from nco2_ros.risk import failure_probability
 from nco2_ros.search import active_search, BestFeasible
@@ -388,11 +388,7 @@ def main() -> None:
     parser.add_argument('--out', type=Path, default=None,
                         help='output folder (default: benchmarks/results/paper_eval, '
                              'or runs/paper_eval_quick with --quick)')
-    args = parser.parse_args()
-    try:
-        check(args.workers, args.ray)
-    except (ImportError, ValueError) as error:
-        parser.error(str(error))
+    args = parse_args(parser)
     if args.quick:
         args.instances, args.pf, args.runs, args.baseline_runs = 'berlin52', '0.1', 1, 2
         args.milp_time_limit, args.as_iters = 5.0, 5

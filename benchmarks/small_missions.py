@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -33,7 +32,7 @@ from tqdm import tqdm
 from nco2_ros import SolveParams
 from nco2_ros.generate import random_problem
 from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.parallel import add_arguments, check
+from nco2_ros.parallel import add_arguments, append_record, parse_args, read_records
 from nco2_ros.stop import MaxIterations
 
 SEED = 7700
@@ -66,11 +65,7 @@ def main() -> int:
                         help='each mission a robot drawn from the learner\'s prior')
     parser.add_argument('--out', type=Path, default=OUT)
     add_arguments(parser)
-    args = parser.parse_args()
-    try:
-        check(args.workers, args.ray)
-    except (ImportError, ValueError) as error:
-        parser.error(str(error))
+    args = parse_args(parser)
     torch.set_num_threads(1)
     sizes = [int(n) for n in args.sizes.split(',')]
     budgets = [float(b) for b in args.budgets.split(',')]
@@ -78,12 +73,9 @@ def main() -> int:
                            true_from_prior=args.true_from_prior)
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
-    done = {}
-    if records.exists():
-        for line in records.read_text().splitlines():
-            row = json.loads(line)
-            done[_key(row['n'], row['budget'], row['label'], row['missions'], row['seed'],
-                      row['true_from_prior'])] = row
+    done = read_records(records, lambda row: _key(row['n'], row['budget'], row['label'],
+                                                  row['missions'], row['seed'],
+                                                  row['true_from_prior']))
     units = [(n, b, label) for n in sizes for b in budgets for label in POLICIES]
     todo = [u for u in units if _key(*u, args.missions, args.seed, args.true_from_prior)
             not in done]
@@ -96,8 +88,7 @@ def main() -> int:
                'seed': args.seed, 'true_from_prior': args.true_from_prior,
                **{k: v for k, v in summary.as_dict().items() if k != 'outcomes'}}
         done[_key(n, budget, label, args.missions, args.seed, args.true_from_prior)] = row
-        with open(records, 'a') as handle:
-            handle.write(json.dumps(row) + '\n')
+        append_record(records, row)
     world = 'robots from the learner\'s prior' if args.true_from_prior else 'the cost model'
     print(f'$ benchmarks/small_missions.py --missions {args.missions} --seed {args.seed}'
           f'  # world: {world}; P_f {P_F}\n')

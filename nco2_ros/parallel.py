@@ -19,10 +19,12 @@ import atexit
 import concurrent.futures
 import functools
 import importlib.util
+import json
 import multiprocessing
 import os
+from pathlib import Path
 import sys
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Hashable, Iterable, Iterator, Sequence
 
 RAY_MISSING = ('--ray needs Ray, an optional extra: .venv/bin/pip install -r '
                'requirements-bench.txt')
@@ -52,6 +54,31 @@ def check(workers: int, ray_address: str | None = None) -> None:
         raise ValueError(f'workers must be >= 1, got {workers}')
     if ray_address is not None:
         _ray()
+
+
+def parse_args(parser: argparse.ArgumentParser,
+               argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse a command's arguments (``add_arguments``'s too); bad ones exit via the parser."""
+    args = parser.parse_args(argv)
+    try:
+        check(args.workers, args.ray)
+    except (ImportError, ValueError) as error:
+        parser.error(str(error))
+    return args
+
+
+def read_records(path: Path, key: Callable[[dict], Hashable]) -> dict[Hashable, dict]:
+    """Return a resumable run's finished rows (JSON lines at ``path``) by ``key(row)``."""
+    if not path.exists():
+        return {}
+    rows = (json.loads(line) for line in path.read_text().splitlines())
+    return {key(row): row for row in rows}
+
+
+def append_record(path: Path, row: dict) -> None:
+    """Append a finished row at once, so that an interrupted run keeps it."""
+    with open(path, 'a') as handle:
+        handle.write(json.dumps(row) + '\n')
 
 
 def map_cases(fn: Callable[[Any], Any], cases: Iterable[Any], workers: int = 1,

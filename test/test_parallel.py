@@ -1,5 +1,6 @@
 """Independent cases in parallel: a serial run's results, in its order, locally and on Ray."""
 
+import argparse
 import os
 from pathlib import Path
 import subprocess
@@ -7,7 +8,8 @@ import sys
 
 import pytest
 
-from nco2_ros.parallel import check, map_cases
+from nco2_ros.parallel import (add_arguments, append_record, check, map_cases, parse_args,
+                               read_records)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,6 +27,27 @@ def test_ray_is_asked_for_only_when_named(monkeypatch):
     check(2)
     with pytest.raises(ImportError, match='pip install -r requirements-bench.txt'):
         check(1, 'local')
+
+
+def test_a_command_refuses_bad_workers_and_a_missing_ray_as_usage_errors(monkeypatch, capsys):
+    parser = argparse.ArgumentParser(prog='bench')
+    add_arguments(parser)
+    assert parse_args(parser, ['--workers', '2']).workers == 2
+    monkeypatch.setitem(sys.modules, 'ray', None)
+    for argv, message in ((['--workers', '0'], 'workers must be >= 1'),
+                          (['--ray', 'local'], 'needs Ray')):
+        with pytest.raises(SystemExit) as exited:
+            parse_args(parser, argv)
+        assert exited.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_resumable_run_reads_back_every_row_it_appended(tmp_path):
+    records = tmp_path / 'records.jsonl'
+    assert read_records(records, lambda row: row['case']) == {}
+    rows = [{'case': 'a', 'reward': 1.5}, {'case': 'b', 'reward': 2.0}]
+    for row in rows:
+        append_record(records, row)
+    assert read_records(records, lambda row: row['case']) == {'a': rows[0], 'b': rows[1]}
 
 
 def test_the_mission_benchmark_on_a_local_ray_instance_is_the_serial_one():
