@@ -154,7 +154,6 @@ def run(case: Case) -> dict:
         alone = [solve_team(Team((robot,)), TeamParams('sequential'),
                             MaxRuntime(case.seconds * case.robots), seed=case.instance)
                  for robot in team.robots]
-        paths = [result.paths[0] for result in alone]
         reward = sum(result.total_reward for result in alone)
         worst = max(result.failures[0] for result in alone)
         return {'case': (case.family, case.robots, case.instance), 'method': case.method,
