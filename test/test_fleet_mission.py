@@ -55,7 +55,7 @@ def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
 
 @pytest.mark.parametrize('world', [
     {'true_energy_scale': 1.3, 'learn_energy': True},
-    {'true_kappa': 0.2, 'gauge_every': 0.1, 'gauge_quantum': 0.01, 'gauge_noise': 0.02},
+    {'true_kappa': 0.2, 'gauge_every': 0.25, 'gauge_quantum': 0.01, 'gauge_noise': 0.02},
     {'estimate_noise': 0.05, 'estimate_persistence': 0.5},
 ])
 def test_a_fleet_robot_drives_as_one_robot_does_under_a_wrong_model_and_a_noisy_gauge(world):
