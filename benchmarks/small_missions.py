@@ -31,8 +31,9 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.generate import random_problem
-from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.parallel import add_arguments, append_record, parse_args, read_records
+from nco2_ros.mission import mission_case, MissionSettings, summarize
+from nco2_ros.parallel import (add_arguments, append_record, map_cases, parse_args,
+                               read_records)
 from nco2_ros.stop import MaxIterations
 
 SEED = 7700
@@ -79,11 +80,15 @@ def main() -> int:
     units = [(n, b, label) for n in sizes for b in budgets for label in POLICIES]
     todo = [u for u in units if _key(*u, args.missions, args.seed, args.true_from_prior)
             not in done]
+    problems = {(n, b): problem_of(n, b) for n, b, _ in todo}
+    # Every row's missions in one stream: the workers never wait for a row to end.
+    outcomes = map_cases(mission_case, [
+        (problems[n, b], POLICIES[label][0], args.seed,
+         dataclasses.replace(base, max_allowance=POLICIES[label][1],
+                             risk_margin=POLICIES[label][2]), m)
+        for n, b, label in todo for m in range(args.missions)], args.workers, args.ray)
     for n, budget, label in tqdm(todo, desc='rows'):
-        policy, cap, margin = POLICIES[label]
-        settings = dataclasses.replace(base, max_allowance=cap, risk_margin=margin)
-        summary = simulate(problem_of(n, budget), policy, args.missions, seed=args.seed,
-                           settings=settings, workers=args.workers, ray_address=args.ray)
+        summary = summarize(POLICIES[label][0], [next(outcomes) for _ in range(args.missions)])
         row = {'n': n, 'budget': budget, 'label': label, 'missions': args.missions,
                'seed': args.seed, 'true_from_prior': args.true_from_prior,
                **{k: v for k, v in summary.as_dict().items() if k != 'outcomes'}}

@@ -7,6 +7,10 @@ order, however many workers compute it -- except where a case stops on a clock
 (``MaxRuntime``): such a case gets the CPU its worker gets beside the others,
 and the search it does within its time differs from a serial run's.
 
+``parse_args`` takes a command's ``--workers`` / ``--ray`` (``add_arguments``);
+``read_records`` / ``append_record`` keep a long run's finished rows, so a rerun
+skips them.
+
 Ray is an optional extra (``requirements-bench.txt``), imported only when a
 Ray address is given.  The cluster's nodes need nco2_ros and its requirements
 installed, as here.
