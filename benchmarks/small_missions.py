@@ -43,7 +43,8 @@ P_F = 0.1
 POLICIES = {'plan-once': ('plan-once', 0.0, 0.0),
             'risk-budget': ('risk-budget', 0.0, 0.1),
             'risk-budget, max_plan_risk 1': ('risk-budget', 1.0, 0.1),
-            'risk-budget, max_plan_risk 1, risk_margin 0': ('risk-budget', 1.0, 0.0)}
+            'risk-budget, max_plan_risk 1, risk_margin 0': ('risk-budget', 1.0, 0.0),
+            'look-ahead': ('look-ahead', 0.0, 0.1)}
 
 
 def problem_of(n: int, budget: float):
@@ -98,8 +99,8 @@ def main() -> int:
     print(f'$ benchmarks/small_missions.py --missions {args.missions} --seed {args.seed}'
           f'  # world: {world}; P_f {P_F}\n')
     print('| case | policy | failure (95% Wilson) | within P_f + 0.01 | reward | '
-          'ms / decision | vs risk-budget | vs plan-once |')
-    print('|---|---|---|---|---|---|---|---|')
+          'ms / decision | p95 ms | vs risk-budget | vs plan-once |')
+    print('|---|---|---|---|---|---|---|---|---|')
     ratios = {label: [] for label in POLICIES}
     for n in sizes:
         for budget in budgets:
@@ -112,13 +113,18 @@ def main() -> int:
                 print(f'| random{n}, B {budget:g} | {label} | {row["failure_rate"]:.3f} '
                       f'[{row["failure_wilson_lo"]:.3f}, {row["failure_wilson_hi"]:.3f}] | '
                       f'{ok} | {row["reward_mean"]:.3f} | '
-                      f'{1000 * row["decision_time_mean"]:.1f} | '
+                      f'{1000 * row["decision_time_mean"]:.1f} | {_p95(row)} | '
                       f'{row["reward_mean"] / reference:.3f} | {row["reward_mean"] / once:.3f} |')
     print()
     for label, values in ratios.items():
         print(f'geometric mean over the cases, {label} / risk-budget: '
               f'{math.exp(np.mean(np.log(values))):.3f}')
     return 0
+
+
+def _p95(row) -> str:
+    """Return the row's 95th percentile decision time in ms ('-' in rows recorded before it)."""
+    return f'{1000 * row["decision_time_p95"]:.1f}' if 'decision_time_p95' in row else '-'
 
 
 def _key(n, budget, label, missions, seed, prior):

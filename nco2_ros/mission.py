@@ -24,8 +24,13 @@ Policies:
   raises the allowance and a lucky one lowers it, and the mission fails with
   probability at most the first allowance (under the model).  The margin
   (default 0.1, as the node's) is held back against what the model gets wrong.
+- ``look-ahead``: ``risk-budget``, and every decision looks ahead over what the
+  leg to the plan's next stop may cost: the allowance the cap (``max_allowance``)
+  would drop at the stop after a costly leg is paid there after the cheaper
+  outcomes instead (``nco2_ros.policy.transfer``; the node's ``risk_policy:
+  look_ahead``).  Bad news still cuts sites; the risk it cuts is not lost.
 
-With a gauge (``gauge_every``), ``replan`` and ``risk-budget`` decide on every
+With a gauge (``gauge_every``), every policy but ``plan-once`` decides on every
 reading as the node does, also while the robot drives a leg; such a decision
 keeps the stop the leg leads to (the world draws its costs per edge) and may
 change everything after it.
@@ -64,13 +69,15 @@ from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyModel, Ener
 from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.estimate import energy_spread, EnergyFilter
 from nco2_ros.parallel import map_cases
-from nco2_ros.policy import keeps_rest, RiskLedger, with_allowance
+from nco2_ros.policy import (keeps_rest, plan_transfer, RiskLedger, stop_transfer,
+                             with_allowance)
 from nco2_ros.problem import Problem
 from nco2_ros.risk import failure_probability
 from nco2_ros.solve import solve, SolveParams
 from nco2_ros.stop import StoppingCriterion
 
-POLICIES = ('plan-once', 'replan', 'risk-budget')
+POLICIES = ('plan-once', 'replan', 'risk-budget', 'look-ahead')
+LEDGER_POLICIES = ('risk-budget', 'look-ahead')  # the ones that keep the mission's allowance
 DEFAULT_POLICY = 'risk-budget'
 NOTHING_LEFT = 1e-9  # the budget of a robot whose estimate says nothing is left
 
@@ -223,6 +230,7 @@ class MissionOutcome:
     visited: tuple[int, ...]
     first_failure: float  # the first plan's failure probability
     decision_time: float = field(compare=False)  # seconds, summed (a clock, not an outcome)
+    decision_times: tuple[float, ...] = field(compare=False, default=())  # each planned one's
 
 
 @dataclass(frozen=True)
@@ -239,6 +247,7 @@ class PolicySummary:
     reward_zero_on_fail_mean: float
     decisions_mean: float
     decision_time_mean: float  # seconds per decision
+    decision_time_p95: float  # seconds, over the decisions planned here (a fleet's: elsewhere)
     outcomes: tuple[MissionOutcome, ...]
 
     def as_dict(self) -> dict[str, object]:
@@ -303,6 +312,7 @@ def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
     failures = sum(o.failed for o in outcomes)
     interval = scipy.stats.binomtest(failures, count).proportion_ci(method='wilson')
     decisions = sum(o.decisions for o in outcomes)
+    times = [t for o in outcomes for t in o.decision_times]
     return PolicySummary(
         policy=policy, missions=count, failures=failures, failure_rate=failures / count,
         failure_wilson_lo=float(interval.low), failure_wilson_hi=float(interval.high),
@@ -311,6 +321,7 @@ def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
                                                 for o in outcomes])),
         decisions_mean=decisions / count,
         decision_time_mean=sum(o.decision_time for o in outcomes) / max(decisions, 1),
+        decision_time_p95=float(np.percentile(times, 95)) if times else 0.0,
         outcomes=tuple(outcomes))
 
 
@@ -343,8 +354,9 @@ class RobotRun:
         self.here, self.spent, self.reward = problem.start, 0.0, 0.0
         self.visited = [problem.start]
         self.decisions, self.decision_time = 0, 0.0
+        self.decision_times: list[float] = []
         self.plan: list[int] = []  # the rest of the followed plan, from ``here`` to the goal
-        self.ledger = RiskLedger() if self.kind == 'risk-budget' else None
+        self.ledger = RiskLedger() if self.kind in LEDGER_POLICIES else None
         self.first_failure = math.nan
         self.legs_driven = 0
         self.failed = self.done = False
@@ -439,15 +451,18 @@ class RobotRun:
     def outcome(self) -> MissionOutcome:
         return MissionOutcome(self.failed, self.reward, self.spent, self.world.budget,
                               self.decisions, tuple(self.visited), self.first_failure,
-                              self.decision_time)
+                              self.decision_time, tuple(self.decision_times))
 
     def _decide(self, budget, cost_model, approach=None) -> None:
         tick = time.perf_counter()
         self.plan, failure = _decide(self.problem, self.here, [*self.visited, *self.blocked()],
                                      self.plan, budget, self.ledger,
                                      self.world.solver_seed + self.decisions, self.settings,
-                                     cost_model, self.visit_energy, approach)
-        self._count_decision(failure, time.perf_counter() - tick)
+                                     cost_model, self.visit_energy, approach,
+                                     self.kind == 'look-ahead')
+        seconds = time.perf_counter() - tick
+        self.decision_times.append(seconds)
+        self._count_decision(failure, seconds)
 
     def _count_decision(self, failure: float, seconds: float) -> None:
         if self.decisions == 0:
@@ -564,7 +579,7 @@ class _Estimate:
 
 
 def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_model, visit,
-            approach=None):
+            approach=None, look_ahead=False):
     """
     Plan the rest of the mission from ``here`` (between ``here`` and a stop: ``approach``).
 
@@ -572,8 +587,9 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
     robot drives a leg; the robot reaches that stop first, since the world draws
     its costs per edge.  ``ledger`` (risk-budget) holds the mission's allowance,
     as in the node; without it every plan gets ``P_f``.  ``visit`` is the energy
-    a visit to a site is expected to spend.  Returns ``(plan, failure)``, the
-    chosen plan's conditional failure probability.
+    a visit to a site is expected to spend.  ``look_ahead`` pays the plan's next
+    stop what the cap would drop there (``nco2_ros.policy.transfer``).  Returns
+    ``(plan, failure)``, the chosen plan's conditional failure probability.
     """
     vertices, residual = _residual_problem(problem, here, visited, budget, cost_model, approach,
                                            visit)
@@ -591,18 +607,37 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
             return rest_failure
 
         allowance, _ = ledger.allowance(problem.p_f, energy, measure_rest, settings.risk_margin,
-                                        settings.max_allowance)
+                                        settings.max_allowance, arrived=approach is None)
         residual = with_allowance(residual, allowance)
     result = solve(residual, settings.params, settings.stop, seed=seed)
     chosen, failure = result.path, result.failure
     if rest is not None and keeps_rest(residual, result, rest, rest_failure):
         chosen, failure = rest, rest_failure
     if ledger is not None:
-        ledger.follow(allowance, failure, problem.p_f, energy)
+        paid = 0.0
+        if look_ahead:
+            paid = _next_stop_transfer(residual, chosen, max(allowance - failure, 0.0),
+                                       RiskLedger.cap(problem.p_f, settings.max_allowance),
+                                       generator, approach)
+        ledger.follow(allowance, failure, problem.p_f, energy, paid)
     path = [vertices[v] for v in chosen]
     if approach is not None:
         path.insert(1, approach[0])  # every way on drives through the leg's stop
     return path, failure
+
+
+def _next_stop_transfer(residual: Problem, path: Sequence[int], slack: float, cap: float,
+                        generator: torch.Generator, approach=None) -> float:
+    """Return what the plan's next stop is to be paid (``nco2_ros.policy.stop_transfer``)."""
+    if approach is None:
+        return plan_transfer(residual, path, slack, cap, generator)
+    # Vertex 0 is the robot at the stop, ``left`` ahead of it; the visit is paid already.
+    left = approach[1]
+    rest_lengths = np.array([float(residual.distances[0, path[1]]) - left,
+                             *residual.path_distances(path[1:])])
+    return stop_transfer(residual.cost_model, left, 0.0, rest_lengths,
+                         float(residual.service[list(path[1:])].sum()), residual.budget, slack,
+                         cap, generator)
 
 
 def _residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:

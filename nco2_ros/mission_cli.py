@@ -18,7 +18,7 @@ from nco2_ros.stop import MaxIterations
 PROG = 'nco2-mission'
 COLUMNS = ('policy', 'missions', 'failures', 'failure_rate', 'failure_wilson_lo',
            'failure_wilson_hi', 'reward_mean', 'reward_zero_on_fail_mean', 'decisions_mean',
-           'decision_time_mean')
+           'decision_time_mean', 'decision_time_p95')
 
 
 def _parser() -> OneLineParser:
@@ -45,7 +45,8 @@ def _parser() -> OneLineParser:
                         help='planner at every decision')
     parser.add_argument('--policy', default='plan-once,replan,risk-budget',
                         help='comma-separated: plan-once, replan, replan:K (every K-th '
-                             'vertex), risk-budget (default of the node)')
+                             'vertex), risk-budget (default of the node), look-ahead '
+                             '(risk-budget paying the next stop what the cap would drop)')
     parser.add_argument('--missions', type=int, default=200, help='missions per policy')
     parser.add_argument('--seed', type=int, default=0, help='mission seed (same seed, same '
                         'worlds)')

@@ -117,7 +117,7 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
     for row in result['policies'].values():
         assert row['missions'] == 4
         for key in ('failure_rate', 'failure_wilson_hi', 'reward_mean',
-                    'reward_zero_on_fail_mean', 'decision_time_mean'):
+                    'reward_zero_on_fail_mean', 'decision_time_mean', 'decision_time_p95'):
             assert key in row
     assert (tmp_path / 'm.csv').read_text().startswith('policy,missions')
     assert '| risk-budget | 4 |' in (tmp_path / 'm.md').read_text()
@@ -143,7 +143,7 @@ def test_cli_missions_in_parallel_are_the_serial_ones(capsys, tsplib_dir, tmp_pa
         assert main([*common, '--workers', workers, '--markdown', str(table)]) == 0
         rows = json.loads(capsys.readouterr().out)['policies']
         for row in rows.values():
-            del row['decision_time_mean']  # a clock, not an outcome
+            del row['decision_time_mean'], row['decision_time_p95']  # clocks, not outcomes
         # ms / decision, the table's last column, likewise
         runs.append((rows, [line.rsplit('|', 2)[0] for line in table.read_text().splitlines()]))
     assert runs[1] == runs[0]

@@ -62,14 +62,15 @@ def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
     assert any(int(status['sites_planned']) > 0 for _, status in replay.plans)
 
 
-def test_mission_risk_policy_carries_the_allowance_across_replans(graph):
-    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY}
+@pytest.mark.parametrize('policy', ['mission', 'look_ahead'])
+def test_mission_risk_policy_carries_the_allowance_across_replans(graph, policy):
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': policy}
     items, recorder, replayer, _ = start(graph, 'replan', parameters)
     tracker = Tracker(parameters)
     replay = replay_lockstep(replayer, recorder, items, tracker)
     replay.assert_expected()
     statuses_ = [status for _, status in replay.plans]
-    assert all(status['risk_policy'] == 'mission' for status in statuses_)
+    assert all(status['risk_policy'] == policy for status in statuses_)
     # The first plan of the mission gets (1 - risk_margin) P_f; later ones the rest of the
     # plan followed (given the newer, lower energy) plus what earlier plans left unused.
     first = (1.0 - NODE_PARAMETERS['risk_margin'].default) * parameters['p_f']

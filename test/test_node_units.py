@@ -401,3 +401,32 @@ def test_every_error_code_is_in_the_readme_table():
     readme = (REPO / 'README.md').read_text()
     for code in ErrorCode:
         assert f'| {int(code)} | `{code.name}` |' in readme, code
+
+
+def test_look_ahead_pays_the_next_stop_what_the_cap_would_drop_there():
+    entries = tuple((('s', i), (float(x), 0.0, 0.0), 1.0)
+                    for i, x in enumerate([5.0, 10.0, 15.0, 20.0]))
+    allowances = {}
+    for policy in ('mission', 'look_ahead'):
+        settings = Settings.from_mapping({'method': 'baseline', 'risk_policy': policy})
+        risk = MissionRisk()
+
+        def decide(start, energy, visited=frozenset()):
+            request = PlanRequest('map', start, (0.0, 0.0, 0.0), entries,
+                                  np.full(20, energy * settings.energy_per_meter), settings,
+                                  visited=visited)
+            layout = request.layout()
+            allowance, rest = risk.allowance(request, layout)
+            problem = with_allowance(layout.problem, allowance)
+            plan = keep_rest(plan_first(problem, settings), problem, rest)
+            risk.follow(request, layout, plan.result, allowance)
+            return allowance, layout.path_keys(plan.result.path)
+
+        first, stops = decide((0.0, 0.0, 0.0), 34.0)
+        assert first == pytest.approx(0.09) and stops  # (1 - risk_margin) P_f, a site or more
+        if policy == 'look_ahead':
+            assert risk.paid_at == stops[0] and risk.ledger.transfer > 0.0
+        point = dict((key, p) for key, p, _ in entries)[stops[0]]
+        # At the first stop after a cheap leg: the rest fails less than planned.
+        allowances[policy] = decide(point, 34.0 - 0.6 * point[0], frozenset([stops[0]]))[0]
+    assert allowances['mission'] < allowances['look_ahead'] <= 0.1

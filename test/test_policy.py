@@ -5,7 +5,7 @@ import pytest
 
 from nco2_ros import Problem, SolveParams
 from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.policy import RiskLedger
+from nco2_ros.policy import RiskLedger, transfer
 from nco2_ros.stop import MaxIterations
 
 
@@ -56,3 +56,67 @@ def test_the_simulator_and_the_node_decide_through_the_same_ledger(monkeypatch):
                                stop=MaxIterations(1))
     outcome = simulate(problem, 'risk-budget', 1, seed=0, settings=settings).outcomes[0]
     assert len(calls) == outcome.decisions  # the node's side: test_node_units.py
+
+
+def test_a_transfer_pays_what_the_cap_drops_to_the_outcomes_below_it():
+    # Leg costs uniform on [0, 1), the rest Exp(1), budget 3: the rest's failure after a leg
+    # costing c is exp(c - 3), from 0.050 to 0.135; the cap 0.1 cuts the costly outcomes.
+    legs = (np.arange(4000) + 0.5) / 4000
+    rest = -np.log1p(-(np.arange(200_000) + 0.5) / 200_000)  # Exp(1) quantiles
+    slack, cap = 0.01, 0.1
+    paid = transfer(legs, rest, np.array([3.0]), slack, cap)
+    passed = slack + np.exp(legs - 3.0)
+    assert paid > 0.0
+    # The expected allowance at the stop is the uncapped ledger's (the bound holds), with
+    # every outcome at most the cap (bad news still cuts sites).
+    assert np.mean(np.minimum(passed + paid, cap)) == pytest.approx(np.mean(passed), abs=1e-4)
+    assert transfer(legs, rest, np.array([3.0]), slack, 1.0) == 0.0  # nothing capped
+    assert transfer(legs, rest, np.array([3.0]), 0.0, 0.2) == 0.0
+
+
+def test_a_transfer_counts_only_the_budgets_that_survive_the_leg():
+    # Two budgets: one the leg always exhausts, one it never does; the rest always fits it.
+    legs, rest = np.full(8, 2.0), np.full(8, 1.0)
+    # Counted as failing, the exhausted budget would make every outcome's rest fail 0.5.
+    assert transfer(legs, rest, np.array([1.0, 5.0]), 0.0, 0.1) == 0.0
+
+
+def test_the_transfer_is_paid_on_arrival_at_the_next_stop_only():
+    ledger = RiskLedger()
+    ledger.allowance(0.1, 100.0, rest_of(0.0), 0.1, 0.0)
+    ledger.follow(0.09, 0.08, 0.1, 100.0, transfer=0.005)
+    assert ledger.allowance(0.1, 90.0, rest_of(0.05), 0.1, 0.0)[0] == pytest.approx(0.06)
+    assert ledger.allowance(0.1, 90.0, rest_of(0.05), 0.1, 0.0,
+                            arrived=True)[0] == pytest.approx(0.065)
+    assert ledger.allowance(0.1, 90.0, rest_of(0.098), 0.1, 0.0, arrived=True)[0] == 0.1
+
+
+def small_tight_problem():
+    rng = np.random.default_rng(3)
+    return Problem.from_coordinates(rng.random((12, 2)), rng.random(12), 0, 11, 1.0, 0.1)
+
+
+def test_look_ahead_follows_plans_within_their_allowance_and_the_cap(monkeypatch):
+    followed = []
+    original = RiskLedger.follow
+
+    def spy(self, allowance, failure, p_f, energy, transfer=0.0):
+        followed.append((allowance, failure, transfer))
+        return original(self, allowance, failure, p_f, energy, transfer)
+
+    monkeypatch.setattr(RiskLedger, 'follow', spy)
+    settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
+                               stop=MaxIterations(1))
+    first = simulate(small_tight_problem(), 'look-ahead', 30, seed=1, settings=settings)
+    assert all(failure <= allowance + 1e-12 and allowance <= 0.1 + 1e-12
+               for allowance, failure, _ in followed)
+    assert any(paid > 0.0 for _, _, paid in followed)  # the cap binds on this tight case
+    again = simulate(small_tight_problem(), 'look-ahead', 30, seed=1, settings=settings)
+    assert first.outcomes == again.outcomes  # same seed, same missions
+
+
+def test_look_ahead_decides_on_the_way_with_a_gauge():
+    settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
+                               stop=MaxIterations(1), gauge_every=0.1)
+    summary = simulate(small_tight_problem(), 'look-ahead', 5, seed=2, settings=settings)
+    assert summary.decisions_mean > 3  # on the way, not only at the stops

@@ -21,7 +21,8 @@ from nco2_ros.grid import GridSettings
 
 METHODS = ('guided', 'nco2', 'baseline')
 DISTANCE_SOURCES = ('euclidean', 'map')
-RISK_POLICIES = ('mission', 'per_plan')
+RISK_POLICIES = ('mission', 'look_ahead', 'per_plan')
+LEDGER_RISK_POLICIES = ('mission', 'look_ahead')  # the ones that keep the mission's allowance
 CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES, 'risk_policy': RISK_POLICIES}
 MAX_SEED = 2 ** 31 - 1
 
@@ -129,11 +130,13 @@ PARAMETERS: dict[str, Spec] = {
     'max_map_cells': Spec(4_000_000, 'map: larger maps are refused', 1, 100_000_000),
     'risk_policy': Spec('mission', 'mission: a replan may be as risky as the rest of the plan '
                         'being followed (plus what earlier plans left unused), so the whole '
-                        'mission stays within P_f; per_plan: every plan meets P_f on its own'),
-    'risk_margin': Spec(0.1, 'risk_policy mission: share of P_f held back from the mission '
-                        '(its first plan gets (1 - this) P_f), against estimator and cost-model '
-                        'error', 0.0, 0.9),
-    'max_plan_risk': Spec(0.0, 'risk_policy mission: no plan may fail with a higher '
+                        'mission stays within P_f; look_ahead: mission, and what the cap '
+                        '(max_plan_risk) would drop at the next stop after a costly leg is paid '
+                        'there after the cheaper ones; per_plan: every plan meets P_f on its own'),
+    'risk_margin': Spec(0.1, 'risk_policy mission, look_ahead: share of P_f held back from '
+                        'the mission (its first plan gets (1 - this) P_f), against estimator '
+                        'and cost-model error', 0.0, 0.9),
+    'max_plan_risk': Spec(0.0, 'risk_policy mission, look_ahead: no plan may fail with a higher '
                           'probability than this or P_f, whichever is higher (0: P_f; bad '
                           'energy news cuts sites instead of raising the risk)', 0.0, 1.0),
     'autostart': Spec(True, 'configure and activate at start (lifecycle); false: wait for '

@@ -52,7 +52,8 @@ from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
                                  stale)
 from nco2_ros.ros.outputs import (ERROR, ErrorCode, OK, path_message, plan_markers,
                                   site_list, status_message, WARN)
-from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
+from nco2_ros.ros.params import (descriptor, LEDGER_RISK_POLICIES, PARAMETERS, Settings,
+                                 validate)
 from nco2_ros.ros.planning import (keep_rest, Layout, MissionRisk, Plan, plan_first,
                                    plan_refined, PlanRefused, PlanRequest, time_left, warm_up)
 
@@ -732,7 +733,7 @@ class PlannerNode(LifecycleNode):
         settings = request.settings
         rest = None
         job.allowance = settings.p_f
-        if settings.risk_policy == 'mission':
+        if settings.risk_policy in LEDGER_RISK_POLICIES:
             job.allowance, rest = self._risk.allowance(request, job.layout)
             problem = with_allowance(problem, job.allowance)
         # The plan followed is where the search starts, also when a new mission begins.
@@ -885,12 +886,12 @@ class PlannerNode(LifecycleNode):
 
 def bound_name(settings: Settings) -> str:
     """Name the bound a plan is checked against under the settings' risk policy."""
-    return 'mission allowance' if settings.risk_policy == 'mission' else 'P_f'
+    return 'mission allowance' if settings.risk_policy in LEDGER_RISK_POLICIES else 'P_f'
 
 
 def bound_text(settings: Settings, bound: float) -> str:
     """Describe a plan's bound, e.g. ``allowance 0.123 (mission; P_f 0.1)`` or ``P_f 0.1``."""
-    if settings.risk_policy == 'mission':
+    if settings.risk_policy in LEDGER_RISK_POLICIES:
         return f'allowance {bound:.4g} (mission; P_f {settings.p_f:g})'
     return f'P_f {settings.p_f:g}'
 

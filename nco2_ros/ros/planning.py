@@ -20,6 +20,7 @@ import time
 from typing import Mapping
 
 import numpy as np
+import torch
 
 from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Result, solve,
                       SolveParams)
@@ -27,7 +28,7 @@ from nco2_ros.costs import exact_failure
 from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
                            OccupancyMap)
 from nco2_ros.grid import warm_up as warm_up_grid
-from nco2_ros.policy import keeps_rest, RiskLedger
+from nco2_ros.policy import keeps_rest, plan_transfer, RiskLedger
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import Settings
@@ -189,7 +190,7 @@ class Layout:
 
 class MissionRisk:
     """
-    The mission's risk allowance across replans (``risk_policy: mission``).
+    The mission's risk allowance across replans (``risk_policy: mission`` or ``look_ahead``).
 
     The arithmetic and when a new mission starts are the library's
     (``nco2_ros.policy.RiskLedger``, which the mission simulator runs too); this
@@ -217,6 +218,7 @@ class MissionRisk:
         self.ledger = RiskLedger()
         self.followed: tuple[SiteKey, ...] = ()  # the stops of the plan followed
         self.layout: Layout | None = None  # the graph the followed plan was made on
+        self.paid_at: SiteKey | None = None  # the stop the ledger's transfer is paid at
 
     def allowance(self, request: PlanRequest, layout: Layout) -> tuple[float, tuple | None]:
         """Return the allowance for this plan and the rest of the followed plan, if any."""
@@ -226,7 +228,8 @@ class MissionRisk:
             self.ledger.reset()
         allowance, continuing = self.ledger.allowance(
             settings.p_f, float(request.energy.mean()), lambda: self.rest_failure(request),
-            settings.risk_margin, settings.max_plan_risk)
+            settings.risk_margin, settings.max_plan_risk,
+            arrived=self.paid_at is not None and self.paid_at in request.visited)
         return allowance, self.followed_on(layout) if continuing else None
 
     def followed_on(self, layout: Layout) -> tuple[int, ...] | None:
@@ -257,11 +260,18 @@ class MissionRisk:
 
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
                allowance: float) -> None:
-        """Record the plan just published."""
+        """Record the plan just published (``look_ahead``: and what its next stop is paid)."""
+        settings = request.settings
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
-        self.ledger.follow(allowance, result.failure, request.settings.p_f,
-                           float(request.energy.mean()))
+        paid = 0.0
+        if settings.risk_policy == 'look_ahead':
+            paid = plan_transfer(layout.problem, result.path, max(allowance - result.failure, 0.0),
+                                 RiskLedger.cap(settings.p_f, settings.max_plan_risk),
+                                 torch.Generator().manual_seed(settings.seed))
+        self.paid_at = self.followed[0] if paid > 0.0 else None
+        self.ledger.follow(allowance, result.failure, settings.p_f,
+                           float(request.energy.mean()), paid)
 
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
