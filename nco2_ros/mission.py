@@ -372,6 +372,10 @@ class RobotRun:
         """Return the energy a visit to a site is expected to spend (learned, or configured)."""
         return self.settings.site_energy if self.learner is None else self.learner.site_energy_mean
 
+    def learned_rate(self) -> tuple[float, float] | None:
+        """Return the learned energy rate's ``(mean, sd)``, or None without learning."""
+        return None if self.learner is None else (self.learner.rate_mean, self.learner.rate_sd)
+
     def cost_model(self) -> CostModel:
         """Return the cost model the robot plans with now (its learned one, if it learns)."""
         return self.problem.cost_model if self.learner is None else self.learner.cost_model()
@@ -459,7 +463,7 @@ class RobotRun:
                                      self.plan, budget, self.ledger,
                                      self.world.solver_seed + self.decisions, self.settings,
                                      cost_model, self.visit_energy, approach,
-                                     self.kind == 'look-ahead')
+                                     self.kind == 'look-ahead', self.learned_rate())
         seconds = time.perf_counter() - tick
         self.decision_times.append(seconds)
         self._count_decision(failure, seconds)
@@ -579,7 +583,7 @@ class _Estimate:
 
 
 def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_model, visit,
-            approach=None, look_ahead=False):
+            approach=None, look_ahead=False, rate=None):
     """
     Plan the rest of the mission from ``here`` (between ``here`` and a stop: ``approach``).
 
@@ -588,7 +592,8 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
     its costs per edge.  ``ledger`` (risk-budget) holds the mission's allowance,
     as in the node; without it every plan gets ``P_f``.  ``visit`` is the energy
     a visit to a site is expected to spend.  ``look_ahead`` pays the plan's next
-    stop what the cap would drop there (``nco2_ros.policy.transfer``).  Returns
+    stop what the cap would drop there (``nco2_ros.policy.transfer``) while the
+    learned ``rate`` (mean, sd) is as the mission began with.  Returns
     ``(plan, failure)``, the chosen plan's conditional failure probability.
     """
     vertices, residual = _residual_problem(problem, here, visited, budget, cost_model, approach,
@@ -615,11 +620,11 @@ def _decide(problem, here, visited, plan, budget, ledger, seed, settings, cost_m
         chosen, failure = rest, rest_failure
     if ledger is not None:
         paid = 0.0
-        if look_ahead:
+        if look_ahead and ledger.trusts(rate):
             paid = _next_stop_transfer(residual, chosen, max(allowance - failure, 0.0),
                                        RiskLedger.cap(problem.p_f, settings.max_allowance),
                                        generator, approach)
-        ledger.follow(allowance, failure, problem.p_f, energy, paid)
+        ledger.follow(allowance, failure, problem.p_f, energy, paid, rate)
     path = [vertices[v] for v in chosen]
     if approach is not None:
         path.insert(1, approach[0])  # every way on drives through the leg's stop

@@ -24,7 +24,10 @@ A mission may fail with probability at most ``P_f`` over all its replans, not
   allowance at the plan's next stop after a costly leg, and the ledger pays it
   there after the cheaper outcomes (:func:`transfer`): in expectation over the
   leg the allowance is the uncapped one, so the bound holds, and bad news still
-  cuts sites.
+  cuts sites.  A costlier robot than configured makes bad news the rule, and the
+  cap's cuts are then what keeps the failure down: no transfer is paid once the
+  learned energy rate has risen ``TRUST_SDS`` above what the mission began with
+  (:meth:`RiskLedger.trusts`; withholding one only lowers the allowance).
 - A new mission starts (the allowance is ``A_0`` again) when nothing has been
   followed yet, ``P_f`` changed, or the energy rose by more than ``RECHARGE``
   of what the mission started with (a charged or swapped battery; a gauge's
@@ -50,6 +53,9 @@ from nco2_ros.solve import Result
 
 SMALLEST_PF = 1e-9  # Problem needs p_f > 0; an allowance of 0 admits only risk-free plans
 LEG_OUTCOMES = 256  # costs of the leg to the next stop a transfer is computed over
+# Look-ahead pays no transfer once the learned rate is this many of the mission's first
+# posterior sds above that posterior's mean: the robot spends more than it was planned for.
+TRUST_SDS = 0.25
 REST_SAMPLES = 2048  # costs of the rest from there
 
 
@@ -70,6 +76,7 @@ class RiskLedger:
         self.p_f: float | None = None
         self.energy = 0.0  # mean energy when the followed plan was chosen
         self.start_energy = 0.0  # mean energy at the mission's first plan
+        self.belief: tuple[float, float] | None = None  # learned rate (mean, sd) at the first
 
     def continues(self, p_f: float, energy: float) -> bool:
         """Whether a decision at this ``P_f`` and mean energy belongs to the same mission."""
@@ -98,16 +105,28 @@ class RiskLedger:
         """Return the most any plan may fail with: ``max(max_plan_risk, P_f)``."""
         return max(max_plan_risk, p_f)
 
+    def trusts(self, rate: tuple[float, float] | None) -> bool:
+        """
+        Whether a transfer may be paid: the learned rate ``(mean, sd)`` is as planned for.
+
+        True for a mission's first plan, and without learning (``rate`` None).
+        """
+        if rate is None or not self.running or self.belief is None:
+            return True
+        return rate[0] <= self.belief[0] + TRUST_SDS * self.belief[1]
+
     def follow(self, allowance: float, failure: float, p_f: float, energy: float,
-               transfer: float = 0.0) -> None:
+               transfer: float = 0.0, rate: tuple[float, float] | None = None) -> None:
         """
         Record the plan chosen with ``allowance``: its failure and the energy it saw.
 
         ``transfer`` is added to the allowance at the plan's next stop (see
-        :func:`transfer`; 0 pays nothing).
+        :func:`transfer`; 0 pays nothing); ``rate`` is the learned rate's ``(mean,
+        sd)`` now (None without learning), kept from a mission's first plan.
         """
         if not self.running:
             self.start_energy = energy
+            self.belief = rate
         self.running = True
         self.slack = max(allowance - failure, 0.0)
         self.transfer = transfer

@@ -408,13 +408,15 @@ def test_look_ahead_pays_the_next_stop_what_the_cap_would_drop_there():
                     for i, x in enumerate([5.0, 10.0, 15.0, 20.0]))
     allowances = {}
     for policy in ('mission', 'look_ahead'):
-        settings = Settings.from_mapping({'method': 'baseline', 'risk_policy': policy})
+        # A long limit: the first walk in a process compiles, and a deadline would cut it.
+        settings = Settings.from_mapping({'method': 'baseline', 'risk_policy': policy,
+                                          'planning_time_limit': 30.0})
         risk = MissionRisk()
 
-        def decide(start, energy, visited=frozenset()):
+        def decide(start, energy, visited=frozenset(), rate=(1.0, 0.07)):
             request = PlanRequest('map', start, (0.0, 0.0, 0.0), entries,
                                   np.full(20, energy * settings.energy_per_meter), settings,
-                                  visited=visited)
+                                  visited=visited, rate=rate)
             layout = request.layout()
             allowance, rest = risk.allowance(request, layout)
             problem = with_allowance(layout.problem, allowance)
@@ -429,4 +431,8 @@ def test_look_ahead_pays_the_next_stop_what_the_cap_would_drop_there():
         point = dict((key, p) for key, p, _ in entries)[stops[0]]
         # At the first stop after a cheap leg: the rest fails less than planned.
         allowances[policy] = decide(point, 34.0 - 0.6 * point[0], frozenset([stops[0]]))[0]
+        if policy == 'look_ahead':
+            # The learned rate rose above what the mission began with: no transfer any more.
+            decide(point, 34.0 - 0.6 * point[0], frozenset([stops[0]]), rate=(1.05, 0.06))
+            assert risk.ledger.transfer == 0.0 and risk.paid_at is None
     assert allowances['mission'] < allowances['look_ahead'] <= 0.1

@@ -1,5 +1,7 @@
 """The mission's risk ledger, and that the simulator decides through it as the node does."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -91,28 +93,46 @@ def test_the_transfer_is_paid_on_arrival_at_the_next_stop_only():
     assert ledger.allowance(0.1, 90.0, rest_of(0.098), 0.1, 0.0, arrived=True)[0] == 0.1
 
 
-def small_tight_problem():
+def test_no_transfer_once_the_learned_rate_rose_above_the_missions_first():
+    ledger = RiskLedger()
+    assert ledger.trusts((1.5, 0.1))  # a new mission: its first belief is the rate now
+    ledger.follow(0.09, 0.08, 0.1, 100.0, rate=(1.0, 0.08))
+    assert ledger.trusts((1.0 + 0.25 * 0.08, 0.07)) and ledger.trusts(None)
+    assert not ledger.trusts((1.03, 0.07))
+    ledger.follow(0.09, 0.08, 0.1, 90.0, rate=(1.2, 0.05))  # later plans keep the first belief
+    assert not ledger.trusts((1.03, 0.07))
+    ledger.reset()
+    assert ledger.trusts((1.03, 0.07))
+
+
+def small_tight_problem(budget=1.0):
     rng = np.random.default_rng(3)
-    return Problem.from_coordinates(rng.random((12, 2)), rng.random(12), 0, 11, 1.0, 0.1)
+    return Problem.from_coordinates(rng.random((12, 2)), rng.random(12), 0, 11, budget, 0.1)
 
 
 def test_look_ahead_follows_plans_within_their_allowance_and_the_cap(monkeypatch):
     followed = []
     original = RiskLedger.follow
 
-    def spy(self, allowance, failure, p_f, energy, transfer=0.0):
-        followed.append((allowance, failure, transfer))
-        return original(self, allowance, failure, p_f, energy, transfer)
+    def spy(self, allowance, failure, p_f, energy, transfer=0.0, rate=None):
+        followed.append((allowance, failure, transfer, self.trusts(rate)))
+        return original(self, allowance, failure, p_f, energy, transfer, rate)
 
     monkeypatch.setattr(RiskLedger, 'follow', spy)
     settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
                                stop=MaxIterations(1))
     first = simulate(small_tight_problem(), 'look-ahead', 30, seed=1, settings=settings)
     assert all(failure <= allowance + 1e-12 and allowance <= 0.1 + 1e-12
-               for allowance, failure, _ in followed)
-    assert any(paid > 0.0 for _, _, paid in followed)  # the cap binds on this tight case
+               for allowance, failure, _, _ in followed)
+    assert any(paid > 0.0 for _, _, paid, _ in followed)  # the cap binds on this tight case
     again = simulate(small_tight_problem(), 'look-ahead', 30, seed=1, settings=settings)
     assert first.outcomes == again.outcomes  # same seed, same missions
+    # A robot far costlier than configured: once its learned rate has risen, no transfers.
+    followed.clear()
+    costly = dataclasses.replace(settings, true_energy_scale=1.5)
+    simulate(small_tight_problem(budget=2.0), 'look-ahead', 20, seed=1, settings=costly)
+    assert any(not trusted for *_, trusted in followed)
+    assert all(paid == 0.0 for _, _, paid, trusted in followed if not trusted)
 
 
 def test_look_ahead_decides_on_the_way_with_a_gauge():

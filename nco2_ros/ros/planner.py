@@ -706,7 +706,8 @@ class PlannerNode(LifecycleNode):
                 self._robot[0], self._robot[1], goal, sites, self._energy, settings, self._map,
                 frozenset(self._sites.visited),
                 None if model is None else model.cost_model(settings.energy_per_meter),
-                visit / settings.energy_per_meter)
+                visit / settings.energy_per_meter,
+                None if model is None else (model.rate_mean, model.rate_sd))
             job.energy_model = None if model is None else model.summary()
         return job
 

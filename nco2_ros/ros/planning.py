@@ -52,6 +52,7 @@ class PlanRequest:
     visited: frozenset[SiteKey] = frozenset()  # sites the robot has reached
     cost_model: CostModel | None = None  # learned predictive; None: the settings' model
     site_energy: float = 0.0  # meters' worth of energy a visit to a site spends
+    rate: tuple[float, float] | None = None  # learned energy per meter: (mean, sd); None: not
 
     @property
     def budget(self) -> np.ndarray:
@@ -265,13 +266,13 @@ class MissionRisk:
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
         paid = 0.0
-        if settings.risk_policy == 'look_ahead':
+        if settings.risk_policy == 'look_ahead' and self.ledger.trusts(request.rate):
             paid = plan_transfer(layout.problem, result.path, max(allowance - result.failure, 0.0),
                                  RiskLedger.cap(settings.p_f, settings.max_plan_risk),
                                  torch.Generator().manual_seed(settings.seed))
         self.paid_at = self.followed[0] if paid > 0.0 else None
         self.ledger.follow(allowance, result.failure, settings.p_f,
-                           float(request.energy.mean()), paid)
+                           float(request.energy.mean()), paid, request.rate)
 
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
