@@ -53,10 +53,10 @@ from nco2_ros.solve import Result
 
 SMALLEST_PF = 1e-9  # Problem needs p_f > 0; an allowance of 0 admits only risk-free plans
 LEG_OUTCOMES = 256  # costs of the leg to the next stop a transfer is computed over
+REST_SAMPLES = 2048  # costs of the rest from there
 # Look-ahead pays no transfer once the learned rate is this many of the mission's first
 # posterior sds above that posterior's mean: the robot spends more than it was planned for.
 TRUST_SDS = 0.25
-REST_SAMPLES = 2048  # costs of the rest from there
 
 
 class RiskLedger:
