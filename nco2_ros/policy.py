@@ -45,6 +45,7 @@ import dataclasses
 from typing import Callable, Sequence
 
 import numpy as np
+import scipy.optimize
 import torch
 
 from nco2_ros.costs import CostModel
@@ -190,13 +191,11 @@ def transfer(leg_costs: np.ndarray, rest_costs: np.ndarray, budgets: np.ndarray,
     def paid(bonus: float) -> float:
         return float(np.sum(survives * (np.minimum(passed + bonus, cap) - kept)))
 
-    low, high = 0.0, cap
-    if paid(high) <= dropped:  # every outcome that survives ends at the cap
-        return high
-    for _ in range(50):
-        middle = 0.5 * (low + high)
-        low, high = (middle, high) if paid(middle) < dropped else (low, middle)
-    return low
+    if paid(cap) <= dropped:  # every outcome that survives ends at the cap
+        return cap
+    # paid rises continuously from 0: the bonus that pays exactly what is dropped.
+    return float(scipy.optimize.brentq(lambda bonus: paid(bonus) - dropped, 0.0, cap,
+                                       xtol=1e-12))
 
 
 def stop_transfer(cost_model: CostModel, leg: float, leg_service: float,
