@@ -20,6 +20,7 @@ so the robots differ), and the TSPLIB graphs of ``../shared/data/tsplib``
 budgets a quarter of the graph's TSP tour bound, scaled as above).  P_f 0.1.
 
     .venv/bin/python benchmarks/fleet.py [--instances 3] [--seconds 1] [--steps 6] [--workers 2]
+        [--families distinct,'one depot',berlin52,st70,eil101] [--robots 2,3,5]
 """
 
 from __future__ import annotations
@@ -180,12 +181,26 @@ def main() -> int:
     parser.add_argument('--instances', type=int, default=3)
     parser.add_argument('--seconds', type=float, default=1.0, help='per robot')
     parser.add_argument('--steps', type=int, default=6, help='PyVRP: bisection steps')
+    parser.add_argument('--families', default=','.join(('distinct', 'one depot') + GRAPHS),
+                        help='comma-separated; TSPLIB graphs run where ../shared has them')
+    parser.add_argument('--robots', default=','.join(map(str, ROBOTS)),
+                        help='comma-separated fleet sizes')
     parallel.add_arguments(parser, timed='every case')
     args = parallel.parse_args(parser)
-    families = ['distinct', 'one depot'] + [g for g in GRAPHS if (TSPLIB / f'{g}.tsp').exists()]
+    families = [f for f in args.families.split(',')
+                if f in ('distinct', 'one depot') or (TSPLIB / f'{f}.tsp').exists()]
+    unknown = set(args.families.split(',')) - {'distinct', 'one depot', *GRAPHS}
+    if unknown:
+        parser.error(f'unknown families: {", ".join(sorted(unknown))}')
+    try:
+        sizes = [int(k) for k in args.robots.split(',')]
+    except ValueError:
+        parser.error(f'--robots takes integers, got {args.robots!r}')
+    if any(k < 2 for k in sizes):
+        parser.error('--robots: a fleet has at least 2 robots')
     methods = ['sequential', 'joint', 'solo'] + (
         ['pyvrp'] if importlib.util.find_spec('pyvrp') else [])
-    cases = [Case(f, k, i, m, args.seconds, args.steps) for f in families for k in ROBOTS
+    cases = [Case(f, k, i, m, args.seconds, args.steps) for f in families for k in sizes
              for i in range(args.instances if f in ('distinct', 'one depot') else 1)
              for m in methods]
     rows = list(tqdm(parallel.map_cases(run, cases, args.workers, args.ray), total=len(cases),
@@ -200,7 +215,7 @@ def main() -> int:
     print('|---|---|---|---|---|---|---|---|' + ('---|---|' if pyvrp else ''))
     ratios, versus, reachable = [], [], 0
     for family in families:
-        for k in ROBOTS:
+        for k in sizes:
             keys = sorted({r['case'] for r in rows if r['case'][:2] == (family, k)})
             seq = [table[key, 'sequential']['reward'] for key in keys]
             joint = [table[key, 'joint']['reward'] for key in keys]
