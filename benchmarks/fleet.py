@@ -40,6 +40,7 @@ SEED = 9300
 ROBOTS = (2, 3, 5)
 TSPLIB = Path(__file__).resolve().parents[1] / '..' / 'shared' / 'data' / 'tsplib'
 GRAPHS = ('berlin52', 'st70', 'eil101')
+FIELDS = ('distinct', 'one depot')  # the generated families
 
 
 DISTANCE_SCALE = 10_000  # PyVRP takes integers: the longest edge becomes this many units
@@ -181,17 +182,17 @@ def main() -> int:
     parser.add_argument('--instances', type=int, default=3)
     parser.add_argument('--seconds', type=float, default=1.0, help='per robot')
     parser.add_argument('--steps', type=int, default=6, help='PyVRP: bisection steps')
-    parser.add_argument('--families', default=','.join(('distinct', 'one depot') + GRAPHS),
+    parser.add_argument('--families', default=','.join(FIELDS + GRAPHS),
                         help='comma-separated; TSPLIB graphs run where ../shared has them')
     parser.add_argument('--robots', default=','.join(map(str, ROBOTS)),
                         help='comma-separated fleet sizes')
     parallel.add_arguments(parser, timed='every case')
     args = parallel.parse_args(parser)
-    families = [f for f in args.families.split(',')
-                if f in ('distinct', 'one depot') or (TSPLIB / f'{f}.tsp').exists()]
-    unknown = set(args.families.split(',')) - {'distinct', 'one depot', *GRAPHS}
+    unknown = set(args.families.split(',')) - {*FIELDS, *GRAPHS}
     if unknown:
         parser.error(f'unknown families: {", ".join(sorted(unknown))}')
+    families = [f for f in args.families.split(',')
+                if f in FIELDS or (TSPLIB / f'{f}.tsp').exists()]
     try:
         sizes = [int(k) for k in args.robots.split(',')]
     except ValueError:
@@ -201,7 +202,7 @@ def main() -> int:
     methods = ['sequential', 'joint', 'solo'] + (
         ['pyvrp'] if importlib.util.find_spec('pyvrp') else [])
     cases = [Case(f, k, i, m, args.seconds, args.steps) for f in families for k in sizes
-             for i in range(args.instances if f in ('distinct', 'one depot') else 1)
+             for i in range(args.instances if f in FIELDS else 1)
              for m in methods]
     rows = list(tqdm(parallel.map_cases(run, cases, args.workers, args.ray), total=len(cases),
                      desc='cases'))
