@@ -23,7 +23,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $@
 
 demo: $(STAMP)
-	$(BIN)/python -m nco2_ros.ros.field_demo --out $(OUT)/field
+	$(BIN)/python -m nco2_ros.ros.tools.field_demo --out $(OUT)/field
 
 solve-demo: $(STAMP)
 	$(BIN)/nco2-solve --tsplib $(SHARED)/data/tsplib/berlin52.tsp --budget 3771 --pf 0.1 \

@@ -25,12 +25,12 @@ setup(
     license='MIT',
     entry_points={
         'console_scripts': [
-            'nco2-solve = nco2_ros.cli:main',
-            'nco2-mission = nco2_ros.mission_cli:main',
-            'nco2-train = nco2_ros.train_cli:main',
-            'nco2-plot-training = nco2_ros.train_cli:plot_main',
+            'nco2-solve = nco2_ros.cli.solve:main',
+            'nco2-mission = nco2_ros.cli.mission:main',
+            'nco2-train = nco2_ros.cli.train:main',
+            'nco2-plot-training = nco2_ros.cli.train:plot_main',
             'planner = nco2_ros.ros.planner:main',
-            'nco2-calibrate = nco2_ros.ros.calibrate:main',
+            'nco2-calibrate = nco2_ros.ros.tools.calibrate:main',
         ],
     },
 )

@@ -32,7 +32,7 @@ import math
 import numpy as np
 from tqdm import tqdm
 
-from nco2_ros import parallel
+from nco2_ros.mission import parallel
 
 SEED = 9100
 METHODS = ('guided', 'guided, dense only', 'local', 'nco2 walk', 'baseline walk')
@@ -60,7 +60,7 @@ def field(sites: int, instance: int):
 @functools.lru_cache(maxsize=1)
 def warmed() -> bool:
     from nco2_ros import SolveParams
-    from nco2_ros.solve import warm_up
+    from nco2_ros.solver.solve import warm_up
 
     for method in ('guided', 'local', 'nco2', 'baseline'):
         warm_up(SolveParams(method=method))

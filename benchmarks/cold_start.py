@@ -24,7 +24,7 @@ SHARED = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'tspli
 ARGS = ['--tsplib', str(SHARED / 'berlin52.tsp'), '--as-iters', '50', '--json']
 WARM = '''
 import json, sys
-from nco2_ros.cli import main
+from nco2_ros.cli.solve import main
 for _ in range(2):
     main(sys.argv[1:])
 '''

@@ -38,9 +38,10 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.energy import DEFAULT_RATE_CV
-from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.parallel import append_record, read_records
-from nco2_ros.stop import MaxIterations
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.simulate import simulate
+from nco2_ros.mission.parallel import append_record, read_records
+from nco2_ros.core.stop import MaxIterations
 
 OUT = Path(__file__).resolve().parent / 'results' / 'energy'
 TRUTHS = {'config': (1.0, None), 'prior': (1.0, None), 'x0.8': (0.8, None),
@@ -58,11 +59,11 @@ def variant_fields(variant, p_f):
     if match is None:
         raise ValueError(variant)
     if variant == 'today':
-        return {'learn_energy': False, 'max_allowance': 1.0}
+        return {'learn_energy_model': False, 'max_plan_risk': 1.0}
     if variant in ('cap', 'oracle'):
-        return {'learn_energy': False, 'max_allowance': 0.0}
+        return {'learn_energy_model': False, 'max_plan_risk': 0.0}
     cap = float(match['cap'] or 1.0)
-    return {'learn_energy': True, 'max_allowance': min(cap * p_f, 1.0) if cap > 1.0 else 0.0,
+    return {'learn_energy_model': True, 'max_plan_risk': min(cap * p_f, 1.0) if cap > 1.0 else 0.0,
             'energy_rate_cv': float(match['cv'] or DEFAULT_RATE_CV)}
 
 
@@ -73,7 +74,7 @@ def settings_for(variant, truth, problem, method, gauge, gauge_uncertainty=0.05)
     if gauge:  # the gauge: 50 readings per budget, 1 % quantum, 1 % correlated noise
         extra.update(gauge_every=float(problem.budget.mean()) / 50, gauge_quantum=0.01,
                      gauge_noise=0.01, gauge_correlation=0.9,
-                     gauge_uncertainty=gauge_uncertainty)
+                     energy_uncertainty=gauge_uncertainty)
     settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
                                risk_margin=0.1, true_energy_scale=scale, true_kappa=kappa,
                                true_from_prior=truth == 'prior', **extra)

@@ -31,10 +31,10 @@ import torch
 from tqdm import tqdm
 
 from nco2_ros import MaxIterations, MaxRuntime, solve, SolveParams
-from nco2_ros.generate import random_problem
-from nco2_ros.model import DEFAULT_WEIGHTS, PAPER_WEIGHTS
-from nco2_ros.parallel import add_arguments, map_cases, parse_args
-from nco2_ros.solve import warm_up
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.heatmap.network import DEFAULT_WEIGHTS, PAPER_WEIGHTS
+from nco2_ros.mission.parallel import add_arguments, map_cases, parse_args
+from nco2_ros.solver.solve import warm_up
 
 SEED = 5000
 FAMILIES = ('uniform', 'clustered', 'rows')

@@ -31,7 +31,7 @@ def one_size(sites: int, refine: float) -> dict:
     import torch
 
     from nco2_ros import MaxRuntime, Problem, solve, SolveParams
-    from nco2_ros.solve import warm_up
+    from nco2_ros.solver.solve import warm_up
 
     torch.set_num_threads(1)
     for method in ('guided', 'local'):

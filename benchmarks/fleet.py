@@ -3,7 +3,7 @@ A fleet on one field: joint planning against planning the robots one after anoth
 
 Per case, K robots (2, 3, 5) plan on one set of sites at equal wall time
 (``--seconds`` per robot): ``sequential`` (robot 0 first, each on what the
-ones before left), ``joint`` (``nco2_ros.team``) and, where PyVRP is installed
+ones before left), ``joint`` (``nco2_ros.solver.team``) and, where PyVRP is installed
 (``requirements-bench.txt``), PyVRP's multi-vehicle prize-collecting solver
 with a safety margin: one vehicle per robot from its depot with a distance
 limit, each robot's limit bisected (``--steps`` solves sharing the time) until
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from nco2_ros import parallel
+from nco2_ros.mission import parallel
 
 SEED = 9300
 ROBOTS = (2, 3, 5)
@@ -59,7 +59,7 @@ class Case:
 
 def team_of(case: Case):
     from nco2_ros import benchmark_rewards, Problem, read_tsplib
-    from nco2_ros.team import Team
+    from nco2_ros.solver.team import Team
 
     k = case.robots
     if case.family in GRAPHS:
@@ -147,7 +147,7 @@ def run(case: Case) -> dict:
     import torch
 
     from nco2_ros import failure_probability, MaxRuntime
-    from nco2_ros.team import solve_team, Team, TeamParams
+    from nco2_ros.solver.team import solve_team, Team, TeamParams
 
     torch.set_num_threads(1)
     team = team_of(case)

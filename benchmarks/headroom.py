@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from guided_vs_ils import row_problem, SECONDS, SEED  # the script's folder is on sys.path
 from nco2_ros import MaxRuntime, solve, SolveParams
-from nco2_ros.solve import warm_up
+from nco2_ros.solver.solve import warm_up
 
 
 def main() -> int:

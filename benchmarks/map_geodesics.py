@@ -16,7 +16,7 @@ on the warehouse map with 100 sites: the map-triggered plan is refined within
 ``planning_time_limit`` after the map's preparation, the same map republished is
 not replanned, one changed cell is.  Field node: as the node part on a 100 m x
 100 m orchard with 2,000 sites (fields bounded to each site's neighbours and
-hubs, ``nco2_ros.grid.GeodesicCache``; targets: first path <= 2 s, budget
+hubs, ``nco2_ros.maps.cache.GeodesicCache``; targets: first path <= 2 s, budget
 updates p95 <= 100 ms).
 
     .venv/bin/python benchmarks/map_geodesics.py [--updates 30]
@@ -39,12 +39,15 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from planner_process import Bench, percentiles, TIMEOUT
 
-from nco2_ros.generate import orchard_map, orchard_sites
-import nco2_ros.grid as grid_module
-from nco2_ros.grid import DrivableGrid, GeodesicCache, geodesics, GridSettings, OccupancyMap
-from nco2_ros.ros.bags import wait_until
+from nco2_ros.maps.cache import GeodesicCache, HUBS
+from nco2_ros.maps.geodesics import geodesics, warm_up
+import nco2_ros.maps.grid as grid_module
+from nco2_ros.maps.grid import DrivableGrid, GridSettings
+from nco2_ros.maps.occupancy import OccupancyMap
+from nco2_ros.maps.orchard import orchard_map, orchard_sites
+from nco2_ros.ros.tools.bags import wait_until
 from nco2_ros.ros.outputs import occupancy_grid_message
-from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
+from nco2_ros.ros.qos import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
 
 SETTINGS = GridSettings(robot_radius=0.3)
 HEADLAND = 5.0
@@ -108,14 +111,14 @@ def field_library(count=2000, seconds=3.0):
     import resource
 
     from nco2_ros import FirstOf, MaxIterations, MaxRuntime, solve, SolveParams
-    from nco2_ros.grid import map_instance
+    from nco2_ros.maps.instance import map_instance
 
     occupancy_map, sites = field(100.0, 100.0, count)
     targets = np.vstack([sites, [DEPOT]])
     points = np.vstack([ROBOT, targets])
     rewards = np.concatenate([[0.0], np.random.default_rng(3).uniform(0.2, 1.0, count), [0.0]])
     grid = DrivableGrid(occupancy_map, SETTINGS)
-    grid_module.warm_up()
+    warm_up()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     tick = time.perf_counter()
     bounded = GeodesicCache().geodesics(grid, ROBOT, targets)
@@ -126,7 +129,7 @@ def field_library(count=2000, seconds=3.0):
     through = bounded.via >= 0
     ratio = bounded.distances[through] / whole.distances[through]
     print(f'{count} sites on a 100 x 100 m orchard at 0.1 m ({grid.num_nodes} lattice nodes): '
-          f'bounded fields + {grid_module.HUBS} hubs {t_bounded:.2f} s, every field whole '
+          f'bounded fields + {HUBS} hubs {t_bounded:.2f} s, every field whole '
           f'{t_whole:.2f} s (peak RSS {rss:.2f} GB before, '
           f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20:.2f} GB after both)')
     print(f'  pairs read from a field: {1 - through.mean():.1%} (the geodesic); through a hub: '

@@ -11,7 +11,7 @@ their failure is computed exactly; more samples restore compliance.
 from pathlib import Path
 
 from nco2_ros import MaxRuntime, solve, SolveParams
-from nco2_ros.generate import random_problem
+from nco2_ros.instances.generate import random_problem
 
 GRAPHS = 6
 P_F = 0.1

@@ -30,13 +30,14 @@ import torch
 from tqdm import tqdm
 
 from nco2_ros import SolveParams
-from nco2_ros.generate import random_problem
-from nco2_ros.mission import mission_case, MissionSettings, summarize
-from nco2_ros.parallel import (add_arguments, append_record, map_cases, parse_args,
-                               read_records)
-from nco2_ros.ros.field_demo import field_problem, orchard
-from nco2_ros.stop import MaxIterations
-from nco2_ros.tsplib import benchmark_rewards, read_tsplib
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.simulate import mission_case, summarize
+from nco2_ros.mission.parallel import (add_arguments, append_record, map_cases, parse_args,
+                                       read_records)
+from nco2_ros.ros.tools.field_demo import field_problem, orchard
+from nco2_ros.core.stop import MaxIterations
+from nco2_ros.instances.tsplib import benchmark_rewards, read_tsplib
 
 SHARED = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'tsplib'
 OUT = Path(__file__).resolve().parent / 'results' / 'missions'
@@ -109,7 +110,7 @@ def main() -> int:
     settings_of = {unit: MissionSettings(params=SolveParams(method=unit[2]),
                                          stop=MaxIterations(1),
                                          estimate_noise=args.estimate_noise,
-                                         fuse_estimates=args.fuse, risk_margin=unit[3])
+                                         fuse_energy=args.fuse, risk_margin=unit[3])
                    for unit in todo}
     # Every row's missions in one stream of cases: the workers never wait for a row to end.
     outcomes = map_cases(mission_case, [(problems[unit[0]], unit[1], args.seed, settings, m)

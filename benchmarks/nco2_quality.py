@@ -21,9 +21,9 @@ from tqdm import tqdm
 import yaml
 
 from nco2_ros import read_tsplib, solve, SolveParams
-from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
-from nco2_ros.model import PAPER_WEIGHTS
-from nco2_ros.tsplib import benchmark_rewards
+from nco2_ros.instances.datasets import EVALUATION_DATASETS, load_dataset
+from nco2_ros.heatmap.network import PAPER_WEIGHTS
+from nco2_ros.instances.tsplib import benchmark_rewards
 
 REPO = Path(__file__).resolve().parents[1]
 TSPLIB = REPO.parent / 'shared' / 'data' / 'tsplib'

@@ -26,9 +26,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from planner_process import Bench, percentiles, TIMEOUT
 
-from nco2_ros.ros.bags import wait_until
+from nco2_ros.ros.tools.bags import wait_until
 from nco2_ros.ros.outputs import status_values
-from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS
+from nco2_ros.ros.qos import BUDGET_QOS, LATCHED, POSE_QOS
 
 
 def main() -> int:

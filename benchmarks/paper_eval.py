@@ -44,14 +44,14 @@ from tqdm import tqdm
 import yaml
 
 from nco2_ros import MaxIterations, MaxRuntime, read_tsplib, solve, SolveParams
-from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
-from nco2_ros.model import load_model, PAPER_WEIGHTS
-from nco2_ros.parallel import add_arguments, map_cases, parse_args
-from nco2_ros.plotting import draw_path, plt
-from nco2_ros.risk import failure_probability
-from nco2_ros.search import active_search, BestFeasible
-from nco2_ros.tsplib import benchmark_rewards
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.instances.datasets import EVALUATION_DATASETS, load_dataset
+from nco2_ros.heatmap.network import load_model, PAPER_WEIGHTS
+from nco2_ros.mission.parallel import add_arguments, map_cases, parse_args
+from nco2_ros.cli.plotting import draw_path, plt
+from nco2_ros.core.risk import failure_probability
+from nco2_ros.heatmap.active_search import active_search, BestFeasible
+from nco2_ros.instances.tsplib import benchmark_rewards
+from nco2_ros.heatmap.walk import construct, ProblemBatch
 
 REPO = Path(__file__).resolve().parents[1]
 TSPLIB = REPO.parent / 'shared' / 'data' / 'tsplib'
@@ -101,7 +101,7 @@ def solve_record(case) -> dict:
     problem, method, seed, args, nco2_time = case
     if method == 'nco2':
         iterations = args.as_iters or PAPER['instances'][problem.name]['as_iterations']
-        params, stop = SolveParams(active_search_iterations=iterations,
+        params, stop = SolveParams(method='nco2', active_search_iterations=iterations,
                                    model_path=args.model), None
     elif method in ('milp', 'milp_cold'):
         params = SolveParams(method='milp', milp_samples=args.milp_samples,

@@ -17,9 +17,9 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from nco2_ros.ros.bags import Received, Recorder
+from nco2_ros.ros.tools.bags import Received, Recorder
 from nco2_ros.ros.outputs import status_values
-from nco2_ros.ros.planner import LATCHED, STATUS_QOS
+from nco2_ros.ros.qos import LATCHED, STATUS_QOS
 
 TIMEOUT = 60.0
 

@@ -29,11 +29,11 @@ from tqdm import tqdm
 import yaml
 
 from nco2_ros import MaxRuntime, read_tsplib, solve, SolveParams
-from nco2_ros.generate import random_problem
-from nco2_ros.problem import Problem
-from nco2_ros.risk import failure_probability
-from nco2_ros.solve import warm_up
-from nco2_ros.tsplib import benchmark_rewards
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.core.problem import Problem
+from nco2_ros.core.risk import failure_probability
+from nco2_ros.solver.solve import warm_up
+from nco2_ros.instances.tsplib import benchmark_rewards
 
 REPO = Path(__file__).resolve().parents[1]
 TSPLIB = REPO.parent / 'shared' / 'data' / 'tsplib'

@@ -30,16 +30,17 @@ import torch
 from tqdm import tqdm
 
 from nco2_ros import SolveParams
-from nco2_ros.generate import random_problem
-from nco2_ros.mission import mission_case, MissionSettings, summarize
-from nco2_ros.parallel import (add_arguments, append_record, map_cases, parse_args,
-                               read_records)
-from nco2_ros.stop import MaxIterations
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.simulate import mission_case, summarize
+from nco2_ros.mission.parallel import (add_arguments, append_record, map_cases, parse_args,
+                                       read_records)
+from nco2_ros.core.stop import MaxIterations
 
 SEED = 7700
 OUT = Path(__file__).resolve().parent / 'results' / 'small_missions'
 P_F = 0.1
-# label -> (policy, max_allowance, risk_margin); plan-once plans at P_f itself.
+# label -> (policy, max_plan_risk, risk_margin); plan-once plans at P_f itself.
 POLICIES = {'plan-once': ('plan-once', 0.0, 0.0),
             'risk-budget': ('risk-budget', 0.0, 0.1),
             'risk-budget, max_plan_risk 1': ('risk-budget', 1.0, 0.1),
@@ -85,7 +86,7 @@ def main() -> int:
     # Every row's missions in one stream: the workers never wait for a row to end.
     outcomes = map_cases(mission_case, [
         (problems[n, b], POLICIES[label][0], args.seed,
-         dataclasses.replace(base, max_allowance=POLICIES[label][1],
+         dataclasses.replace(base, max_plan_risk=POLICIES[label][1],
                              risk_margin=POLICIES[label][2]), m)
         for n, b, label in todo for m in range(args.missions)], args.workers, args.ray)
     for n, budget, label in tqdm(todo, desc='rows'):

@@ -19,8 +19,8 @@ import torch
 from tqdm import tqdm
 
 from nco2_ros import MaxRuntime, solve, SolveParams
-from nco2_ros.generate import random_problem
-from nco2_ros.solve import warm_up
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.solver.solve import warm_up
 
 SEED = 7000
 

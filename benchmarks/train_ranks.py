@@ -27,7 +27,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'train.yaml'
 
 def wall_time(ranks: int, steps: int, out: Path, device: str) -> float:
     command = [sys.executable, '-m', 'torch.distributed.run', '--standalone',
-               f'--nproc-per-node={ranks}', '-m', 'nco2_ros.train_cli', '--config', str(CONFIG),
+               f'--nproc-per-node={ranks}', '-m', 'nco2_ros.cli.train', '--config', str(CONFIG),
                '--seed', '0', '--epochs', '1', '--steps-per-epoch', str(steps), '--out',
                str(out), '--device', device]
     began = time.perf_counter()

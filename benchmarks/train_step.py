@@ -19,10 +19,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nco2_ros.generate import random_problems
-from nco2_ros.losses import objective_loss
-from nco2_ros.model import features, load_model
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.instances.generate import random_problems
+from nco2_ros.heatmap.losses import objective_loss
+from nco2_ros.heatmap.network import features, load_model
+from nco2_ros.heatmap.walk import construct, ProblemBatch
 
 
 def main() -> int:

@@ -16,8 +16,8 @@ import time
 import torch
 from tqdm import tqdm
 
-from nco2_ros.tsplib import benchmark_rewards, read_tsplib
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.instances.tsplib import benchmark_rewards, read_tsplib
+from nco2_ros.heatmap.walk import construct, ProblemBatch
 
 TSPLIB = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'tsplib'
 # instance: (paper budget, the authors' implementation on this machine [ms], target [ms])

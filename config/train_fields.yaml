@@ -1,5 +1,5 @@
 # Fine-tuning the paper's model (nco2_pop.pt, uniform graphs, N = 50) on field-like layouts
-# (issue 12): the same objective on a mix of families (nco2_ros.generate: uniform, clustered
+# (issue 12): the same objective on a mix of families (nco2_ros.instances.generate: uniform, clustered
 # patches, orchard/vineyard rows) and sizes, starting from the shipped weights.
 #   nco2-train --config config/train_fields.yaml --seed 11 --out runs/fields --threads 1
 # (the shipped nco2_ros/weights/nco2_fields.pt: 40 epochs, 2,047 s on one CPU thread)

@@ -1,6 +1,6 @@
 # Training on field-like layouts (issue 12): the paper's objective and model on a mix of
-# families (nco2_ros.generate: uniform, clustered patches, orchard/vineyard rows) and sizes.
-# Data-parallel: torchrun --standalone --nproc-per-node K -m nco2_ros.train_cli --config this
+# families (nco2_ros.instances.generate: uniform, clustered patches, orchard/vineyard rows) and sizes.
+# Data-parallel: torchrun --standalone --nproc-per-node K -m nco2_ros.cli.train --config this
 objective: reinforce_pop
 family: mixed
 sizes: [20, 50, 100]         # one size per step, drawn uniformly

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import torch
 
-from nco2_ros.problem import Problem
-from nco2_ros.walk import ProblemBatch
+from nco2_ros.core.problem import Problem
+from nco2_ros.heatmap.walk import ProblemBatch
 
 
 def simple_paths(problem: Problem):

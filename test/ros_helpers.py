@@ -33,9 +33,10 @@ import torch
 from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros import failure_probability, Problem, ShiftedExponentialCost
-from nco2_ros.ros.bags import BagMessage, Recorder, Replayer, wait_until
+from nco2_ros.ros.tools.bags import BagMessage, Recorder, Replayer, wait_until
 from nco2_ros.ros.outputs import status_values
-from nco2_ros.ros.planner import LATCHED, PlannerNode, STATUS_QOS
+from nco2_ros.ros.planner import PlannerNode
+from nco2_ros.ros.qos import LATCHED, STATUS_QOS
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / 'test' / 'data'

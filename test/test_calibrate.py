@@ -10,10 +10,10 @@ from sensor_msgs.msg import BatteryState
 from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros.energy import EnergyModel
-from nco2_ros.ros.bags import BagMessage, write_bag
+from nco2_ros.ros.tools.bags import BagMessage, write_bag
 from nco2_ros.energy.legs import Leg, Stay
-from nco2_ros.ros.calibrate import bag_legs, main
-from nco2_ros.ros.planner import BATTERY_QOS, POSE_QOS, SITES_QOS
+from nco2_ros.ros.tools.calibrate import bag_legs, main
+from nco2_ros.ros.qos import BATTERY_QOS, POSE_QOS, SITES_QOS
 
 TRUE_RATE = 1.3  # Wh/m, against a configured 1.0
 CAPACITY = 500.0  # Wh: the gauge publishes a percentage, quantized to 0.1 % of this
@@ -83,7 +83,7 @@ def test_a_bag_with_a_known_rate_is_fitted_and_written_as_a_calibration_file(
 
 
 def test_readings_along_a_leg_count_once(tmp_path):
-    from nco2_ros.ros.bags import read_bag
+    from nco2_ros.ros.tools.bags import read_bag
 
     observed = bag_legs(read_bag(field_bag(tmp_path / 'mission', sites=3)), CAPACITY)
     legs = [leg for leg in observed if isinstance(leg, Leg)]

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from nco2_ros import cli
-from nco2_ros.cli import main
+from nco2_ros.cli import solve as cli
+from nco2_ros.cli.solve import main
 
 
 @pytest.fixture(autouse=True)
@@ -133,7 +133,7 @@ def test_installed_console_script(tsplib_dir):
 
 
 def write_map_case(folder):
-    from nco2_ros.generate import orchard_map, orchard_sites
+    from nco2_ros.maps.orchard import orchard_map, orchard_sites
 
     occupancy_map, alleys = orchard_map(30.0, 24.0, 0.1, 4.0, 0.6, 3.0)
     map_file = occupancy_map.save(folder / 'orchard.yaml')

@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from nco2_ros.costs import MixtureCost, ShiftedExponentialCost
+from nco2_ros.core.costs import MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog, Stay
-from nco2_ros.generate import random_problem
-from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.solve import SolveParams
-from nco2_ros.stop import MaxIterations
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.simulate import simulate
+from nco2_ros.solver.solve import SolveParams
+from nco2_ros.core.stop import MaxIterations
 
 
 def drive(model, rate, kappa, legs, rng):
@@ -137,7 +138,7 @@ def test_missions_in_a_wrong_world_fail_more_and_learning_is_reproducible():
     costly = simulate(problem, 'plan-once', 60, seed=2, settings=worse)
     assert costly.failures > plain.failures
     learning = MissionSettings(params=params, stop=MaxIterations(1), true_energy_scale=1.3,
-                               learn_energy=True)
+                               learn_energy_model=True)
     first = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
     again = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
     assert first.outcomes == again.outcomes

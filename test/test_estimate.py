@@ -1,10 +1,10 @@
-"""Fusing energy readings with the distance driven (nco2_ros.estimate)."""
+"""Fusing energy readings with the distance driven (nco2_ros.energy.fusion)."""
 
 import numpy as np
 import pytest
 
-from nco2_ros.costs import ShiftedExponentialCost
-from nco2_ros.estimate import EnergyBelief, EnergyFilter, normal_quantiles
+from nco2_ros.core.costs import ShiftedExponentialCost
+from nco2_ros.energy.fusion import EnergyBelief, EnergyFilter, normal_quantiles
 
 MODEL = ShiftedExponentialCost(0.5)
 

@@ -5,14 +5,15 @@ import pytest
 from test_cli import write_tsp
 from test_team import field
 
-from nco2_ros.fleet_mission import FleetSettings, run_fleet_mission, simulate_fleet
-from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.mission_cli import main as mission_main
-from nco2_ros.solve import SolveParams
-from nco2_ros.stop import MaxIterations
+from nco2_ros.mission.fleet import FleetSettings, run_fleet_mission, simulate_fleet
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.simulate import simulate
+from nco2_ros.cli.mission import main as mission_main
+from nco2_ros.solver.solve import SolveParams
+from nco2_ros.core.stop import MaxIterations
 
 FAST = FleetSettings(MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1),
-                                     learn_energy=False), first_plan_seconds=0.2)
+                                     learn_energy_model=False), first_plan_seconds=0.2)
 
 
 @pytest.mark.parametrize('policy', ['independent', 'joint'])
@@ -45,7 +46,7 @@ def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
                          '--missions', '3', '--method', 'local', '--json'])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and set(out['policies']) == {'independent', 'joint'}
-    assert out['true_energy_scale'] == 1.0 and out['learn_energy']  # the world it drove
+    assert out['true_energy_scale'] == 1.0 and out['learn_energy_model']  # the world it drove
     assert all(p['sites_visited_twice'] == 0 and len(p['failure_rates']) == 2
                for p in out['policies'].values())
     code = mission_main(['--tsplib', str(tsp), '--robots', '2', '--budget', '100',
@@ -54,7 +55,7 @@ def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
 
 
 @pytest.mark.parametrize('world', [
-    {'true_energy_scale': 1.3, 'learn_energy': True},
+    {'true_energy_scale': 1.3, 'learn_energy_model': True},
     {'true_kappa': 0.2, 'gauge_every': 0.25, 'gauge_quantum': 0.01, 'gauge_noise': 0.02},
     {'estimate_noise': 0.05, 'estimate_persistence': 0.5},
 ])

@@ -4,10 +4,15 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, solve, SolveParams
-from nco2_ros.generate import orchard_map, orchard_sites
-import nco2_ros.grid as grid_module
-from nco2_ros.grid import (densify, DrivableGrid, GeodesicCache, geodesics, GridSettings,
-                           map_instance, MapError, Moved, OccupancyMap, polyline_length)
+import nco2_ros.maps.cache as cache_module
+from nco2_ros.maps.cache import GeodesicCache
+from nco2_ros.maps.geodesics import geodesics, source_fields
+import nco2_ros.maps.grid as grid_module
+from nco2_ros.maps.grid import DrivableGrid, GridSettings
+from nco2_ros.maps.instance import map_instance, Moved
+from nco2_ros.maps.occupancy import MapError, OccupancyMap
+from nco2_ros.maps.orchard import orchard_map, orchard_sites
+from nco2_ros.maps.polylines import densify, polyline_length
 
 SETTINGS = GridSettings(robot_radius=0.3)
 
@@ -286,8 +291,8 @@ def test_a_bounded_field_is_the_whole_field_within_its_reach(field_of_sites):
     occupancy_map, points = field_of_sites
     grid = DrivableGrid(occupancy_map, SETTINGS)
     joints = [grid.join(p) for p in points[1:6]]
-    whole = grid.fields(joints)
-    bounded = grid.fields(joints, np.full(len(joints), 6.0))
+    whole = source_fields(grid, joints)
+    bounded = source_fields(grid, joints, np.full(len(joints), 6.0))
     for full, near in zip(whole, bounded):
         inside = np.flatnonzero(full.distance <= 6.0)
         assert np.array_equal(near.nodes, inside) and near.reach == 6.0
@@ -300,11 +305,11 @@ def test_large_site_sets_get_neighbour_fields_and_hubs(field_of_sites, monkeypat
     occupancy_map, points = field_of_sites
     grid = DrivableGrid(occupancy_map, SETTINGS)
     exact = geodesics(grid, points)  # every field whole
-    monkeypatch.setattr(grid_module, 'DENSE_FIELDS', 20)
+    monkeypatch.setattr(cache_module, 'DENSE_FIELDS', 20)
     cache = GeodesicCache()
     found = cache.geodesics(grid, points[0], points[1:])
     bounded = [f for f in found.fields if f is not None and f.nodes is not None]
-    assert len(found.hubs) == grid_module.HUBS + 1 and len(bounded) == len(points) - 10
+    assert len(found.hubs) == cache_module.HUBS + 1 and len(bounded) == len(points) - 10
     d, e = found.distances, exact.distances
     assert not d.flags.writeable and np.array_equal(d, d.T)
     through = found.via >= 0

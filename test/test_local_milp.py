@@ -8,11 +8,11 @@ from reference import brute_force_optimum
 import torch
 
 from nco2_ros import MaxIterations, MaxRuntime, Problem, solve, SolveParams
-from nco2_ros.costs import CostModel
-from nco2_ros.generate import random_problem
-from nco2_ros import local_search as local_search_module
-from nco2_ros.local_search import _Chain, _next_chain, local_search, LocalSearchParams
-from nco2_ros.milp import MilpParams, solve_milp
+from nco2_ros.core.costs import CostModel
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.search import local_search as local_search_module
+from nco2_ros.search.local_search import SearchChain, next_chain, local_search, LocalSearchParams
+from nco2_ros.search.milp import MilpParams, solve_milp
 from test_risk import UniformCost
 
 LOCAL = SolveParams(method='local')
@@ -152,13 +152,13 @@ def test_the_moment_proxy_screens_as_well_as_cost_samples(cost_model):
 
 def test_auto_screening_samples_small_graphs_only(monkeypatch):
     seen = []
-    original = local_search_module._Checker.__init__
+    original = local_search_module.PathChecker.__init__
 
     def spy(self, problem, params, generator, deadline):
         seen.append(params.screen)
         original(self, problem, params, generator, deadline)
 
-    monkeypatch.setattr(local_search_module._Checker, '__init__', spy)
+    monkeypatch.setattr(local_search_module.PathChecker, '__init__', spy)
     for n in (30, 250):
         local_search(random_problem(n, seed=1, budget=2.0, p_f=0.1))
     assert seen == ['samples', 'proxy']
@@ -198,15 +198,15 @@ def test_the_trailing_chain_gets_a_quarter_of_the_descents():
     rich, poor = [0, 1, 2, 3, 9], [0, 1, 9]  # rewards: rich collects more
     assert problem.path_reward(rich) > problem.path_reward(poor)
     picks = []
-    chains = [_Chain(poor), _Chain(rich)]
+    chains = [SearchChain(poor), SearchChain(rich)]
     for _ in range(40):
-        chain = _next_chain(chains, problem)
+        chain = next_chain(chains, problem)
         chain.descents += 1
         picks.append(chain.best is rich)
     assert sum(picks) == 30  # the leader three of every four, from whichever position
     # On equal rewards the given start (the first chain) leads.
-    tied = [_Chain(poor), _Chain(list(poor))]
-    assert _next_chain(tied, problem) is tied[0]
+    tied = [SearchChain(poor), SearchChain(list(poor))]
+    assert next_chain(tied, problem) is tied[0]
 
 
 def test_nearest_neighbours_agree_with_and_without_coordinates():
@@ -231,18 +231,18 @@ def test_large_graphs_insert_near_the_path_and_stay_within_pf():
 
 
 def test_two_opt_on_near_neighbours_undoes_a_crossing():
-    from nco2_ros.insertion import greedy_insertion
-    from nco2_ros.local_search import _Checker, _two_opt
-    from nco2_ros.stop import Deadline
+    from nco2_ros.search.insertion import greedy_insertion
+    from nco2_ros.search.local_search import PathChecker, two_opt
+    from nco2_ros.core.stop import Deadline
 
     problem = random_problem(700, seed=7, budget=6.0, p_f=0.1)
     path, _ = greedy_insertion(problem, torch.Generator())
     path = list(path)
     crossed = path[:5] + path[5:15][::-1] + path[15:]  # two long edges: a crossing
-    checker = _Checker(problem, LocalSearchParams(screen='proxy'), torch.Generator(),
-                       Deadline())
+    checker = PathChecker(problem, LocalSearchParams(screen='proxy'), torch.Generator(),
+                          Deadline())
     assert checker.nearest is not None
-    shortened = _two_opt(crossed, checker)
+    shortened = two_opt(crossed, checker)
     assert sorted(shortened) == sorted(crossed)
     length = lambda p: problem.path_distances(p).sum()  # noqa: E731
     assert length(shortened) <= length(path) + 1e-9 < length(crossed)

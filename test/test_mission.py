@@ -7,15 +7,18 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
-from nco2_ros.mission import (_decide, _Estimate, _residual_problem, MissionSettings,
-                              parse_policy, simulate, World)
-from nco2_ros.mission_cli import main
-from nco2_ros.policy import RiskLedger
-from nco2_ros.stop import MaxIterations
+from nco2_ros.mission.decide import decide, residual_problem
+from nco2_ros.mission.settings import MissionSettings, parse_policy
+from nco2_ros.mission.simulate import simulate
+from nco2_ros.mission.world import Estimate, World
+from nco2_ros.cli.mission import main
+from nco2_ros.mission.ledger import RiskLedger
+from nco2_ros.core.stop import MaxIterations
 
 # The policies under a model that is right: no learning, no cap (the defaults guard against a
 # wrong model, test_energy.py).
-LOCAL = MissionSettings(params=SolveParams(method='local'), learn_energy=False, max_allowance=1.0)
+LOCAL = MissionSettings(params=SolveParams(method='local'), learn_energy_model=False,
+                        max_plan_risk=1.0)
 
 
 def small_problem(seed=0, n=12, budget=2.2, p_f=0.1):
@@ -69,7 +72,7 @@ def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief()
     def readings(**fields):
         settings = MissionSettings(estimate_noise=0.05, **fields)
         world = World(problem, 3, 0, settings)
-        estimate = _Estimate(problem, world, settings)
+        estimate = Estimate(problem, world, settings)
         first = estimate.residual(0.0, 0, problem.cost_model)
         estimate.legs.append(0.3)
         return world, first, estimate.residual(0.3, 1, problem.cost_model)
@@ -83,7 +86,7 @@ def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief()
     np.testing.assert_array_equal(new_first, first)
     assert new_second.mean() / (world.budget - 0.3) != pytest.approx(
         first.mean() / world.budget, rel=3e-2)
-    _, fused_first, fused_second = readings(fuse_estimates=True)
+    _, fused_first, fused_second = readings(fuse_energy=True)
     np.testing.assert_array_equal(fused_first, first)  # nothing to fuse the first with
     assert fused_second.std() < 0.9 * new_second.std()
     assert fused_second.mean() != pytest.approx(new_second.mean())
@@ -127,7 +130,8 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
 def test_missions_in_parallel_are_the_serial_ones():
     problem = small_problem(seed=3, n=12, budget=2.0, p_f=0.1)
     settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
-                               stop=MaxIterations(1), true_energy_scale=1.1, learn_energy=True)
+                               stop=MaxIterations(1), true_energy_scale=1.1,
+                               learn_energy_model=True)
     serial = simulate(problem, 'risk-budget', 6, seed=5, settings=settings)
     parallel = simulate(problem, 'risk-budget', 6, seed=5, settings=settings, workers=2)
     assert parallel.outcomes == serial.outcomes
@@ -154,9 +158,9 @@ def test_cli_missions_in_parallel_are_the_serial_ones(capsys, tsplib_dir, tmp_pa
 def test_a_perfect_gauge_is_the_exact_residual_and_a_real_one_repeats():
     problem = small_problem(seed=2, n=12, budget=2.0, p_f=0.1)
     params = SolveParams(method='baseline', num_rollouts=20)
-    exact = MissionSettings(params=params, stop=MaxIterations(1), learn_energy=True,
+    exact = MissionSettings(params=params, stop=MaxIterations(1), learn_energy_model=True,
                             true_energy_scale=1.2)
-    perfect = dataclasses.replace(exact, gauge_every=0.05, gauge_uncertainty=0.0)
+    perfect = dataclasses.replace(exact, gauge_every=0.05, energy_uncertainty=0.0)
     assert (simulate(problem, 'plan-once', 6, seed=4, settings=perfect).outcomes
             == simulate(problem, 'plan-once', 6, seed=4, settings=exact).outcomes)
     # As the node, a policy that replans decides on every reading, also on the way.
@@ -164,7 +168,7 @@ def test_a_perfect_gauge_is_the_exact_residual_and_a_real_one_repeats():
     at_stops = simulate(problem, 'risk-budget', 6, seed=4, settings=exact).outcomes
     assert all(o.decisions > 2 * s.decisions for o, s in zip(on_readings, at_stops))
     real = dataclasses.replace(perfect, gauge_quantum=0.01, gauge_noise=0.02,
-                               gauge_uncertainty=0.05)
+                               energy_uncertainty=0.05)
     first = simulate(problem, 'risk-budget', 6, seed=4, settings=real)
     assert first.outcomes == simulate(problem, 'risk-budget', 6, seed=4, settings=real).outcomes
     with pytest.raises(ValueError, match='gauge_quantum'):
@@ -188,7 +192,7 @@ def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
     assert main([*common, '--learn-energy', '--policy', 'risk-budget', '--missions', '3',
                  '--gauge-every', '20', '--gauge-quantum', '0.01', '--gauge-noise', '0.01']) == 0
     gauged = json.loads(capsys.readouterr().out)
-    assert gauged['learn_energy'] is True and gauged['gauge_quantum'] == 0.01
+    assert gauged['learn_energy_model'] is True and gauged['gauge_quantum'] == 0.01
 
 
 @pytest.mark.parametrize('extra, message', [
@@ -243,7 +247,7 @@ def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
     problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
     params = SolveParams(method='baseline', num_rollouts=30)
     blind = MissionSettings(params=params, stop=MaxIterations(1), true_site_energy=0.15,
-                            learn_energy=False)
+                            learn_energy_model=False)
     told = dataclasses.replace(blind, site_energy=0.15)
     once_blind = simulate(problem, 'plan-once', 60, seed=3, settings=blind)
     once_told = simulate(problem, 'plan-once', 60, seed=3, settings=told)
@@ -254,7 +258,7 @@ def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
     # they cost stays within it, and so does a mission that learns it from the stays.
     assert once_blind.failure_rate > 4 * problem.p_f
     assert once_told.failure_wilson_lo <= problem.p_f
-    learning = dataclasses.replace(blind, learn_energy=True)
+    learning = dataclasses.replace(blind, learn_energy_model=True)
     assert simulate(problem, 'risk-budget', 60, seed=3,
                     settings=learning).failure_wilson_lo <= problem.p_f
     with pytest.raises(ValueError, match='true_site_energy'):
@@ -265,8 +269,8 @@ def test_a_decision_on_the_way_to_a_stop_plans_through_it_once_and_pays_its_visi
     problem = small_problem(seed=4)
     here, stop, visit = problem.start, 5, 0.1
     budget = np.array([1.0, 1.5])
-    vertices, residual = _residual_problem(problem, here, [here], budget, problem.cost_model,
-                                           (stop, 0.2), visit)
+    vertices, residual = residual_problem(problem, here, [here], budget, problem.cost_model,
+                                          (stop, 0.2), visit)
     # The stop is where the robot's vertex leads, not a site it could collect again later.
     assert stop not in vertices and vertices[0] == here
     assert residual.distances[0, 1] == pytest.approx(0.2 + problem.distances[stop,
@@ -274,13 +278,38 @@ def test_a_decision_on_the_way_to_a_stop_plans_through_it_once_and_pays_its_visi
     assert np.allclose(residual.budget, budget - visit)
     settings = MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1))
     for plan in ([here, stop, problem.goal], [here, stop, 3, 7, problem.goal]):
-        path, failure = _decide(problem, here, [here], plan, budget, None, 0, settings,
-                                problem.cost_model, visit, (stop, 0.2))
+        path, failure = decide(problem, settings, here=here, visited=[here], plan=plan,
+                               budget=budget, ledger=None, seed=0,
+                               cost_model=problem.cost_model, visit=visit, approach=(stop, 0.2))
         assert path[:2] == [here, stop] and path.count(stop) == 1 and 0.0 <= failure <= 1.0
     # risk-budget: the followed rest is measured from the robot on its way, stop and all.
     ledger = RiskLedger()
-    plan, _ = _decide(problem, here, [here], [], budget, ledger, 0, settings,
-                      problem.cost_model, visit)
-    path, _ = _decide(problem, here, [here], plan, budget, ledger, 1, settings,
-                      problem.cost_model, visit, (plan[1], 0.1))
+    plan, _ = decide(problem, settings, here=here, visited=[here], plan=[], budget=budget,
+                     ledger=ledger, seed=0, cost_model=problem.cost_model, visit=visit)
+    path, _ = decide(problem, settings, here=here, visited=[here], plan=plan, budget=budget,
+                     ledger=ledger, seed=1, cost_model=problem.cost_model, visit=visit,
+                     approach=(plan[1], 0.1))
     assert path[1] == plan[1] and path.count(plan[1]) == 1
+
+
+def test_the_simulator_plans_with_the_nodes_method_and_a_seed_repeats(capsys, tmp_path):
+    rng = np.random.default_rng(3)
+    points = rng.random((14, 2)) * 100.0
+    tsp = tmp_path / 'field14.tsp'
+    tsp.write_text('NAME : field14\nTYPE : TSP\nDIMENSION : 14\nEDGE_WEIGHT_TYPE : EUC_2D\n'
+                   'NODE_COORD_SECTION\n'
+                   + ''.join(f'{i + 1} {x:.3f} {y:.3f}\n' for i, (x, y) in enumerate(points))
+                   + 'EOF\n')
+    common = ['--tsplib', str(tsp), '--budget', '150', '--missions', '3', '--policy',
+              'risk-budget', '--json']
+    runs = []
+    for _ in range(2):
+        assert main(common) == 0  # guided, the node's method, by default
+        runs.append(json.loads(capsys.readouterr().out))
+    assert runs[0]['method'] == 'guided' and runs[0]['iterations'] == 1
+    for run in runs:
+        for row in run['policies'].values():
+            del row['decision_time_mean'], row['decision_time_p95']  # clocks, not outcomes
+    assert runs[1] == runs[0]
+    assert main([*common, '--iterations', '0']) == 2
+    assert '--iterations must be >= 1' in capsys.readouterr().err

@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from nco2_ros.generate import random_problems
-from nco2_ros.losses import objective_loss, population_loss, reinforce_baseline_loss
-from nco2_ros.model import (DEFAULT_WEIGHTS, features, HeatmapModel, initialize, load_model,
-                            ModelConfig, PAPER_WEIGHTS, save_model)
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.instances.generate import random_problems
+from nco2_ros.heatmap.losses import objective_loss, population_loss, reinforce_baseline_loss
+from nco2_ros.heatmap.network import (DEFAULT_WEIGHTS, features, HeatmapModel, initialize,
+                                      load_model, ModelConfig, PAPER_WEIGHTS, save_model)
+from nco2_ros.heatmap.walk import construct, ProblemBatch
 
 
 def generator(seed=0):

@@ -10,11 +10,11 @@ from ros_helpers import REPO, ros_environment, WAIT
 import torch
 
 from nco2_ros import ShiftedExponentialCost
-from nco2_ros.grid import DrivableGrid, GridSettings
-from nco2_ros.ros.bags import read_bag
+from nco2_ros.maps.grid import DrivableGrid, GridSettings
+from nco2_ros.ros.tools.bags import read_bag
 from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
-from nco2_ros.ros.field_demo import (orchard, PARAMETERS, plot_field, POSE_PERIOD, scenario,
-                                     UPDATE_PERIOD)
+from nco2_ros.ros.tools.field_demo import (orchard, PARAMETERS, plot_field, POSE_PERIOD, scenario,
+                                           UPDATE_PERIOD)
 from nco2_ros.ros.outputs import status_values
 
 
@@ -63,7 +63,7 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     env = ros_environment(tmp_path / 'log')
     out = tmp_path / 'field'
     completed = subprocess.run(
-        [sys.executable, '-m', 'nco2_ros.ros.field_demo', '--out', str(out), '--rate', '40',
+        [sys.executable, '-m', 'nco2_ros.ros.tools.field_demo', '--out', str(out), '--rate', '40',
          '--method', 'baseline', '--missions', '3'], cwd=REPO, env=env, capture_output=True,
         text=True, timeout=10 * WAIT)
     assert completed.returncode == 0, completed.stdout + completed.stderr

@@ -9,9 +9,9 @@ from ros_helpers import statuses, WAIT
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
-from nco2_ros.ros.bags import wait_until
+from nco2_ros.ros.tools.bags import wait_until
 from nco2_ros.ros.fleet import FleetClaims
-from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS
+from nco2_ros.ros.qos import BUDGET_QOS, LATCHED, POSE_QOS
 
 ROBOTS = ('r0', 'r1', 'r2')
 PARAMETERS = {'learn_energy_model': False, 'active_search_iterations': 0, 'p_f': 0.1,

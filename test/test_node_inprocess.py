@@ -14,10 +14,10 @@ from ros_helpers import (answers, DATA, make_bags, published_plans, replay_locks
                          statuses, Tracker, WAIT)
 from std_srvs.srv import Trigger
 
-from nco2_ros.costs import MixtureCost, ShiftedExponentialCost
-from nco2_ros.estimate import EnergyFilter, normal_quantiles
-from nco2_ros.model import HeatmapModel, ModelConfig, save_model
-from nco2_ros.ros.bags import read_bag, Replayer, wait_until
+from nco2_ros.core.costs import MixtureCost, ShiftedExponentialCost
+from nco2_ros.energy.fusion import EnergyFilter, normal_quantiles
+from nco2_ros.heatmap.network import HeatmapModel, ModelConfig, save_model
+from nco2_ros.ros.tools.bags import read_bag, Replayer, wait_until
 from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
 
 # The interface is checked against the configured cost model (learning: test_energy.py and
@@ -262,18 +262,18 @@ def test_fuse_energy_weighs_readings_with_the_distance_driven(graph):
     expected = EnergyFilter(ShiftedExponentialCost(0.5))  # in meters: energy / 2 Wh/m
     pose(0.0, 0.0)
     planner._on_budget_samples(reading(100.0))
-    np.testing.assert_allclose(planner._energy, reading(100.0).data)
+    np.testing.assert_allclose(planner._data.energy, reading(100.0).data)
     pose(3.0, 4.0)
     pose(6.0, 8.0)  # 10 m driven: 10 m of expected cost, 20 Wh
     planner._on_budget_samples(reading(84.0))
     expected.update(np.array(reading(100.0).data) / 2.0)
     fused = expected.update(np.array(reading(84.0).data) / 2.0, [10.0]) * 2.0
-    np.testing.assert_allclose(planner._energy, fused)
-    assert planner._energy.std() < np.std(reading(84.0).data)  # two readings, narrower
+    np.testing.assert_allclose(planner._data.energy, fused)
+    assert planner._data.energy.std() < np.std(reading(84.0).data)  # two readings, narrower
 
     assert planner.set_parameters([Parameter('learn_energy_model', value=True)])[0].successful
     planner._on_budget_samples(reading(80.0))
-    assert isinstance(planner._energy_filter.cost_model, MixtureCost)  # the predictive's
+    assert isinstance(planner._energy_input.filter.cost_model, MixtureCost)  # the predictive's
     assert planner.set_parameters([Parameter('fuse_energy', value=False)])[0].successful
     planner._on_budget_samples(reading(70.0))
-    np.testing.assert_allclose(planner._energy, reading(70.0).data)  # the reading alone
+    np.testing.assert_allclose(planner._data.energy, reading(70.0).data)  # the reading alone

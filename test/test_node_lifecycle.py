@@ -21,9 +21,9 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from nco2_ros.costs import ShiftedExponentialCost
-from nco2_ros.ros.bags import wait_until
-from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
+from nco2_ros.core.costs import ShiftedExponentialCost
+from nco2_ros.ros.tools.bags import wait_until
+from nco2_ros.ros.qos import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
 
 # The interface is checked against the configured cost model (learning: its own tests).
 FIRST_ONLY = {'active_search_iterations': 0, 'method': 'baseline', 'learn_energy_model': False}

@@ -14,11 +14,14 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros import Problem, ShiftedExponentialCost
-from nco2_ros.generate import orchard_map, orchard_sites
-from nco2_ros.grid import DrivableGrid, geodesics, GridSettings, OccupancyMap, polyline_length
-from nco2_ros.ros.bags import wait_until
+from nco2_ros.maps.geodesics import geodesics
+from nco2_ros.maps.grid import DrivableGrid, GridSettings
+from nco2_ros.maps.occupancy import OccupancyMap
+from nco2_ros.maps.orchard import orchard_map, orchard_sites
+from nco2_ros.maps.polylines import polyline_length
+from nco2_ros.ros.tools.bags import wait_until
 from nco2_ros.ros.outputs import occupancy_grid_message
-from nco2_ros.ros.planner import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
+from nco2_ros.ros.qos import BUDGET_QOS, LATCHED, POSE_QOS, SITES_QOS
 
 PARAMETERS = {'distance_source': 'map', 'robot_radius': 0.3, 'p_f': 0.1,
               'learn_energy_model': False, 'active_search_iterations': 0, 'method': 'baseline',
@@ -224,7 +227,7 @@ def test_a_map_triggered_plan_is_refined_after_a_slow_preparation(graph, orchard
     occupancy_map, sites = orchard
     field = Field(graph, {'active_search_iterations': 20, 'planning_time_limit': 0.5})
     planner = graph.planners[-1]
-    build = planner._geodesics.grid
+    build = planner._replanner.geodesics.grid
 
     def slow_grid(*args):  # a large map's grid and geodesics take longer than the limit
         time.sleep(1.0)
@@ -234,7 +237,7 @@ def test_a_map_triggered_plan_is_refined_after_a_slow_preparation(graph, orchard
     field.pose.publish(pose(*ROBOT))
     time.sleep(0.3)
     assert field.budget(60.0)['stage'] == 'refused'  # no map yet
-    planner._geodesics.grid = slow_grid
+    planner._replanner.geodesics.grid = slow_grid
     field.map.publish(grid_message(occupancy_map))
     assert wait_until(lambda: any(s['stage'] == 'refined' and s['trigger'] == 'map'
                                   for s in statuses(field.recorder)), WAIT)

@@ -14,7 +14,7 @@ from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from std_srvs.srv import Trigger
 
-from nco2_ros.ros.bags import read_bag, Replayer, wait_until
+from nco2_ros.ros.tools.bags import read_bag, Replayer, wait_until
 from nco2_ros.ros.params import PARAMETERS
 
 NAMESPACE = '/robot1'

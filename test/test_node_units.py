@@ -16,19 +16,19 @@ from visualization_msgs.msg import Marker
 import yaml
 
 from nco2_ros import Problem
-from nco2_ros.ros.bags import BagMessage, read_bag, write_bag
-from nco2_ros.estimate import energy_spread
-from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError,
-                                 MAX_BUDGET_SAMPLES, misstamped, pose_point, reward_from_text,
-                                 SiteTable, stale)
+from nco2_ros.ros.tools.bags import BagMessage, read_bag, write_bag
+from nco2_ros.energy.fusion import energy_spread
+from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError, MAX_BUDGET_SAMPLES,
+                                 misstamped, pose_point, reward_from_text, SiteTable, stale)
 from nco2_ros.ros.outputs import (ErrorCode, headings, MAX_LISTED, path_message, plan_markers,
                                   site_list, status_message, status_values, WARN)
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
-from nco2_ros.ros.planner import LATCHED, POSE_QOS
-from nco2_ros.generate import orchard_map, orchard_sites
-from nco2_ros.grid import GeodesicCache, OccupancyMap
-from nco2_ros.policy import RiskLedger, with_allowance
-from nco2_ros.ros.planning import (keep_rest, MissionRisk, plan_first, plan_refined,
+from nco2_ros.ros.qos import LATCHED, POSE_QOS
+from nco2_ros.maps.cache import GeodesicCache
+from nco2_ros.maps.occupancy import OccupancyMap
+from nco2_ros.maps.orchard import orchard_map, orchard_sites
+from nco2_ros.mission.ledger import RiskLedger, with_allowance
+from nco2_ros.ros.planning import (keep_rest, MissionRisk, Plan, plan_first, plan_refined,
                                    PlanRequest)
 
 
@@ -191,7 +191,7 @@ def test_nco2_falls_back_to_baseline_when_the_model_cannot_load(tmp_path):
 def test_nco2_falls_back_to_baseline_when_the_weights_are_not_finite(tmp_path):
     import torch
 
-    from nco2_ros.model import HeatmapModel, ModelConfig, save_model
+    from nco2_ros.heatmap.network import HeatmapModel, ModelConfig, save_model
 
     model = HeatmapModel(ModelConfig())
     with torch.no_grad():
@@ -436,3 +436,51 @@ def test_look_ahead_pays_the_next_stop_what_the_cap_would_drop_there():
             decide(point, 34.0 - 0.6 * point[0], frozenset([stops[0]]), rate=(1.05, 0.06))
             assert risk.ledger.transfer == 0.0 and risk.paid_at is None
     assert allowances['mission'] < allowances['look_ahead'] <= 0.1
+
+
+def test_the_node_and_the_simulator_make_the_same_mission_decisions():
+    # The same robot, sites, energy and planner: the node's path (PlanRequest, MissionRisk,
+    # keep_rest) and the simulator's (mission.decide) choose the same plans and allowances.
+    from nco2_ros import ShiftedExponentialCost, solve, SolveParams
+    from nco2_ros.core.stop import MaxIterations
+    from nco2_ros.mission.decide import decide
+    from nco2_ros.mission.settings import MissionSettings
+
+    rng = np.random.default_rng(11)
+    points = [(float(x), float(y), 0.0) for x, y in rng.random((9, 2)) * 10.0]
+    goal, sites = points[-1], points[1:-1]
+    rewards = rng.random(len(sites)) + 0.5
+    keys = [('s', i) for i in range(len(sites))]
+    settings = Settings.from_mapping({'method': 'baseline', 'kappa': 0.5, 'p_f': 0.1,
+                                      'learn_energy_model': False, 'seed': 3})
+    params = SolveParams(method='baseline', num_rollouts=20)
+    simulated = MissionSettings(params=params, stop=MaxIterations(1), learn_energy_model=False)
+    full = Problem.from_coordinates(np.array(points)[:, :2], [0.0, *rewards, 0.0], 0,
+                                    len(points) - 1, 30.0, 0.1, ShiftedExponentialCost(0.5))
+    risk, ledger = MissionRisk(), RiskLedger()
+    here, visited, plan, energy = 0, [0], [], np.linspace(28.0, 32.0, 9)
+    for _ in range(2):
+        request = PlanRequest('map', points[here], goal,
+                              tuple((keys[v - 1], points[v], float(rewards[v - 1]))
+                                    for v in range(1, len(sites) + 1) if v not in visited),
+                              energy, settings, visited=frozenset(keys[v - 1]
+                                                                  for v in visited[1:]))
+        layout = request.layout()
+        allowance, rest = risk.allowance(request, layout)
+        bounded = with_allowance(layout.problem, allowance)
+        result = solve(bounded, params, MaxIterations(1), seed=here)
+        node_plan = keep_rest(Plan(result, 'first', 'baseline', ''), bounded, rest).result
+        risk.follow(request, layout, node_plan, allowance)
+        node_stops = [keys.index(key) + 1 for key in layout.path_keys(node_plan.path)]
+
+        plan, failure = decide(full, simulated, here=here, visited=visited, plan=plan,
+                               budget=energy, ledger=ledger, seed=here,
+                               cost_model=full.cost_model, visit=0.0)
+        assert plan[1:-1] == node_stops and plan[-1] == full.goal
+        assert failure == pytest.approx(node_plan.failure, rel=1e-9)
+        assert ledger.slack == pytest.approx(risk.ledger.slack, rel=1e-9, abs=1e-15)
+        # Drive to the first stop at the mean cost: both see the same energy left.
+        here, plan = plan[1], plan[1:]
+        visited = [*visited, here]
+        energy = energy - full.distances[visited[-2], here]
+    assert risk.ledger.running and ledger.running

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from nco2_ros.parallel import (add_arguments, append_record, check, map_cases, parse_args,
-                               read_records)
+from nco2_ros.mission.parallel import (add_arguments, append_record, check, map_cases, parse_args,
+                                       read_records)
 
 REPO = Path(__file__).resolve().parents[1]
 

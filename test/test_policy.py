@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
-from nco2_ros.mission import MissionSettings, simulate
-from nco2_ros.policy import RiskLedger, transfer
-from nco2_ros.stop import MaxIterations
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.simulate import simulate
+from nco2_ros.mission.ledger import RiskLedger, transfer
+from nco2_ros.core.stop import MaxIterations
 
 
 def rest_of(value):

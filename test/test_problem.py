@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, ShiftedExponentialCost
-from nco2_ros.generate import BUDGET_RANGE, FAILURE_LEVELS, random_problem, random_problems
-from nco2_ros.problem import euclidean_distances
+from nco2_ros.instances.generate import (BUDGET_RANGE, FAILURE_LEVELS, random_problem,
+                                         random_problems)
+from nco2_ros.core.problem import euclidean_distances
 
 SQUARE = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
 
@@ -140,8 +141,8 @@ def test_field_like_families_are_reproducible_unit_square_layouts(family):
 
 
 def test_rows_put_sites_on_few_alleys_and_the_ends_on_the_headland():
-    from nco2_ros.generate import _rows
-    points, start, goal = _rows(60, np.random.default_rng(2))
+    from nco2_ros.instances.generate import rows_layout
+    points, start, goal = rows_layout(60, np.random.default_rng(2))
     alleys = np.unique(np.round(points[1:-1, 0], 1))
     assert len(alleys) <= 8
     assert points[[start, goal], 1].max() <= 0.05
@@ -184,8 +185,8 @@ def test_a_copy_with_another_budget_shares_the_checked_matrix(monkeypatch):
 
 
 def test_a_moved_robot_gets_its_row_and_nothing_else():
-    from nco2_ros.grid import GeodesicCache
-    from nco2_ros.problem import with_first_moved
+    from nco2_ros.maps.cache import GeodesicCache
+    from nco2_ros.core.problem import with_first_moved
 
     points = np.random.default_rng(1).uniform(-10, 10, (7, 2))
     before = euclidean_distances(points)

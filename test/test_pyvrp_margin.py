@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from nco2_ros import Problem
-from nco2_ros.generate import random_problem
-from nco2_ros.risk import failure_probability
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.core.risk import failure_probability
 
 pytest.importorskip('pyvrp')
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'benchmarks'))

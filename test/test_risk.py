@@ -6,8 +6,8 @@ import scipy.linalg
 import torch
 
 from nco2_ros import failure_monte_carlo, failure_probability, Problem, score
-from nco2_ros.costs import CostModel, hypoexponential_tail, ShiftedExponentialCost
-from nco2_ros.generate import random_problem
+from nco2_ros.core.costs import CostModel, hypoexponential_tail, ShiftedExponentialCost
+from nco2_ros.instances.generate import random_problem
 
 
 def generator(seed=0):
@@ -124,7 +124,7 @@ def test_score_penalizes_only_the_excess_over_p_f():
 
 
 def test_tail_of_a_huge_budget_is_zero_without_overflow():
-    from nco2_ros.costs import hypoexponential_tail
+    from nco2_ros.core.costs import hypoexponential_tail
 
     with np.errstate(all='raise'):
         tail = hypoexponential_tail(np.array([3.0, 1.0, 2.0]), np.array([1e300, 1e5, 1.0]))
@@ -132,7 +132,7 @@ def test_tail_of_a_huge_budget_is_zero_without_overflow():
 
 
 def test_an_exact_failure_asked_again_is_remembered(monkeypatch):
-    from nco2_ros.costs import exact_failure, MixtureCost
+    from nco2_ros.core.costs import exact_failure, MixtureCost
 
     model = MixtureCost((0.5, 0.4), (0.9, 1.2), (0.6, 0.4))
     legs, budgets = np.array([1.0, 2.0, 0.5]), np.array([4.0, 4.5, 5.0])

@@ -8,8 +8,8 @@ from reference import brute_force_optimum, simple_paths
 import torch
 
 from nco2_ros import MaxIterations, Problem, solve, SolveParams
-from nco2_ros.local_search import local_search
-from nco2_ros.safest import least_risk_path
+from nco2_ros.search.local_search import local_search
+from nco2_ros.search.safest import least_risk_path
 from test_risk import UniformCost
 
 METHODS = ('baseline', 'nco2', 'local', 'milp')

@@ -7,10 +7,10 @@ import pytest
 from reference import brute_force_optimum, simple_paths
 import torch
 
-from nco2_ros import (FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams)
-from nco2_ros.solve import warm_up
-from nco2_ros.generate import random_problem
-from nco2_ros.risk import failure_monte_carlo, failure_probability
+from nco2_ros import FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams
+from nco2_ros.solver.solve import warm_up
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.core.risk import failure_monte_carlo, failure_probability
 from test_risk import UniformCost
 
 SEARCH = SolveParams(method='baseline', num_rollouts=200, num_samples=400, greedy=False)
@@ -112,14 +112,15 @@ def test_large_graphs_walk_on_candidate_graphs(method, monkeypatch):
     problem = random_problem(60, seed=8, budget=3.0, p_f=0.1)
     params = SolveParams(method=method, num_rollouts=20, dense_vertices=40, candidates=6)
     drawn = []
-    walk = sys.modules['nco2_ros.solve'].ProblemBatch.from_problems
+    walk = sys.modules['nco2_ros.solver.solve'].ProblemBatch.from_problems
 
     def recorded(*args, **kwargs):
         batch = walk(*args, **kwargs)
         drawn.append(batch.costs.shape)
         return batch
 
-    monkeypatch.setattr(sys.modules['nco2_ros.solve'].ProblemBatch, 'from_problems', recorded)
+    monkeypatch.setattr(sys.modules['nco2_ros.solver.solve'].ProblemBatch, 'from_problems',
+                        recorded)
     first, again = solve(problem, params, seed=2), solve(problem, params, seed=2)
     assert drawn and all(shape[:3] == (1, 60, 7) for shape in drawn)
     assert first.path == again.path and first.meets_pf and len(first.path) > 3
@@ -129,9 +130,9 @@ def test_large_graphs_walk_on_candidate_graphs(method, monkeypatch):
 
 
 def test_candidate_graphs_walk_with_the_model_trained_on_them(monkeypatch):
-    from nco2_ros.model import CANDIDATE_WEIGHTS, DEFAULT_WEIGHTS
+    from nco2_ros.heatmap.network import CANDIDATE_WEIGHTS, DEFAULT_WEIGHTS
 
-    module = sys.modules['nco2_ros.solve']
+    module = sys.modules['nco2_ros.solver.solve']
     loaded = []
     cached = module._cached_model
 
@@ -141,9 +142,9 @@ def test_candidate_graphs_walk_with_the_model_trained_on_them(monkeypatch):
 
     monkeypatch.setattr(module, '_cached_model', recorded)
     problem = random_problem(30, seed=9, budget=3.0, p_f=0.1)
-    solve(problem, SolveParams(num_rollouts=5, dense_vertices=20), seed=0)
-    solve(problem, SolveParams(num_rollouts=5), seed=0)
-    solve(problem, SolveParams(num_rollouts=5, dense_vertices=20,
+    solve(problem, SolveParams(method='nco2', num_rollouts=5, dense_vertices=20), seed=0)
+    solve(problem, SolveParams(method='nco2', num_rollouts=5), seed=0)
+    solve(problem, SolveParams(method='nco2', num_rollouts=5, dense_vertices=20,
                                model_path=str(DEFAULT_WEIGHTS)), seed=0)
     assert loaded == [str(CANDIDATE_WEIGHTS), None, str(DEFAULT_WEIGHTS)]
 
@@ -163,7 +164,7 @@ def test_bad_parameters_are_rejected():
 
 @pytest.fixture(scope='module')
 def random_weights(tmp_path_factory):
-    from nco2_ros.model import HeatmapModel, initialize, save_model
+    from nco2_ros.heatmap.network import HeatmapModel, initialize, save_model
 
     model = HeatmapModel()
     initialize(model, torch.Generator().manual_seed(0))
@@ -198,7 +199,7 @@ def test_nco2_uses_the_shipped_weights_by_default():
 
 
 def test_every_method_honours_a_time_limit():
-    from nco2_ros.generate import random_problem
+    from nco2_ros.instances.generate import random_problem
 
     problem = random_problem(60, 3, budget=2.5, p_f=0.1)
     for method in ('baseline', 'nco2', 'local'):
@@ -222,7 +223,7 @@ def test_huge_budgets_and_rewards_plan_sites(budget, reward, method):
 
 
 def test_active_search_steps_exactly_like_torch_adamw():
-    from nco2_ros.search import AdamW
+    from nco2_ros.heatmap.active_search import AdamW
     start = torch.randn(4, 6, generator=torch.Generator().manual_seed(0))
     mine, theirs = start.clone().requires_grad_(True), start.clone().requires_grad_(True)
     ours, reference = AdamW(mine, lr=0.1), torch.optim.AdamW([theirs], lr=0.1)

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from nco2_ros import failure_probability, MaxRuntime, Problem
-from nco2_ros.team import robot_problem, solve_team, Team, TeamParams
+from nco2_ros.solver.team import robot_problem, solve_team, Team, TeamParams
 
 
 def field(robots=3, sites=40, seed=0, same_depot=False, budget=2.0):

@@ -9,14 +9,14 @@ import pytest
 import torch
 
 from nco2_ros import FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams
-from nco2_ros.generate import random_problem
-from nco2_ros.heuristics import baseline_heatmap
-from nco2_ros.insertion import greedy_insertion
-from nco2_ros.local_search import local_search
-from nco2_ros.risk import failure_probability
-from nco2_ros.solve import _affordable_samples, METHODS
-from nco2_ros.stop import Deadline, time_limit
-from nco2_ros.walk import construct, ProblemBatch
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.heatmap.heuristics import baseline_heatmap
+from nco2_ros.search.insertion import greedy_insertion
+from nco2_ros.search.local_search import local_search
+from nco2_ros.core.risk import failure_probability
+from nco2_ros.solver.solve import affordable_samples, METHODS
+from nco2_ros.core.stop import Deadline, time_limit
+from nco2_ros.heatmap.walk import construct, ProblemBatch
 
 PASSED = Deadline(0.0)  # perf_counter's epoch is long gone
 
@@ -180,19 +180,19 @@ def test_a_short_limit_on_a_large_graph_gives_at_least_the_insertions_plan(metho
 
 def test_phases_shrink_or_skip_to_fit_the_time_left():
     edges = 200 ** 2
-    assert _affordable_samples(edges, 100, Deadline()) == 100
-    assert _affordable_samples(edges, 100, Deadline(time.perf_counter() + 3600.0)) == 100
-    fewer = _affordable_samples(edges, 100, Deadline(time.perf_counter() + 0.02), 'heatmap')
+    assert affordable_samples(edges, 100, Deadline()) == 100
+    assert affordable_samples(edges, 100, Deadline(time.perf_counter() + 3600.0)) == 100
+    fewer = affordable_samples(edges, 100, Deadline(time.perf_counter() + 0.02), 'heatmap')
     assert fewer is None or fewer < 100
-    assert _affordable_samples(edges, 100, PASSED) is None
+    assert affordable_samples(edges, 100, PASSED) is None
 
 
 def test_without_a_time_limit_no_insertion_runs(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError('greedy insertion without a time limit')
 
-    # nco2_ros.solve names the function in the package: the module is in sys.modules.
-    monkeypatch.setattr(sys.modules['nco2_ros.solve'], 'greedy_insertion', refuse)
+    # nco2_ros.solver.solve names the function in the package: the module is in sys.modules.
+    monkeypatch.setattr(sys.modules['nco2_ros.solver.solve'], 'greedy_insertion', refuse)
     problem = random_problem(30, 6, budget=2.0, p_f=0.1)
     for method in ('baseline', 'nco2', 'local', 'guided'):  # the MILP's own run is long
         result = solve(problem, SolveParams(method=method), MaxIterations(2), seed=4)
@@ -200,28 +200,28 @@ def test_without_a_time_limit_no_insertion_runs(monkeypatch):
 
 
 def test_uniformization_matches_the_matrix_exponential_in_its_widened_range():
-    from nco2_ros import costs
+    from nco2_ros.core import costs
 
     means = np.random.default_rng(3).uniform(0.5, 1.5, 700)
     means[0] = 0.0035  # one short edge: many uniformization steps
     times = np.array([means.sum() * 0.9, means.sum() * 1.1])
     steps = (1.0 / means).max() * times.max()
-    assert costs._UNIFORMIZATION_MAX_STEPS < steps <= 0.5 * means.size ** 2  # the new range
-    assert costs._uniformized_tail(1.0 / means, times) == pytest.approx(
-        costs._expm_tail(1.0 / means, times), abs=1e-9)
+    assert costs.UNIFORMIZATION_MAX_STEPS < steps <= 0.5 * means.size ** 2  # the new range
+    assert costs.uniformized_tail(1.0 / means, times) == pytest.approx(
+        costs.expm_tail(1.0 / means, times), abs=1e-9)
 
 
 def test_a_small_graph_with_a_long_limit_skips_the_insertion(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError('greedy insertion where the first iteration fits')
 
-    monkeypatch.setattr(sys.modules['nco2_ros.solve'], 'greedy_insertion', refuse)
+    monkeypatch.setattr(sys.modules['nco2_ros.solver.solve'], 'greedy_insertion', refuse)
     problem = random_problem(20, 6, budget=2.0, p_f=0.1)
     assert solve(problem, SolveParams(method='nco2'), MaxRuntime(5.0), seed=0).meets_pf
 
 
 def test_the_laplace_inversion_matches_the_matrix_exponential_on_varied_paths():
-    from nco2_ros import costs
+    from nco2_ros.core import costs
 
     rng = np.random.default_rng(11)
     worst = 0.0
@@ -233,17 +233,17 @@ def test_the_laplace_inversion_matches_the_matrix_exponential_on_varied_paths():
         times = np.concatenate([total + spread * np.array([-2.0, -1.0, 0.0, 1.0, 2.0, 4.0]),
                                 [total * 1e-3]])
         times = times[times > 0.0]
-        got = costs._laplace_tail(means, times, costs._laplace_terms(means, times))
-        worst = max(worst, float(np.abs(got - costs._expm_tail(1.0 / means, times)).max()))
+        got = costs.laplace_tail(means, times, costs.laplace_terms(means, times))
+        worst = max(worst, float(np.abs(got - costs.expm_tail(1.0 / means, times)).max()))
     assert worst < 1e-8
 
 
 def test_a_long_stiff_path_is_inverted_fast_and_right():
-    from nco2_ros import costs
+    from nco2_ros.core import costs
 
     means = np.random.default_rng(2).uniform(0.002, 2.0, 1500)
     budget = np.array([means.sum() * 1.05])
     steps = (1.0 / means).max() * budget[0]
-    assert costs._LAPLACE_COST * costs._laplace_terms(means, budget) < steps  # takes Laplace
+    assert costs.LAPLACE_COST * costs.laplace_terms(means, budget) < steps  # takes Laplace
     assert costs.hypoexponential_tail(means, budget) == pytest.approx(
-        costs._uniformized_tail(1.0 / means, budget), abs=1e-8)
+        costs.uniformized_tail(1.0 / means, budget), abs=1e-8)

@@ -7,13 +7,13 @@ import pytest
 import torch
 
 from nco2_ros import MaxIterations, MaxRuntime, Problem
-from nco2_ros.datasets import EVALUATION_DATASETS, load_dataset
-from nco2_ros.generate import random_problem
-from nco2_ros.model import HeatmapModel, load_model, ModelConfig, PAPER_WEIGHTS
-from nco2_ros.search import active_search, BestFeasible
-from nco2_ros.train_cli import main as train_main, plot_main
-from nco2_ros.training import train, TrainConfig
-from nco2_ros.walk import ProblemBatch
+from nco2_ros.instances.datasets import EVALUATION_DATASETS, load_dataset
+from nco2_ros.instances.generate import random_problem
+from nco2_ros.heatmap.network import HeatmapModel, load_model, ModelConfig, PAPER_WEIGHTS
+from nco2_ros.heatmap.active_search import active_search, BestFeasible
+from nco2_ros.cli.train import main as train_main, plot_main
+from nco2_ros.heatmap.training import train, TrainConfig
+from nco2_ros.heatmap.walk import ProblemBatch
 
 TINY = dict(num_vertices=10, steps_per_epoch=2, batch_size=3, num_rollouts=6, num_samples=20,
             eval_rollouts=2)
@@ -93,7 +93,7 @@ def torchrun(tmp_path, out, epochs, ranks=2, resume=False):
     config = tmp_path / 'tiny.yaml'
     config.write_text('\n'.join(f'{k}: {v}' for k, v in TINY.items()) + f'\nepochs: {epochs}\n')
     command = [sys.executable, '-m', 'torch.distributed.run', '--standalone',
-               f'--nproc-per-node={ranks}', '-m', 'nco2_ros.train_cli', '--config', str(config),
+               f'--nproc-per-node={ranks}', '-m', 'nco2_ros.cli.train', '--config', str(config),
                '--seed', '3', '--out', str(out)] + (['--resume'] if resume else [])
     return subprocess.run(command, capture_output=True, text=True, timeout=300)
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nco2_ros.tsplib import benchmark_rewards, read_rewards, read_tour, read_tsplib
+from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards, read_tour, read_tsplib
 
 PAPER_TABLE = {  # instance: (nodes, optimal tour length, paper budget)
     'berlin52': (52, 7542, 3771), 'st70': (70, 675, 337), 'eil101': (101, 629, 314),

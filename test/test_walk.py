@@ -6,9 +6,9 @@ from reference import reference_walk
 import torch
 
 from nco2_ros import Problem
-from nco2_ros.generate import random_problems
-from nco2_ros.heuristics import baseline_heatmap
-from nco2_ros.walk import candidate_lists, construct, ProblemBatch
+from nco2_ros.instances.generate import random_problems
+from nco2_ros.heatmap.heuristics import baseline_heatmap
+from nco2_ros.heatmap.walk import candidate_lists, construct, ProblemBatch
 
 
 def generator(seed=0):

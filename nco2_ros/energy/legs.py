@@ -96,3 +96,21 @@ class LegLog:
         self.reset()
         self.start, self.staying = energy, at_site
         return leg
+
+
+def learn(model, observed: Leg | Stay | None) -> str | None:
+    """
+    Teach the energy model (``nco2_ros.energy.model.EnergyModel``) one leg or stay.
+
+    Returns None when it learned (or ``observed`` is None), else why the
+    observation was skipped: a gauge jump the likelihood cannot explain.  The
+    node and the mission simulator learn through this one function.
+    """
+    try:
+        if isinstance(observed, Stay):
+            model.update_stay(observed.energy, observed.distance)
+        elif isinstance(observed, Leg):
+            model.update(observed.distance, observed.energy)
+    except ValueError as error:
+        return str(error)
+    return None

@@ -15,7 +15,7 @@ readings along the same leg are not independent measurements of the rate (a
 gauge at 50 Hz would otherwise make the posterior collapse after one leg).
 
 Planning uses the posterior predictive (:meth:`EnergyModel.cost_model`): a
-:class:`nco2_ros.costs.MixtureCost` whose components are Gauss-Hermite nodes of
+:class:`nco2_ros.core.costs.MixtureCost` whose components are Gauss-Hermite nodes of
 the posterior of ``log r`` (each with the posterior mean of ``kappa`` at that
 rate), so the rate is common to all edges of a path: an uncertain rate makes
 long plans riskier, as it should, and the exact failure integrates over it.
@@ -38,7 +38,7 @@ import numpy as np
 import scipy.special
 import scipy.stats
 
-from nco2_ros.costs import MixtureCost
+from nco2_ros.core.costs import MixtureCost
 
 RATE_POINTS = 241
 KAPPA_POINTS = 20

@@ -20,7 +20,7 @@ from rclpy.time import Time as RosTime
 from sensor_msgs.msg import BatteryState
 from visualization_msgs.msg import Marker
 
-from nco2_ros.grid import MapError, OccupancyMap
+from nco2_ros.maps.occupancy import MapError, OccupancyMap
 
 SiteKey = tuple[str, int]  # (ns, id): a marker's identity, as RViz keys them
 Point = tuple[float, float, float]

@@ -14,7 +14,7 @@ from nav_msgs.msg import OccupancyGrid, Path
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from nco2_ros.grid import OccupancyMap
+from nco2_ros.maps.occupancy import OccupancyMap
 from nco2_ros.ros.inputs import Point, SiteKey
 
 MAX_LISTED = 50  # sites listed in one status value (its count has a key of its own)

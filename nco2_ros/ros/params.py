@@ -15,9 +15,9 @@ from typing import Mapping
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from nco2_ros.costs import ShiftedExponentialCost
+from nco2_ros.core.costs import ShiftedExponentialCost
 from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyPrior
-from nco2_ros.grid import GridSettings
+from nco2_ros.maps.grid import GridSettings
 
 METHODS = ('guided', 'nco2', 'baseline')
 DISTANCE_SOURCES = ('euclidean', 'map')

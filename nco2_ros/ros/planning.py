@@ -4,7 +4,7 @@ One replan: a snapshot of the node's data becomes a Problem, a first and a refin
 Vertex 0 is the robot, then the unvisited (and, on a map, reachable) sites sorted
 by ``(ns, id)``, the last vertex is the goal; both end vertices have reward 0.
 Edge lengths are straight lines, or with ``distance_source: map`` the drivable
-geodesics of the latest map (``nco2_ros.grid``; fields of sites and goal cached).
+geodesics of the latest map (``nco2_ros.maps.cache``; fields of sites and goal cached).
 The first plan is fast (one baseline walk, or the network's heatmap without active search); the
 refined one searches until ``planning_time_limit`` after the trigger, and stops
 early when newer data arrives.
@@ -22,18 +22,20 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from nco2_ros import (CostModel, FirstOf, MaxIterations, MaxRuntime, Problem, Result, solve,
-                      SolveParams)
-from nco2_ros.costs import exact_failure
-from nco2_ros.grid import (densify, GeodesicCache, map_instance, MapError, MapInstance,
-                           OccupancyMap)
-from nco2_ros.grid import warm_up as warm_up_grid
-from nco2_ros.policy import keeps_rest, plan_transfer, RiskLedger
+from nco2_ros.core.costs import CostModel, exact_failure
+from nco2_ros.core.problem import Problem
+from nco2_ros.core.stop import FirstOf, MaxIterations, MaxRuntime, Progress
+from nco2_ros.maps.cache import GeodesicCache
+from nco2_ros.maps.geodesics import warm_up as warm_up_grid
+from nco2_ros.maps.instance import map_instance, MapInstance
+from nco2_ros.maps.occupancy import MapError, OccupancyMap
+from nco2_ros.maps.polylines import densify
+from nco2_ros.mission.decide import Decision
+from nco2_ros.mission.ledger import plan_transfer, RiskLedger
 from nco2_ros.ros.inputs import Point, SiteKey
 from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import Settings
-from nco2_ros.solve import DENSE_VERTICES, warm_up_problem
-from nco2_ros.stop import Progress
+from nco2_ros.solver.solve import DENSE_VERTICES, Result, solve, SolveParams, warm_up_problem
 
 EMPTY_BUDGET = 1e-9  # meters: a Problem's budget must be > 0
 
@@ -194,7 +196,7 @@ class MissionRisk:
     The mission's risk allowance across replans (``risk_policy: mission`` or ``look_ahead``).
 
     The arithmetic and when a new mission starts are the library's
-    (``nco2_ros.policy.RiskLedger``, which the mission simulator runs too); this
+    (``nco2_ros.mission.ledger.RiskLedger``, which the mission simulator runs too); this
     class measures the rest of the followed plan.  Between energy updates the
     robot may be anywhere on a leg, so the failure of the leg in progress is not
     credited back (which only makes the allowance smaller).
@@ -223,15 +225,21 @@ class MissionRisk:
 
     def allowance(self, request: PlanRequest, layout: Layout) -> tuple[float, tuple | None]:
         """Return the allowance for this plan and the rest of the followed plan, if any."""
-        settings = request.settings
-        at_depot = math.dist(request.start[:2], request.goal[:2]) <= settings.arrival_radius
-        if not self.followed and at_depot:
+        radius = request.settings.arrival_radius
+        if not self.followed and math.dist(request.start[:2], request.goal[:2]) <= radius:
             self.ledger.reset()
-        allowance, continuing = self.ledger.allowance(
-            settings.p_f, float(request.energy.mean()), lambda: self.rest_failure(request),
-            settings.risk_margin, settings.max_plan_risk,
+        decision = self.decision(request)
+        _, continuing = decision.bound(
+            layout.problem, lambda: self.rest_failure(request),
             arrived=self.paid_at is not None and self.paid_at in request.visited)
-        return allowance, self.followed_on(layout) if continuing else None
+        return decision.allowance, self.followed_on(layout) if continuing else None
+
+    def decision(self, request: PlanRequest, allowance: float | None = None) -> Decision:
+        """Return the mission decision of ``request`` (the simulator's, ``mission.decide``)."""
+        settings = request.settings
+        return Decision(self.ledger, settings.p_f, float(request.energy.mean()),
+                        settings.risk_margin, settings.max_plan_risk,
+                        settings.risk_policy == 'look_ahead', request.rate, allowance)
 
     def followed_on(self, layout: Layout) -> tuple[int, ...] | None:
         """Return the rest of the followed plan on ``layout``'s graph (None: nothing followed)."""
@@ -262,29 +270,23 @@ class MissionRisk:
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
                allowance: float) -> None:
         """Record the plan just published (``look_ahead``: and what its next stop is paid)."""
-        settings = request.settings
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
-        paid = 0.0
-        if settings.risk_policy == 'look_ahead' and self.ledger.trusts(request.rate):
-            paid = plan_transfer(layout.problem, result.path, max(allowance - result.failure, 0.0),
-                                 RiskLedger.cap(settings.p_f, settings.max_plan_risk),
-                                 torch.Generator().manual_seed(settings.seed))
+        seed = request.settings.seed
+        paid = self.decision(request, allowance).follow(
+            result.failure, lambda slack, cap: plan_transfer(
+                layout.problem, result.path, slack, cap, torch.Generator().manual_seed(seed)))
         self.paid_at = self.followed[0] if paid > 0.0 else None
-        self.ledger.follow(allowance, result.failure, settings.p_f,
-                           float(request.energy.mean()), paid, request.rate)
 
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
     """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
     result = plan.result
-    # A plan that is the rest, or collects more within the bound, needs no check of the rest.
-    if rest is None or result.path == rest or (
-            result.meets_pf and result.reward > problem.path_reward(rest) + 1e-9):
+    if rest is None or result.path == rest:
         return plan
-    failure = exact_failure(problem.cost_model, problem.path_distances(rest),
-                            problem.path_budget(rest))
-    if not keeps_rest(problem, result, rest, failure):
+    path, failure = Decision.choose(problem, result, rest, lambda: exact_failure(
+        problem.cost_model, problem.path_distances(rest), problem.path_budget(rest)))
+    if path != tuple(rest):
         return plan
     kept = dataclasses.replace(result, path=rest, reward=problem.path_reward(rest),
                                failure=failure, failure_method='exact', failure_stderr=0.0,
@@ -321,7 +323,7 @@ def plan_first(problem: Problem, settings: Settings, initial: tuple | None = Non
 
     Within half of ``planning_time_limit`` (when it is > 0): on a large graph the
     cost samples and the heatmap do not fit, and the first plan is the greedy
-    insertion's (``nco2_ros.insertion``) or what a share of the samples gives.
+    insertion's (``nco2_ros.search.insertion``) or what a share of the samples gives.
     ``initial`` (the rest of the plan followed) is where the insertion starts:
     after a budget update it is repaired and extended in milliseconds.
     """

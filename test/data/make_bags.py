@@ -27,8 +27,8 @@ import numpy as np
 from std_msgs.msg import Float64, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from nco2_ros.ros.bags import BagMessage, write_bag
-from nco2_ros.ros.planner import BUDGET_QOS, DEPOT_QOS, LATCHED, POSE_QOS
+from nco2_ros.ros.tools.bags import BagMessage, write_bag
+from nco2_ros.ros.qos import BUDGET_QOS, DEPOT_QOS, LATCHED, POSE_QOS
 
 DATA = Path(__file__).resolve().parent
 EPOCH = 1_700_000_000  # header stamps: seconds since the epoch at bag time 0

@@ -1,0 +1,406 @@
+"""``nco2-solve``: plan one SOPCC instance from a TSPLIB file, or from sites on a map."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+import time
+from typing import NoReturn, Sequence
+
+import numpy as np
+import torch
+
+from nco2_ros.core.costs import ShiftedExponentialCost
+from nco2_ros.maps.grid import DrivableGrid, GridSettings
+from nco2_ros.maps.instance import map_instance, MapInstance
+from nco2_ros.maps.occupancy import OccupancyMap
+from nco2_ros.core.problem import Problem
+from nco2_ros.solver.solve import METHODS, solve, SolveParams, warm_up
+from nco2_ros.core.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
+from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, Team, TEAM_METHODS, TeamParams
+from nco2_ros.instances.tsplib import (benchmark_rewards, read_rewards, read_tour, read_tsplib,
+                                       TsplibInstance)
+
+PROG = 'nco2-solve'
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f'{self.prog}: error: {message}\n')
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog=PROG,
+        description='Solve a Stochastic Orienteering Problem with Chance Constraints on a '
+                    'TSPLIB graph, or on sites of an occupancy map with drivable distances, '
+                    'and print the path, its reward and failure probability.',
+    )
+    graph = parser.add_mutually_exclusive_group(required=True)
+    graph.add_argument('--tsplib', type=Path, help='TSPLIB .tsp file')
+    graph.add_argument('--map', type=Path,
+                       help='map_server map (YAML + PGM); needs --sites; distances are the '
+                            'drivable geodesics')
+    parser.add_argument('--sites', type=Path,
+                        help='--map: one point per line, "x y" or "x y reward" in meters in '
+                             'the map frame (start and goal are rows, see --start/--goal)')
+    parser.add_argument('--robot-radius', type=float, default=0.3,
+                        help='--map: obstacles are inflated by this many meters')
+    parser.add_argument('--occupied-threshold', type=int, default=65,
+                        help='--map: cells with occupancy >= this (0..100) are obstacles')
+    parser.add_argument('--unknown-is-free', action='store_true',
+                        help='--map: drive through unknown cells')
+    parser.add_argument('--snap-tolerance', type=float, default=0.5,
+                        help='--map: meters a point inside an obstacle may move to free space')
+    parser.add_argument('--outside-is-free', action='store_true',
+                        help='--map: let the robot\'s disc reach past the map\'s edge (by '
+                             'default the outside is an obstacle, as in Nav2)')
+    parser.add_argument('--max-map-cells', type=int, default=GridSettings.max_cells,
+                        help='--map: refuse maps of more cells (default %(default)s): time and '
+                             'memory grow with them')
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument('--budget', type=float,
+                        help='travel budget (default: half the optimal tour of a .opt.tour '
+                             'file beside the .tsp, the paper\'s convention)')
+    budget.add_argument('--budget-samples', type=Path,
+                        help='file of budget samples (one number per line): uncertain energy')
+    parser.add_argument('--pf', type=float, default=0.1, help='failure bound P_f in (0, 1)')
+    parser.add_argument('--start', type=int, default=0,
+                        help='start vertex (0-based; --map: row of --sites)')
+    parser.add_argument('--goal', type=int, help='goal vertex (0-based; default: last)')
+    rewards = parser.add_mutually_exclusive_group()
+    rewards.add_argument('--rewards-seed', type=int, default=0,
+                         help='rewards = numpy.random.default_rng(SEED).random(N)')
+    rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
+    parser.add_argument('--kappa', type=float, default=0.5,
+                        help='deterministic share of the edge cost (paper: 0.5)')
+    parser.add_argument('--method', choices=METHODS, default='guided',
+                        help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
+                             'hand-made heuristic; local: insertion + 2-opt + drop/add local '
+                             'search; milp: SAA-MILP with HiGHS (set --time-limit); guided: '
+                             'one heatmap walk, then iterated local search from its best path, '
+                             'hedged by a chain from the direct path (--iterations descents; '
+                             'the default, as in the planner node)')
+    parser.add_argument('--as-iters', type=int, default=0,
+                        help='nco2: active-search iterations (paper: 50 below 200 nodes, '
+                             '100 above)')
+    parser.add_argument('--as-lr', type=float, default=0.1, help='nco2: active-search step size')
+    parser.add_argument('--model', type=Path, help='nco2: weights file (default: shipped model)')
+    parser.add_argument('--rollouts', type=int, default=100, help='paths per iteration (K)')
+    parser.add_argument('--samples', type=int, default=100, help='SAA cost samples per edge (S)')
+    parser.add_argument('--sample-heuristic', action='store_true',
+                        help='sample from softmax of the heuristic instead of greedy arg-max')
+    parser.add_argument('--iterations', type=int, default=1,
+                        help='baseline: walks of --rollouts paths, fresh samples each; '
+                             'nco2 without --as-iters: walks from the predicted heatmap; '
+                             'local: descents (later ones restart from perturbed paths)')
+    parser.add_argument('--time-limit', type=float,
+                        help='stop after this many seconds (milp default: 60)')
+    parser.add_argument('--milp-samples', type=int, default=100,
+                        help='milp: cost samples Q of the SAA (more: fewer P_f violations)')
+    parser.add_argument('--milp-alpha', type=float,
+                        help='milp: share of samples allowed over budget (default: --pf)')
+    parser.add_argument('--milp-cold', action='store_true',
+                        help='milp: no warm start from the local-search path')
+    parser.add_argument('--cold', action='store_true',
+                        help='no warm-up solve first: time_s then includes the process\'s '
+                             'one-time costs (compiled kernels, first model pass, ~0.35 s)')
+    parser.add_argument('--threads', type=int, default=1,
+                        help='torch intra-op threads (default 1, as the planner node: with two '
+                             'threads beside a busy process the heatmap took 0.84 s instead of '
+                             '0.02 s); more can help on an idle computer')
+    parser.add_argument('--seed', type=int, default=0, help='random seed (same seed, same path)')
+    parser.add_argument('--plot', type=Path, help='write a PNG of the path here')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    team = add_fleet_arguments(parser)
+    team.add_argument('--team-method', choices=TEAM_METHODS, default='joint',
+                      help='joint: assign and route together; sequential: one robot after '
+                           'another on what the ones before left')
+    return parser
+
+
+def add_fleet_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """Add ``--robots``, ``--starts``, ``--goals`` and ``--budgets`` (read by team_problem)."""
+    team = parser.add_argument_group('a fleet (--tsplib): K robots share the sites')
+    team.add_argument('--robots', type=int, default=1,
+                      help='robots on one set of sites (each within --pf; default 1)')
+    team.add_argument('--starts', help='comma-separated start vertex per robot '
+                                       '(default 0..K-1)')
+    team.add_argument('--goals', help='comma-separated goal vertex per robot (default: the '
+                                      'starts, each robot back to its depot)')
+    team.add_argument('--budgets', help='comma-separated budget per robot (default: --budget '
+                                        'or the tour-derived one, for each)')
+    return team
+
+
+def _budget(args: argparse.Namespace,
+            instance: TsplibInstance | None = None) -> np.ndarray | float:
+    if args.budget is not None:
+        return args.budget
+    if args.budget_samples is not None:
+        try:
+            return np.loadtxt(args.budget_samples, dtype=np.float64, ndmin=1, comments='#')
+        except ValueError as error:
+            raise ValueError(f'{args.budget_samples}: budget samples must be numbers ({error})')
+    tour_file = args.tsplib.with_suffix('.opt.tour')
+    if not tour_file.exists():
+        raise ValueError(f'--budget is required: no {tour_file.name} beside {args.tsplib} to '
+                         'derive it')
+    return float(instance.tour_length(read_tour(tour_file)) // 2)
+
+
+def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
+    if args.iterations < 1:
+        raise ValueError(f'--iterations must be >= 1, got {args.iterations}')
+    if args.time_limit is not None and not (math.isfinite(args.time_limit)
+                                            and args.time_limit >= 0):
+        raise ValueError(f'--time-limit must be finite and >= 0, got {args.time_limit}')
+    # nco2 with --as-iters runs that many active-search iterations (--time-limit may end
+    # them sooner); without, --iterations counts its walks.  milp has only a time limit.
+    counted = (args.method in ('baseline', 'local', 'guided')
+               or (args.method == 'nco2' and args.as_iters == 0))
+    iterations = MaxIterations(args.iterations) if counted else None
+    runtime = MaxRuntime(args.time_limit) if args.time_limit is not None else None
+    rules = [rule for rule in (iterations, runtime) if rule is not None]
+    return FirstOf(*rules) if rules else None
+
+
+def tsplib_problem(args: argparse.Namespace) -> Problem:
+    """Build the problem the TSPLIB options describe (file, budget, rewards, ends, kappa)."""
+    tsp = read_tsplib(args.tsplib)
+    n = tsp.num_vertices
+    rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
+               else benchmark_rewards(n, args.rewards_seed))
+    return tsp.to_problem(rewards, _budget(args, tsp), args.pf, start=args.start,
+                          goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa))
+
+
+def _map_instance(args: argparse.Namespace) -> tuple[MapInstance, float]:
+    """Build the instance the map options describe, and the seconds the map took."""
+    if args.sites is None:
+        raise ValueError('--map needs --sites')
+    if args.budget is None and args.budget_samples is None:
+        raise ValueError('--map needs --budget or --budget-samples')
+    if args.max_map_cells < 1:
+        raise ValueError(f'--max-map-cells must be >= 1, got {args.max_map_cells}')
+    try:
+        table = np.loadtxt(args.sites, dtype=np.float64, ndmin=2, comments='#', delimiter=None)
+    except ValueError as error:
+        raise ValueError(f'{args.sites}: sites must be rows of numbers ({error})') from None
+    if table.shape[1] not in (2, 3) or len(table) < 2:
+        raise ValueError(f'{args.sites}: expected at least 2 rows of "x y" or "x y reward"')
+    n = len(table)
+    if args.rewards_file is not None:
+        rewards = read_rewards(args.rewards_file, n)
+    elif table.shape[1] == 3:
+        rewards = table[:, 2]
+    else:
+        rewards = benchmark_rewards(n, args.rewards_seed)
+    goal = n - 1 if args.goal is None else args.goal
+    for flag, index in (('--start', args.start), ('--goal', goal)):
+        if not 0 <= index < n:
+            raise ValueError(f'{flag} {index} is not a row of {args.sites} (0..{n - 1})')
+    rewards = np.array(rewards, dtype=np.float64)
+    rewards[[args.start, goal]] = 0.0  # the paper's convention: ends carry no reward
+    budget = _budget(args)
+    tick = time.perf_counter()
+    grid = DrivableGrid(OccupancyMap.load(args.map), GridSettings(
+        occupied_threshold=args.occupied_threshold, unknown_is_free=args.unknown_is_free,
+        robot_radius=args.robot_radius, snap_tolerance=args.snap_tolerance,
+        max_cells=args.max_map_cells, outside_is_occupied=not args.outside_is_free))
+    instance = map_instance(grid, table[:, :2], rewards, args.start, goal, budget, args.pf,
+                            ShiftedExponentialCost(args.kappa))
+    return instance, time.perf_counter() - tick
+
+
+def _vertex_list(text: str | None, flag: str, default: list[int], n: int) -> list[int]:
+    if text is None:
+        return default
+    try:
+        values = [int(v) for v in text.split(',')]
+    except ValueError:
+        raise ValueError(f'{flag} must be comma-separated vertex numbers, got {text!r}') from None
+    if len(values) != len(default):
+        raise ValueError(f'{flag} needs one vertex per robot ({len(default)}), got {len(values)}')
+    for v in values:
+        if not 0 <= v < n:
+            raise ValueError(f'{flag}: vertex {v} is not in 0..{n - 1}')
+    return values
+
+
+def team_problem(args: argparse.Namespace) -> Team:
+    """Build the fleet the TSPLIB and team options describe (depots carry no reward)."""
+    if args.robots < 1:
+        raise ValueError(f'--robots must be >= 1, got {args.robots}')
+    if getattr(args, 'map', None) is not None:
+        raise ValueError('--robots > 1 needs --tsplib (maps plan one robot)')
+    tsp = read_tsplib(args.tsplib)
+    n = tsp.num_vertices
+    k = args.robots
+    starts = _vertex_list(args.starts, '--starts', list(range(k)), n)
+    goals = _vertex_list(args.goals, '--goals', starts, n)
+    if args.budgets is None:
+        budgets = [_budget(args, tsp)] * k
+    else:
+        try:
+            budgets = [float(v) for v in args.budgets.split(',')]
+        except ValueError:
+            raise ValueError(f'--budgets must be comma-separated numbers, '
+                             f'got {args.budgets!r}') from None
+        if len(budgets) != k:
+            raise ValueError(f'--budgets needs one budget per robot ({k}), got {len(budgets)}')
+    rewards = np.array(read_rewards(args.rewards_file, n) if args.rewards_file is not None
+                       else benchmark_rewards(n, args.rewards_seed), dtype=np.float64)
+    rewards[starts + goals] = 0.0  # a depot is no one's site
+    cost_model = ShiftedExponentialCost(args.kappa)
+    return Team(tuple(tsp.to_problem(rewards, budget, args.pf, start=start, goal=goal,
+                                     cost_model=cost_model)
+                      for start, goal, budget in zip(starts, goals, budgets)))
+
+
+def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
+    """Plan a fleet (``--robots`` > 1); print each robot's path and the totals."""
+    team = team_problem(args)
+    limit = args.time_limit if args.time_limit is not None else DEFAULT_SECONDS * team.size
+    result = solve_team(team, TeamParams(args.team_method, params), MaxRuntime(limit),
+                        seed=args.seed)
+    robots = [{'name': name, 'start': robot.start, 'goal': robot.goal,
+               'budget': float(np.mean(robot.budget)), 'path': list(path), 'reward': reward,
+               'failure': failure, 'meets_pf': meets}
+              for name, robot, path, reward, failure, meets in zip(
+                  team.names, team.robots, result.paths, result.rewards, result.failures,
+                  result.meets_pf)]
+    summary = {'instance': team.robots[0].name, 'num_vertices': team.robots[0].num_vertices,
+               'p_f': args.pf, 'method': result.method, 'robot_method': params.method,
+               'seed': args.seed, 'robots': robots, 'total_reward': result.total_reward,
+               'all_meet_pf': all(result.meets_pf), 'time_s': result.runtime,
+               'exchanges_tried': result.moves, 'exchanges_kept': result.accepted}
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f'{summary["instance"]}: {summary["num_vertices"]} vertices, {team.size} robots, '
+          f'P_f {args.pf}, {result.method}')
+    for robot in robots:
+        print(f'{robot["name"]} (budget {robot["budget"]:g}): reward {robot["reward"]:.3f}  '
+              f'failure {robot["failure"]:.4f}  path {" ".join(map(str, robot["path"]))}')
+    print(f'total reward {result.total_reward:.3f}  every robot within P_f: '
+          f'{"yes" if all(result.meets_pf) else "NO"}  time {result.runtime:.3f} s')
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    instance = None
+    try:
+        if args.robots != 1 or args.starts or args.goals or args.budgets:
+            torch.set_num_threads(max(args.threads, 1))
+            return _team_main(args, SolveParams(
+                method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
+                model_path=str(args.model) if args.model is not None else None))
+        if args.map is not None:
+            instance, t_map = _map_instance(args)
+            problem, n = instance.problem, len(instance.geodesics.joints)
+        else:
+            problem = tsplib_problem(args)
+            n = problem.num_vertices
+        params = SolveParams(
+            method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
+            greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
+            active_search_lr=args.as_lr, milp_samples=args.milp_samples,
+            milp_alpha=args.milp_alpha, milp_warm_start=not args.milp_cold,
+            model_path=str(args.model) if args.model is not None else None,
+        )
+        stop = _stop(args)
+        if args.threads < 1:
+            raise ValueError(f'--threads must be >= 1, got {args.threads}')
+        torch.set_num_threads(args.threads)
+        if not args.cold:
+            warm_up(params)
+        result = solve(problem, params, stop, seed=args.seed)
+    except (OSError, ValueError) as error:
+        print(f'{PROG}: error: {error}', file=sys.stderr)
+        return 2
+    summary = {
+        'instance': problem.name,
+        'num_vertices': n,
+        'budget': problem.budget.tolist() if problem.budget.size > 1 else float(problem.budget[0]),
+        'p_f': problem.p_f,
+        'start': problem.start,
+        'goal': problem.goal,
+        'method': result.method,
+        'seed': args.seed,
+        'threads': torch.get_num_threads(),
+        'path': ([instance.vertices[v] for v in result.path] if instance is not None
+                 else list(result.path)),
+        'reward': result.reward,
+        'failure': result.failure,
+        'failure_method': result.failure_method,
+        'failure_stderr': result.failure_stderr,
+        'meets_pf': result.meets_pf,
+        'least_risk': result.stats.least_risk,
+        'time_s': result.runtime,
+        't_model': result.stats.t_model,
+        't_as': result.stats.t_as,
+        't_path': result.stats.t_path,
+        'iterations': result.stats.iterations,
+        'rollouts': result.stats.rollouts,
+        'unique_paths': result.stats.unique_paths,
+        'evaluated_paths': result.stats.evaluated_paths,
+    }
+    if instance is not None:
+        route = instance.route(result.path)
+        grid = instance.geodesics.grid
+        summary.update(start=instance.vertices[problem.start],
+                       goal=instance.vertices[problem.goal],
+                       moved=[{'row': m.index, 'from': list(m.source), 'to': list(m.position),
+                               'distance': m.distance} for m in instance.moved],
+                       unreachable=[{'row': v, 'reason': instance.reasons[v]}
+                                    for v in instance.unreachable],
+                       route_length_m=float(problem.path_distances(result.path).sum()),
+                       route=np.round(route, 4).tolist(), t_map=t_map,
+                       lattice={'step': grid.block, 'nodes': grid.num_nodes,
+                                'cells': int(grid.free.size)})
+    milp = result.stats.milp
+    if milp is not None:
+        summary.update(milp_status=milp.status, milp_bound=milp.bound, milp_gap=milp.gap,
+                       milp_t_first=milp.t_first, milp_t_best=milp.t_best,
+                       milp_violated_samples=milp.violated_samples)
+    if args.plot is not None:
+        from nco2_ros.cli.plotting import plot_path, plot_route  # matplotlib only when asked for
+
+        title = (f'{problem.name or args.map.name}: {result.method}  R = {result.reward:.2f}  '
+                 f'F = {100 * result.failure:.1f}% (P_f = {100 * problem.p_f:.0f}%)')
+        if instance is None:
+            summary['plot'] = str(plot_path(problem, result.path, args.plot, title))
+        else:
+            summary['plot'] = str(plot_route(instance, result.path, args.plot, title))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f'{problem.name}: {n} vertices, budget {summary["budget"]}, P_f {problem.p_f}')
+        print(f'path ({len(result.path)} vertices): {" ".join(map(str, result.path))}')
+        print(f'reward {result.reward:.3f}  failure {result.failure:.4f} ({result.failure_method})'
+              f'  meets P_f: {"yes" if result.meets_pf else "NO"}  time {result.runtime:.3f} s')
+        if instance is not None:
+            for m in instance.moved:
+                print(f'row {m.index} moved {m.distance:.2f} m out of an obstacle: '
+                      f'({m.source[0]:g}, {m.source[1]:g}) -> '
+                      f'({m.position[0]:g}, {m.position[1]:g})')
+            for v in instance.unreachable:
+                print(f'row {v} unreachable: {instance.reasons[v]}')
+        if milp is not None:
+            first = 'none' if milp.t_first is None else f'{milp.t_first:.2f} s'
+            print(f'milp: {milp.status}, bound {milp.bound:.3f}, gap {100 * milp.gap:.1f}%, '
+                  f'first feasible {first}, SAA samples over budget {milp.violated_samples}')
+        if 'plot' in summary:
+            print(f'plot: {summary["plot"]}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

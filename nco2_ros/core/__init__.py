@@ -1,0 +1,1 @@
+"""Core data: the validated problem, cost models, the chance check, stopping rules."""

@@ -1,0 +1,1 @@
+"""The paper's heatmap walk: batches, the network, active search and training."""

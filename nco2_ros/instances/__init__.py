@@ -1,0 +1,1 @@
+"""Problem instances: TSPLIB files, generated families, evaluation datasets."""

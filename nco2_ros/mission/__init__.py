@@ -1,0 +1,1 @@
+"""The closed loop: the risk ledger, the mission decision, simulated missions."""

@@ -1,0 +1,186 @@
+"""
+The mission decision: what the robot does next, given where it is and what it knows.
+
+One decision is: the allowance (``nco2_ros.mission.ledger.RiskLedger``), a plan
+within it, keeping the rest of the plan followed unless the new one collects
+more (``keeps_rest``), what a look-ahead pays the next stop, and following the
+chosen plan.  The simulator, the fleet simulator and the node decide through
+the functions of this module and of the ledger.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from nco2_ros.core.costs import CostModel
+from nco2_ros.core.problem import EMPTY_BUDGET, Problem
+from nco2_ros.core.risk import failure_probability
+from nco2_ros.mission.ledger import (keeps_rest, plan_transfer, RiskLedger, stop_transfer,
+                                     with_allowance)
+from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.solver.solve import Result, solve
+
+
+class Decision:
+    """
+    One mission decision under the ledger, in the order node and simulator take it.
+
+    ``bound`` gives the allowance (the ledger's, or ``P_f`` without one:
+    ``risk_policy: replan``) and the problem within it; ``choose`` keeps the rest of
+    the plan followed unless the new plan collects more within the allowance;
+    ``follow`` records the chosen plan, with what a look-ahead pays its next stop.
+    The node calls ``follow`` again for a refined plan of the same decision.
+    """
+
+    def __init__(self, ledger: RiskLedger | None, p_f: float, energy: float, risk_margin: float,
+                 max_plan_risk: float, look_ahead: bool = False,
+                 rate: tuple[float, float] | None = None,
+                 allowance: float | None = None) -> None:
+        self.ledger, self.p_f, self.energy = ledger, p_f, energy
+        self.risk_margin, self.max_plan_risk = risk_margin, max_plan_risk
+        self.look_ahead, self.rate = look_ahead, rate
+        self.allowance = p_f if allowance is None else allowance  # until ``bound`` sets it
+
+    def bound(self, problem: Problem, rest_failure: Callable[[], float],
+              arrived: bool) -> tuple[Problem, bool]:
+        """
+        Return the problem within the allowance, and whether the mission goes on.
+
+        ``rest_failure`` measures the rest of the plan followed, from here (called
+        only when the mission goes on); ``arrived``: at the stop the followed plan
+        led to, where its transfer is paid (``RiskLedger.allowance``).
+        """
+        if self.ledger is None:
+            return problem, False
+        self.allowance, continuing = self.ledger.allowance(
+            self.p_f, self.energy, rest_failure, self.risk_margin, self.max_plan_risk, arrived)
+        return with_allowance(problem, self.allowance), continuing
+
+    @staticmethod
+    def choose(problem: Problem, result: Result, rest: Sequence[int] | None,
+               rest_failure: Callable[[], float]) -> tuple[tuple[int, ...], float]:
+        """Return ``(path, failure)``: the rest when it is kept (``keeps_rest``), else the plan."""
+        if rest is not None and not (result.meets_pf
+                                     and result.reward > problem.path_reward(rest) + 1e-9):
+            failure = rest_failure()
+            if keeps_rest(problem, result, rest, failure):
+                return tuple(rest), failure
+        return result.path, result.failure
+
+    def follow(self, failure: float, next_stop: Callable[[float, float], float]) -> float:
+        """
+        Record the chosen plan of ``failure``; return what its next stop is paid.
+
+        ``next_stop(slack, cap)`` computes the look-ahead's transfer for the plan
+        (``plan_transfer``), called only when looking ahead with a trusted rate.
+        """
+        if self.ledger is None:
+            return 0.0
+        paid = 0.0
+        if self.look_ahead and self.ledger.trusts(self.rate):
+            paid = next_stop(max(self.allowance - failure, 0.0),
+                             RiskLedger.cap(self.p_f, self.max_plan_risk))
+        self.ledger.follow(self.allowance, failure, self.p_f, self.energy, paid, self.rate)
+        return paid
+
+
+def decide(problem: Problem, settings: MissionSettings, *, here: int, visited: Sequence[int],
+           plan: Sequence[int], budget: np.ndarray, ledger: RiskLedger | None, seed: int,
+           cost_model: CostModel, visit: float, approach: tuple[int, float] | None = None,
+           look_ahead: bool = False,
+           rate: tuple[float, float] | None = None) -> tuple[list[int], float]:
+    """
+    Plan the rest of the mission from ``here`` (between ``here`` and a stop: ``approach``).
+
+    ``approach`` is ``(next stop, distance left to it)`` for a decision while the
+    robot drives a leg; the robot reaches that stop first, since the world draws
+    its costs per edge.  ``ledger`` (risk-budget) holds the mission's allowance,
+    as in the node; without it every plan gets ``P_f``.  ``visit`` is the energy
+    a visit to a site is expected to spend.  ``look_ahead`` pays the plan's next
+    stop what the cap would drop there (``nco2_ros.mission.ledger.transfer``) while the
+    learned ``rate`` (mean, sd) is as the mission began with.  Returns
+    ``(plan, failure)``, the chosen plan's conditional failure probability.
+    """
+    vertices, residual = residual_problem(problem, here, visited, budget, cost_model, approach,
+                                          visit)
+    index = {v: k for k, v in enumerate(vertices)}
+    generator = torch.Generator().manual_seed(seed)
+    decision = Decision(ledger, problem.p_f, float(np.mean(budget)), settings.risk_margin,
+                        settings.max_plan_risk, look_ahead, rate)
+    rest, rest_failure = None, math.nan
+
+    def measure_rest() -> float:
+        nonlocal rest, rest_failure
+        # On the way, the stop is where the robot's vertex leads: not a vertex of its own.
+        rest = (0, *(index[v] for v in plan[1 if approach is None else 2:]))
+        rest_failure = failure_probability(residual, rest, generator,
+                                           settings.params.evaluation_samples).probability
+        return rest_failure
+
+    residual, _ = decision.bound(residual, measure_rest, arrived=approach is None)
+    result = solve(residual, settings.params, settings.stop, seed=seed)
+    chosen, failure = decision.choose(residual, result, rest, lambda: rest_failure)
+    decision.follow(failure, lambda slack, cap: next_stop_transfer(residual, chosen, slack, cap,
+                                                                   generator, approach))
+    path = [vertices[v] for v in chosen]
+    if approach is not None:
+        path.insert(1, approach[0])  # every way on drives through the leg's stop
+    return path, failure
+
+
+def next_stop_transfer(residual: Problem, path: Sequence[int], slack: float, cap: float,
+                       generator: torch.Generator, approach=None) -> float:
+    """Return what the plan's next stop is to be paid (``ledger.stop_transfer``)."""
+    if approach is None:
+        return plan_transfer(residual, path, slack, cap, generator)
+    # Vertex 0 is the robot at the stop, ``left`` ahead of it; the visit is paid already.
+    left = approach[1]
+    rest_lengths = np.array([float(residual.distances[0, path[1]]) - left,
+                             *residual.path_distances(path[1:])])
+    return stop_transfer(residual.cost_model, left, 0.0, rest_lengths,
+                         float(residual.service[list(path[1:])].sum()), residual.budget, slack,
+                         cap, generator)
+
+
+def residual_vertices(problem: Problem, here: int, visited: Sequence[int]) -> list[int]:
+    """Return ``here``, the unvisited vertices and the goal: the residual vertex order."""
+    seen = set(visited)  # on the way to a stop, that stop too: the robot's vertex leads there
+    inner = [v for v in range(problem.num_vertices)
+             if v not in seen and v not in (here, problem.goal)]
+    return [here, *inner, problem.goal]
+
+
+def residual_problem(problem: Problem, here: int, visited: Sequence[int], budget,
+                     cost_model: CostModel, approach=None,
+                     visit: float = 0.0) -> tuple[list[int], Problem]:
+    """
+    Return the residual vertices and problem; vertex 0 is the robot.
+
+    On the way to a stop (``approach``), vertex 0 is the robot there: every way on
+    drives the ``left`` distance to the stop first, and the stop's visit is paid
+    from the budget, so the stop is no vertex the plan could collect again later.
+    """
+    stop = None if approach is None else approach[0]
+    vertices = residual_vertices(problem, here, visited if stop is None else [*visited, stop])
+    picked = np.asarray(vertices)
+    rewards = problem.rewards[picked].copy()
+    rewards[0] = 0.0
+    distances = problem.distances[np.ix_(picked, picked)].copy()
+    if approach is not None:
+        row = approach[1] + problem.distances[stop, picked]
+        row[0] = 0.0
+        distances[0, :] = distances[:, 0] = row
+        budget = np.asarray(budget, dtype=np.float64) - visit
+        # Nothing left once the stop is sampled: planned on a sliver, it plans no site.
+        budget = budget[budget > 0.0] if np.any(budget > 0.0) else np.full(1, EMPTY_BUDGET)
+    elif vertices[0] == vertices[-1]:  # at the goal of a loop: start and goal are one vertex
+        distances, rewards = distances[:-1, :-1], rewards[:-1]
+    goal = len(rewards) - 1 if approach is not None or vertices[0] != vertices[-1] else 0
+    service = np.full(len(rewards), visit)
+    service[[0, goal]] = 0.0  # the robot's own vertex and the goal are no visits
+    return vertices, Problem(distances, rewards, 0, goal, budget, problem.p_f, cost_model,
+                             name=problem.name, service=service)

@@ -1,0 +1,128 @@
+"""
+One mission's world: its randomness, and what the robot's gauge or estimator shows of it.
+
+Shapes: N vertices.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from nco2_ros.core.costs import CostModel
+from nco2_ros.core.problem import Problem
+from nco2_ros.energy.fusion import energy_spread, EnergyFilter
+from nco2_ros.energy.legs import Leg, LegLog, Stay
+from nco2_ros.mission.settings import MissionSettings
+
+
+class World:
+    """One mission's randomness: its true budget, edge costs and estimator errors."""
+
+    def __init__(self, problem: Problem, seed: int, mission: int, settings: MissionSettings):
+        rng = np.random.default_rng([seed, mission])
+        n = problem.num_vertices
+        self.budget = float(problem.budget[rng.integers(problem.budget.size)])
+        generator = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
+        distances = torch.from_numpy(np.array(problem.distances))
+        # shape: (N, N): the cost the robot pays the first time it drives i -> j
+        # This mission's robot, from its own stream: worlds of one robot stay what they were.
+        robot = settings.world_costs(problem, np.random.default_rng([seed, mission, 2]))
+        self.costs = robot.sample(distances, 1, generator)[..., 0].numpy()
+        self.noise = rng.standard_normal((n + 1, settings.estimate_samples + 1))
+        self.solver_seed = int(rng.integers(2 ** 31))
+        # The gauge's own randomness, drawn after the rest so that worlds without a gauge
+        # are the ones they always were.
+        self.gauge_rng = np.random.default_rng([seed, mission, 1])
+
+
+class Gauge:
+    """
+    A battery gauge read while the robot drives: quantized, noisy, correlated.
+
+    Its readings go through the node's leg log, so the learner sees what the node's
+    learner would: one leg per arrival.
+    """
+
+    def __init__(self, problem: Problem, world: World, settings: MissionSettings):
+        self.settings, self.rng = settings, world.gauge_rng
+        self.capacity = float(problem.budget.mean())  # what the quantum is a share of
+        self.energy = world.budget  # what the robot really had at the start
+        self.error = self.rng.standard_normal()
+        self.legs = LegLog(4.0 * math.sqrt(2.0) * settings.gauge_sd(problem))
+        self.stay: Stay | None = None  # the stay the latest leg's first reading closed
+        self.legs.read(self.read(self.energy))
+
+    def read(self, remaining: float) -> float:
+        settings = self.settings
+        rho = settings.gauge_correlation
+        self.error = rho * self.error + math.sqrt(1.0 - rho * rho) * self.rng.standard_normal()
+        value = remaining * (1.0 + settings.gauge_noise * self.error)
+        if settings.gauge_quantum > 0.0:
+            quantum = settings.gauge_quantum * self.capacity
+            value = quantum * round(value / quantum)
+        self.latest = max(value, 0.0)
+        return self.latest
+
+    def drive(self, length: float, cost: float, spent: float) -> Iterator[float]:
+        """
+        Read the gauge along a leg, its cost spent evenly (no leg closes on the way).
+
+        Yields the distance left to the stop after each reading short of it.  The
+        first reading ends the stay at the stop before (``self.stay``).
+        """
+        self.stay = None
+        steps = max(1, math.ceil(length / self.settings.gauge_every))
+        for step in range(1, steps + 1):
+            self.legs.drove(length / steps)
+            closed = self.legs.read(self.read(self.energy - spent - cost * step / steps))
+            if isinstance(closed, Stay):
+                self.stay = closed
+            if step < steps:
+                yield length * (steps - step) / steps
+
+    def arrive(self, spent: float, site: bool) -> Leg | None:
+        """Read the gauge at a stop; return the leg that reading closes, as in the node."""
+        self.legs.arrive(site)
+        return self.legs.read(self.read(self.energy - spent))
+
+    def budget(self) -> np.ndarray | None:
+        """Return the budget samples the node would make of the newest reading."""
+        settings = self.settings
+        if self.latest <= 0.0:
+            return None
+        return energy_spread(self.latest, settings.energy_uncertainty, settings.estimate_samples)
+
+
+class Estimate:
+    """The budget samples the planner sees: conditioned on survival, or a battery estimator's."""
+
+    def __init__(self, problem: Problem, world: World, settings: MissionSettings):
+        self.problem, self.world, self.settings = problem, world, settings
+        self.fusion = EnergyFilter(problem.cost_model)
+        self.legs: list[float] = []  # edge lengths driven since the last reading
+        self.error: float | None = None  # the estimator's standardized error, last decision
+
+    def residual(self, spent: float, decision: int,
+                 cost_model: CostModel) -> np.ndarray | None:
+        """Return the samples after ``spent``, or None when nothing is left."""
+        problem, world, settings = self.problem, self.world, self.settings
+        if settings.estimate_noise == 0.0:
+            samples = problem.budget[problem.budget > spent] - spent
+            return samples if samples.size else None
+        # A battery estimator: a noisy estimate of what is left, and its own spread.
+        noise = world.noise[min(decision, len(world.noise) - 1)]
+        rho = settings.estimate_persistence
+        self.error = noise[0] if self.error is None else (
+            rho * self.error + math.sqrt(1.0 - rho * rho) * noise[0])
+        estimate = (world.budget - spent) * (1.0 + settings.estimate_noise * self.error)
+        samples = estimate * (1.0 + settings.estimate_noise * noise[1:])
+        samples = samples[samples > 0.0]
+        if settings.fuse_energy and samples.size:
+            self.fusion.cost_model = cost_model  # the learned predictive, as the node's
+            samples = self.fusion.update(samples, self.legs)
+            self.legs = []
+        return samples if samples.size else None

@@ -1,0 +1,1 @@
+"""Path moves: insertion, local search, least-risk paths, the SAA-MILP."""

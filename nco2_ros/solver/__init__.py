@@ -1,0 +1,1 @@
+"""Solver entry points: solve() for one robot, solve_team() for a fleet."""
