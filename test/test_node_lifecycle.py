@@ -14,6 +14,7 @@ from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import answers, published_plans, statuses, WAIT
 from sensor_msgs.msg import BatteryState
@@ -446,3 +447,18 @@ def test_a_visit_that_costs_energy_leaves_sites_out_of_the_plan(graph):
         inputs.send_budget(20.0)
         planned[name] = int(next_answer(recorder, 0, 'first')['sites_planned'])
     assert planned['/costly'] < planned['/free']
+
+
+def test_whole_numbers_are_accepted_for_floating_point_parameters(graph):
+    # `-p max_plan_risk:=1` and `risk_margin: 0` in a YAML file are INTEGER parameters.
+    planner = graph.planner({'max_plan_risk': 1, 'risk_margin': 0, 'planning_time_limit': 2,
+                             'autostart': False})
+    settings = planner._read_settings()
+    assert (settings.max_plan_risk, settings.risk_margin, settings.planning_time_limit) == (
+        1.0, 0.0, 2.0)
+    assert isinstance(settings.max_plan_risk, float)
+    results = planner.set_parameters([Parameter('p_f', value=1), Parameter('kappa', value=0),
+                                      Parameter('max_plan_risk', value='high')])
+    assert [r.successful for r in results] == [False, True, False]  # P_f 1 is out of range
+    assert 'must be a number' in results[2].reason
+    assert planner._read_settings().kappa == 0.0

@@ -21,8 +21,11 @@ from nco2_ros.maps.grid import GridSettings
 
 METHODS = ('guided', 'nco2', 'baseline')
 DISTANCE_SOURCES = ('euclidean', 'map')
-RISK_POLICIES = ('mission', 'look_ahead', 'per_plan')
-LEDGER_RISK_POLICIES = ('mission', 'look_ahead')  # the ones that keep the mission's allowance
+# The simulator's policies of the same names (nco2-mission --policy risk-budget, look-ahead,
+# replan), spelled as ROS parameter values.
+RISK_POLICIES = ('risk_budget', 'look_ahead', 'replan')
+LEDGER_RISK_POLICIES = ('risk_budget', 'look_ahead')  # the ones that keep the mission's allowance
+RISK_POLICY_ALIASES = {'mission': 'risk_budget', 'per_plan': 'replan'}  # their earlier names
 CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES, 'risk_policy': RISK_POLICIES}
 MAX_SEED = 2 ** 31 - 1
 
@@ -128,17 +131,19 @@ PARAMETERS: dict[str, Spec] = {
                            'nearest drivable cell within this distance, else it is unreachable',
                            0.0, 10.0, unit='m'),
     'max_map_cells': Spec(4_000_000, 'map: larger maps are refused', 1, 100_000_000),
-    'risk_policy': Spec('mission', 'mission: a replan may be as risky as the rest of the plan '
-                        'being followed (plus what earlier plans left unused), so the whole '
-                        'mission stays within P_f; look_ahead: mission, and what the cap '
-                        '(max_plan_risk) would drop at the next stop after a costly leg is paid '
-                        'there after the cheaper ones; per_plan: every plan meets P_f on its own'),
-    'risk_margin': Spec(0.1, 'risk_policy mission, look_ahead: share of P_f held back from '
+    'risk_policy': Spec('risk_budget', 'risk_budget: a replan may be as risky as the rest of the '
+                        'plan being followed (plus what earlier plans left unused), so the '
+                        'whole mission stays within P_f; look_ahead: risk_budget, and what the '
+                        'cap (max_plan_risk) would drop at the next stop after a costly leg is '
+                        'paid there after the cheaper ones; replan: every plan meets P_f on its '
+                        'own (mission and per_plan: the earlier names of risk_budget and '
+                        'replan)'),
+    'risk_margin': Spec(0.1, 'risk_policy risk_budget, look_ahead: share of P_f held back from '
                         'the mission (its first plan gets (1 - this) P_f), against estimator '
                         'and cost-model error', 0.0, 0.9),
-    'max_plan_risk': Spec(0.0, 'risk_policy mission, look_ahead: no plan may fail with a higher '
-                          'probability than this or P_f, whichever is higher (0: P_f; bad '
-                          'energy news cuts sites instead of raising the risk)', 0.0, 1.0),
+    'max_plan_risk': Spec(0.0, 'risk_policy risk_budget, look_ahead: no plan may fail with a '
+                          'higher probability than this or P_f, whichever is higher (0: P_f; '
+                          'bad energy news cuts sites instead of raising the risk)', 0.0, 1.0),
     'autostart': Spec(True, 'configure and activate at start (lifecycle); false: wait for '
                       'a lifecycle manager'),
     'route_resolution': Spec(0.5, 'map: most distance between consecutive poses of '
@@ -157,6 +162,9 @@ def descriptor(name: str) -> ParameterDescriptor:
     elif isinstance(spec.default, float):
         result.floating_point_range = [
             FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+        # YAML and launch files written by people say 1 for 1.0: a whole number is accepted
+        # (as INTEGER, which rclpy would refuse for a DOUBLE); validate() checks the value.
+        result.dynamic_typing = True
     elif isinstance(spec.default, int):
         result.integer_range = [IntegerRange(from_value=spec.low, to_value=spec.high, step=1)]
     if spec.open_low or spec.open_high:
@@ -174,6 +182,8 @@ def validate(name: str, value: object) -> str | None:
     spec = PARAMETERS.get(name)
     if spec is None:
         return f'{name} is not a parameter of the planner'
+    if name == 'risk_policy' and value in RISK_POLICY_ALIASES:
+        return None
     if name in CHOICES:
         return None if value in CHOICES[name] else \
             f'{name} must be one of {CHOICES[name]}, got {value!r}'
@@ -251,7 +261,10 @@ class Settings:
                     if (reason := validate(name, value)) is not None]
         if problems:
             raise ValueError('; '.join(problems))
-        return cls(**merged)
+        merged['risk_policy'] = RISK_POLICY_ALIASES.get(merged['risk_policy'],
+                                                        merged['risk_policy'])
+        return cls(**{name: float(value) if isinstance(PARAMETERS[name].default, float)
+                      else value for name, value in merged.items()})
 
     @classmethod
     def defaults(cls) -> Settings:
