@@ -42,7 +42,7 @@ from nco2_ros.instances.tsplib import benchmark_rewards, read_tsplib
 SHARED = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'tsplib'
 OUT = Path(__file__).resolve().parent / 'results' / 'missions'
 PAPER_BUDGETS = {'berlin52': 3771, 'st70': 337, 'eil101': 314}
-# (policy, method, risk_margin); the last is the node's default (risk_policy mission).
+# (policy, method, risk_margin); the last is the node's default (risk_policy risk_budget).
 POLICIES = (('plan-once', 'nco2', 0.0), ('plan-once', 'local', 0.0), ('replan', 'nco2', 0.0),
             ('risk-budget', 'nco2', 0.0), ('risk-budget', 'nco2', 0.1))
 DEFAULT = POLICIES[-1]

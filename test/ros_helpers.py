@@ -256,7 +256,7 @@ class Tracker:
             cost_model=ShiftedExponentialCost(self.kappa))
         failure = failure_probability(problem, tuple(range(len(points))),
                                       torch.Generator()).probability
-        # risk_policy mission: a plan may use the mission's allowance (P_f for the first one).
+        # risk_policy risk_budget: a plan may use the mission's allowance (P_f for the first one).
         bound = float(status.get('risk_allowance', self.p_f))
         if status['stage'] == 'failed':
             # Return to depot: nothing meets the bound; the route home is the least risky

@@ -76,7 +76,7 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     published = [s for s in statuses if s['published'] == 'true']
     paths = [m.message for m in recorded if m.topic == '/planned_path']
     assert published and len(paths) == len(published)
-    # risk_policy mission: the first plan within (1 - risk_margin) P_f, each later one within
+    # risk_policy risk_budget: the first plan within (1 - risk_margin) P_f, each later one within
     # the allowance.
     assert float(published[0]['risk_allowance']) == pytest.approx(
         (1.0 - NODE_PARAMETERS['risk_margin'].default) * float(published[0]['p_f']))

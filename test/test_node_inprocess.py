@@ -44,8 +44,8 @@ def start(graph, name, overrides):
 
 
 def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
-    # per_plan: every plan on its own meets P_f (the mission policy is tested below).
-    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': 'per_plan'}
+    # replan: every plan on its own meets P_f (the mission's allowance is tested below).
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': 'replan'}
     items, recorder, replayer, _ = start(graph, 'replan', parameters)
     replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()
@@ -62,7 +62,7 @@ def test_replan_bag_gives_one_valid_path_per_budget_update(graph):
     assert any(int(status['sites_planned']) > 0 for _, status in replay.plans)
 
 
-@pytest.mark.parametrize('policy', ['mission', 'look_ahead'])
+@pytest.mark.parametrize('policy', ['risk_budget', 'look_ahead'])
 def test_mission_risk_policy_carries_the_allowance_across_replans(graph, policy):
     parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': policy}
     items, recorder, replayer, _ = start(graph, 'replan', parameters)
@@ -82,8 +82,8 @@ def test_mission_risk_policy_carries_the_allowance_across_replans(graph, policy)
 
 
 def test_bad_input_is_answered_with_reasons_and_never_an_unsafe_plan(graph):
-    # per_plan: the bag's energies are test values, not a mission that spends them.
-    parameters = {**make_bags().PARAMETERS['bad_input'], **FIRST_ONLY, 'risk_policy': 'per_plan'}
+    # replan: the bag's energies are test values, not a mission that spends them.
+    parameters = {**make_bags().PARAMETERS['bad_input'], **FIRST_ONLY, 'risk_policy': 'replan'}
     items, recorder, replayer, _ = start(graph, 'bad_input', parameters)
     replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()

@@ -407,7 +407,7 @@ def test_look_ahead_pays_the_next_stop_what_the_cap_would_drop_there():
     entries = tuple((('s', i), (float(x), 0.0, 0.0), 1.0)
                     for i, x in enumerate([5.0, 10.0, 15.0, 20.0]))
     allowances = {}
-    for policy in ('mission', 'look_ahead'):
+    for policy in ('risk_budget', 'look_ahead'):
         # A long limit: the first walk in a process compiles, and a deadline would cut it.
         settings = Settings.from_mapping({'method': 'baseline', 'risk_policy': policy,
                                           'planning_time_limit': 30.0})
@@ -435,7 +435,7 @@ def test_look_ahead_pays_the_next_stop_what_the_cap_would_drop_there():
             # The learned rate rose above what the mission began with: no transfer any more.
             decide(point, 34.0 - 0.6 * point[0], frozenset([stops[0]]), rate=(1.05, 0.06))
             assert risk.ledger.transfer == 0.0 and risk.paid_at is None
-    assert allowances['mission'] < allowances['look_ahead'] <= 0.1
+    assert allowances['risk_budget'] < allowances['look_ahead'] <= 0.1
 
 
 def test_the_node_and_the_simulator_make_the_same_mission_decisions():
@@ -484,3 +484,17 @@ def test_the_node_and_the_simulator_make_the_same_mission_decisions():
         visited = [*visited, here]
         energy = energy - full.distances[visited[-2], here]
     assert risk.ledger.running and ledger.running
+
+
+def test_risk_policy_values_name_the_simulators_policies():
+    from nco2_ros.mission.settings import parse_policy
+
+    for value, policy in (('risk_budget', 'risk-budget'), ('look_ahead', 'look-ahead'),
+                          ('replan', 'replan')):
+        assert Settings.from_mapping({'risk_policy': value}).risk_policy == value
+        assert parse_policy(value) == (policy, 1)  # nco2-mission --policy takes either spelling
+    # The earlier names still work, as what they always meant.
+    assert Settings.from_mapping({'risk_policy': 'mission'}).risk_policy == 'risk_budget'
+    assert Settings.from_mapping({'risk_policy': 'per_plan'}).risk_policy == 'replan'
+    assert Settings.defaults().risk_policy == 'risk_budget'
+    assert validate('risk_policy', 'sometimes') is not None

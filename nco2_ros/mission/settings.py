@@ -145,7 +145,13 @@ class MissionSettings:
 
 
 def parse_policy(name: str) -> tuple[str, int]:
-    """Return ``(kind, every)`` for a policy name; ValueError names the valid ones."""
+    """
+    Return ``(kind, every)`` for a policy name; ValueError names the valid ones.
+
+    The node's spelling of a name (``risk_budget``, ``look_ahead``: its
+    ``risk_policy`` values) is the same policy.
+    """
+    name = name.replace('_', '-')
     if name.startswith('replan:'):
         try:
             every = int(name.split(':', 1)[1])

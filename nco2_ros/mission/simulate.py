@@ -18,7 +18,7 @@ Policies:
 - ``replan:K``: the same at every K-th vertex only.
 - ``risk-budget``: plan again at every vertex, but account for the *mission's*
   risk instead of re-imposing ``P_f``: the allowance of ``nco2_ros.mission.ledger``
-  (``RiskLedger``), the node's ``risk_policy: mission`` through the same code.
+  (``RiskLedger``), the node's ``risk_policy: risk_budget`` through the same code.
   The first plan gets ``(1 - risk_margin) P_f``, every later one the followed
   rest's failure now plus what the plans before left unused, so an unlucky leg
   raises the allowance and a lucky one lowers it, and the mission fails with

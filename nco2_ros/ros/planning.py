@@ -193,7 +193,7 @@ class Layout:
 
 class MissionRisk:
     """
-    The mission's risk allowance across replans (``risk_policy: mission`` or ``look_ahead``).
+    The mission's risk allowance across replans (``risk_policy: risk_budget``, ``look_ahead``).
 
     The arithmetic and when a new mission starts are the library's
     (``nco2_ros.mission.ledger.RiskLedger``, which the mission simulator runs too); this
