@@ -3,7 +3,7 @@ The geodesics of the latest map, kept between plans: the distance field of every
 
 Up to ``DENSE_FIELDS`` sites every field covers the whole lattice; beyond, the
 goal and ``HUBS`` sites spread over the map get such fields, and every other
-site a field bounded to reach about its ``CANDIDATES`` nearest.
+site a field bounded to reach about its ``FIELD_NEIGHBOURS`` nearest.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from nco2_ros.maps.grid import DrivableGrid, GridSettings, Joint
 from nco2_ros.maps.occupancy import OccupancyMap
 
 DENSE_FIELDS = 200  # up to this many sites, every site's field covers the whole lattice
-CANDIDATES = 16  # beyond, each site's field reaches at least this many others (if it can)
+FIELD_NEIGHBOURS = 16  # beyond, each site's field reaches at least this many others (if it can)
 HUBS = 8  # sites spread over the map that get whole fields too, with the goal
-_DETOUR = 2.0  # a field first searches this many times the crow's way to its CANDIDATES-th
+_DETOUR = 2.0  # a field first searches this many times the crow's way to its FIELD_NEIGHBOURS-th
 _FURTHER = 3.0  # and this much further when that reached fewer
 _MAX_BOUNDED = 20_000  # bounded fields cached (~50 kB each on a 100 x 100 m map)
 
@@ -80,7 +80,7 @@ class GeodesicCache:
         Up to ``DENSE_FIELDS`` targets every field covers the lattice: the
         geodesic of every pair.  Beyond, the goal (the last target) and ``HUBS``
         sites spread over the map get such fields, and every other site a field
-        that reaches about its ``CANDIDATES`` nearest (:class:`Geodesics`).
+        that reaches about its ``FIELD_NEIGHBOURS`` nearest (:class:`Geodesics`).
         """
         points = np.asarray([start[:2], *(target[:2] for target in targets)], dtype=np.float64)
         keys = [(float(x), float(y)) for x, y in points[1:]]
@@ -93,17 +93,17 @@ class GeodesicCache:
             return geodesics(grid, points, [None] + [field for _, field in cached],
                              [grid.join(points[0])] + [joint for joint, _ in cached])
         hubs = set(_spread(points[1:], HUBS, first=len(keys) - 1))
-        reach = _reach(points[1:], CANDIDATES) + grid.straight_reach
+        reach = _reach(points[1:], FIELD_NEIGHBOURS) + grid.straight_reach
         for attempt in range(2):
             full = dict(zip(sorted(hubs), self._full(grid, [keys[h] for h in sorted(hubs)])))
             bounded = self._within(grid, keys, reach, hubs)
             cached = [full[i] if i in hubs else bounded[i] for i in range(len(keys))]
             found = geodesics(grid, points, [None] + [field for _, field in cached],
                               [grid.join(points[0])] + [joint for joint, _ in cached])
-            # Sites that reached fewer than CANDIDATES others search again, further.
+            # Sites that reached fewer than FIELD_NEIGHBOURS others search again, further.
             joined = found.via if found.via is not None else np.full(found.distances.shape, -1)
             reached = (np.isfinite(found.distances) & (joined < 0)).sum(1)[1:] - 1
-            short = [i for i in range(len(keys)) if i not in hubs and reached[i] < CANDIDATES
+            short = [i for i in range(len(keys)) if i not in hubs and reached[i] < FIELD_NEIGHBOURS
                      and cached[i][1] is not None]
             if attempt or not short:
                 self._last = (grid, keys, found)

@@ -32,7 +32,7 @@ from nco2_ros.core.stop import Deadline
 
 _PROXY_CHUNK = 16  # vertices scored by the proxy at a time, best ratio first
 _RESCAN_EDGES = 16  # path edges each side of an insertion that its stale vertices rescan
-_INSERTING = 0.8  # share of a deadline's time the insertions may take
+_INSERTION_SHARE = 0.8  # share of a deadline's time the insertions may take
 _DROPPED_PROXY = 0.5  # of P_f: a repair drops vertices until the proxy is this far below
 _BLIND_DROPS = 16  # drops tried at a time where the proxy sees no risk at all
 
@@ -49,7 +49,7 @@ def greedy_insertion(
 
     The path is the direct start-goal path when nothing else passes, and then it
     may break ``P_f`` (the caller's least-risk search takes over).  With a
-    ``deadline``, insertions stop at ``_INSERTING`` of the way to it and the
+    ``deadline``, insertions stop at ``_INSERTION_SHARE`` of the way to it and the
     checks at it (the longest prefix checked feasible by then is returned).
 
     ``initial`` (a start-goal path, e.g. the plan being followed) is where the
@@ -58,9 +58,9 @@ def greedy_insertion(
     exact check allows.
     """
     deadline = deadline or Deadline()
-    # Insertions stop at _INSERTING of the time left: the exact checks need the rest (on
+    # Insertions stop at _INSERTION_SHARE of the time left: the exact checks need the rest (on
     # a 2,000-edge path a check takes ~25 ms and the search for the prefix a handful).
-    inserting = Deadline(time.perf_counter() + _INSERTING * deadline.left()) \
+    inserting = Deadline(time.perf_counter() + _INSERTION_SHARE * deadline.left()) \
         if deadline.bounded else deadline
     moments = EdgeMoments(problem, generator)
     checked: dict[tuple[int, ...], FailureEstimate] = {}

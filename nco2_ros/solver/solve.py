@@ -49,7 +49,7 @@ _MIN_SAMPLES = 8  # fewer cost samples per edge screen too coarsely to be worth 
 # Graphs of more vertices than this walk on candidate graphs (each vertex's nearest and the
 # goal): the dense graph's N^2 S cost samples and N^2 heatmap outgrow memory and time there.
 DENSE_VERTICES = 500
-CANDIDATES = 16
+CANDIDATES = 16  # walks on a candidate graph: each vertex keeps its this many nearest
 # HiGHS's presolve overruns its time limit by up to ~0.1 s on small models: a MILP needs
 # this much time left after building its model, or it is skipped.
 _MILP_MIN_SECONDS = 0.25

@@ -57,7 +57,8 @@ _ORDERS = 24  # every order of up to 4 robots is screened
 _FEW_ORDERS = 8  # the orders screened of more robots
 # A move's replans get this many seconds each at least: shorter ones only repeat the start.
 _MIN_REPLAN = 0.02
-_INSERTING = 0.3  # of a replan from a route: its insertion's share, local search the rest
+# Of a replan from a route: its insertion's share, local search the rest.
+_REPLAN_INSERTION_SHARE = 0.3
 _POLISH_SHARE = 0.4  # joint: of the improvement's time, the final local search's
 
 
@@ -232,7 +233,7 @@ def _replan(team, k, allowed, params, seconds, generator, initial=None,
     else:
         index = {v: i for i, v in enumerate(vertices)}
         deadline = Deadline(time.perf_counter() + seconds)
-        inserting = Deadline(time.perf_counter() + _INSERTING * seconds)
+        inserting = Deadline(time.perf_counter() + _REPLAN_INSERTION_SHARE * seconds)
         extended, estimate = greedy_insertion(sub, generator, params.evaluation_samples,
                                               inserting if polish else deadline,
                                               [index[v] for v in initial])
