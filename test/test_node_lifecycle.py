@@ -462,3 +462,32 @@ def test_whole_numbers_are_accepted_for_floating_point_parameters(graph):
     assert [r.successful for r in results] == [False, True, False]  # P_f 1 is out of range
     assert 'must be a number' in results[2].reason
     assert planner._read_settings().kappa == 0.0
+
+
+def planner_sees(graph, topic):
+    """Wait until the newest planner's graph holds the tester's publisher of ``topic``."""
+    assert wait_until(lambda: graph.planners[-1].count_publishers(topic) > 0, WAIT)
+
+
+def test_a_restarted_planner_waits_for_the_latched_sites_before_it_plans(graph):
+    # After kill -9 and a restart, the energy may arrive before the latched sites do: the
+    # plan waits for them (error NO_SITES) instead of ignoring what the topic holds.
+    recorder, inputs = start(graph, '/latched', FIRST_ONLY, 'sites', 'pose', 'budget')
+    planner_sees(graph, '/latched/sample_sites')
+    inputs.send_pose()
+    inputs.send_budget(20.0)
+    waiting = next_answer(recorder, 0, 'refused')
+    assert waiting['error_name'] == 'NO_SITES'
+    inputs.send_sites()
+    answer = next_answer(recorder, 1, 'first')
+    assert answer['trigger'] == 'sample_sites' and int(answer['sites_unvisited']) == 3
+
+
+def test_a_latched_sites_publisher_that_holds_nothing_delays_the_plan_only_briefly(graph):
+    recorder, inputs = start(graph, '/empty', FIRST_ONLY, 'sites', 'pose', 'budget')
+    planner_sees(graph, '/empty/sample_sites')
+    inputs.send_pose()
+    inputs.send_budget(20.0)
+    assert next_answer(recorder, 0, 'refused')['error_name'] == 'NO_SITES'
+    answer = next_answer(recorder, 1, 'first')  # the wait is over: a plan on what there is
+    assert answer['trigger'] == 'sample_sites wait over'

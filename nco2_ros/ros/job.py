@@ -57,6 +57,7 @@ class LatestData:
     """The newest inputs, with the replan triggers and the input problems since the last job."""
 
     sites: SiteTable = field(default_factory=SiteTable)
+    sites_received: bool = False  # a sample_sites message arrived (maybe with no sites)
     robot: tuple[str, Point] | None = None  # frame and position
     robot_stamp: Time | None = None
     goal: tuple[str, Point] | None = None  # the depot_pose; None: the goal_x, goal_y parameters
@@ -77,13 +78,16 @@ class LatestData:
             self.issues_dropped += 1
 
     def take(self, seq: int, settings: Settings, taken: frozenset[SiteKey] | None,
-             old_pose: str | None, model: EnergyModel | None) -> Job:
+             old_pose: str | None, model: EnergyModel | None,
+             sites_due: bool = False) -> Job:
         """
         Return job ``seq`` on this data and start collecting the next one's triggers and issues.
 
         ``taken``: the sites other robots of a fleet plan or visited (None: no
         fleet); ``old_pose``: why the robot's pose is stale, if it is;
-        ``model``: the learned energy model, if any.
+        ``model``: the learned energy model, if any; ``sites_due``: a latched
+        ``sample_sites`` publisher is matched and its sites have not arrived yet
+        (after a restart, a plan then would ignore the sites the topic holds).
         """
         sites = self.sites.unvisited(settings.default_reward)
         if taken is not None:  # what another robot plans or visited is not ours
@@ -115,6 +119,10 @@ class LatestData:
                        f'max_sites = {settings.max_sites}')
         elif self.energy is None:
             job.refuse(ErrorCode.NO_ENERGY, 'no budget received yet')
+        elif sites_due and not self.sites_received:
+            job.refuse(ErrorCode.NO_SITES, 'sample_sites has a latched publisher whose sites '
+                       'have not arrived yet; planning when they do')
+            self.waiting_for = 'sample_sites'
         else:
             goal = self.goal[1] if self.goal is not None else (
                 settings.goal_x, settings.goal_y, 0.0)

@@ -44,6 +44,7 @@ class ErrorCode(IntEnum):
     INVALID_INPUT = 10  # a message was refused or partly ignored (stage input)
     INVALID_PROBLEM = 11  # the data form no valid problem (e.g. distances overflow)
     BAD_STAMP = 12  # a header stamp ahead of the node clock, or older than the last accepted
+    NO_SITES = 13  # a latched sample_sites publisher is matched, its sites not yet received
 
 
 def site_list(keys: Sequence[SiteKey], notes: Mapping[SiteKey, str] | None = None) -> str:

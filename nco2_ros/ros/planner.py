@@ -39,7 +39,7 @@ from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSPolicyKind
+from rclpy.qos import DurabilityPolicy, QoSPolicyKind
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import BatteryState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -65,6 +65,10 @@ from nco2_ros.ros.stamps import StampCheck
 from nco2_ros.ros.status import bound_text, input_status, plan_status
 
 NODE_NAME = 'nco2_planner'
+# Seconds a plan waits for the sites of a latched sample_sites publisher, from when the node
+# first sees it (a matched publisher delivers what it holds in milliseconds; one that holds
+# nothing delivers nothing, and the node then plans without sites).
+SITES_GRACE = 1.0
 
 
 class PlannerNode(LifecycleNode):
@@ -91,6 +95,7 @@ class PlannerNode(LifecycleNode):
         self._stopping = False
         self._worker: threading.Thread | None = None
         self._inputs: list = []  # subscriptions (rclpy keeps its own _subscriptions); by configure
+        self._sites_seen: float | None = None  # when a latched sites publisher was first seen
         self._service = None
         self._outputs: PlanPublishers | None = None  # by configure
         self._clear_data()
@@ -117,6 +122,7 @@ class PlannerNode(LifecycleNode):
     def _clear_data(self) -> None:
         """Forget every input (construction and cleanup)."""
         self._data = LatestData()
+        self._sites_seen = None
         self._energy_input = EnergyInput(self.get_logger(), self._warn)
         self._replanner = Replanner()  # used by the planning thread only
         self._stamps = StampCheck(self._wake)
@@ -268,10 +274,14 @@ class PlannerNode(LifecycleNode):
         with self._wake:
             before = self._data.sites.unvisited(self._settings.default_reward)
             problems = self._data.sites.apply(message.markers)
+            self._data.sites_received = True
             if self._data.robot is not None and self._data.robot[0] == self._data.sites.frame:
                 self._data.sites.mark_visited(self._data.robot[1], self._settings.arrival_radius)
-            if (self._data.energy is not None
-                    and self._data.sites.unvisited(self._settings.default_reward) != before):
+            waited = self._data.waiting_for == 'sample_sites'
+            if waited:
+                self._data.waiting_for = None
+            if self._data.energy is not None and (
+                    waited or self._data.sites.unvisited(self._settings.default_reward) != before):
                 self._trigger('sample_sites')
         for problem in problems:
             self._input_problem(f'sample_sites: {problem}', shapes_plans=True)
@@ -476,7 +486,35 @@ class PlannerNode(LifecycleNode):
         old_pose = None if stamp is None else stale(
             stamp, self._now_ns(), self._settings.max_input_age, 'robot_pose')
         return self._data.take(self._seq, self._settings, taken, old_pose,
-                               self._energy_input.model)
+                               self._energy_input.model, self._sites_due())
+
+    def _sites_due(self) -> bool:
+        """
+        Whether a latched sample_sites publisher is known and its sites may still come.
+
+        After a restart (``kill -9``, a crash) the energy may arrive before the
+        latched sites do: a plan then would ignore the sites the topic holds.
+        The plan waits ``SITES_GRACE`` from when the publisher is first seen,
+        and a timer plans on what there is once the wait is over.
+        """
+        if self._data.sites_received or not self._inputs:
+            return False
+        if self._sites_seen is None:
+            topic = self._inputs[0].topic_name  # the sites' subscription comes first
+            if not any(info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                       for info in self.get_publishers_info_by_topic(topic)):
+                return False
+            self._sites_seen = time.monotonic()
+            timer = threading.Timer(SITES_GRACE, self._sites_wait_over)
+            timer.daemon = True
+            timer.start()
+        return time.monotonic() - self._sites_seen < SITES_GRACE
+
+    def _sites_wait_over(self) -> None:
+        with self._wake:
+            if self._data.waiting_for == 'sample_sites' and not self._stopping:
+                self._data.waiting_for = None
+                self._trigger('sample_sites wait over')
 
     def _run(self, job: Job) -> None:
         if len(job.triggers) > 1:
