@@ -3,6 +3,7 @@ import os
 from pathlib import Path
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -272,4 +273,114 @@ def test_a_fleet_plans_one_path_per_robot_without_shared_sites(capsys, tmp_path)
 def test_bad_fleet_arguments_give_one_line_and_exit_2(capsys, tmp_path, args, message):
     tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((10, 2)) * 100.0)
     code, _, err = run(capsys, '--tsplib', tsp, '--budget', 100, *args)
+    assert code == 2 and err.count('\n') == 1 and message in err, err
+
+
+def test_map_text_path_is_the_json_path_in_rows_of_sites(capsys, tmp_path):
+    map_file, sites_file = write_map_case(tmp_path)  # row 9 is on a tree row: unreachable
+    args = ['--map', map_file, '--sites', sites_file, '--budget', 80, '--method', 'local']
+    code, out, _ = run(capsys, *args, '--json')
+    assert code == 0
+    result = json.loads(out)
+    assert [u['row'] for u in result['unreachable']] == [9] and result['path'][-1] == 10
+    assert result['instance'] == 'sites.txt on orchard.yaml'
+    assert result['num_vertices'] == 10 and result['rows'] == 11
+    code, out, _ = run(capsys, *args)
+    assert code == 0
+    header, path_line = out.splitlines()[:2]
+    assert header.startswith('sites.txt on orchard.yaml: 10 vertices, budget 80')
+    assert [int(v) for v in path_line.split(':')[1].split()] == result['path']
+
+
+@pytest.mark.parametrize('rows, wanted', [
+    ('1 1 0\nnan nan 1\n4 12 1\n1 1.5 0\n', 'row 1 (line 3): coordinates must be finite'),
+    ('1 1 0\n4 inf 1\n4 12 1\n1 1.5 0\n', 'row 1 (line 3): coordinates must be finite'),
+    ('1 1 0\n4 6 nan\n4 12 1\n1 1.5 0\n', 'row 1 (line 3): the reward must be finite'),
+    ('1 1 0\n5x75.0 6 1\n4 12 1\n1 1.5 0\n', "line 3: '5x75.0' is not a number"),
+    ('1 1 0\n4 6\n4 12 1\n1 1.5 0\n', 'line 3 has 2 numbers but line 2 has 3'),
+    ('1 1 0\n4 6 1e308\n4 12 1e308\n1 1.5 0\n', "the rewards' sum overflows"),
+])
+def test_bad_sites_files_name_the_file_and_the_line(capsys, tmp_path, rows, wanted):
+    map_file, _ = write_map_case(tmp_path)
+    sites_file = tmp_path / 'bad.txt'
+    sites_file.write_text('# x y reward\n' + rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')  # no numpy RuntimeWarning on the way
+        code, _, err = run(capsys, '--map', map_file, '--sites', sites_file, '--budget', 80)
+    assert code == 2 and err.count('\n') == 1, err
+    assert f'{sites_file}: {wanted}' in err and 'usecols' not in err
+
+
+def test_bad_rewards_files_say_lines_and_name_the_line(capsys, tmp_path):
+    map_file, sites_file = write_map_case(tmp_path)  # 11 rows of "x y reward"
+    args = ['--map', map_file, '--sites', sites_file, '--budget', 80, '--rewards-file']
+    code, _, err = run(capsys, *args, sites_file)
+    assert code == 2 and err.count('\n') == 1
+    assert 'expected 11 rewards, one per line; found 11 lines of 3 numbers' in err
+    rewards = tmp_path / 'rewards.txt'
+    rewards.write_text('0\n' * 5 + 'nan\n' + '1\n' * 5)
+    code, _, err = run(capsys, *args, rewards)
+    assert code == 2 and f'{rewards}: line 6: a reward must be finite' in err
+    rewards.write_text('0\n' + '1e308\n' * 9 + '0\n')
+    code, _, err = run(capsys, *args, rewards)
+    assert code == 2 and f"{rewards}: the rewards' sum overflows" in err
+
+
+def test_huge_rewards_are_refused_not_dropped(capsys, tmp_path):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((6, 2)) * 100.0)
+    rewards = tmp_path / 'rewards.txt'
+    rewards.write_text('0\n1e308\n1e308\n1e308\n1e308\n0\n')
+    code, out, err = run(capsys, '--tsplib', tsp, '--budget', 100, '--rewards-file', rewards)
+    assert code == 2 and out == '' and 'overflows' in err and err.count('\n') == 1
+
+
+@pytest.mark.parametrize('extra, message', [
+    (['--samples', '0'], '--samples must be an integer >= 1, got 0'),
+    (['--rollouts', '0'], '--rollouts must be an integer >= 1, got 0'),
+    (['--as-iters', '-1'], '--as-iters must be an integer >= 0'),
+    (['--as-lr', '0'], '--as-lr must be > 0'),
+    (['--pf', '1.5'], '--pf must be in (0, 1)'),
+    (['--milp-samples', '0'], '--milp-samples must be an integer >= 1'),
+    (['--method', 'milp', '--milp-alpha', '1.5'], '--milp-alpha must be in [0, 1)'),
+    (['--start', '7'], '--start = 7 is not a vertex'),
+    (['--robots', '2', '--samples', '0'], '--samples must be an integer >= 1'),
+])
+def test_errors_name_the_flags_not_the_library_fields(capsys, tmp_path, extra, message):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((6, 2)) * 100.0)
+    code, _, err = run(capsys, '--tsplib', tsp, '--budget', 100, *extra)
+    assert code == 2 and err.count('\n') == 1 and message in err, err
+    assert not {'num_samples', 'num_rollouts', 'active_search', 'p_f'} & set(err.split()), err
+
+
+def test_a_fleet_plot_draws_each_robots_route(capsys, tmp_path):
+    import matplotlib.colors
+    import matplotlib.image
+
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((30, 2)) * 100.0)
+    png = tmp_path / 'fleet.png'
+    code, out, _ = run(capsys, '--tsplib', tsp, '--robots', 2, '--budgets', '150,200',
+                       '--time-limit', 1, '--plot', png, '--json')
+    assert code == 0 and json.loads(out)['plot'] == str(png)
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b'\x89PNG'
+    pixels = matplotlib.image.imread(png)[..., :3]
+    for colour in ('tab:blue', 'tab:orange'):  # one colour per robot
+        rgb = np.array(matplotlib.colors.to_rgb(colour))
+        assert (np.abs(pixels - rgb).max(axis=-1) < 0.02).sum() > 50, colour
+    code, out, _ = run(capsys, '--tsplib', tsp, '--robots', 2, '--budgets', '150,200',
+                       '--time-limit', 1, '--plot', png)
+    assert code == 0 and f'plot: {png}' in out
+
+
+@pytest.mark.parametrize('extra, message', [
+    (['--robots', '2', '--start', '3'], '--start plans one robot; a fleet takes --starts'),
+    (['--robots', '2', '--goal', '3'], '--goal plans one robot; a fleet takes --goals'),
+    (['--robots', '2', '--iterations', '3'], '--iterations plans one robot'),
+    (['--team-method', 'sequential'], '--team-method needs a fleet'),
+    (['--robot-radius', '1'], '--robot-radius needs --map'),
+    (['--sites', 'sites.txt'], '--sites needs --map'),
+    (['--robots', '2', '--threads', '0'], '--threads must be >= 1'),
+])
+def test_options_a_run_would_not_read_are_refused(capsys, tmp_path, extra, message):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((10, 2)) * 100.0)
+    code, _, err = run(capsys, '--tsplib', tsp, '--budget', 100, *extra)
     assert code == 2 and err.count('\n') == 1 and message in err, err

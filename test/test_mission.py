@@ -204,6 +204,9 @@ def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
     (['--true-energy-scale', '0'], '--true-energy-scale must be > 0'),
     (['--true-kappa', '1.5'], 'kappa must be in [0, 1)'),
     (['--learn-energy', '--energy-rate-cv', '0'], 'rate_cv out of range'),
+    (['--samples', '0'], '--samples must be an integer >= 1'),
+    (['--rollouts', '0'], '--rollouts must be an integer >= 1'),
+    (['--pf', '1.5'], '--pf must be in (0, 1)'),
 ])
 def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
     code = main(['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', *extra])

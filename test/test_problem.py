@@ -55,6 +55,7 @@ def test_reward_counts_every_vertex_but_the_start():
     (dict(coordinates=[[0.0, 0.0], [math.inf, 1.0], [1.0, 1.0], [0.0, 1.0]]), 'finite'),
     (dict(rewards=[0.0, -1.0, 2.0, 3.0]), 'non-negative'),
     (dict(rewards=[0.0, math.nan, 2.0, 3.0]), 'finite'),
+    (dict(rewards=[0.0, 1e308, 1e308, 3.0]), 'finite sum'),
     (dict(rewards=[0.0, 1.0]), 'shape'),
     (dict(start=4), 'start'),
     (dict(goal=-1), 'goal'),

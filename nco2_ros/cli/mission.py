@@ -11,7 +11,8 @@ from typing import Sequence
 
 from tqdm import tqdm
 
-from nco2_ros.cli.solve import add_fleet_arguments, OneLineParser, team_problem, tsplib_problem
+from nco2_ros.cli.args import (add_fleet_arguments, flag_names, OneLineParser, team_problem,
+                               tsplib_problem)
 from nco2_ros.mission.parallel import add_arguments, check
 from nco2_ros.core.stop import MaxIterations
 
@@ -221,17 +222,6 @@ def world_fields(args, settings) -> dict[str, object]:
         'energy_kappa_sd': settings.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
         'gauge_every': args.gauge_every, 'gauge_quantum': args.gauge_quantum,
         'gauge_noise': args.gauge_noise}
-
-
-def flag_names(error: Exception) -> str:
-    """Return ``error``'s message with the settings' field names as the flags that set them."""
-    message = str(error)
-    for field_name in ('estimate_noise', 'estimate_persistence', 'risk_margin',
-                       'true_energy_scale', 'true_kappa', 'true_from_prior',
-                       'true_site_energy', 'site_energy', 'gauge_every',
-                       'gauge_quantum', 'gauge_noise', 'gauge_correlation', 'max_plan_risk'):
-        message = message.replace(field_name, '--' + field_name.replace('_', '-'))
-    return message.replace('energy_uncertainty', '--gauge-uncertainty')
 
 
 def _fleet_main(args) -> int:

@@ -45,6 +45,44 @@ def draw_path(axes, problem: Problem, path: Sequence[int], title: str) -> None:
     axes.set_title(title)
 
 
+def plot_team(team, paths: Sequence[Sequence[int]], output: str | Path, title: str = '') -> Path:
+    """Draw a fleet's sites (size ~ reward), each robot's path in its colour and its depots."""
+    first = team.robots[0]
+    if first.coordinates is None:
+        raise ValueError('plotting needs a problem with coordinates')
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    xy = first.coordinates
+    rewards = np.max([robot.rewards for robot in team.robots], axis=0)
+    sizes = 8.0 + 40.0 * rewards / max(float(rewards.max()), 1e-12)
+    figure, axes = plt.subplots(figsize=(8, 6.5), dpi=120)
+    axes.scatter(xy[:, 0], xy[:, 1], s=sizes, c='0.7', zorder=1, label='site (size ~ reward)')
+    colours = plt.get_cmap('tab10')
+    for k, (name, robot, path) in enumerate(zip(team.names, team.robots, paths)):
+        colour = colours(k % 10)
+        nodes = np.asarray(path)
+        reward = float(robot.rewards[nodes[1:]].sum())
+        axes.plot(xy[nodes, 0], xy[nodes, 1], '-', color=colour, lw=1.4, zorder=2,
+                  label=f'{name}: {len(nodes) - 2} sites, R = {reward:.2f}')
+        axes.scatter(xy[nodes[1:-1], 0], xy[nodes[1:-1], 1], s=sizes[nodes[1:-1]], color=colour,
+                     zorder=3)
+        axes.scatter(*xy[robot.start], s=110, color=colour, marker='o', edgecolors='black',
+                     zorder=4)
+        axes.scatter(*xy[robot.goal], s=110, color=colour, marker='s', edgecolors='black',
+                     zorder=4)
+    axes.scatter([], [], s=110, c='white', marker='o', edgecolors='black', label='start')
+    axes.scatter([], [], s=110, c='white', marker='s', edgecolors='black', label='goal')
+    axes.set_xlabel('x')
+    axes.set_ylabel('y')
+    axes.set_aspect('equal', adjustable='datalim')
+    axes.set_title(title or first.name, fontsize=9)
+    axes.legend(loc='upper left', fontsize=7, bbox_to_anchor=(1.01, 1.0))
+    figure.tight_layout()
+    figure.savefig(output)
+    plt.close(figure)
+    return output
+
+
 def draw_map(axes, grid) -> None:
     """Draw a drivable grid: obstacles black, inflation grey, free space white."""
     occupancy_map = grid.map

@@ -4,34 +4,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 import sys
-import time
-from typing import NoReturn, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
-from nco2_ros.core.costs import ShiftedExponentialCost
-from nco2_ros.maps.grid import DrivableGrid, GridSettings
-from nco2_ros.maps.instance import map_instance, MapInstance
-from nco2_ros.maps.occupancy import OccupancyMap
-from nco2_ros.core.problem import Problem
+from nco2_ros.cli.args import (add_fleet_arguments, flag_names, is_fleet, map_problem,
+                               OneLineParser, stopping_rule, team_problem, tsplib_problem)
+from nco2_ros.core.stop import MaxRuntime
+from nco2_ros.maps.grid import GridSettings
 from nco2_ros.solver.solve import METHODS, solve, SolveParams, warm_up
-from nco2_ros.core.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
-from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, Team, TEAM_METHODS, TeamParams
-from nco2_ros.instances.tsplib import (benchmark_rewards, read_rewards, read_tour, read_tsplib,
-                                       TsplibInstance)
+from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, TEAM_METHODS, TeamParams
 
 PROG = 'nco2-solve'
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line and exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f'{self.prog}: error: {message}\n')
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -124,149 +111,53 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def add_fleet_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """Add ``--robots``, ``--starts``, ``--goals`` and ``--budgets`` (read by team_problem)."""
-    team = parser.add_argument_group('a fleet (--tsplib): K robots share the sites')
-    team.add_argument('--robots', type=int, default=1,
-                      help='robots on one set of sites (each within --pf; default 1)')
-    team.add_argument('--starts', help='comma-separated start vertex per robot '
-                                       '(default 0..K-1)')
-    team.add_argument('--goals', help='comma-separated goal vertex per robot (default: the '
-                                      'starts, each robot back to its depot)')
-    team.add_argument('--budgets', help='comma-separated budget per robot (default: --budget '
-                                        'or the tour-derived one, for each)')
-    return team
+# Options only one kind of run reads: given to another, they are refused, never ignored.
+MAP_ONLY = ('sites', 'robot_radius', 'occupied_threshold', 'unknown_is_free', 'snap_tolerance',
+            'outside_is_free', 'max_map_cells')
+ONE_ROBOT_ONLY = {'start': '--starts', 'goal': '--goals', 'iterations': '--time-limit'}
 
 
-def _budget(args: argparse.Namespace,
-            instance: TsplibInstance | None = None) -> np.ndarray | float:
-    if args.budget is not None:
-        return args.budget
-    if args.budget_samples is not None:
-        try:
-            return np.loadtxt(args.budget_samples, dtype=np.float64, ndmin=1, comments='#')
-        except ValueError as error:
-            raise ValueError(f'{args.budget_samples}: budget samples must be numbers ({error})')
-    tour_file = args.tsplib.with_suffix('.opt.tour')
-    if not tour_file.exists():
-        raise ValueError(f'--budget is required: no {tour_file.name} beside {args.tsplib} to '
-                         'derive it')
-    return float(instance.tour_length(read_tour(tour_file)) // 2)
+def _check_options(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """Raise ValueError for an option the run would not read (its value is not the default)."""
+    def given(name: str) -> bool:
+        return getattr(args, name) != parser.get_default(name)
+
+    def flag(name: str) -> str:
+        return '--' + name.replace('_', '-')
+
+    if args.map is None:
+        for name in MAP_ONLY:
+            if given(name):
+                raise ValueError(f'{flag(name)} needs --map')
+    if is_fleet(args):
+        for name, instead in ONE_ROBOT_ONLY.items():
+            if given(name):
+                raise ValueError(f'{flag(name)} plans one robot; a fleet takes {instead}')
+    elif given('team_method'):
+        raise ValueError('--team-method needs a fleet (--robots > 1)')
+    if args.threads < 1:
+        raise ValueError(f'--threads must be >= 1, got {args.threads}')
+    if args.milp_samples < 1:  # before SolveParams, whose message says num_samples
+        raise ValueError(f'--milp-samples must be an integer >= 1, got {args.milp_samples}')
 
 
-def _stop(args: argparse.Namespace) -> StoppingCriterion | None:
-    if args.iterations < 1:
-        raise ValueError(f'--iterations must be >= 1, got {args.iterations}')
-    if args.time_limit is not None and not (math.isfinite(args.time_limit)
-                                            and args.time_limit >= 0):
-        raise ValueError(f'--time-limit must be finite and >= 0, got {args.time_limit}')
-    # nco2 with --as-iters runs that many active-search iterations (--time-limit may end
-    # them sooner); without, --iterations counts its walks.  milp has only a time limit.
-    counted = (args.method in ('baseline', 'local', 'guided')
-               or (args.method == 'nco2' and args.as_iters == 0))
-    iterations = MaxIterations(args.iterations) if counted else None
-    runtime = MaxRuntime(args.time_limit) if args.time_limit is not None else None
-    rules = [rule for rule in (iterations, runtime) if rule is not None]
-    return FirstOf(*rules) if rules else None
-
-
-def tsplib_problem(args: argparse.Namespace) -> Problem:
-    """Build the problem the TSPLIB options describe (file, budget, rewards, ends, kappa)."""
-    tsp = read_tsplib(args.tsplib)
-    n = tsp.num_vertices
-    rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
-               else benchmark_rewards(n, args.rewards_seed))
-    return tsp.to_problem(rewards, _budget(args, tsp), args.pf, start=args.start,
-                          goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa))
-
-
-def _map_instance(args: argparse.Namespace) -> tuple[MapInstance, float]:
-    """Build the instance the map options describe, and the seconds the map took."""
-    if args.sites is None:
-        raise ValueError('--map needs --sites')
-    if args.budget is None and args.budget_samples is None:
-        raise ValueError('--map needs --budget or --budget-samples')
-    if args.max_map_cells < 1:
-        raise ValueError(f'--max-map-cells must be >= 1, got {args.max_map_cells}')
-    try:
-        table = np.loadtxt(args.sites, dtype=np.float64, ndmin=2, comments='#', delimiter=None)
-    except ValueError as error:
-        raise ValueError(f'{args.sites}: sites must be rows of numbers ({error})') from None
-    if table.shape[1] not in (2, 3) or len(table) < 2:
-        raise ValueError(f'{args.sites}: expected at least 2 rows of "x y" or "x y reward"')
-    n = len(table)
-    if args.rewards_file is not None:
-        rewards = read_rewards(args.rewards_file, n)
-    elif table.shape[1] == 3:
-        rewards = table[:, 2]
-    else:
-        rewards = benchmark_rewards(n, args.rewards_seed)
-    goal = n - 1 if args.goal is None else args.goal
-    for flag, index in (('--start', args.start), ('--goal', goal)):
-        if not 0 <= index < n:
-            raise ValueError(f'{flag} {index} is not a row of {args.sites} (0..{n - 1})')
-    rewards = np.array(rewards, dtype=np.float64)
-    rewards[[args.start, goal]] = 0.0  # the paper's convention: ends carry no reward
-    budget = _budget(args)
-    tick = time.perf_counter()
-    grid = DrivableGrid(OccupancyMap.load(args.map), GridSettings(
-        occupied_threshold=args.occupied_threshold, unknown_is_free=args.unknown_is_free,
-        robot_radius=args.robot_radius, snap_tolerance=args.snap_tolerance,
-        max_cells=args.max_map_cells, outside_is_occupied=not args.outside_is_free))
-    instance = map_instance(grid, table[:, :2], rewards, args.start, goal, budget, args.pf,
-                            ShiftedExponentialCost(args.kappa))
-    return instance, time.perf_counter() - tick
-
-
-def _vertex_list(text: str | None, flag: str, default: list[int], n: int) -> list[int]:
-    if text is None:
-        return default
-    try:
-        values = [int(v) for v in text.split(',')]
-    except ValueError:
-        raise ValueError(f'{flag} must be comma-separated vertex numbers, got {text!r}') from None
-    if len(values) != len(default):
-        raise ValueError(f'{flag} needs one vertex per robot ({len(default)}), got {len(values)}')
-    for v in values:
-        if not 0 <= v < n:
-            raise ValueError(f'{flag}: vertex {v} is not in 0..{n - 1}')
-    return values
-
-
-def team_problem(args: argparse.Namespace) -> Team:
-    """Build the fleet the TSPLIB and team options describe (depots carry no reward)."""
-    if args.robots < 1:
-        raise ValueError(f'--robots must be >= 1, got {args.robots}')
-    if getattr(args, 'map', None) is not None:
-        raise ValueError('--robots > 1 needs --tsplib (maps plan one robot)')
-    tsp = read_tsplib(args.tsplib)
-    n = tsp.num_vertices
-    k = args.robots
-    starts = _vertex_list(args.starts, '--starts', list(range(k)), n)
-    goals = _vertex_list(args.goals, '--goals', starts, n)
-    if args.budgets is None:
-        budgets = [_budget(args, tsp)] * k
-    else:
-        try:
-            budgets = [float(v) for v in args.budgets.split(',')]
-        except ValueError:
-            raise ValueError(f'--budgets must be comma-separated numbers, '
-                             f'got {args.budgets!r}') from None
-        if len(budgets) != k:
-            raise ValueError(f'--budgets needs one budget per robot ({k}), got {len(budgets)}')
-    rewards = np.array(read_rewards(args.rewards_file, n) if args.rewards_file is not None
-                       else benchmark_rewards(n, args.rewards_seed), dtype=np.float64)
-    rewards[starts + goals] = 0.0  # a depot is no one's site
-    cost_model = ShiftedExponentialCost(args.kappa)
-    return Team(tuple(tsp.to_problem(rewards, budget, args.pf, start=start, goal=goal,
-                                     cost_model=cost_model)
-                      for start, goal, budget in zip(starts, goals, budgets)))
+def _params(args: argparse.Namespace) -> SolveParams:
+    """Return the search the options describe (every robot's, in a fleet)."""
+    return SolveParams(
+        method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
+        greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
+        active_search_lr=args.as_lr, milp_samples=args.milp_samples,
+        milp_alpha=args.milp_alpha, milp_warm_start=not args.milp_cold,
+        model_path=str(args.model) if args.model is not None else None,
+    )
 
 
 def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
     """Plan a fleet (``--robots`` > 1); print each robot's path and the totals."""
     team = team_problem(args)
     limit = args.time_limit if args.time_limit is not None else DEFAULT_SECONDS * team.size
+    if not args.cold:
+        warm_up(params)
     result = solve_team(team, TeamParams(args.team_method, params), MaxRuntime(limit),
                         seed=args.seed)
     robots = [{'name': name, 'start': robot.start, 'goal': robot.goal,
@@ -280,6 +171,12 @@ def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
                'seed': args.seed, 'robots': robots, 'total_reward': result.total_reward,
                'all_meet_pf': all(result.meets_pf), 'time_s': result.runtime,
                'exchanges_tried': result.moves, 'exchanges_kept': result.accepted}
+    if args.plot is not None:
+        from nco2_ros.cli.plotting import plot_team  # matplotlib only when asked for
+
+        title = (f'{summary["instance"]}: {team.size} robots, {result.method}  '
+                 f'R = {result.total_reward:.2f} (P_f = {100 * args.pf:.0f}% each)')
+        summary['plot'] = str(plot_team(team, result.paths, args.plot, title))
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -290,44 +187,42 @@ def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
               f'failure {robot["failure"]:.4f}  path {" ".join(map(str, robot["path"]))}')
     print(f'total reward {result.total_reward:.3f}  every robot within P_f: '
           f'{"yes" if all(result.meets_pf) else "NO"}  time {result.runtime:.3f} s')
+    if 'plot' in summary:
+        print(f'plot: {summary["plot"]}')
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
     instance = None
     try:
-        if args.robots != 1 or args.starts or args.goals or args.budgets:
-            torch.set_num_threads(max(args.threads, 1))
-            return _team_main(args, SolveParams(
-                method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
-                model_path=str(args.model) if args.model is not None else None))
+        _check_options(args, parser)
+        if is_fleet(args):
+            torch.set_num_threads(args.threads)
+            return _team_main(args, _params(args))
         if args.map is not None:
-            instance, t_map = _map_instance(args)
-            problem, n = instance.problem, len(instance.geodesics.joints)
+            instance, t_map = map_problem(args)
+            problem = instance.problem
+            name = problem.name or f'{args.sites.name} on {args.map.name}'
         else:
             problem = tsplib_problem(args)
-            n = problem.num_vertices
-        params = SolveParams(
-            method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
-            greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
-            active_search_lr=args.as_lr, milp_samples=args.milp_samples,
-            milp_alpha=args.milp_alpha, milp_warm_start=not args.milp_cold,
-            model_path=str(args.model) if args.model is not None else None,
-        )
-        stop = _stop(args)
-        if args.threads < 1:
-            raise ValueError(f'--threads must be >= 1, got {args.threads}')
+            name = problem.name
+        params = _params(args)
+        stop = stopping_rule(args)
         torch.set_num_threads(args.threads)
         if not args.cold:
             warm_up(params)
         result = solve(problem, params, stop, seed=args.seed)
     except (OSError, ValueError) as error:
-        print(f'{PROG}: error: {error}', file=sys.stderr)
+        print(f'{PROG}: error: {flag_names(error)}', file=sys.stderr)
         return 2
+    # A map's problem leaves unreachable rows out: its paths are told as rows of --sites.
+    path = ([instance.vertices[v] for v in result.path] if instance is not None
+            else list(result.path))
     summary = {
-        'instance': problem.name,
-        'num_vertices': n,
+        'instance': name,
+        'num_vertices': problem.num_vertices,
         'budget': problem.budget.tolist() if problem.budget.size > 1 else float(problem.budget[0]),
         'p_f': problem.p_f,
         'start': problem.start,
@@ -335,8 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'method': result.method,
         'seed': args.seed,
         'threads': torch.get_num_threads(),
-        'path': ([instance.vertices[v] for v in result.path] if instance is not None
-                 else list(result.path)),
+        'path': path,
         'reward': result.reward,
         'failure': result.failure,
         'failure_method': result.failure_method,
@@ -362,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        unreachable=[{'row': v, 'reason': instance.reasons[v]}
                                     for v in instance.unreachable],
                        route_length_m=float(problem.path_distances(result.path).sum()),
-                       route=np.round(route, 4).tolist(), t_map=t_map,
+                       route=np.round(route, 4).tolist(), t_map=t_map, rows=len(instance.points),
                        lattice={'step': grid.block, 'nodes': grid.num_nodes,
                                 'cells': int(grid.free.size)})
     milp = result.stats.milp
@@ -373,7 +267,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.plot is not None:
         from nco2_ros.cli.plotting import plot_path, plot_route  # matplotlib only when asked for
 
-        title = (f'{problem.name or args.map.name}: {result.method}  R = {result.reward:.2f}  '
+        title = (f'{name}: {result.method}  R = {result.reward:.2f}  '
                  f'F = {100 * result.failure:.1f}% (P_f = {100 * problem.p_f:.0f}%)')
         if instance is None:
             summary['plot'] = str(plot_path(problem, result.path, args.plot, title))
@@ -382,8 +276,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f'{problem.name}: {n} vertices, budget {summary["budget"]}, P_f {problem.p_f}')
-        print(f'path ({len(result.path)} vertices): {" ".join(map(str, result.path))}')
+        print(f'{name}: {problem.num_vertices} vertices, budget {summary["budget"]}, '
+              f'P_f {problem.p_f}')
+        print(f'path ({len(path)} vertices): {" ".join(map(str, path))}')
         print(f'reward {result.reward:.3f}  failure {result.failure:.4f} ({result.failure_method})'
               f'  meets P_f: {"yes" if result.meets_pf else "NO"}  time {result.runtime:.3f} s')
         if instance is not None:

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import torch
 
-from nco2_ros.cli.solve import OneLineParser
+from nco2_ros.cli.args import OneLineParser
 from nco2_ros.heatmap.losses import OBJECTIVES
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'train.yaml'

@@ -86,6 +86,11 @@ class Problem:
             raise ValueError(f'rewards must have shape ({n},), got {rewards.shape}')
         if not np.all(np.isfinite(rewards)) or np.any(rewards < 0.0):
             raise ValueError('rewards must be finite and non-negative')
+        with np.errstate(over='ignore'):
+            total = float(rewards.sum())
+        if not np.isfinite(total):
+            raise ValueError(f'rewards must have a finite sum (the largest is '
+                             f'{float(rewards.max()):g}): scale them down')
         for label in ('start', 'goal'):
             index = getattr(self, label)
             if isinstance(index, bool) or not isinstance(index, (int, np.integer)):

@@ -86,15 +86,64 @@ def benchmark_rewards(num_vertices: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).random(num_vertices)
 
 
+def number_lines(path: str | Path, what: str = 'numbers') -> list[tuple[int, list[float]]]:
+    """
+    Return the numbers of a text file, line by line: ``(line number, numbers)`` per line.
+
+    Numbers are whitespace separated; ``#`` starts a comment; lines without a number
+    are skipped.  Anything else is a ValueError naming the file, the line and the text.
+    """
+    rows = []
+    with open(path) as handle:
+        for line_number, line in enumerate(handle, start=1):
+            fields = line.partition('#')[0].split()
+            if not fields:
+                continue
+            try:
+                rows.append((line_number, [float(field) for field in fields]))
+            except ValueError:
+                bad = next(f for f in fields if not _is_number(f))
+                raise ValueError(f'{path}: line {line_number}: {bad!r} is not a number '
+                                 f'({what})') from None
+    return rows
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def read_rewards(path: str | Path, num_vertices: int) -> np.ndarray:
     """Rewards from a text file, one number per vertex (whitespace or newline separated)."""
-    try:
-        values = np.loadtxt(path, dtype=np.float64, ndmin=1, comments='#')
-    except ValueError as error:
-        raise ValueError(f'{path}: rewards must be numbers ({error})') from None
-    if values.shape != (num_vertices,):
-        raise ValueError(f'{path}: expected {num_vertices} rewards, found {values.size}')
-    return values
+    rows = number_lines(path, 'rewards must be numbers')
+    values = [value for _, numbers in rows for value in numbers]
+    if len(values) != num_vertices:
+        widths = {len(numbers) for _, numbers in rows}
+        found = f'{len(rows)} line{"s" * (len(rows) != 1)}'
+        if widths - {1}:
+            found += (f' of {widths.pop()} numbers' if len(widths) == 1
+                      else f' of {len(values)} numbers in all')
+        raise ValueError(f'{path}: expected {num_vertices} rewards, one per line; found {found}')
+    for line_number, numbers in rows:
+        for value in numbers:
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{path}: line {line_number}: a reward must be finite and '
+                                 f'>= 0, got {value:g}')
+    rewards = np.array(values, dtype=np.float64)
+    check_reward_sum(path, rewards)
+    return rewards
+
+
+def check_reward_sum(path: str | Path, rewards: np.ndarray) -> None:
+    """Raise ValueError when finite ``rewards`` (of the file ``path``) have no finite sum."""
+    with np.errstate(over='ignore'):
+        total = float(np.sum(rewards))
+    if not math.isfinite(total):
+        raise ValueError(f'{path}: the rewards\' sum overflows (the largest is '
+                         f'{float(np.max(rewards)):g}): scale them down')
 
 
 def read_tsplib(path: str | Path) -> TsplibInstance:

@@ -1,0 +1,56 @@
+"""Every command line's --help shows the defaults (the shared parser, nco2_ros.cli.args)."""
+
+import pytest
+
+from nco2_ros.cli import mission, solve, train
+from nco2_ros.cli.args import DefaultsHelpFormatter, OneLineParser
+
+
+def help_text(capsys, main) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        main(['--help'])
+    assert exit_info.value.code == 0
+    return ' '.join(capsys.readouterr().out.split())  # one line: argparse wraps the help
+
+
+@pytest.mark.parametrize('main, shown', [
+    (solve.main, '--robot-radius ROBOT_RADIUS --map: obstacles are inflated by this many '
+                 'meters (default: 0.3)'),
+    (solve.main, '(default: joint)'),
+    (solve.main, 'rewards = numpy.random.default_rng(SEED).random(N) (default: 0)'),
+    (mission.main, '--missions MISSIONS missions per policy (default: 200)'),
+    (mission.main, 'the local Ray instance\'s CPUs (default: 1)'),
+    (train.main, 'default cpu'),
+    (train.main, '(default: torch)'),
+])
+def test_help_shows_the_defaults(capsys, main, shown):
+    assert shown in help_text(capsys, main)
+
+
+def test_help_says_no_default_twice_and_none_that_is_not_one(capsys):
+    text = help_text(capsys, solve.main)
+    assert '(default: None)' not in text and '(default: False)' not in text
+    threads = text[text.index('--threads THREADS torch'):text.index('--seed SEED random')]
+    assert '(default 1, as the planner' in threads and '(default:' not in threads
+
+
+def test_the_plot_training_and_calibrate_parsers_are_the_shared_one(capsys):
+    assert 'PNG file' in help_text(capsys, train.plot_main)  # no option there has a default
+    calibrate = pytest.importorskip('nco2_ros.ros.tools.calibrate')
+    assert calibrate.OneLineParser is OneLineParser
+    assert '--arrival-radius' in help_text(capsys, calibrate.main)
+    assert '(default: 1.0)' in help_text(capsys, calibrate.main)
+
+
+def test_the_shared_parser_shows_defaults_and_errs_in_one_line(capsys):
+    parser = OneLineParser(prog='tool')
+    assert parser.formatter_class is DefaultsHelpFormatter
+    parser.add_argument('--size', type=int, default=3, help='how many')
+    parser.add_argument('--name', help='a name')
+    parser.add_argument('--flag', action='store_true', help='a switch')
+    text = ' '.join(parser.format_help().split())
+    assert 'how many (default: 3)' in text and 'a name --flag' in text
+    with pytest.raises(SystemExit) as exit_info:
+        parser.parse_args(['--size', 'x'])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.count('\n') == 1
