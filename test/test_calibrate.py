@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 from geometry_msgs.msg import PoseStamped
 import numpy as np
@@ -17,13 +18,16 @@ from nco2_ros.ros.qos import BATTERY_QOS, POSE_QOS, SITES_QOS
 
 TRUE_RATE = 1.3  # Wh/m, against a configured 1.0
 CAPACITY = 500.0  # Wh: the gauge publishes a percentage, quantized to 0.1 % of this
+CONFIGURED = 1.0  # Wh/m: --energy-per-meter
 
 
-def field_bag(path, sites=14, seed=0, stand_wh=0.0):
+def field_bag(path, sites=14, seed=0, stand_wh=0.0, rate=TRUE_RATE, capacity=CAPACITY):
     """
     Write the bag of a robot visiting ``sites`` sites, its gauge read every 0.5 m.
 
-    At each site it stands for 5 readings, spending ``stand_wh`` in all.
+    It spends ``rate`` Wh/m (kappa 0.5) from 80 % of a ``capacity`` Wh battery
+    whose gauge publishes a percentage quantized to 0.1 %.  At each site it
+    stands for 5 readings, spending ``stand_wh`` in all.
     """
     rng = np.random.default_rng(seed)
     points = rng.uniform(0.0, 40.0, (sites, 2))
@@ -34,11 +38,11 @@ def field_bag(path, sites=14, seed=0, stand_wh=0.0):
         marker.pose.position.x, marker.pose.position.y = float(x), float(y)
         markers.append(marker)
     messages = [BagMessage('/sample_sites', 1, MarkerArray(markers=markers), SITES_QOS)]
-    here, energy, stamp = np.zeros(2), 400.0, 2
+    here, energy, stamp = np.zeros(2), 0.8 * capacity, 2
     for target in [*points, np.zeros(2)]:
         length = float(np.linalg.norm(target - here))
         # One draw of the cost model per leg, spent evenly along it.
-        cost = TRUE_RATE * length * (0.5 + 0.5 * rng.exponential())
+        cost = rate * length * (0.5 + 0.5 * rng.exponential())
         steps = max(1, math.ceil(length / 0.5))
         for step in range(1, steps + 1):
             position = here + (target - here) * step / steps
@@ -47,7 +51,7 @@ def field_bag(path, sites=14, seed=0, stand_wh=0.0):
             pose.header.frame_id = 'map'
             pose.pose.position.x, pose.pose.position.y = map(float, position)
             reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
-                                   percentage=round(energy / CAPACITY, 3))
+                                   percentage=round(energy / capacity, 3))
             messages += [BagMessage('/robot1/robot_pose', stamp, pose, POSE_QOS),
                          BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
             stamp += 2
@@ -55,7 +59,7 @@ def field_bag(path, sites=14, seed=0, stand_wh=0.0):
         for _ in range(5 if stand_wh and target.any() else 0):  # not at the depot
             energy -= stand_wh / 5
             reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
-                                   percentage=round(energy / CAPACITY, 3))
+                                   percentage=round(energy / capacity, 3))
             messages += [BagMessage('/robot1/robot_pose', stamp, pose, POSE_QOS),
                          BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
             stamp += 2
@@ -115,3 +119,35 @@ def test_bags_that_say_nothing_are_one_line_errors(tmp_path, capsys):
     assert 'no complete leg' in err and err.count('\n') == 1
     assert main([str(empty), '--rate-cv', '0']) == 2
     assert 'rate_cv' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('rate_cv', [0.3, 2.0])
+@pytest.mark.parametrize('factor', [0.05, 0.3, 1.0, 3.0, 20.0])
+def test_a_rate_far_from_the_configured_one_is_found_or_refused_naming_the_flag(
+        tmp_path, capsys, factor, rate_cv):
+    # Issue 36: a robot at 0.06x got 0.37 +- 0.12 (the prior's grid could not reach it).
+    rate = factor * CONFIGURED
+    capacity = CAPACITY * max(1.0, factor)  # a big spender, a big battery (same quantization)
+    bag = field_bag(tmp_path / 'mission', rate=rate, capacity=capacity)
+    flags = [str(bag), '--battery-capacity-wh', str(capacity), '--gauge-noise',
+             str(0.3 * capacity / CAPACITY), '--rate-cv', str(rate_cv), '--json']
+    code = main([*flags, '--energy-per-meter', str(CONFIGURED)])
+    out, err = capsys.readouterr()
+    if code == 2:  # said it cannot: one line, the flag and the value to rerun with
+        assert factor != 1.0 and rate_cv == 0.3, err  # cv 2: 45x is within 3 prior sds
+        assert err.count('\n') == 1 and 'beyond its prior' in err, err
+        suggested = float(re.search(r'rerun with --energy-per-meter (\S+)', err).group(1))
+        assert suggested == pytest.approx(rate, rel=0.25)
+        code = main([*flags, '--energy-per-meter', str(suggested)])
+        out, err = capsys.readouterr()
+    assert code == 0, err
+    fit = json.loads(out)
+    assert fit['energy_per_meter_90_low'] <= rate <= fit['energy_per_meter_90_high'], fit
+    assert fit['energy_per_meter_learned'] == pytest.approx(rate, rel=0.25)
+
+
+def test_a_bag_whose_legs_spend_nothing_is_a_one_line_error(tmp_path, capsys):
+    bag = field_bag(tmp_path / 'mission', sites=3, rate=0.0)
+    assert main([str(bag), '--battery-capacity-wh', str(CAPACITY)]) == 2
+    err = capsys.readouterr().err
+    assert 'no rate to fit' in err and err.count('\n') == 1

@@ -200,3 +200,28 @@ def test_a_gauge_read_only_at_stops_still_gives_one_leg_per_stop():
         log.arrive()
         observed.append(log.read(energy))
     assert observed == [Leg(4.0, 4.0), Leg(4.0, 5.0), Leg(4.0, 6.0)]
+
+
+def test_a_grid_centred_elsewhere_keeps_the_prior_and_reaches_a_far_rate(tmp_path):
+    prior = EnergyPrior(1.0, rate_cv=0.3, kappa=0.5)
+    default, here = EnergyModel(prior), EnergyModel(prior, centre=1.0)
+    # The node's grid: around the configured rate, whatever the argument.
+    assert np.array_equal(default.rates, here.rates)
+    assert np.array_equal(default.log_posterior, here.log_posterior)
+    far = EnergyModel(prior, centre=20.0)
+    assert far.rates[0] < 20.0 < far.rates[-1] < 20.0 * default.rates[-1] + 1e-9
+    # The prior is still the configured one, read on the shifted grid.
+    marginal = np.exp(far.log_posterior).sum(0)
+    assert far.rates[marginal.argmax()] == pytest.approx(far.rates[0])
+    rng = np.random.default_rng(2)
+    drive(far, 20.0, 0.5, 40, rng)
+    # Not capped by the grid (the prior of cv 0.3 still pulls it in a little), and
+    # flagged as far off; the node's grid cannot reach it.
+    assert far.rate_interval()[0] > 2.5 * default.rates[-1] and far.outside_prior()
+    drive(default, 20.0, 0.5, 40, np.random.default_rng(2))
+    assert default.rate_interval()[1] <= default.rates[-1] < 6.0
+    again = EnergyModel.load(far.save(tmp_path / 'far.json'))
+    assert np.array_equal(again.rates, far.rates)
+    assert again.rate_mean == pytest.approx(far.rate_mean)
+    with pytest.raises(ValueError, match='centre'):
+        EnergyModel(prior, centre=0.0)

@@ -87,12 +87,22 @@ class EnergyModel:
     (K, R, normalized so that it sums to 1 in probability), ``observations``.
     """
 
-    def __init__(self, prior: EnergyPrior) -> None:
+    def __init__(self, prior: EnergyPrior, centre: float | None = None) -> None:
+        """
+        Start from ``prior`` on a rate grid around ``centre`` (default: the configured rate).
+
+        A calibration (``nco2-calibrate``) centres the grid on what its legs spend,
+        so that a rate far from the configured one is on the grid; the prior stays
+        the configured one.
+        """
         self.prior = prior
+        centre = prior.energy_per_meter if centre is None else centre
+        if not (math.isfinite(centre) and centre > 0.0):
+            raise ValueError(f'energy model: the rate grid\'s centre must be > 0, got {centre!r}')
         log_sd = math.sqrt(math.log1p(prior.rate_cv ** 2))
         # Wide enough for a configuration off by 3x whatever the prior says.
         reach = max(6.0 * log_sd, math.log(3.0))
-        self.rates = prior.energy_per_meter * np.exp(np.linspace(-reach, reach, RATE_POINTS))
+        self.rates = centre * np.exp(np.linspace(-reach, reach, RATE_POINTS))
         log_rate_prior = scipy.stats.norm.logpdf(
             np.log(self.rates), math.log(prior.energy_per_meter) - 0.5 * log_sd ** 2, log_sd)
         if prior.kappa_sd == 0.0:
@@ -127,8 +137,10 @@ class EnergyModel:
         # At least a grid step of noise: the shift is a hard edge (no rate above energy /
         # (kappa distance) is possible), and a grid point beyond it would take the mass
         # of the cell below with it (the posterior missed the truth 2x too often).
+        # The grid's centre: the configured rate, or where a calibration centred it.
         step = math.log(self.rates[1] / self.rates[0])
-        noise_sd = max(noise_sd, step * self.prior.energy_per_meter * distance)
+        centre = math.sqrt(self.rates[0] * self.rates[-1])
+        noise_sd = max(noise_sd, step * centre * distance)
         if energy < -4.0 * noise_sd:
             raise ValueError(f'the energy rose by {-energy:g} over a leg of {distance:g} m, more '
                              'than the gauge noise explains: a recharge or a gauge jump, not a '

@@ -23,7 +23,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from nco2_ros.cli.solve import OneLineParser
+from nco2_ros.cli.args import OneLineParser
 from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.ros.tools.bags import BagMessage, read_bag
@@ -99,6 +99,53 @@ def _reading(name: str, message, capacity_wh: float) -> float | None:
         return None
 
 
+def fit(prior: EnergyPrior, observed: Sequence[Leg | Stay],
+        sigmas: float = 3.0) -> tuple[EnergyModel, int, float]:
+    """
+    Fit the energy model to a bag's legs and stays; return it, the legs skipped, the legs' rate.
+
+    The prior's grid spans a few prior sds around the configured rate: a rate far
+    off would sit at its edge, fitted confidently wrong.  So the grid is centred
+    on what the legs spend (their energy over their distance, the rate's
+    unbiased estimate whatever kappa), with the prior still the configured one;
+    where that rate lies more than ``sigmas`` prior sds from the configured (or
+    the fit does: ``outside_prior``, the node's warning), the prior and the bag
+    disagree and the fit would be the prior's compromise, not the robot's rate:
+    ValueError, in one line naming the flag to change.
+    """
+    legs = [leg for leg in observed if isinstance(leg, Leg)]
+    # A recharge or a gauge jump is no cost (EnergyModel.update skips it too).
+    rise = 4.0 * math.sqrt(2.0) * prior.gauge_sd
+    costs = [leg for leg in legs if leg.distance >= 1e-3 and leg.energy >= -rise]
+    distance = sum(leg.distance for leg in costs)
+    energy = sum(leg.energy for leg in costs)
+    if not distance > 0.0:
+        raise ValueError(f'none of the bag\'s {len(legs)} legs drove 1 mm or more: no rate '
+                         'to fit')
+    if not energy > 0.0:
+        raise ValueError(f'the bag\'s {len(costs)} legs spent {energy:.4g} over {distance:.1f} m: '
+                         'no rate to fit (check the energy topic and --battery-capacity-wh)')
+    rate = energy / distance
+    model = EnergyModel(prior, centre=rate)
+    skipped = 0
+    for leg in legs:
+        try:
+            model.update(leg.distance, leg.energy)
+        except ValueError:
+            skipped += 1  # a recharge or a gauge jump: not a cost
+    for stay in observed:
+        if isinstance(stay, Stay):
+            model.update_stay(stay.energy, stay.distance)
+    log_sd = math.sqrt(math.log1p(prior.rate_cv ** 2))
+    configured = prior.energy_per_meter
+    if abs(math.log(rate / configured)) > sigmas * log_sd or model.outside_prior(sigmas):
+        raise ValueError(f'the bag\'s {len(costs)} legs spend {rate:.4g} per m ({energy:.4g} over '
+                         f'{distance:.1f} m), {rate / configured:.3g}x --energy-per-meter '
+                         f'{configured:g}, beyond its prior (--rate-cv {prior.rate_cv:g}): rerun '
+                         f'with --energy-per-meter {rate:.3g} (or a wider --rate-cv)')
+    return model, skipped, rate
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -113,22 +160,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not legs:
             raise ValueError(f'{args.bag}: no complete leg (energy readings before and after '
                              'an arrival at a site or the depot, and poses in between)')
-        model = EnergyModel(prior)
-        skipped = 0
-        for leg in legs:
-            try:
-                model.update(leg.distance, leg.energy)
-            except ValueError:
-                skipped += 1  # a recharge or a gauge jump: not a cost
-        for stay in observed:
-            if isinstance(stay, Stay):
-                model.update_stay(stay.energy, stay.distance)
+        model, skipped, legs_rate = fit(prior, observed)
     except (OSError, ValueError) as error:
         print(f'{PROG}: error: {error}', file=sys.stderr)
         return 2
     summary = {'bag': str(args.bag), 'legs': len(legs) - skipped, 'legs_skipped': skipped,
                'distance_m': float(sum(leg.distance for leg in legs)),
-               'energy': float(sum(leg.energy for leg in legs)), **model.summary()}
+               'energy': float(sum(leg.energy for leg in legs)),
+               'energy_per_meter_of_legs': legs_rate, **model.summary()}
     if args.out is not None:
         summary['calibration_file'] = str(model.save(args.out))
     if args.plot is not None:
