@@ -24,7 +24,7 @@
     battery_samples: 20            # battery_status: budget samples (normal quantiles), [1, 1000]
     max_input_age: 0.0             # s: older pose/depot/battery stamps are refused; 0: off
     default_reward: 1.0            # reward of a site whose marker text is no number >= 0
-    max_sites: 200                 # most unvisited sites planned over, [1, 1000]
+    max_sites: 200                 # most unvisited sites planned over, [1, 10000]
     arrival_radius: 1.0            # m: a site this close to the robot counts as visited
     goal_x: 0.0                    # m: goal (depot) while no depot_pose arrived, sites' frame
     goal_y: 0.0                    # m

@@ -45,7 +45,8 @@ KAPPA_POINTS = 20
 KAPPA_MAX = 0.95  # the grid's largest kappa: a cost with no randomness left is no model
 GAUSS_HERMITE_NODES = 8  # rate components of the predictive cost model
 FORMAT = 'nco2_ros energy model'
-# The defaults of the node and the simulator (README, *Calibrated on the ground*: why).
+# The defaults of the node and the simulator (docs/missions.md, *The information limit, and the
+# default prior*: why).
 DEFAULT_RATE_CV = 0.07
 DEFAULT_KAPPA_SD = 0.15
 VERSION = 1
