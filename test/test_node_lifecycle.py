@@ -491,3 +491,10 @@ def test_a_latched_sites_publisher_that_holds_nothing_delays_the_plan_only_brief
     assert next_answer(recorder, 0, 'refused')['error_name'] == 'NO_SITES'
     answer = next_answer(recorder, 1, 'first')  # the wait is over: a plan on what there is
     assert answer['trigger'] == 'sample_sites wait over'
+
+
+def test_a_qos_override_changes_its_own_planner_only():
+    from nco2_ros.ros.qos import SITES_QOS
+
+    # The qos_overrides test above once made every later sample_sites subscription volatile.
+    assert SITES_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL

@@ -25,6 +25,7 @@ planning thread's control flow; moved out, each would take the node back.
 
 from __future__ import annotations
 
+import copy
 import gc
 import math
 import os
@@ -147,8 +148,10 @@ class PlannerNode(LifecycleNode):
                   (OccupancyGrid, self._shared('map'), self._on_map, LATCHED)]
         try:
             for kind, topic, callback, qos in inputs:
+                # A copy: rclpy writes a qos_overrides.* parameter into the profile it is
+                # given, which would change the module's profile for every node after.
                 self._inputs.append(self.create_subscription(
-                    kind, topic, callback, qos, qos_overriding_options=overridable))
+                    kind, topic, callback, copy.copy(qos), qos_overriding_options=overridable))
         except Exception as error:  # a bad qos_overrides.* parameter: refuse to configure
             self._configure_error = f'cannot subscribe to {topic!r}: {error}'
             self.get_logger().error(f'configure failed: {self._configure_error}')
