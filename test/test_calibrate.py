@@ -151,3 +151,26 @@ def test_a_bag_whose_legs_spend_nothing_is_a_one_line_error(tmp_path, capsys):
     assert main([str(bag), '--battery-capacity-wh', str(CAPACITY)]) == 2
     err = capsys.readouterr().err
     assert 'no rate to fit' in err and err.count('\n') == 1
+
+
+def test_the_calibration_plot_says_wh_and_explains_its_marks(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from nco2_ros.energy import EnergyPrior
+    from nco2_ros.ros.tools.calibrate import plot_fit
+
+    saved = []
+    monkeypatch.setattr(Figure, 'savefig', lambda figure, *args, **kwargs: saved.append(figure))
+    model = EnergyModel(EnergyPrior(CONFIGURED))
+    legs = [Leg(distance, TRUE_RATE * distance) for distance in (3.0, 5.0, 8.0, 13.0)]
+    for leg in legs:
+        model.update(leg.distance, leg.energy)
+    plot_fit(model, legs, tmp_path / 'fit.png')
+    (figure,) = saved
+    fit, probability = figure.axes
+    assert fit.get_xlabel() == 'distance driven per leg [m]'
+    assert fit.get_ylabel() == 'energy spent per leg [Wh]' and 'Wh/m' in fit.get_title()
+    texts = [text.get_text() for text in fit.get_legend().get_texts()]
+    assert texts[:2] == ['90 % predictive band (fitted model)', 'predictive median']
+    assert 'configured rate (1 Wh/m)' in texts and 'legs of the bag' in texts
+    assert probability.get_xlabel() and probability.get_ylabel() and probability.get_legend()

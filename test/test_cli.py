@@ -384,3 +384,89 @@ def test_options_a_run_would_not_read_are_refused(capsys, tmp_path, extra, messa
     tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(2).random((10, 2)) * 100.0)
     code, _, err = run(capsys, '--tsplib', tsp, '--budget', 100, *extra)
     assert code == 2 and err.count('\n') == 1 and message in err, err
+
+
+@pytest.fixture
+def saved_figures(monkeypatch):
+    """Record every matplotlib figure saved (and still write its PNG)."""
+    from matplotlib.figure import Figure
+
+    saved, savefig = [], Figure.savefig
+
+    def record(figure, *args, **kwargs):
+        saved.append(figure)
+        return savefig(figure, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, 'savefig', record)
+    return saved
+
+
+def legend_texts(axes) -> list[str]:
+    return [text.get_text() for text in axes.get_legend().get_texts()]
+
+
+def order_numbers(axes) -> list[str]:
+    return [text.get_text() for text in axes.texts if text.get_text().isdigit()]
+
+
+def test_a_path_plot_has_units_a_legend_and_the_visiting_order(
+        capsys, tmp_path, saved_figures):
+    tsp = write_tsp(tmp_path / 'field.tsp', np.random.default_rng(3).random((20, 2)) * 100.0)
+    png = tmp_path / 'path.png'
+    code, out, _ = run(capsys, '--tsplib', tsp, '--budget', 250, '--goal', 0, '--method',
+                       'local', '--plot', png, '--json')
+    assert code == 0 and png.read_bytes()[:4] == b'\x89PNG'
+    path = json.loads(out)['path']
+    (figure,) = saved_figures
+    (axes,) = figure.axes
+    assert axes.get_xlabel() == 'x [TSPLIB distance units]'
+    assert axes.get_ylabel() == 'y [TSPLIB distance units]'
+    texts = legend_texts(axes)
+    for entry in ('unvisited site', 'visited site', 'start', 'goal', 'path'):
+        assert any(text.startswith(entry) for text in texts), (entry, texts)
+    assert order_numbers(axes) == [str(k) for k in range(1, len(path) - 1)]
+    # Start = goal here: the goal is a larger ring drawn under the start's disc, same place.
+    start, goal = (next(c for c in axes.collections if c.get_label().startswith(name))
+                   for name in ('start', 'goal'))
+    assert np.allclose(start.get_offsets(), goal.get_offsets())
+    assert goal.get_sizes()[0] > 2 * start.get_sizes()[0] and goal.zorder < start.zorder
+    assert len(goal.get_facecolors()) == 0 or goal.get_facecolors()[0][3] == 0  # a ring
+
+
+def test_a_map_plot_has_meters_a_legend_and_obstacles_over_the_route(
+        capsys, tmp_path, saved_figures):
+    map_file, sites_file = write_map_case(tmp_path)
+    png = tmp_path / 'route.png'
+    code, out, _ = run(capsys, '--map', map_file, '--sites', sites_file, '--budget', 80,
+                       '--method', 'local', '--json', '--plot', png)
+    assert code == 0 and png.read_bytes()[:4] == b'\x89PNG'
+    path = json.loads(out)['path']
+    (figure,) = saved_figures
+    (axes,) = figure.axes
+    assert axes.get_xlabel() == 'x [m, map frame]' and axes.get_ylabel() == 'y [m, map frame]'
+    texts = legend_texts(axes)
+    for entry in ('unvisited site', 'visited site', 'start', 'goal', 'drivable route',
+                  'obstacle', 'not drivable'):
+        assert any(text.startswith(entry) for text in texts), (entry, texts)
+    assert order_numbers(axes) == [str(k) for k in range(1, len(path) - 1)]
+    (route,) = [line for line in axes.lines if line.get_label().startswith('drivable route')]
+    assert max(image.zorder for image in axes.images) > route.zorder  # trees stay visible
+
+
+def test_a_fleet_plot_has_units_and_explains_its_markers(tmp_path, saved_figures):
+    from nco2_ros.cli.plotting import plot_team
+    from nco2_ros.core.problem import Problem
+    from nco2_ros.solver.team import Team
+
+    points = np.random.default_rng(4).random((12, 2)) * 100.0
+    rewards = np.r_[0.0, 0.0, np.ones(10)]
+    team = Team(tuple(Problem.from_coordinates(points, rewards, k, k, 300.0, 0.1)
+                      for k in (0, 1)))
+    plot_team(team, [[0, 2, 3, 0], [1, 4, 5, 6, 1]], tmp_path / 'fleet.png', 'two robots')
+    (figure,) = saved_figures
+    (axes,) = figure.axes
+    assert axes.get_xlabel() == 'x [TSPLIB distance units]' and axes.get_ylabel()
+    texts = legend_texts(axes)
+    for entry in ('unvisited site', 'robot', 'start', 'goal', 'visiting order'):
+        assert any(entry in text for text in texts), (entry, texts)
+    assert sorted(order_numbers(axes)) == sorted(['1', '2', '1', '2', '3'])

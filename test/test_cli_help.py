@@ -54,3 +54,47 @@ def test_the_shared_parser_shows_defaults_and_errs_in_one_line(capsys):
         parser.parse_args(['--size', 'x'])
     assert exit_info.value.code == 2
     assert capsys.readouterr().err.count('\n') == 1
+
+
+HEAVY = ('torch', 'numba', 'scipy', 'matplotlib', 'rclpy', 'nco2_ros.solver.solve')
+NO_HEAVY_IMPORTS = '''
+import json, sys
+from {module} import {function} as main
+try:
+    code = main({argv!r})
+except SystemExit as exit_info:
+    code = exit_info.code
+print(json.dumps({{'code': code, 'heavy': [m for m in {heavy!r} if m in sys.modules]}}))
+'''
+
+
+@pytest.mark.parametrize('module, function', [
+    ('nco2_ros.cli.solve', 'main'), ('nco2_ros.cli.mission', 'main'),
+    ('nco2_ros.cli.train', 'main'), ('nco2_ros.cli.train', 'plot_main'),
+    ('nco2_ros.ros.tools.calibrate', 'main'),
+])
+@pytest.mark.parametrize('argv, code', [(['--help'], 0), (['--no-such-flag'], 2)])
+def test_help_and_argument_errors_import_no_torch(module, function, argv, code):
+    """``--help`` and a bad flag answer before torch, numba, scipy, matplotlib, ROS load."""
+    import json
+    import subprocess
+    import sys
+
+    script = NO_HEAVY_IMPORTS.format(module=module, function=function, argv=argv, heavy=HEAVY)
+    completed = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                               timeout=120)
+    assert completed.returncode == 0, completed.stderr
+    result = json.loads(completed.stdout.strip().splitlines()[-1])
+    assert result == {'code': code, 'heavy': []}
+
+
+def test_the_parsers_choices_are_the_librarys():
+    """The parsers' copies of the library's names (read without importing it) are its own."""
+    from nco2_ros.cli import args
+    from nco2_ros.heatmap.losses import OBJECTIVES
+    from nco2_ros.maps.grid import GridSettings
+    from nco2_ros.solver.solve import METHODS
+    from nco2_ros.solver.team import TEAM_METHODS
+
+    assert args.SOLVE_METHODS == METHODS and args.TEAM_METHODS == TEAM_METHODS
+    assert args.OBJECTIVES == OBJECTIVES and args.MAX_MAP_CELLS == GridSettings.max_cells

@@ -316,3 +316,35 @@ def test_the_simulator_plans_with_the_nodes_method_and_a_seed_repeats(capsys, tm
     assert runs[1] == runs[0]
     assert main([*common, '--iterations', '0']) == 2
     assert '--iterations must be >= 1' in capsys.readouterr().err
+
+
+def test_the_missions_plot_labels_its_axes_and_explains_the_mean_markers(tmp_path,
+                                                                         monkeypatch):
+    from types import SimpleNamespace
+
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    from nco2_ros.cli.plotting import plot_missions
+
+    saved = []
+    monkeypatch.setattr(Figure, 'savefig', lambda figure, *args, **kwargs: saved.append(figure))
+    summaries = [SimpleNamespace(policy=name, outcomes=[SimpleNamespace(reward=r)
+                                                        for r in rewards],
+                                 failure_rate=rate, failure_wilson_lo=rate / 2,
+                                 failure_wilson_hi=rate * 2)
+                 for name, rewards, rate in (('plan-once', [1.0, 2.0, 4.0], 0.2),
+                                             ('risk-budget', [2.0, 3.0, 3.5], 0.05))]
+    plot_missions(summaries, 0.1, tmp_path / 'm.png', 'two policies')
+    (figure,) = saved
+    rewards, failures = figure.axes
+    assert rewards.get_xlabel() == 'policy' and rewards.get_ylabel()
+    assert failures.get_xlabel() == 'policy' and failures.get_ylabel()
+    texts = [text.get_text() for text in rewards.get_legend().get_texts()]
+    assert 'mean' in texts and 'median' in texts
+    mean_marker = rewards.get_legend().legend_handles[texts.index('mean')]
+    means = [line for line in rewards.lines
+             if line.get_marker() == matplotlib.rcParams['boxplot.meanprops.marker']]
+    assert len(means) == 2 and mean_marker.get_marker() == means[0].get_marker()
+    assert mean_marker.get_markerfacecolor() == means[0].get_markerfacecolor()
+    assert any('P_f' in text.get_text() for text in failures.get_legend().get_texts())

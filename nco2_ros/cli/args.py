@@ -15,19 +15,24 @@ import math
 from pathlib import Path
 import re
 import time
-from typing import Mapping, NoReturn
+from typing import Mapping, NoReturn, TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # the library (numpy, scipy, torch) is imported by what reads it, not here
+    import numpy as np
 
-from nco2_ros.core.costs import ShiftedExponentialCost
-from nco2_ros.core.problem import Problem
-from nco2_ros.core.stop import FirstOf, MaxIterations, MaxRuntime, StoppingCriterion
-from nco2_ros.instances.tsplib import (benchmark_rewards, check_reward_sum, number_lines,
-                                       read_rewards, read_tour, read_tsplib, TsplibInstance)
-from nco2_ros.maps.grid import DrivableGrid, GridSettings
-from nco2_ros.maps.instance import map_instance, MapInstance
-from nco2_ros.maps.occupancy import OccupancyMap
-from nco2_ros.solver.team import Team
+    from nco2_ros.core.problem import Problem
+    from nco2_ros.core.stop import StoppingCriterion
+    from nco2_ros.instances.tsplib import TsplibInstance
+    from nco2_ros.maps.instance import MapInstance
+    from nco2_ros.solver.team import Team
+
+# What parsers show before the library is imported (test_cli_help checks they are the
+# library's): nco2_ros.solver.solve.METHODS, nco2_ros.solver.team.TEAM_METHODS,
+# GridSettings.max_cells, nco2_ros.heatmap.losses.OBJECTIVES.
+SOLVE_METHODS = ('nco2', 'baseline', 'local', 'milp', 'guided')
+TEAM_METHODS = ('joint', 'sequential')
+MAX_MAP_CELLS = 4_000_000
+OBJECTIVES = ('reinforce_b', 'reinforce_pop')
 
 # The library's names of what a flag sets (SolveParams, Problem, MissionSettings) -> the flag.
 FLAGS = {
@@ -103,6 +108,10 @@ def is_fleet(args: argparse.Namespace) -> bool:
 def read_budget(args: argparse.Namespace,
                 instance: TsplibInstance | None = None) -> np.ndarray | float:
     """Return ``--budget``, the ``--budget-samples``, or half the optimal tour beside the .tsp."""
+    import numpy as np
+
+    from nco2_ros.instances.tsplib import number_lines, read_tour
+
     if args.budget is not None:
         return args.budget
     if args.budget_samples is not None:
@@ -121,6 +130,8 @@ def read_budget(args: argparse.Namespace,
 
 def stopping_rule(args: argparse.Namespace) -> StoppingCriterion | None:
     """Return the stopping rule of ``--iterations`` and ``--time-limit`` for ``--method``."""
+    from nco2_ros.core.stop import FirstOf, MaxIterations, MaxRuntime
+
     if args.iterations < 1:
         raise ValueError(f'--iterations must be >= 1, got {args.iterations}')
     if args.time_limit is not None and not (math.isfinite(args.time_limit)
@@ -138,6 +149,9 @@ def stopping_rule(args: argparse.Namespace) -> StoppingCriterion | None:
 
 def tsplib_problem(args: argparse.Namespace) -> Problem:
     """Build the problem the TSPLIB options describe (file, budget, rewards, ends, kappa)."""
+    from nco2_ros.core.costs import ShiftedExponentialCost
+    from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards, read_tsplib
+
     tsp = read_tsplib(args.tsplib)
     n = tsp.num_vertices
     rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
@@ -154,6 +168,10 @@ def read_sites(path: Path) -> np.ndarray:
     --goal use): a word that is no number, rows of different lengths, coordinates
     that are not finite, rewards that are not finite and >= 0.
     """
+    import numpy as np
+
+    from nco2_ros.instances.tsplib import check_reward_sum, number_lines
+
     rows = number_lines(path, 'sites are "x y" or "x y reward" per line')
     if not rows:
         raise ValueError(f'{path}: no sites; expected at least 2 rows of "x y" or "x y reward"')
@@ -182,6 +200,14 @@ def read_sites(path: Path) -> np.ndarray:
 
 def map_problem(args: argparse.Namespace) -> tuple[MapInstance, float]:
     """Build the instance the map options describe, and the seconds the map took."""
+    import numpy as np
+
+    from nco2_ros.core.costs import ShiftedExponentialCost
+    from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards
+    from nco2_ros.maps.grid import DrivableGrid, GridSettings
+    from nco2_ros.maps.instance import map_instance
+    from nco2_ros.maps.occupancy import OccupancyMap
+
     if args.sites is None:
         raise ValueError('--map needs --sites')
     if args.budget is None and args.budget_samples is None:
@@ -231,6 +257,12 @@ def vertex_list(text: str | None, flag: str, default: list[int], n: int) -> list
 
 def team_problem(args: argparse.Namespace) -> Team:
     """Build the fleet the TSPLIB and team options describe (depots carry no reward)."""
+    import numpy as np
+
+    from nco2_ros.core.costs import ShiftedExponentialCost
+    from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards, read_tsplib
+    from nco2_ros.solver.team import Team
+
     if args.robots < 1:
         raise ValueError(f'--robots must be >= 1, got {args.robots}')
     if getattr(args, 'map', None) is not None:

@@ -9,8 +9,6 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-from tqdm import tqdm
-
 from nco2_ros.cli.args import (add_fleet_arguments, flag_names, OneLineParser, team_problem,
                                tsplib_problem)
 from nco2_ros.mission.parallel import add_arguments, check
@@ -124,7 +122,9 @@ def _parser() -> OneLineParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    # Heavy imports after the argument checks.
+    # Heavy imports (torch, numba, scipy, the solver) after the argument checks.
+    from tqdm import tqdm
+
     from nco2_ros.mission.settings import DEFAULT_POLICY, parse_policy
     from nco2_ros.mission.simulate import simulate
 

@@ -8,15 +8,14 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-import numpy as np
-import torch
+from typing import TYPE_CHECKING
 
 from nco2_ros.cli.args import (add_fleet_arguments, flag_names, is_fleet, map_problem,
-                               OneLineParser, stopping_rule, team_problem, tsplib_problem)
-from nco2_ros.core.stop import MaxRuntime
-from nco2_ros.maps.grid import GridSettings
-from nco2_ros.solver.solve import METHODS, solve, SolveParams, warm_up
-from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, TEAM_METHODS, TeamParams
+                               MAX_MAP_CELLS, OneLineParser, SOLVE_METHODS, stopping_rule,
+                               TEAM_METHODS, team_problem, tsplib_problem)
+
+if TYPE_CHECKING:  # torch and the solver are imported after the arguments are read
+    from nco2_ros.solver.solve import SolveParams
 
 PROG = 'nco2-solve'
 
@@ -47,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--outside-is-free', action='store_true',
                         help='--map: let the robot\'s disc reach past the map\'s edge (by '
                              'default the outside is an obstacle, as in Nav2)')
-    parser.add_argument('--max-map-cells', type=int, default=GridSettings.max_cells,
+    parser.add_argument('--max-map-cells', type=int, default=MAX_MAP_CELLS,
                         help='--map: refuse maps of more cells (default %(default)s): time and '
                              'memory grow with them')
     budget = parser.add_mutually_exclusive_group()
@@ -66,7 +65,7 @@ def _parser() -> argparse.ArgumentParser:
     rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
     parser.add_argument('--kappa', type=float, default=0.5,
                         help='deterministic share of the edge cost (paper: 0.5)')
-    parser.add_argument('--method', choices=METHODS, default='guided',
+    parser.add_argument('--method', choices=SOLVE_METHODS, default='guided',
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
                              'hand-made heuristic; local: insertion + 2-opt + drop/add local '
                              'search; milp: SAA-MILP with HiGHS (set --time-limit); guided: '
@@ -141,8 +140,17 @@ def _check_options(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         raise ValueError(f'--milp-samples must be an integer >= 1, got {args.milp_samples}')
 
 
+def warm_up(params: SolveParams) -> None:
+    """Pay the process's one-time costs (``nco2_ros.solver.solve.warm_up``) before timing."""
+    from nco2_ros.solver.solve import warm_up as warm_up_solver
+
+    warm_up_solver(params)
+
+
 def _params(args: argparse.Namespace) -> SolveParams:
     """Return the search the options describe (every robot's, in a fleet)."""
+    from nco2_ros.solver.solve import SolveParams
+
     return SolveParams(
         method=args.method, num_rollouts=args.rollouts, num_samples=args.samples,
         greedy=not args.sample_heuristic, active_search_iterations=args.as_iters,
@@ -154,6 +162,11 @@ def _params(args: argparse.Namespace) -> SolveParams:
 
 def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
     """Plan a fleet (``--robots`` > 1); print each robot's path and the totals."""
+    import numpy as np
+
+    from nco2_ros.core.stop import MaxRuntime
+    from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, TeamParams
+
     team = team_problem(args)
     limit = args.time_limit if args.time_limit is not None else DEFAULT_SECONDS * team.size
     if not args.cold:
@@ -198,6 +211,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     instance = None
     try:
         _check_options(args, parser)
+        # Heavy imports (torch, numba, scipy, the solver) after the arguments are read.
+        import numpy as np
+        import torch
+
+        from nco2_ros.solver.solve import solve
+
         if is_fleet(args):
             torch.set_num_threads(args.threads)
             return _team_main(args, _params(args))

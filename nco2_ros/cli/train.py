@@ -9,10 +9,7 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-import torch
-
-from nco2_ros.cli.args import OneLineParser
-from nco2_ros.heatmap.losses import OBJECTIVES
+from nco2_ros.cli.args import OBJECTIVES, OneLineParser
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'train.yaml'
 
@@ -36,7 +33,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='where the model trains (the walk runs on the CPU); default cpu')
     args = parser.parse_args(argv)
 
-    from nco2_ros.heatmap.training import train, TrainConfig  # heavy imports after argument checks
+    import torch  # heavy imports after the argument checks
+
+    from nco2_ros.heatmap.training import train, TrainConfig
 
     try:
         config = TrainConfig.from_yaml(args.config, objective=args.objective, epochs=args.epochs,

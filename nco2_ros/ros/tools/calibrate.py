@@ -19,15 +19,14 @@ import json
 import math
 from pathlib import Path
 import sys
-from typing import Iterable, Sequence
-
-import numpy as np
+from typing import Iterable, Sequence, TYPE_CHECKING
 
 from nco2_ros.cli.args import OneLineParser
-from nco2_ros.energy import EnergyModel, EnergyPrior
-from nco2_ros.energy.legs import Leg, LegLog, Stay
-from nco2_ros.ros.tools.bags import BagMessage, read_bag
-from nco2_ros.ros.inputs import battery_energy, energy_samples, InputError, SiteTable
+
+if TYPE_CHECKING:  # ROS and the energy model (torch, via core.costs) after the arguments
+    from nco2_ros.energy import EnergyModel, EnergyPrior
+    from nco2_ros.energy.legs import Leg, Stay
+    from nco2_ros.ros.tools.bags import BagMessage
 
 PROG = 'nco2-calibrate'
 ENERGY_TOPICS = ('battery_status', 'budget_samples', 'remaining_energy')
@@ -61,6 +60,9 @@ def _parser() -> argparse.ArgumentParser:
 def bag_legs(messages: Iterable[BagMessage], capacity_wh: float = 0.0,
              arrival_radius: float = 1.0, rise_tolerance: float = 0.0) -> list[Leg | Stay]:
     """Replay a bag's messages as the node reads them; return the legs and stays closed."""
+    from nco2_ros.energy.legs import LegLog
+    from nco2_ros.ros.inputs import SiteTable
+
     sites, log = SiteTable(), LegLog(rise_tolerance, 2.0 * arrival_radius)
     legs: list[Leg | Stay] = []
     here = depot = None
@@ -90,6 +92,8 @@ def bag_legs(messages: Iterable[BagMessage], capacity_wh: float = 0.0,
 
 def _reading(name: str, message, capacity_wh: float) -> float | None:
     """Return a message's energy as the node reads it, or None where the node refuses it."""
+    from nco2_ros.ros.inputs import battery_energy, energy_samples, InputError
+
     try:
         if name == 'battery_status':
             return battery_energy(message, capacity_wh)
@@ -113,6 +117,9 @@ def fit(prior: EnergyPrior, observed: Sequence[Leg | Stay],
     disagree and the fit would be the prior's compromise, not the robot's rate:
     ValueError, in one line naming the flag to change.
     """
+    from nco2_ros.energy import EnergyModel
+    from nco2_ros.energy.legs import Leg, Stay
+
     legs = [leg for leg in observed if isinstance(leg, Leg)]
     # A recharge or a gauge jump is no cost (EnergyModel.update skips it too).
     rise = 4.0 * math.sqrt(2.0) * prior.gauge_sd
@@ -148,6 +155,11 @@ def fit(prior: EnergyPrior, observed: Sequence[Leg | Stay],
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    # After the arguments: ROS, the bag reader and the energy model (which imports torch).
+    from nco2_ros.energy import EnergyPrior
+    from nco2_ros.energy.legs import Leg
+    from nco2_ros.ros.tools.bags import read_bag
+
     try:
         prior = EnergyPrior(args.energy_per_meter, args.rate_cv, args.kappa, args.kappa_sd,
                             args.gauge_noise)
@@ -190,6 +202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def plot_fit(model: EnergyModel, legs: Sequence[Leg], output: Path) -> Path:
     """Plot energy vs distance with the 90 % predictive band, and the legs' probability plot."""
+    import numpy as np
+
     from nco2_ros.cli.plotting import plt  # matplotlib only when asked for
 
     rng = np.random.default_rng(0)
@@ -202,21 +216,24 @@ def plot_fit(model: EnergyModel, legs: Sequence[Leg], output: Path) -> Path:
     levels = np.sort([np.mean(model.draw(d, 4000, rng) <= e)
                       for d, e in zip(distances, energies)])
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
-    left.fill_between(grid, bands[:, 0], bands[:, 2], alpha=0.25, label='90 % predictive')
+    left.fill_between(grid, bands[:, 0], bands[:, 2], alpha=0.25,
+                      label='90 % predictive band (fitted model)')
     left.plot(grid, bands[:, 1], label='predictive median')
-    left.plot(grid, grid * model.prior.energy_per_meter, '--', label='configured rate')
-    left.scatter(distances, energies, s=14, color='k', label='legs')
+    left.plot(grid, grid * model.prior.energy_per_meter, '--',
+              label=f'configured rate ({model.prior.energy_per_meter:g} Wh/m)')
+    left.scatter(distances, energies, s=14, color='k', label='legs of the bag')
     left.set_xlabel('distance driven per leg [m]')
-    left.set_ylabel('energy spent')
-    left.set_title(f'{model.rate_mean:.3g} +- {model.rate_sd:.2g} per m, kappa '
+    left.set_ylabel('energy spent per leg [Wh]')
+    left.set_title(f'{model.rate_mean:.3g} +- {model.rate_sd:.2g} Wh/m, kappa '
                    f'{model.kappa_mean:.2f} ({model.observations} legs)')
-    left.legend()
+    left.legend(fontsize=8)
     uniform = (np.arange(levels.size) + 0.5) / max(levels.size, 1)
-    right.plot([0, 1], [0, 1], '--', color='grey')
-    right.scatter(uniform, levels, s=14, color='k')
+    right.plot([0, 1], [0, 1], '--', color='grey', label='perfect fit')
+    right.scatter(uniform, levels, s=14, color='k', label='legs, sorted')
     right.set_xlabel('uniform quantile')
-    right.set_ylabel('predictive probability of each leg')
+    right.set_ylabel('predictive probability of each leg\'s energy')
     right.set_title('probability plot (fitted on the same legs)')
+    right.legend(fontsize=8, loc='upper left')
     figure.tight_layout()
     output.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(output, dpi=110)
