@@ -15,7 +15,6 @@ Write the README's example inputs into this folder (run from the repository root
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 import shutil
 
@@ -40,44 +39,13 @@ def write_map_example(folder: Path = HERE) -> None:
     (folder / 'sites.txt').write_text('\n'.join(lines) + '\n')
 
 
-def write_mission_bag(path: Path = HERE / 'mission_bag', sites: int = 8, rate: float = 1.3,
-                      capacity: float = 500.0, seed: int = 0) -> Path:
-    """Write the bag of a robot spending ``rate`` Wh/m on straight legs between sites."""
-    from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import BatteryState
-    from visualization_msgs.msg import Marker, MarkerArray
+def write_mission_bag(path: Path = HERE / 'mission_bag') -> Path:
+    """Write the calibration bag: 8 sites in 25 m, 1.3 Wh/m from a 500 Wh battery."""
+    from nco2_ros.ros.tools.bags import write_gauge_bag
 
-    from nco2_ros.ros.qos import BATTERY_QOS, POSE_QOS, SITES_QOS
-    from nco2_ros.ros.tools.bags import BagMessage, write_bag
-
-    rng = np.random.default_rng(seed)
-    points = rng.uniform(0.0, 25.0, (sites, 2))
-    markers = []
-    for i, (x, y) in enumerate(points):
-        marker = Marker(ns='site', id=i, text='1')
-        marker.header.frame_id = 'map'
-        marker.pose.position.x, marker.pose.position.y = float(x), float(y)
-        markers.append(marker)
-    messages = [BagMessage('/sample_sites', 1, MarkerArray(markers=markers), SITES_QOS)]
-    here, energy, stamp = np.zeros(2), 0.8 * capacity, 2
-    for target in [*points, np.zeros(2)]:
-        length = float(np.linalg.norm(target - here))
-        cost = rate * length * (0.5 + 0.5 * rng.exponential())  # one draw per leg
-        steps = max(1, math.ceil(length / 0.5))
-        for step in range(1, steps + 1):
-            energy -= cost / steps
-            pose = PoseStamped()
-            pose.header.frame_id = 'map'
-            pose.pose.position.x, pose.pose.position.y = map(
-                float, here + (target - here) * step / steps)
-            reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
-                                   percentage=round(energy / capacity, 3))
-            messages += [BagMessage('/robot_pose', stamp, pose, POSE_QOS),
-                         BagMessage('/battery_status', stamp + 1, reading, BATTERY_QOS)]
-            stamp += 2
-        here = target
     shutil.rmtree(path, ignore_errors=True)
-    return write_bag(path, messages)
+    return write_gauge_bag(path, sites=8, rate=1.3, capacity=500.0, seed=0, area=25.0,
+                           namespace='')
 
 
 if __name__ == '__main__':

@@ -1,20 +1,16 @@
 """``nco2-calibrate``: the energy model fitted from a bag whose robot has a known true rate."""
 
 import json
-import math
 import re
 
 from geometry_msgs.msg import PoseStamped
-import numpy as np
 import pytest
-from sensor_msgs.msg import BatteryState
-from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros.energy import EnergyModel
-from nco2_ros.ros.tools.bags import BagMessage, write_bag
 from nco2_ros.energy.legs import Leg, Stay
+from nco2_ros.ros.qos import POSE_QOS
+from nco2_ros.ros.tools.bags import BagMessage, write_bag, write_gauge_bag
 from nco2_ros.ros.tools.calibrate import bag_legs, main
-from nco2_ros.ros.qos import BATTERY_QOS, POSE_QOS, SITES_QOS
 
 TRUE_RATE = 1.3  # Wh/m, against a configured 1.0
 CAPACITY = 500.0  # Wh: the gauge publishes a percentage, quantized to 0.1 % of this
@@ -22,48 +18,8 @@ CONFIGURED = 1.0  # Wh/m: --energy-per-meter
 
 
 def field_bag(path, sites=14, seed=0, stand_wh=0.0, rate=TRUE_RATE, capacity=CAPACITY):
-    """
-    Write the bag of a robot visiting ``sites`` sites, its gauge read every 0.5 m.
-
-    It spends ``rate`` Wh/m (kappa 0.5) from 80 % of a ``capacity`` Wh battery
-    whose gauge publishes a percentage quantized to 0.1 %.  At each site it
-    stands for 5 readings, spending ``stand_wh`` in all.
-    """
-    rng = np.random.default_rng(seed)
-    points = rng.uniform(0.0, 40.0, (sites, 2))
-    markers = []
-    for i, (x, y) in enumerate(points):
-        marker = Marker(ns='site', id=i, text='1')
-        marker.header.frame_id = 'map'
-        marker.pose.position.x, marker.pose.position.y = float(x), float(y)
-        markers.append(marker)
-    messages = [BagMessage('/sample_sites', 1, MarkerArray(markers=markers), SITES_QOS)]
-    here, energy, stamp = np.zeros(2), 0.8 * capacity, 2
-    for target in [*points, np.zeros(2)]:
-        length = float(np.linalg.norm(target - here))
-        # One draw of the cost model per leg, spent evenly along it.
-        cost = rate * length * (0.5 + 0.5 * rng.exponential())
-        steps = max(1, math.ceil(length / 0.5))
-        for step in range(1, steps + 1):
-            position = here + (target - here) * step / steps
-            energy -= cost / steps
-            pose = PoseStamped()
-            pose.header.frame_id = 'map'
-            pose.pose.position.x, pose.pose.position.y = map(float, position)
-            reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
-                                   percentage=round(energy / capacity, 3))
-            messages += [BagMessage('/robot1/robot_pose', stamp, pose, POSE_QOS),
-                         BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
-            stamp += 2
-        here = target
-        for _ in range(5 if stand_wh and target.any() else 0):  # not at the depot
-            energy -= stand_wh / 5
-            reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
-                                   percentage=round(energy / capacity, 3))
-            messages += [BagMessage('/robot1/robot_pose', stamp, pose, POSE_QOS),
-                         BagMessage('/robot1/battery_status', stamp + 1, reading, BATTERY_QOS)]
-            stamp += 2
-    return write_bag(path, messages)
+    """Write a gauge bag of a robot spending ``rate`` Wh/m (``bags.write_gauge_bag``)."""
+    return write_gauge_bag(path, sites, rate, capacity, seed, stand_wh)
 
 
 def test_a_bag_with_a_known_rate_is_fitted_and_written_as_a_calibration_file(

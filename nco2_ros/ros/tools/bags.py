@@ -12,11 +12,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import importlib
+import math
 from pathlib import Path
 import threading
 import time
 from typing import Callable, Iterable
 
+import numpy as np
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -204,3 +206,61 @@ def wait_until(condition: Callable[[], bool], timeout: float, interval: float = 
             return False
         time.sleep(interval)
     return True
+
+
+def write_gauge_bag(path: str | Path, sites: int = 14, rate: float = 1.3,
+                    capacity: float = 500.0, seed: int = 0, stand_wh: float = 0.0,
+                    area: float = 40.0, namespace: str = '/robot1') -> Path:
+    """
+    Write the bag of a robot visiting ``sites`` sites, its battery gauge read every 0.5 m.
+
+    The sites lie uniformly in an ``area`` m square, visited in order from the
+    origin and back.  The robot spends ``rate`` Wh/m (kappa 0.5: each leg one
+    draw, spent evenly along it) from 80 % of a ``capacity`` Wh battery whose
+    gauge publishes a percentage quantized to 0.1 %; at each site it stands for
+    5 readings, spending ``stand_wh`` in all.  A calibration bag of known truth,
+    for ``nco2-calibrate``'s tests and the README's example.
+    """
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import BatteryState
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from nco2_ros.ros.qos import BATTERY_QOS, POSE_QOS, SITES_QOS
+
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(0.0, area, (sites, 2))
+    markers = []
+    for i, (x, y) in enumerate(points):
+        marker = Marker(ns='site', id=i, text='1')
+        marker.header.frame_id = 'map'
+        marker.pose.position.x, marker.pose.position.y = float(x), float(y)
+        markers.append(marker)
+    messages = [BagMessage('/sample_sites', 1, MarkerArray(markers=markers), SITES_QOS)]
+    here, energy, stamp = np.zeros(2), 0.8 * capacity, 2
+    pose = PoseStamped()
+
+    def read(energy: float) -> None:
+        nonlocal stamp
+        reading = BatteryState(present=True, charge=math.nan, voltage=math.nan,
+                               percentage=round(energy / capacity, 3))
+        messages.extend([BagMessage(f'{namespace}/robot_pose', stamp, pose, POSE_QOS),
+                         BagMessage(f'{namespace}/battery_status', stamp + 1, reading,
+                                    BATTERY_QOS)])
+        stamp += 2
+
+    for target in [*points, np.zeros(2)]:
+        length = float(np.linalg.norm(target - here))
+        cost = rate * length * (0.5 + 0.5 * rng.exponential())
+        steps = max(1, math.ceil(length / 0.5))
+        for step in range(1, steps + 1):
+            energy -= cost / steps
+            pose = PoseStamped()
+            pose.header.frame_id = 'map'
+            pose.pose.position.x, pose.pose.position.y = map(
+                float, here + (target - here) * step / steps)
+            read(energy)
+        here = target
+        for _ in range(5 if stand_wh and target.any() else 0):  # not at the depot
+            energy -= stand_wh / 5
+            read(energy)
+    return write_bag(path, messages)
