@@ -56,7 +56,7 @@ from nco2_ros.ros.tools.bags import BagMessage, read_bag, Recorder, Replayer, wa
 from nco2_ros.ros.outputs import occupancy_grid_message, status_values
 from nco2_ros.ros.params import Settings
 from nco2_ros.ros.qos import BUDGET_QOS, DEPOT_QOS, LATCHED, POSE_QOS, STATUS_QOS
-from nco2_ros.ros.planning import plan_first, PlanRequest
+from nco2_ros.ros.planning import plan_first, PlanRequest, warm_up
 
 FRAME = 'map'
 EPOCH_NS = 1_700_000_000 * 10 ** 9
@@ -140,6 +140,9 @@ def scenario(field: Orchard, seed: int = 0, method: str = 'nco2',
     the mission ends back at the depot (or when the battery is empty).
     """
     settings = Settings.from_mapping({**PARAMETERS, 'method': method})
+    # As the node does before its first trigger: a cold first plan (kernels, the model) can
+    # overrun the first plan's time share and send the scripted robot straight home.
+    warm_up(settings)
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     cost = settings.cost_model
