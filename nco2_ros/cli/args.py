@@ -20,8 +20,10 @@ from typing import Mapping, NoReturn, TYPE_CHECKING
 if TYPE_CHECKING:  # the library (numpy, scipy, torch) is imported by what reads it, not here
     import numpy as np
 
+    from nco2_ros.core.costs import CostModel
     from nco2_ros.core.problem import Problem
     from nco2_ros.core.stop import StoppingCriterion
+    from nco2_ros.instances.oplib import OplibInstance, TopInstance
     from nco2_ros.instances.tsplib import TsplibInstance
     from nco2_ros.maps.instance import MapInstance
     from nco2_ros.solver.team import Team
@@ -76,8 +78,22 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def flag_names(error: Exception, flags: Mapping[str, str] = FLAGS) -> str:
-    """Return ``error``'s message, one line, with the library's field names as their flags."""
+    """
+    Return ``error``'s message, one line, with the library's field names as their flags.
+
+    A field of a MissionSettings group (``gauge.quantum``, ``world.kappa``) reads as
+    the flat name of its flag (``gauge_quantum``, ``true_kappa``), or as its own name
+    (``risk.max_plan_risk``, ``gauge.energy_uncertainty``).
+    """
     message = ' '.join(str(error).split())
+    prefixes = {'risk': '', 'estimator': 'estimate_', 'world': 'true_', 'learning': '',
+                'gauge': 'gauge_'}
+
+    def flat(match: re.Match[str]) -> str:
+        group, name = match.groups()
+        return next((key for key in (prefixes[group] + name, name) if key in flags), match[0])
+
+    message = re.sub(rf'(?<![\w.-])({"|".join(prefixes)})\.(\w+)', flat, message)
     names = '|'.join(sorted(map(re.escape, flags), key=len, reverse=True))
     message = re.sub(rf'(?<![\w-])({names})(?![\w-])', lambda m: flags[m.group(1)], message)
     subject = re.match(r'(\w+)\b', message)
@@ -149,7 +165,6 @@ def stopping_rule(args: argparse.Namespace) -> StoppingCriterion | None:
 
 def tsplib_problem(args: argparse.Namespace) -> Problem:
     """Build the problem the TSPLIB options describe (file, budget, rewards, ends, kappa)."""
-    from nco2_ros.core.costs import ShiftedExponentialCost
     from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards, read_tsplib
 
     tsp = read_tsplib(args.tsplib)
@@ -157,7 +172,58 @@ def tsplib_problem(args: argparse.Namespace) -> Problem:
     rewards = (read_rewards(args.rewards_file, n) if args.rewards_file is not None
                else benchmark_rewards(n, args.rewards_seed))
     return tsp.to_problem(rewards, read_budget(args, tsp), args.pf, start=args.start,
-                          goal=args.goal, cost_model=ShiftedExponentialCost(args.kappa))
+                          goal=args.goal, cost_model=edge_cost(args),
+                          integer=bool(getattr(args, 'integer_distances', False)))
+
+
+def edge_cost(args: argparse.Namespace, default_kappa: float = 0.5) -> CostModel:
+    """
+    Return the cost model of ``--kappa``: 1 is ``DeterministicCost`` (the plain length).
+
+    ``--kappa`` in [0, 1) is the paper's shifted exponential; not given (None), it
+    is ``default_kappa`` (1 for the deterministic benchmarks, --oplib and --top).
+    """
+    from nco2_ros.core.costs import DeterministicCost, ShiftedExponentialCost
+
+    kappa = default_kappa if args.kappa is None else args.kappa
+    if not (math.isfinite(kappa) and 0.0 <= kappa <= 1.0):
+        raise ValueError(f'--kappa must be in [0, 1] (1: deterministic costs), got {kappa!r}')
+    return DeterministicCost() if kappa == 1.0 else ShiftedExponentialCost(kappa)
+
+
+def oplib_problem(args: argparse.Namespace) -> tuple[OplibInstance, Problem]:
+    """
+    Build the problem of an OPLib file (``--oplib``): start = goal = its depot.
+
+    The budget is its ``COST_LIMIT``, the rewards its scores (the depot's 0 in the
+    problem, counted by ``route_score``), edges TSPLIB's integer distances unless
+    ``--no-integer-distances``; the cost model deterministic unless ``--kappa``.
+    """
+    from nco2_ros.instances.oplib import read_oplib
+
+    instance = read_oplib(args.oplib)
+    integer = True if args.integer_distances is None else args.integer_distances
+    return instance, instance.to_problem(args.pf, edge_cost(args, 1.0), integer=integer)
+
+
+def top_team(args: argparse.Namespace) -> tuple[TopInstance, Team]:
+    """
+    Build the fleet of a Team Orienteering file of Chao's format (``--top``).
+
+    ``m`` robots (``--robots`` must be 1, its default, or ``m``), each from the first
+    point to the last within ``tmax``; continuous Euclidean lengths unless
+    ``--integer-distances``; the cost model deterministic unless ``--kappa``.
+    """
+    from nco2_ros.instances.oplib import read_top
+    from nco2_ros.solver.team import Team
+
+    instance = read_top(args.top)
+    if args.robots not in (1, instance.robots):
+        raise ValueError(f'--robots {args.robots}: {args.top} is for {instance.robots} robots '
+                         '(its m)')
+    problems = instance.to_problems(args.pf, edge_cost(args, 1.0),
+                                    integer=bool(args.integer_distances))
+    return instance, Team(problems)
 
 
 def read_sites(path: Path) -> np.ndarray:
@@ -202,7 +268,6 @@ def map_problem(args: argparse.Namespace) -> tuple[MapInstance, float]:
     """Build the instance the map options describe, and the seconds the map took."""
     import numpy as np
 
-    from nco2_ros.core.costs import ShiftedExponentialCost
     from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards
     from nco2_ros.maps.grid import DrivableGrid, GridSettings
     from nco2_ros.maps.instance import map_instance
@@ -235,7 +300,7 @@ def map_problem(args: argparse.Namespace) -> tuple[MapInstance, float]:
         robot_radius=args.robot_radius, snap_tolerance=args.snap_tolerance,
         max_cells=args.max_map_cells, outside_is_occupied=not args.outside_is_free))
     instance = map_instance(grid, table[:, :2], rewards, args.start, goal, budget, args.pf,
-                            ShiftedExponentialCost(args.kappa))
+                            edge_cost(args))
     return instance, time.perf_counter() - tick
 
 
@@ -259,7 +324,6 @@ def team_problem(args: argparse.Namespace) -> Team:
     """Build the fleet the TSPLIB and team options describe (depots carry no reward)."""
     import numpy as np
 
-    from nco2_ros.core.costs import ShiftedExponentialCost
     from nco2_ros.instances.tsplib import benchmark_rewards, read_rewards, read_tsplib
     from nco2_ros.solver.team import Team
 
@@ -285,7 +349,8 @@ def team_problem(args: argparse.Namespace) -> Team:
     rewards = np.array(read_rewards(args.rewards_file, n) if args.rewards_file is not None
                        else benchmark_rewards(n, args.rewards_seed), dtype=np.float64)
     rewards[starts + goals] = 0.0  # a depot is no one's site
-    cost_model = ShiftedExponentialCost(args.kappa)
+    cost_model = edge_cost(args)
+    integer = bool(getattr(args, 'integer_distances', False))
     return Team(tuple(tsp.to_problem(rewards, budget, args.pf, start=start, goal=goal,
-                                     cost_model=cost_model)
+                                     cost_model=cost_model, integer=integer)
                       for start, goal, budget in zip(starts, goals, budgets)))

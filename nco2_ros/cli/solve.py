@@ -1,4 +1,11 @@
-"""``nco2-solve``: plan one SOPCC instance from a TSPLIB file, or from sites on a map."""
+"""
+``nco2-solve``: plan one SOPCC instance from a TSPLIB file, or from sites on a map.
+
+Or a deterministic orienteering benchmark: an OPLib ``.oplib`` file (``--oplib``,
+one route from the depot back to it) or a Team Orienteering file of Chao's format
+(``--top``, a fleet); their costs are the plain lengths (``kappa`` 1) unless
+``--kappa`` says otherwise.
+"""
 
 from __future__ import annotations
 
@@ -11,11 +18,13 @@ from typing import Sequence
 from typing import TYPE_CHECKING
 
 from nco2_ros.cli.args import (add_fleet_arguments, flag_names, is_fleet, map_problem,
-                               MAX_MAP_CELLS, OneLineParser, SOLVE_METHODS, stopping_rule,
-                               TEAM_METHODS, team_problem, tsplib_problem)
+                               MAX_MAP_CELLS, OneLineParser, oplib_problem, SOLVE_METHODS,
+                               stopping_rule, TEAM_METHODS, team_problem, top_team,
+                               tsplib_problem)
 
 if TYPE_CHECKING:  # torch and the solver are imported after the arguments are read
     from nco2_ros.solver.solve import SolveParams
+    from nco2_ros.solver.team import Team
 
 PROG = 'nco2-solve'
 
@@ -32,6 +41,14 @@ def _parser() -> argparse.ArgumentParser:
     graph.add_argument('--map', type=Path,
                        help='map_server map (YAML + PGM); needs --sites; distances are the '
                             'drivable geodesics')
+    graph.add_argument('--oplib', type=Path,
+                       help='OPLib .oplib file (TYPE : OP): one route from its depot back to '
+                            'it within its COST_LIMIT; the JSON\'s oplib_score counts the '
+                            'depot\'s score, as OPLib does')
+    graph.add_argument('--top', type=Path,
+                       help='Team Orienteering file of Chao\'s format (n, m, tmax, then "x y '
+                            'score" rows): m robots from the first point to the last, each '
+                            'within tmax')
     parser.add_argument('--sites', type=Path,
                         help='--map: one point per line, "x y" or "x y reward" in meters in '
                              'the map frame (start and goal are rows, see --start/--goal)')
@@ -63,8 +80,15 @@ def _parser() -> argparse.ArgumentParser:
     rewards.add_argument('--rewards-seed', type=int, default=0,
                          help='rewards = numpy.random.default_rng(SEED).random(N)')
     rewards.add_argument('--rewards-file', type=Path, help='one reward per vertex')
-    parser.add_argument('--kappa', type=float, default=0.5,
-                        help='deterministic share of the edge cost (paper: 0.5)')
+    parser.add_argument('--kappa', type=float,
+                        help='deterministic share of the edge cost, in [0, 1]; 1: no '
+                             'randomness, a path fails exactly when longer than the budget '
+                             '(default: 0.5 as in the paper; 1 with --oplib and --top)')
+    parser.add_argument('--integer-distances', action=argparse.BooleanOptionalAction,
+                        help='measure edges with TSPLIB\'s integer distances of the '
+                             'EDGE_WEIGHT_TYPE (nint for EUC_2D, as OPLib\'s cost limits; '
+                             '--top: nint of the Euclidean length) (default: on with --oplib, '
+                             'off otherwise: continuous lengths)')
     parser.add_argument('--method', choices=SOLVE_METHODS, default='guided',
                         help='nco2: learned heatmap (+ active search); baseline: the paper\'s '
                              'hand-made heuristic; local: insertion + 2-opt + drop/add local '
@@ -113,6 +137,8 @@ def _parser() -> argparse.ArgumentParser:
 # Options only one kind of run reads: given to another, they are refused, never ignored.
 MAP_ONLY = ('sites', 'robot_radius', 'occupied_threshold', 'unknown_is_free', 'snap_tolerance',
             'outside_is_free', 'max_map_cells')
+# What an OPLib or TOP file fixes itself (budget, rewards, ends; TOP: the fleet too).
+BENCHMARK_FIXED = ('budget', 'budget_samples', 'start', 'goal', 'rewards_seed', 'rewards_file')
 ONE_ROBOT_ONLY = {'start': '--starts', 'goal': '--goals', 'iterations': '--time-limit'}
 
 
@@ -128,11 +154,29 @@ def _check_options(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         for name in MAP_ONLY:
             if given(name):
                 raise ValueError(f'{flag(name)} needs --map')
-    if is_fleet(args):
+    elif args.integer_distances is not None:
+        raise ValueError('--integer-distances needs --tsplib, --oplib or --top (a map\'s '
+                         'distances are drivable geodesics)')
+    benchmark = '--oplib' if args.oplib is not None else '--top' if args.top is not None else ''
+    if benchmark:
+        for name in BENCHMARK_FIXED:
+            if given(name):
+                raise ValueError(f'{flag(name)}: {benchmark} takes the budget, the scores '
+                                 'and the depots from its file')
+        if args.oplib is not None and is_fleet(args):
+            raise ValueError('--oplib plans one route; a fleet is --top or --tsplib')
+        if args.top is not None:
+            for name in ('starts', 'goals', 'budgets'):
+                if given(name):
+                    raise ValueError(f'{flag(name)}: --top takes the depots and tmax from '
+                                     'its file')
+            if given('iterations'):
+                raise ValueError('--iterations plans one robot; a fleet takes --time-limit')
+    if args.top is None and is_fleet(args):
         for name, instead in ONE_ROBOT_ONLY.items():
             if given(name):
                 raise ValueError(f'{flag(name)} plans one robot; a fleet takes {instead}')
-    elif given('team_method'):
+    elif args.top is None and given('team_method'):
         raise ValueError('--team-method needs a fleet (--robots > 1)')
     if args.threads < 1:
         raise ValueError(f'--threads must be >= 1, got {args.threads}')
@@ -160,14 +204,15 @@ def _params(args: argparse.Namespace) -> SolveParams:
     )
 
 
-def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
-    """Plan a fleet (``--robots`` > 1); print each robot's path and the totals."""
+def _team_main(args: argparse.Namespace, params: SolveParams, team: Team | None = None,
+               extra: dict | None = None) -> int:
+    """Plan a fleet (``--robots`` > 1, or ``--top``); print each robot's path and the totals."""
     import numpy as np
 
     from nco2_ros.core.stop import MaxRuntime
     from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, TeamParams
 
-    team = team_problem(args)
+    team = team_problem(args) if team is None else team
     limit = args.time_limit if args.time_limit is not None else DEFAULT_SECONDS * team.size
     if not args.cold:
         warm_up(params)
@@ -175,6 +220,7 @@ def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
                         seed=args.seed)
     robots = [{'name': name, 'start': robot.start, 'goal': robot.goal,
                'budget': float(np.mean(robot.budget)), 'path': list(path), 'reward': reward,
+               'length': float(robot.path_distances(path).sum()),
                'failure': failure, 'meets_pf': meets}
               for name, robot, path, reward, failure, meets in zip(
                   team.names, team.robots, result.paths, result.rewards, result.failures,
@@ -183,7 +229,8 @@ def _team_main(args: argparse.Namespace, params: SolveParams) -> int:
                'p_f': args.pf, 'method': result.method, 'robot_method': params.method,
                'seed': args.seed, 'robots': robots, 'total_reward': result.total_reward,
                'all_meet_pf': all(result.meets_pf), 'time_s': result.runtime,
-               'exchanges_tried': result.moves, 'exchanges_kept': result.accepted}
+               'exchanges_tried': result.moves, 'exchanges_kept': result.accepted,
+               **(extra or {})}
     if args.plot is not None:
         from nco2_ros.cli.plotting import plot_team  # matplotlib only when asked for
 
@@ -217,10 +264,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         from nco2_ros.solver.solve import solve
 
+        if args.top is not None:
+            top, team = top_team(args)
+            torch.set_num_threads(args.threads)
+            return _team_main(args, _params(args), team,
+                              {'format': 'top', 'tmax': top.tmax, 'top_robots': top.robots})
         if is_fleet(args):
             torch.set_num_threads(args.threads)
             return _team_main(args, _params(args))
-        if args.map is not None:
+        oplib = None
+        if args.oplib is not None:
+            oplib, problem = oplib_problem(args)
+            name = problem.name
+            if args.plot is not None and problem.coordinates is None:
+                raise ValueError(f'--plot: {args.oplib} has an EXPLICIT distance matrix and no '
+                                 'coordinates to draw')
+        elif args.map is not None:
             instance, t_map = map_problem(args)
             problem = instance.problem
             name = problem.name or f'{args.sites.name} on {args.map.name}'
@@ -265,6 +324,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         'unique_paths': result.stats.unique_paths,
         'evaluated_paths': result.stats.evaluated_paths,
     }
+    if oplib is not None:
+        summary.update(format='oplib', cost_limit=oplib.cost_limit,
+                       oplib_score=oplib.route_score(result.path),
+                       route_cost=float(problem.path_distances(result.path).sum()),
+                       integer_distances=args.integer_distances is not False)
     if instance is not None:
         route = instance.route(result.path)
         grid = instance.geodesics.grid
@@ -300,6 +364,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'path ({len(path)} vertices): {" ".join(map(str, path))}')
         print(f'reward {result.reward:.3f}  failure {result.failure:.4f} ({result.failure_method})'
               f'  meets P_f: {"yes" if result.meets_pf else "NO"}  time {result.runtime:.3f} s')
+        if oplib is not None:
+            print(f'OPLib score {summary["oplib_score"]:g} (the depot\'s included)  route cost '
+                  f'{summary["route_cost"]:g} of COST_LIMIT {oplib.cost_limit:g}')
         if instance is not None:
             for m in instance.moved:
                 print(f'row {m.index} moved {m.distance:.2f} m out of an obstacle: '

@@ -114,6 +114,36 @@ class ShiftedExponentialCost(CostModel):
 
 
 @dataclass(frozen=True)
+class DeterministicCost(CostModel):
+    """
+    Costs without randomness: an edge of length ``d`` costs exactly ``d`` (``kappa`` 1).
+
+    The deterministic Orienteering Problem's model (OPLib, Chao's TOP): a path
+    fails exactly when its length exceeds the budget, so its exact failure is the
+    share of budget samples below the path's length, ``length <= budget`` the
+    check for one budget.  Not the limit ``kappa -> 1`` of
+    :class:`ShiftedExponentialCost` reached numerically: a model of its own.  It
+    has no ``kappa`` attribute: what derives a shifted-exponential model from a
+    problem's ``kappa`` (the mission's true costs) refuses it by name.
+    """
+
+    def sample(
+        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
+    ) -> torch.Tensor:
+        # A copy, not an expanded view: callers may write into their samples.
+        return distances.unsqueeze(-1).expand(*distances.shape, num_samples).clone()
+
+    def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...]:
+        distances = np.asarray(distances, dtype=np.float64)
+        return distances, distances, np.zeros_like(distances)
+
+    def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float:
+        length = float(np.sum(np.asarray(path_distances, dtype=np.float64)))
+        budgets = np.asarray(budgets, dtype=np.float64).ravel()
+        return float(np.mean(length > budgets))
+
+
+@dataclass(frozen=True)
 class MixtureCost(CostModel):
     """
     Shifted-exponential costs under an uncertain scale shared by every edge of a path.
