@@ -38,7 +38,8 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.energy import DEFAULT_RATE_CV
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import (GaugeSettings, LearningSettings, MissionSettings,
+                                       RiskSettings, WorldSettings)
 from nco2_ros.mission.simulate import simulate
 from nco2_ros.mission.parallel import append_record, read_records
 from nco2_ros.core.stop import MaxIterations
@@ -54,36 +55,41 @@ DEFAULT_CASES = ('random20_pf0.1', 'random50_pf0.05', 'random100_pf0.1', 'berlin
 
 
 def variant_fields(variant, p_f):
-    """Return the MissionSettings fields of a variant name (ValueError if it is none)."""
+    """Return ``(learning, max_plan_risk)`` of a variant name (ValueError if it is none)."""
     match = VARIANT.match(variant)
     if match is None:
         raise ValueError(variant)
     if variant == 'today':
-        return {'learn_energy_model': False, 'max_plan_risk': 1.0}
+        return LearningSettings(learn_energy_model=False), 1.0
     if variant in ('cap', 'oracle'):
-        return {'learn_energy_model': False, 'max_plan_risk': 0.0}
+        return LearningSettings(learn_energy_model=False), 0.0
     cap = float(match['cap'] or 1.0)
-    return {'learn_energy_model': True, 'max_plan_risk': min(cap * p_f, 1.0) if cap > 1.0 else 0.0,
-            'energy_rate_cv': float(match['cv'] or DEFAULT_RATE_CV)}
+    return (LearningSettings(learn_energy_model=True,
+                             energy_rate_cv=float(match['cv'] or DEFAULT_RATE_CV)),
+            min(cap * p_f, 1.0) if cap > 1.0 else 0.0)
 
 
 def settings_for(variant, truth, problem, method, gauge, gauge_uncertainty=0.05):
     """Return the problem the planner sees and the mission settings of one row."""
-    extra = variant_fields(variant, problem.p_f)
+    learning, max_plan_risk = variant_fields(variant, problem.p_f)
     scale, kappa = TRUTHS[truth]
+    readings = GaugeSettings()  # none: the planner sees the exact residual
     if gauge:  # the issue's gauge: 50 readings per budget, 1 % quantum, 1 % correlated noise
-        extra.update(gauge_every=float(problem.budget.mean()) / 50, gauge_quantum=0.01,
-                     gauge_noise=0.01, gauge_correlation=0.9,
-                     energy_uncertainty=gauge_uncertainty)
+        readings = GaugeSettings(every=float(problem.budget.mean()) / 50, quantum=0.01,
+                                 noise=0.01, correlation=0.9,
+                                 energy_uncertainty=gauge_uncertainty)
     settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1),
-                               risk_margin=0.1, true_energy_scale=scale, true_kappa=kappa,
-                               true_from_prior=truth == 'prior', **extra)
+                               risk=RiskSettings(max_plan_risk=max_plan_risk, risk_margin=0.1),
+                               world=WorldSettings(energy_scale=scale, kappa=kappa,
+                                                   from_prior=truth == 'prior'),
+                               learning=learning, gauge=readings)
     if variant == 'oracle':
         if truth == 'prior':
             raise ValueError('no oracle for robots drawn per mission')
         truth_model = settings.world_costs(problem, np.random.default_rng(0))
         problem = dataclasses.replace(problem, cost_model=truth_model)
-        settings = dataclasses.replace(settings, true_energy_scale=1.0, true_kappa=None)
+        settings = dataclasses.replace(settings, world=dataclasses.replace(
+            settings.world, energy_scale=1.0, kappa=None))
     return problem, settings
 
 

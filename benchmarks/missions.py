@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.instances.generate import random_problem
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import EstimatorSettings, MissionSettings, RiskSettings
 from nco2_ros.mission.simulate import mission_case, summarize
 from nco2_ros.mission.parallel import (add_arguments, append_record, map_cases, parse_args,
                                        read_records)
@@ -107,10 +107,11 @@ def main() -> int:
     todo = [unit for unit in units if _key(*unit, args.missions, args.estimate_noise, args.fuse,
                                            args.seed) not in done]
     problems = {case: table[case]() for case in dict.fromkeys(unit[0] for unit in todo)}
+    estimator = EstimatorSettings(noise=args.estimate_noise, fuse_energy=args.fuse)
     settings_of = {unit: MissionSettings(params=SolveParams(method=unit[2]),
                                          stop=MaxIterations(1),
-                                         estimate_noise=args.estimate_noise,
-                                         fuse_energy=args.fuse, risk_margin=unit[3])
+                                         risk=RiskSettings(risk_margin=unit[3]),
+                                         estimator=estimator)
                    for unit in todo}
     # Every row's missions in one stream of cases: the workers never wait for a row to end.
     outcomes = map_cases(mission_case, [(problems[unit[0]], unit[1], args.seed, settings, m)

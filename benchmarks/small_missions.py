@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from nco2_ros import SolveParams
 from nco2_ros.instances.generate import random_problem
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import MissionSettings, RiskSettings, WorldSettings
 from nco2_ros.mission.simulate import mission_case, summarize
 from nco2_ros.mission.parallel import (add_arguments, append_record, map_cases, parse_args,
                                        read_records)
@@ -73,7 +73,7 @@ def main() -> int:
     sizes = [int(n) for n in args.sizes.split(',')]
     budgets = [float(b) for b in args.budgets.split(',')]
     base = MissionSettings(params=SolveParams(method='nco2'), stop=MaxIterations(1),
-                           true_from_prior=args.true_from_prior)
+                           world=WorldSettings(from_prior=args.true_from_prior))
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
     done = read_records(records, lambda row: _key(row['n'], row['budget'], row['label'],
@@ -86,8 +86,8 @@ def main() -> int:
     # Every row's missions in one stream: the workers never wait for a row to end.
     outcomes = map_cases(mission_case, [
         (problems[n, b], POLICIES[label][0], args.seed,
-         dataclasses.replace(base, max_plan_risk=POLICIES[label][1],
-                             risk_margin=POLICIES[label][2]), m)
+         dataclasses.replace(base, risk=RiskSettings(max_plan_risk=POLICIES[label][1],
+                                                     risk_margin=POLICIES[label][2])), m)
         for n, b, label in todo for m in range(args.missions)], args.workers, args.ray)
     for n, budget, label in tqdm(todo, desc='rows'):
         summary = summarize(POLICIES[label][0], [next(outcomes) for _ in range(args.missions)])

@@ -11,7 +11,7 @@ from nco2_ros.core.costs import MixtureCost, ShiftedExponentialCost
 from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.instances.generate import random_problem
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import LearningSettings, MissionSettings, WorldSettings
 from nco2_ros.mission.simulate import simulate
 from nco2_ros.solver.solve import SolveParams
 from nco2_ros.core.stop import MaxIterations
@@ -133,12 +133,14 @@ def test_missions_in_a_wrong_world_fail_more_and_learning_is_reproducible():
     problem = random_problem(15, seed=4, budget=2.0, p_f=0.1)
     params = SolveParams(method='baseline', num_rollouts=20, num_samples=50)
     base = MissionSettings(params=params, stop=MaxIterations(1))
-    worse = MissionSettings(params=params, stop=MaxIterations(1), true_energy_scale=1.3)
+    worse = MissionSettings(params=params, stop=MaxIterations(1),
+                            world=WorldSettings(energy_scale=1.3))
     plain = simulate(problem, 'plan-once', 60, seed=2, settings=base)
     costly = simulate(problem, 'plan-once', 60, seed=2, settings=worse)
     assert costly.failures > plain.failures
-    learning = MissionSettings(params=params, stop=MaxIterations(1), true_energy_scale=1.3,
-                               learn_energy_model=True)
+    learning = MissionSettings(params=params, stop=MaxIterations(1),
+                               world=WorldSettings(energy_scale=1.3),
+                               learning=LearningSettings(learn_energy_model=True))
     first = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
     again = simulate(problem, 'risk-budget', 8, seed=2, settings=learning)
     assert first.outcomes == again.outcomes

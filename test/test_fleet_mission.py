@@ -6,14 +6,16 @@ from test_cli import write_tsp
 from test_team import field
 
 from nco2_ros.mission.fleet import FleetSettings, run_fleet_mission, simulate_fleet
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import (EstimatorSettings, GaugeSettings, LearningSettings,
+                                       MissionSettings, WorldSettings)
 from nco2_ros.mission.simulate import simulate
 from nco2_ros.cli.mission import main as mission_main
 from nco2_ros.solver.solve import SolveParams
 from nco2_ros.core.stop import MaxIterations
 
 FAST = FleetSettings(MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1),
-                                     learn_energy_model=False), first_plan_seconds=0.2)
+                                     learning=LearningSettings(learn_energy_model=False)),
+                     first_plan_seconds=0.2)
 
 
 @pytest.mark.parametrize('policy', ['independent', 'joint'])
@@ -55,9 +57,11 @@ def test_nco2_mission_runs_a_fleet(capsys, tmp_path):
 
 
 @pytest.mark.parametrize('world', [
-    {'true_energy_scale': 1.3, 'learn_energy_model': True},
-    {'true_kappa': 0.2, 'gauge_every': 0.25, 'gauge_quantum': 0.01, 'gauge_noise': 0.02},
-    {'estimate_noise': 0.05, 'estimate_persistence': 0.5},
+    {'world': WorldSettings(energy_scale=1.3),
+     'learning': LearningSettings(learn_energy_model=True)},
+    {'world': WorldSettings(kappa=0.2),
+     'gauge': GaugeSettings(every=0.25, quantum=0.01, noise=0.02)},
+    {'estimator': EstimatorSettings(noise=0.05, persistence=0.5)},
 ])
 def test_a_fleet_robot_drives_as_one_robot_does_under_a_wrong_model_and_a_noisy_gauge(world):
     """A fleet of one is the one-robot mission, learning, gauge and estimator included."""

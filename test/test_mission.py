@@ -8,7 +8,9 @@ import pytest
 
 from nco2_ros import Problem, SolveParams
 from nco2_ros.mission.decide import decide, residual_problem
-from nco2_ros.mission.settings import MissionSettings, parse_policy
+from nco2_ros.mission.settings import (EstimatorSettings, GaugeSettings, LearningSettings,
+                                       MissionSettings, parse_policy, RiskSettings,
+                                       WorldSettings)
 from nco2_ros.mission.simulate import simulate
 from nco2_ros.mission.world import Estimate, World
 from nco2_ros.cli.mission import main
@@ -17,8 +19,15 @@ from nco2_ros.core.stop import MaxIterations
 
 # The policies under a model that is right: no learning, no cap (the defaults guard against a
 # wrong model, test_energy.py).
-LOCAL = MissionSettings(params=SolveParams(method='local'), learn_energy_model=False,
-                        max_plan_risk=1.0)
+LOCAL = MissionSettings(params=SolveParams(method='local'),
+                        risk=RiskSettings(max_plan_risk=1.0),
+                        learning=LearningSettings(learn_energy_model=False))
+
+
+def with_margin(settings, margin):
+    """Return ``settings`` with the risk rule's margin ``margin``."""
+    return dataclasses.replace(settings, risk=dataclasses.replace(settings.risk,
+                                                                  risk_margin=margin))
 
 
 def small_problem(seed=0, n=12, budget=2.2, p_f=0.1):
@@ -48,7 +57,7 @@ def test_risk_budget_keeps_the_mission_within_pf_and_collects_at_least_plan_once
     once = simulate(problem, 'plan-once', 300, seed=0, settings=LOCAL)
     # Without a margin the allowance starts at P_f, as plan-once's plan does.
     budget = simulate(problem, 'risk-budget', 300, seed=0,
-                      settings=dataclasses.replace(LOCAL, risk_margin=0.0))
+                      settings=with_margin(LOCAL, 0.0))
     replan = simulate(problem, 'replan', 300, seed=0, settings=LOCAL)
     assert once.failure_wilson_lo <= 0.1 and budget.failure_wilson_lo <= 0.1
     assert budget.reward_mean >= 0.99 * once.reward_mean
@@ -61,7 +70,8 @@ def test_replan_every_k_vertices_and_noisy_estimates():
     every_two = simulate(problem, 'replan:2', 20, seed=1, settings=LOCAL)
     every_one = simulate(problem, 'replan', 20, seed=1, settings=LOCAL)
     assert every_two.decisions_mean < every_one.decisions_mean
-    noisy = MissionSettings(params=SolveParams(method='local'), estimate_noise=0.05)
+    noisy = MissionSettings(params=SolveParams(method='local'),
+                            estimator=EstimatorSettings(noise=0.05))
     summary = simulate(problem, 'risk-budget', 20, seed=1, settings=noisy)
     assert summary.missions == 20 and np.isfinite(summary.reward_mean)
 
@@ -70,14 +80,14 @@ def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief()
     problem = small_problem(seed=2)
 
     def readings(**fields):
-        settings = MissionSettings(estimate_noise=0.05, **fields)
+        settings = MissionSettings(estimator=EstimatorSettings(noise=0.05, **fields))
         world = World(problem, 3, 0, settings)
         estimate = Estimate(problem, world, settings)
         first = estimate.residual(0.0, 0, problem.cost_model)
         estimate.legs.append(0.3)
         return world, first, estimate.residual(0.3, 1, problem.cost_model)
 
-    world, first, second = readings(estimate_persistence=1.0)
+    world, first, second = readings(persistence=1.0)
     # One error for the mission: both readings over- or underestimate by the same factor.
     # (Up to the mean of each reading's own spread, about 1 %.)
     assert first.mean() / world.budget == pytest.approx(second.mean() / (world.budget - 0.3),
@@ -90,8 +100,8 @@ def test_estimate_errors_persist_as_asked_and_fused_readings_narrow_the_belief()
     np.testing.assert_array_equal(fused_first, first)  # nothing to fuse the first with
     assert fused_second.std() < 0.9 * new_second.std()
     assert fused_second.mean() != pytest.approx(new_second.mean())
-    with pytest.raises(ValueError, match='estimate_persistence must be in'):
-        MissionSettings(estimate_persistence=1.5)
+    with pytest.raises(ValueError, match='estimator.persistence must be in'):
+        EstimatorSettings(persistence=1.5)
 
 
 def test_budget_samples_are_conditioned_on_survival():
@@ -130,8 +140,8 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
 def test_missions_in_parallel_are_the_serial_ones():
     problem = small_problem(seed=3, n=12, budget=2.0, p_f=0.1)
     settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
-                               stop=MaxIterations(1), true_energy_scale=1.1,
-                               learn_energy_model=True)
+                               stop=MaxIterations(1), world=WorldSettings(energy_scale=1.1),
+                               learning=LearningSettings(learn_energy_model=True))
     serial = simulate(problem, 'risk-budget', 6, seed=5, settings=settings)
     parallel = simulate(problem, 'risk-budget', 6, seed=5, settings=settings, workers=2)
     assert parallel.outcomes == serial.outcomes
@@ -158,21 +168,22 @@ def test_cli_missions_in_parallel_are_the_serial_ones(capsys, tsplib_dir, tmp_pa
 def test_a_perfect_gauge_is_the_exact_residual_and_a_real_one_repeats():
     problem = small_problem(seed=2, n=12, budget=2.0, p_f=0.1)
     params = SolveParams(method='baseline', num_rollouts=20)
-    exact = MissionSettings(params=params, stop=MaxIterations(1), learn_energy_model=True,
-                            true_energy_scale=1.2)
-    perfect = dataclasses.replace(exact, gauge_every=0.05, energy_uncertainty=0.0)
+    exact = MissionSettings(params=params, stop=MaxIterations(1),
+                            world=WorldSettings(energy_scale=1.2),
+                            learning=LearningSettings(learn_energy_model=True))
+    perfect = dataclasses.replace(exact, gauge=GaugeSettings(every=0.05, energy_uncertainty=0.0))
     assert (simulate(problem, 'plan-once', 6, seed=4, settings=perfect).outcomes
             == simulate(problem, 'plan-once', 6, seed=4, settings=exact).outcomes)
     # As the node, a policy that replans decides on every reading, also on the way.
     on_readings = simulate(problem, 'risk-budget', 6, seed=4, settings=perfect).outcomes
     at_stops = simulate(problem, 'risk-budget', 6, seed=4, settings=exact).outcomes
     assert all(o.decisions > 2 * s.decisions for o, s in zip(on_readings, at_stops))
-    real = dataclasses.replace(perfect, gauge_quantum=0.01, gauge_noise=0.02,
-                               energy_uncertainty=0.05)
+    real = dataclasses.replace(perfect, gauge=GaugeSettings(every=0.05, quantum=0.01,
+                                                            noise=0.02, energy_uncertainty=0.05))
     first = simulate(problem, 'risk-budget', 6, seed=4, settings=real)
     assert first.outcomes == simulate(problem, 'risk-budget', 6, seed=4, settings=real).outcomes
-    with pytest.raises(ValueError, match='gauge_quantum'):
-        MissionSettings(gauge_quantum=1.5)
+    with pytest.raises(ValueError, match='gauge.quantum'):
+        GaugeSettings(quantum=1.5)
 
 
 def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
@@ -204,6 +215,11 @@ def test_cli_worlds_that_spend_more_than_configured(capsys, tsplib_dir):
     (['--true-energy-scale', '0'], '--true-energy-scale must be > 0'),
     (['--true-kappa', '1.5'], 'kappa must be in [0, 1)'),
     (['--learn-energy', '--energy-rate-cv', '0'], 'rate_cv out of range'),
+    (['--true-kappa', '0.2', '--true-from-prior'], '--true-kappa and --true-from-prior exclude'),
+    (['--site-energy', '-1'], '--site-energy must be >= 0'),
+    (['--max-plan-risk', '2'], '--max-plan-risk must be in'),
+    (['--gauge-quantum', '1.5'], '--gauge-quantum must be >= 0'),
+    (['--gauge-uncertainty', '1'], '--gauge-uncertainty must be >= 0'),
     (['--samples', '0'], '--samples must be an integer >= 1'),
     (['--rollouts', '0'], '--rollouts must be an integer >= 1'),
     (['--pf', '1.5'], '--pf must be in (0, 1)'),
@@ -217,13 +233,13 @@ def test_cli_errors_are_one_line(capsys, tsplib_dir, extra, message):
 def test_a_risk_margin_holds_back_part_of_pf():
     problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
     full, held = (simulate(problem, 'risk-budget', 100, seed=0,
-                           settings=dataclasses.replace(LOCAL, risk_margin=margin))
+                           settings=with_margin(LOCAL, margin))
                   for margin in (0.0, 0.5))
     assert max(o.first_failure for o in held.outcomes) <= 0.05 + 1e-12
     assert max(o.first_failure for o in full.outcomes) > 0.05
     assert held.failures <= full.failures
-    with pytest.raises(ValueError, match='risk_margin must be in'):
-        MissionSettings(risk_margin=1.0)
+    with pytest.raises(ValueError, match='risk.risk_margin must be in'):
+        RiskSettings(risk_margin=1.0)
 
 
 def test_benchmark_quick_mode_runs():
@@ -249,9 +265,11 @@ def test_benchmark_quick_mode_runs():
 def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
     problem = small_problem(seed=1, n=14, budget=2.0, p_f=0.1)
     params = SolveParams(method='baseline', num_rollouts=30)
-    blind = MissionSettings(params=params, stop=MaxIterations(1), true_site_energy=0.15,
-                            learn_energy_model=False)
-    told = dataclasses.replace(blind, site_energy=0.15)
+    blind = MissionSettings(params=params, stop=MaxIterations(1),
+                            world=WorldSettings(site_energy=0.15),
+                            learning=LearningSettings(learn_energy_model=False))
+    told = dataclasses.replace(blind, learning=LearningSettings(learn_energy_model=False,
+                                                                site_energy=0.15))
     once_blind = simulate(problem, 'plan-once', 60, seed=3, settings=blind)
     once_told = simulate(problem, 'plan-once', 60, seed=3, settings=told)
     for outcome in once_blind.outcomes:  # each site visited cost 0.15 besides travel
@@ -261,11 +279,11 @@ def test_a_world_whose_visits_cost_energy_is_learned_and_planned_around():
     # they cost stays within it, and so does a mission that learns it from the stays.
     assert once_blind.failure_rate > 4 * problem.p_f
     assert once_told.failure_wilson_lo <= problem.p_f
-    learning = dataclasses.replace(blind, learn_energy_model=True)
+    learning = dataclasses.replace(blind, learning=LearningSettings(learn_energy_model=True))
     assert simulate(problem, 'risk-budget', 60, seed=3,
                     settings=learning).failure_wilson_lo <= problem.p_f
-    with pytest.raises(ValueError, match='true_site_energy'):
-        MissionSettings(true_site_energy=-1.0)
+    with pytest.raises(ValueError, match='world.site_energy'):
+        WorldSettings(site_energy=-1.0)
 
 
 def test_a_decision_on_the_way_to_a_stop_plans_through_it_once_and_pays_its_visit():

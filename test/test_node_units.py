@@ -444,7 +444,7 @@ def test_the_node_and_the_simulator_make_the_same_mission_decisions():
     from nco2_ros import ShiftedExponentialCost, solve, SolveParams
     from nco2_ros.core.stop import MaxIterations
     from nco2_ros.mission.decide import decide
-    from nco2_ros.mission.settings import MissionSettings
+    from nco2_ros.mission.settings import LearningSettings, MissionSettings
 
     rng = np.random.default_rng(11)
     points = [(float(x), float(y), 0.0) for x, y in rng.random((9, 2)) * 10.0]
@@ -454,7 +454,8 @@ def test_the_node_and_the_simulator_make_the_same_mission_decisions():
     settings = Settings.from_mapping({'method': 'baseline', 'kappa': 0.5, 'p_f': 0.1,
                                       'learn_energy_model': False, 'seed': 3})
     params = SolveParams(method='baseline', num_rollouts=20)
-    simulated = MissionSettings(params=params, stop=MaxIterations(1), learn_energy_model=False)
+    simulated = MissionSettings(params=params, stop=MaxIterations(1),
+                                learning=LearningSettings(learn_energy_model=False))
     full = Problem.from_coordinates(np.array(points)[:, :2], [0.0, *rewards, 0.0], 0,
                                     len(points) - 1, 30.0, 0.1, ShiftedExponentialCost(0.5))
     risk, ledger = MissionRisk(), RiskLedger()

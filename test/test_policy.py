@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import GaugeSettings, MissionSettings, WorldSettings
 from nco2_ros.mission.simulate import simulate
 from nco2_ros.mission.ledger import RiskLedger, transfer
 from nco2_ros.core.stop import MaxIterations
@@ -130,7 +130,7 @@ def test_look_ahead_follows_plans_within_their_allowance_and_the_cap(monkeypatch
     assert first.outcomes == again.outcomes  # same seed, same missions
     # A robot far costlier than configured: once its learned rate has risen, no transfers.
     followed.clear()
-    costly = dataclasses.replace(settings, true_energy_scale=1.5)
+    costly = dataclasses.replace(settings, world=WorldSettings(energy_scale=1.5))
     simulate(small_tight_problem(budget=2.0), 'look-ahead', 20, seed=1, settings=costly)
     assert any(not trusted for *_, trusted in followed)
     assert all(paid == 0.0 for _, _, paid, trusted in followed if not trusted)
@@ -138,6 +138,6 @@ def test_look_ahead_follows_plans_within_their_allowance_and_the_cap(monkeypatch
 
 def test_look_ahead_decides_on_the_way_with_a_gauge():
     settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
-                               stop=MaxIterations(1), gauge_every=0.1)
+                               stop=MaxIterations(1), gauge=GaugeSettings(every=0.1))
     summary = simulate(small_tight_problem(), 'look-ahead', 5, seed=2, settings=settings)
     assert summary.decisions_mean > 3  # on the way, not only at the stops

@@ -184,7 +184,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def mission_settings(args):
     """Return the ``MissionSettings`` the options describe (one robot's, or each fleet robot's)."""
-    from nco2_ros.mission.settings import MissionSettings
+    from nco2_ros.mission.settings import (EstimatorSettings, GaugeSettings, LearningSettings,
+                                           MissionSettings, RiskSettings, WorldSettings)
     from nco2_ros.solver.solve import SolveParams
 
     if args.iterations < 1:
@@ -192,34 +193,37 @@ def mission_settings(args):
     return MissionSettings(
         params=SolveParams(method=args.method, num_rollouts=args.rollouts,
                            num_samples=args.samples),
-        stop=MaxIterations(args.iterations), estimate_noise=args.estimate_noise,
-        estimate_persistence=args.estimate_persistence,
-        fuse_energy=args.fuse_estimates,
-        risk_margin=args.risk_margin,
-        true_energy_scale=args.true_energy_scale, true_kappa=args.true_kappa,
-        true_from_prior=args.true_from_prior, true_site_energy=args.true_site_energy,
-        site_energy=args.site_energy, learn_energy_model=args.learn_energy,
-        max_plan_risk=args.max_plan_risk, gauge_every=args.gauge_every,
-        gauge_quantum=args.gauge_quantum, gauge_noise=args.gauge_noise,
-        gauge_correlation=args.gauge_correlation,
-        energy_uncertainty=args.gauge_uncertainty,
-        **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
-                                           ('energy_kappa_sd', args.energy_kappa_sd))
-           if value is not None})
+        stop=MaxIterations(args.iterations),
+        risk=RiskSettings(max_plan_risk=args.max_plan_risk, risk_margin=args.risk_margin),
+        estimator=EstimatorSettings(noise=args.estimate_noise,
+                                    persistence=args.estimate_persistence,
+                                    fuse_energy=args.fuse_estimates),
+        world=WorldSettings(energy_scale=args.true_energy_scale, kappa=args.true_kappa,
+                            from_prior=args.true_from_prior,
+                            site_energy=args.true_site_energy),
+        learning=LearningSettings(
+            learn_energy_model=args.learn_energy, site_energy=args.site_energy,
+            **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
+                                               ('energy_kappa_sd', args.energy_kappa_sd))
+               if value is not None}),
+        gauge=GaugeSettings(every=args.gauge_every, quantum=args.gauge_quantum,
+                            noise=args.gauge_noise, correlation=args.gauge_correlation,
+                            energy_uncertainty=args.gauge_uncertainty))
 
 
 def world_fields(args, settings) -> dict[str, object]:
     """Return what a mission's JSON says of the world, the estimator and the learner."""
+    world, learning = settings.world, settings.learning
     return {
         'estimate_noise': args.estimate_noise,
         'estimate_persistence': args.estimate_persistence,
         'fuse_energy': args.fuse_estimates, 'true_energy_scale': args.true_energy_scale,
         'true_kappa': args.kappa if args.true_kappa is None else args.true_kappa,
-        'true_from_prior': settings.true_from_prior,
-        'true_site_energy': settings.true_site_energy, 'site_energy': settings.site_energy,
-        'learn_energy_model': settings.learn_energy_model,
-        'energy_rate_cv': settings.energy_rate_cv,
-        'energy_kappa_sd': settings.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
+        'true_from_prior': world.from_prior,
+        'true_site_energy': world.site_energy, 'site_energy': learning.site_energy,
+        'learn_energy_model': learning.learn_energy_model,
+        'energy_rate_cv': learning.energy_rate_cv,
+        'energy_kappa_sd': learning.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
         'gauge_every': args.gauge_every, 'gauge_quantum': args.gauge_quantum,
         'gauge_noise': args.gauge_noise}
 

@@ -109,8 +109,8 @@ def decide(problem: Problem, settings: MissionSettings, *, here: int, visited: S
                                           visit)
     index = {v: k for k, v in enumerate(vertices)}
     generator = torch.Generator().manual_seed(seed)
-    decision = Decision(ledger, problem.p_f, float(np.mean(budget)), settings.risk_margin,
-                        settings.max_plan_risk, look_ahead, rate)
+    decision = Decision(ledger, problem.p_f, float(np.mean(budget)), settings.risk.risk_margin,
+                        settings.risk.max_plan_risk, look_ahead, rate)
     rest, rest_failure = None, math.nan
 
     def measure_rest() -> float:

@@ -160,8 +160,8 @@ def _first_team_plans(team: Team, runs: Sequence[RobotRun], settings: FleetSetti
             budget = np.full(1, EMPTY_BUDGET)
         energy = float(np.mean(budget))
         allowance, _ = run.ledger.allowance(problem.p_f, energy, lambda: math.nan,
-                                            robot_settings.risk_margin,
-                                            robot_settings.max_plan_risk)
+                                            robot_settings.risk.risk_margin,
+                                            robot_settings.risk.max_plan_risk)
         allowances.append((allowance, energy))
         service = np.where(np.isin(np.arange(problem.num_vertices), team.sites),
                            run.visit_energy, 0.0)

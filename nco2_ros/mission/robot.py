@@ -60,14 +60,16 @@ class RobotRun:
         self._adopted = False  # the plan came from outside (a fleet's): followed before a replan
         self.estimate = Estimate(problem, world, settings)
         self.learner = settings.energy_model(problem)
-        self.gauge = Gauge(problem, world, settings) if settings.gauge_every > 0.0 else None
+        self.gauge = Gauge(problem, world, settings) if settings.gauge.every > 0.0 else None
         # As the node: a replan on every reading, also while the robot drives a leg.
         self.on_the_way = self.gauge is not None and self.kind != 'plan-once' and self.every == 1
 
     @property
     def visit_energy(self) -> float:
         """Return the energy a visit to a site is expected to spend (learned, or configured)."""
-        return self.settings.site_energy if self.learner is None else self.learner.site_energy_mean
+        if self.learner is None:
+            return self.settings.learning.site_energy
+        return self.learner.site_energy_mean
 
     def learned_rate(self) -> tuple[float, float] | None:
         """Return the learned energy rate's ``(mean, sd)``, or None without learning."""
@@ -138,12 +140,12 @@ class RobotRun:
         self.visited.append(following)
         self.reward += float(problem.rewards[following])  # R(P) counts every vertex but the start
         if following != problem.goal:
-            self.spent += settings.true_site_energy  # sampling: collected, then paid
+            self.spent += settings.world.site_energy  # sampling: collected, then paid
             if self.spent > world.budget:
                 self._fail()
                 return
             if gauge is None:  # with a gauge, its next reading on the way closes the stay
-                observations.append(Stay(settings.true_site_energy, 0.0))
+                observations.append(Stay(settings.world.site_energy, 0.0))
         if self.learner is not None:
             for each in observations:
                 learn(self.learner, each)  # a jump the likelihood cannot explain: skipped

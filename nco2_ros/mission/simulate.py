@@ -6,7 +6,7 @@ or one of the budget samples drawn at random: the energy the robot really has).
 At each vertex it reaches, the policy decides the rest of the path; every leg's
 cost is drawn from the cost model; the mission fails as soon as the spent
 energy exceeds the budget, and ends at the goal otherwise.  Mission ``m`` sees
-the same realized edge costs (and, with ``estimate_noise``, the same estimator
+the same realized edge costs (and, with ``estimator.noise``, the same estimator
 errors) whatever policy runs: common random numbers make policies comparable
 mission by mission.
 
@@ -30,25 +30,25 @@ Policies:
   outcomes instead (``nco2_ros.mission.ledger.transfer``; the node's ``risk_policy:
   look_ahead``).  Bad news still cuts sites; the risk it cuts is not lost.
 
-With a gauge (``gauge_every``), every policy but ``plan-once`` decides on every
+With a gauge (``gauge.every``), every policy but ``plan-once`` decides on every
 reading as the node does, also while the robot drives a leg; such a decision
 keeps the stop the leg leads to (the world draws its costs per edge) and may
 change everything after it.
 
 Budget samples are conditioned on survival: once ``s`` is spent, samples at or
 below ``s`` are impossible and the residual samples are ``B_i - s`` for the rest.
-With ``estimate_noise`` the planner sees instead what a battery estimator would
+With ``estimator.noise`` the planner sees instead what a battery estimator would
 publish: samples around a noisy estimate of the remaining energy, its error new
-at every decision (``estimate_persistence`` 0) or carried over in part (up to 1:
-one error for the mission).  ``fuse_energy`` plans on the readings fused
+at every decision (``estimator.persistence`` 0) or carried over in part (up to 1:
+one error for the mission).  ``estimator.fuse_energy`` plans on the readings fused
 with the legs driven in between (``nco2_ros.energy.fusion``; the node's
 ``fuse_energy``), which is right for new errors and too trusting for persistent
 ones.
 
 The world may spend differently from what the planner assumes
-(``true_energy_scale``, ``true_kappa``: a configured energy model that is
-wrong), and with ``learn_energy_model`` the robot learns its rate and kappa from the
-legs it drove (``nco2_ros.energy``) and plans with the posterior predictive.
+(``world.energy_scale``, ``world.kappa``: a configured energy model that is
+wrong), and with ``learning.learn_energy_model`` the robot learns its rate and kappa
+from the legs it drove (``nco2_ros.energy``) and plans with the posterior predictive.
 
 Shapes: N vertices, M missions.
 """

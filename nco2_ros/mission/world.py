@@ -32,7 +32,7 @@ class World:
         # This mission's robot, from its own stream: worlds of one robot stay what they were.
         robot = settings.world_costs(problem, np.random.default_rng([seed, mission, 2]))
         self.costs = robot.sample(distances, 1, generator)[..., 0].numpy()
-        self.noise = rng.standard_normal((n + 1, settings.estimate_samples + 1))
+        self.noise = rng.standard_normal((n + 1, settings.estimator.samples + 1))
         self.solver_seed = int(rng.integers(2 ** 31))
         # The gauge's own randomness, drawn after the rest so that worlds without a gauge
         # are the ones they always were.
@@ -52,17 +52,17 @@ class Gauge:
         self.capacity = float(problem.budget.mean())  # what the quantum is a share of
         self.energy = world.budget  # what the robot really had at the start
         self.error = self.rng.standard_normal()
-        self.legs = LegLog(4.0 * math.sqrt(2.0) * settings.gauge_sd(problem))
+        self.legs = LegLog(4.0 * math.sqrt(2.0) * settings.gauge.reading_sd(problem))
         self.stay: Stay | None = None  # the stay the latest leg's first reading closed
         self.legs.read(self.read(self.energy))
 
     def read(self, remaining: float) -> float:
-        settings = self.settings
-        rho = settings.gauge_correlation
+        gauge = self.settings.gauge
+        rho = gauge.correlation
         self.error = rho * self.error + math.sqrt(1.0 - rho * rho) * self.rng.standard_normal()
-        value = remaining * (1.0 + settings.gauge_noise * self.error)
-        if settings.gauge_quantum > 0.0:
-            quantum = settings.gauge_quantum * self.capacity
+        value = remaining * (1.0 + gauge.noise * self.error)
+        if gauge.quantum > 0.0:
+            quantum = gauge.quantum * self.capacity
             value = quantum * round(value / quantum)
         self.latest = max(value, 0.0)
         return self.latest
@@ -75,7 +75,7 @@ class Gauge:
         first reading ends the stay at the stop before (``self.stay``).
         """
         self.stay = None
-        steps = max(1, math.ceil(length / self.settings.gauge_every))
+        steps = max(1, math.ceil(length / self.settings.gauge.every))
         for step in range(1, steps + 1):
             self.legs.drove(length / steps)
             closed = self.legs.read(self.read(self.energy - spent - cost * step / steps))
@@ -94,7 +94,8 @@ class Gauge:
         settings = self.settings
         if self.latest <= 0.0:
             return None
-        return energy_spread(self.latest, settings.energy_uncertainty, settings.estimate_samples)
+        return energy_spread(self.latest, settings.gauge.energy_uncertainty,
+                             settings.estimator.samples)
 
 
 class Estimate:
@@ -109,19 +110,19 @@ class Estimate:
     def residual(self, spent: float, decision: int,
                  cost_model: CostModel) -> np.ndarray | None:
         """Return the samples after ``spent``, or None when nothing is left."""
-        problem, world, settings = self.problem, self.world, self.settings
-        if settings.estimate_noise == 0.0:
+        problem, world, estimator = self.problem, self.world, self.settings.estimator
+        if estimator.noise == 0.0:
             samples = problem.budget[problem.budget > spent] - spent
             return samples if samples.size else None
         # A battery estimator: a noisy estimate of what is left, and its own spread.
         noise = world.noise[min(decision, len(world.noise) - 1)]
-        rho = settings.estimate_persistence
+        rho = estimator.persistence
         self.error = noise[0] if self.error is None else (
             rho * self.error + math.sqrt(1.0 - rho * rho) * noise[0])
-        estimate = (world.budget - spent) * (1.0 + settings.estimate_noise * self.error)
-        samples = estimate * (1.0 + settings.estimate_noise * noise[1:])
+        estimate = (world.budget - spent) * (1.0 + estimator.noise * self.error)
+        samples = estimate * (1.0 + estimator.noise * noise[1:])
         samples = samples[samples > 0.0]
-        if settings.fuse_energy and samples.size:
+        if estimator.fuse_energy and samples.size:
             self.fusion.cost_model = cost_model  # the learned predictive, as the node's
             samples = self.fusion.update(samples, self.legs)
             self.legs = []
