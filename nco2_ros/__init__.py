@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING
 
 # Each public name -> the module that defines it.
 _EXPORTS = {
-    'CostModel': 'nco2_ros.core.costs', 'MixtureCost': 'nco2_ros.core.costs',
+    'CostModel': 'nco2_ros.core.costs', 'DeterministicCost': 'nco2_ros.core.costs',
+    'MixtureCost': 'nco2_ros.core.costs',
     'ShiftedExponentialCost': 'nco2_ros.core.costs',
     'Problem': 'nco2_ros.core.problem',
     'failure_monte_carlo': 'nco2_ros.core.risk', 'failure_probability': 'nco2_ros.core.risk',
@@ -37,7 +38,8 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS, key=lambda name: (name[0].islower(), name))
 
 if TYPE_CHECKING:
-    from nco2_ros.core.costs import CostModel, MixtureCost, ShiftedExponentialCost  # noqa: F401
+    from nco2_ros.core.costs import (CostModel, DeterministicCost, MixtureCost,  # noqa: F401
+                                     ShiftedExponentialCost)
     from nco2_ros.core.problem import Problem  # noqa: F401
     from nco2_ros.core.risk import (failure_monte_carlo, failure_probability,  # noqa: F401
                                     FailureEstimate, score)
