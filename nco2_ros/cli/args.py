@@ -17,6 +17,10 @@ import re
 import time
 from typing import Mapping, NoReturn, TYPE_CHECKING
 
+# Light: the parsers' choices without the library (test_cli_help checks --help loads no torch).
+from nco2_ros.core.choices import MAX_MAP_CELLS, OBJECTIVES, TEAM_METHODS  # noqa: F401
+from nco2_ros.core.choices import METHODS as SOLVE_METHODS  # noqa: F401
+
 if TYPE_CHECKING:  # the library (numpy, scipy, torch) is imported by what reads it, not here
     import numpy as np
 
@@ -28,13 +32,6 @@ if TYPE_CHECKING:  # the library (numpy, scipy, torch) is imported by what reads
     from nco2_ros.maps.instance import MapInstance
     from nco2_ros.solver.team import Team
 
-# What parsers show before the library is imported (test_cli_help checks they are the
-# library's): nco2_ros.solver.solve.METHODS, nco2_ros.solver.team.TEAM_METHODS,
-# GridSettings.max_cells, nco2_ros.heatmap.losses.OBJECTIVES.
-SOLVE_METHODS = ('nco2', 'baseline', 'local', 'milp', 'guided')
-TEAM_METHODS = ('joint', 'sequential')
-MAX_MAP_CELLS = 4_000_000
-OBJECTIVES = ('reinforce_b', 'reinforce_pop')
 
 # The library's names of what a flag sets (SolveParams, Problem, MissionSettings) -> the flag.
 FLAGS = {

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import torch
 
+from nco2_ros.core.choices import OBJECTIVES
 from nco2_ros.core.risk import score
 from nco2_ros.heatmap.walk import Rollouts
-
-OBJECTIVES = ('reinforce_b', 'reinforce_pop')
 
 
 def reinforce_baseline_loss(scores: torch.Tensor, log_probs: torch.Tensor) -> torch.Tensor:

@@ -31,6 +31,7 @@ import numpy as np
 import scipy.ndimage
 import scipy.sparse
 
+from nco2_ros.core.choices import MAX_MAP_CELLS
 from nco2_ros.maps.occupancy import MapError, OccupancyMap
 
 LATTICE_NODES = 80_000  # target drivable lattice size on large maps
@@ -47,7 +48,7 @@ class GridSettings:
     unknown_is_free: bool = False
     robot_radius: float = 0.0  # meters: obstacles are inflated by this
     snap_tolerance: float = 0.5  # meters a point inside an obstacle may move to a free cell
-    max_cells: int = 4_000_000  # larger maps are refused
+    max_cells: int = MAX_MAP_CELLS  # larger maps are refused
     outside_is_occupied: bool = True  # beyond the map's edge is an obstacle for inflation
 
     def __post_init__(self) -> None:

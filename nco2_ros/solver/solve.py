@@ -17,10 +17,10 @@ from typing import Sequence
 
 import torch
 
+from nco2_ros.core.choices import METHODS, OBJECTIVES
 from nco2_ros.heatmap.heuristics import baseline_heatmap
 from nco2_ros.search.insertion import greedy_insertion
 from nco2_ros.search.local_search import local_search, LocalSearchParams, screens_with_samples
-from nco2_ros.heatmap.losses import OBJECTIVES
 from nco2_ros.search.milp import MilpOutcome, MilpParams, solve_milp
 from nco2_ros.heatmap.network import CANDIDATE_WEIGHTS, HeatmapModel, load_model
 from nco2_ros.core.problem import Problem
@@ -31,7 +31,6 @@ from nco2_ros.core.stop import (Deadline, FirstOf, MaxIterations, MaxRuntime, Pr
                                 StoppingCriterion, time_limit)
 from nco2_ros.heatmap.walk import candidate_width, construct, ProblemBatch
 
-METHODS = ('nco2', 'baseline', 'local', 'milp', 'guided')
 MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
 LEAST_RISK_SECONDS = 0.5  # bound on the least-risk search when nothing meets p_f
 # With a time limit, the N^2 S phases (cost samples, the heatmap) may take this share of the

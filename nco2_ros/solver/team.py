@@ -42,13 +42,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from nco2_ros.core.choices import TEAM_METHODS
 from nco2_ros.search.insertion import greedy_insertion
 from nco2_ros.search.local_search import local_search, LocalSearchParams
 from nco2_ros.core.problem import Problem
 from nco2_ros.solver.solve import Result, solve, SolveParams
 from nco2_ros.core.stop import Deadline, MaxRuntime, StoppingCriterion, time_limit
 
-TEAM_METHODS = ('joint', 'sequential')
 DEFAULT_SECONDS = 2.0  # a team solve without a time limit: this long
 # joint: the share of the time spent on the two orders' plans; the rest improves the better.
 _ORDERS_SHARE = 0.7
