@@ -33,18 +33,20 @@ if TYPE_CHECKING:  # the library (numpy, scipy, torch) is imported by what reads
     from nco2_ros.solver.team import Team
 
 
-# The library's names of what a flag sets (SolveParams, Problem, MissionSettings) -> the flag.
+# The library's names of what a flag sets (SolveParams and Problem fields, MissionSettings
+# fields by their group) -> the flag.
 FLAGS = {
     'num_rollouts': '--rollouts', 'num_samples': '--samples',
     'active_search_iterations': '--as-iters', 'active_search_lr': '--as-lr',
     'milp_samples': '--milp-samples', 'milp_alpha': '--milp-alpha', 'p_f': '--pf',
-    'estimate_noise': '--estimate-noise', 'estimate_persistence': '--estimate-persistence',
-    'risk_margin': '--risk-margin', 'true_energy_scale': '--true-energy-scale',
-    'true_kappa': '--true-kappa', 'true_from_prior': '--true-from-prior',
-    'true_site_energy': '--true-site-energy', 'site_energy': '--site-energy',
-    'gauge_every': '--gauge-every', 'gauge_quantum': '--gauge-quantum',
-    'gauge_noise': '--gauge-noise', 'gauge_correlation': '--gauge-correlation',
-    'max_plan_risk': '--max-plan-risk', 'energy_uncertainty': '--gauge-uncertainty',
+    'estimator.noise': '--estimate-noise', 'estimator.persistence': '--estimate-persistence',
+    'risk.risk_margin': '--risk-margin', 'risk.max_plan_risk': '--max-plan-risk',
+    'world.energy_scale': '--true-energy-scale', 'world.kappa': '--true-kappa',
+    'world.from_prior': '--true-from-prior', 'world.site_energy': '--true-site-energy',
+    'learning.site_energy': '--site-energy',
+    'gauge.every': '--gauge-every', 'gauge.quantum': '--gauge-quantum',
+    'gauge.noise': '--gauge-noise', 'gauge.correlation': '--gauge-correlation',
+    'gauge.energy_uncertainty': '--gauge-uncertainty',
 }
 # Plain words are flags only as a message's subject ("start = 99 is not a vertex ...").
 SUBJECT_FLAGS = {'start': '--start', 'goal': '--goal', 'budget': '--budget',
@@ -75,24 +77,10 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def flag_names(error: Exception, flags: Mapping[str, str] = FLAGS) -> str:
-    """
-    Return ``error``'s message, one line, with the library's field names as their flags.
-
-    A field of a MissionSettings group (``gauge.quantum``, ``world.kappa``) reads as
-    the flat name of its flag (``gauge_quantum``, ``true_kappa``), or as its own name
-    (``risk.max_plan_risk``, ``gauge.energy_uncertainty``).
-    """
+    """Return ``error``'s message, one line, with the library's field names as their flags."""
     message = ' '.join(str(error).split())
-    prefixes = {'risk': '', 'estimator': 'estimate_', 'world': 'true_', 'learning': '',
-                'gauge': 'gauge_'}
-
-    def flat(match: re.Match[str]) -> str:
-        group, name = match.groups()
-        return next((key for key in (prefixes[group] + name, name) if key in flags), match[0])
-
-    message = re.sub(rf'(?<![\w.-])({"|".join(prefixes)})\.(\w+)', flat, message)
     names = '|'.join(sorted(map(re.escape, flags), key=len, reverse=True))
-    message = re.sub(rf'(?<![\w-])({names})(?![\w-])', lambda m: flags[m.group(1)], message)
+    message = re.sub(rf'(?<![\w.-])({names})(?![\w-])', lambda m: flags[m.group(1)], message)
     subject = re.match(r'(\w+)\b', message)
     if subject and subject.group(1) in SUBJECT_FLAGS:
         message = SUBJECT_FLAGS[subject.group(1)] + message[subject.end():]
