@@ -6,7 +6,8 @@ import scipy.linalg
 import torch
 
 from nco2_ros import failure_monte_carlo, failure_probability, Problem, score
-from nco2_ros.core.costs import CostModel, hypoexponential_tail, ShiftedExponentialCost
+from nco2_ros.core.costs import (CostModel, DeterministicCost, hypoexponential_tail, MixtureCost,
+                                 ShiftedExponentialCost)
 from nco2_ros.instances.generate import random_problem
 
 
@@ -104,9 +105,13 @@ class UniformCost(CostModel):
     """A model without a closed form: cost uniform in [0.5 d, 1.5 d]."""
 
     def sample(self, distances, num_samples, generator):
-        unit = torch.rand((*distances.shape, num_samples), generator=generator,
-                          dtype=distances.dtype)
-        return distances.unsqueeze(-1) * (0.5 + unit)
+        # A cost model samples arrays with a numpy Generator and tensors with a torch one.
+        if isinstance(generator, np.random.Generator):
+            unit = generator.random((*np.shape(distances), num_samples))
+        else:
+            unit = torch.rand((*distances.shape, num_samples), generator=generator,
+                              dtype=distances.dtype)
+        return distances[..., None] * (0.5 + unit)
 
 
 def test_models_without_a_closed_form_fall_back_to_monte_carlo():
@@ -148,3 +153,17 @@ def test_an_exact_failure_asked_again_is_remembered(monkeypatch):
 
     odd = Unhashable((0.5,), (1.0,), (1.0,))
     assert exact_failure(odd, legs, budgets) == 0.5  # computed, not remembered
+
+
+@pytest.mark.parametrize('model', [ShiftedExponentialCost(0.3), DeterministicCost(),
+                                   MixtureCost((0.2, 0.6), (0.8, 1.3), (0.25, 0.75))])
+def test_models_sample_arrays_with_numpy_and_tensors_with_torch_alike(model):
+    distances = np.array([[0.0, 1.0], [2.0, 0.5]])
+    drawn = model.sample(distances, 40_000, np.random.default_rng(0))
+    tensors = model.sample(torch.tensor(distances), 40_000, torch.Generator().manual_seed(0))
+    assert isinstance(drawn, np.ndarray) and isinstance(tensors, torch.Tensor)
+    assert drawn.shape == tuple(tensors.shape) == (2, 2, 40_000)
+    for moment in (lambda x: x.mean(-1), lambda x: x.std(-1)):
+        assert np.allclose(moment(drawn), moment(tensors.numpy()), rtol=0.03, atol=1e-9)
+    same = model.sample(distances, 40_000, np.random.default_rng(0))
+    assert np.array_equal(drawn, same)  # same seed, same draws

@@ -15,11 +15,20 @@ from dataclasses import dataclass
 import functools
 import math
 
+from typing import TYPE_CHECKING, Union
+
 import numba
 import numpy as np
 import scipy.linalg
 import scipy.special
-import torch
+
+if TYPE_CHECKING:  # imported by whoever samples with torch: the search samples with numpy
+    import torch
+
+# Samples come as the distances do: a tensor drawn with a torch.Generator (the heatmap
+# walk, training), an array drawn with a numpy Generator (the search, the simulator).
+Lengths = Union[np.ndarray, 'torch.Tensor']
+Generator = Union[np.random.Generator, 'torch.Generator']
 
 
 def exact_failure(model: CostModel, path_distances, budgets) -> float | None:
@@ -47,10 +56,13 @@ class CostModel(abc.ABC):
     """Distribution of the cost of traversing an edge of length ``d``."""
 
     @abc.abstractmethod
-    def sample(
-        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
-    ) -> torch.Tensor:
-        """Draw ``num_samples`` i.i.d. costs per edge: ``[*] -> [*, num_samples]``."""
+    def sample(self, distances: Lengths, num_samples: int, generator: Generator) -> Lengths:
+        """
+        Draw ``num_samples`` i.i.d. costs per edge: ``[*] -> [*, num_samples]``.
+
+        A tensor with a ``torch.Generator``, an array with a numpy ``Generator``;
+        the samples are of the distances' kind (a tensor keeps their dtype and device).
+        """
 
     def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float | None:
         """
@@ -58,6 +70,17 @@ class CostModel(abc.ABC):
 
         ``path_distances`` are the lengths of the path's edges; ``budgets`` are
         equally likely budget values (one value for a deterministic budget).
+        """
+        return None
+
+    def sample_groups(self, num_samples: int) -> np.ndarray | None:
+        """
+        Return a group label per sample index, or None when samples are i.i.d. per edge.
+
+        Sample ``s`` of one edge and sample ``s`` of another are one draw of the
+        path's shared randomness when the model has some (a mixture's scale):
+        whoever re-pairs the samples of different edges (the walk's shifts) must
+        keep each pairing inside one group.  Shape (num_samples,).
         """
         return None
 
@@ -71,9 +94,11 @@ class CostModel(abc.ABC):
         return None
 
 
-def _unit_exponentials(distances: torch.Tensor, num_samples: int,
-                       generator: torch.Generator) -> torch.Tensor:
+def _unit_exponentials(distances: Lengths, num_samples: int, generator: Generator) -> Lengths:
     """Draw Exp(1) samples shaped ``[*distances.shape, num_samples]``."""
+    if isinstance(generator, np.random.Generator):
+        return generator.standard_exponential((*np.shape(distances), num_samples))
+    import torch
     uniform = torch.rand((*distances.shape, num_samples), generator=generator,
                          dtype=distances.dtype, device=distances.device)
     # Inverse CDF, -log(1 - U) ~ Exp(1): 4x faster than Tensor.exponential_ on CPU.
@@ -94,12 +119,10 @@ class ShiftedExponentialCost(CostModel):
         if not (math.isfinite(self.kappa) and 0.0 <= self.kappa < 1.0):
             raise ValueError(f'kappa must be in [0, 1), got {self.kappa!r}')
 
-    def sample(
-        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
-    ) -> torch.Tensor:
+    def sample(self, distances: Lengths, num_samples: int, generator: Generator) -> Lengths:
         unit = _unit_exponentials(distances, num_samples, generator)
         # Exp(rate = 1 / ((1 - kappa) d)) == (1 - kappa) d * Exp(1); zero-length edges cost 0.
-        return distances.unsqueeze(-1) * (self.kappa + (1.0 - self.kappa) * unit)
+        return distances[..., None] * (self.kappa + (1.0 - self.kappa) * unit)
 
     def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...]:
         distances = np.asarray(distances, dtype=np.float64)
@@ -127,10 +150,10 @@ class DeterministicCost(CostModel):
     problem's ``kappa`` (the mission's true costs) refuses it by name.
     """
 
-    def sample(
-        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
-    ) -> torch.Tensor:
+    def sample(self, distances: Lengths, num_samples: int, generator: Generator) -> Lengths:
         # A copy, not an expanded view: callers may write into their samples.
+        if isinstance(generator, np.random.Generator):
+            return np.repeat(np.asarray(distances)[..., None], num_samples, axis=-1)
         return distances.unsqueeze(-1).expand(*distances.shape, num_samples).clone()
 
     def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -181,17 +204,19 @@ class MixtureCost(CostModel):
         quantiles = (np.arange(num_samples) + 0.5) / num_samples
         return np.minimum(np.searchsorted(cumulative, quantiles), len(self.weights) - 1)
 
-    def sample(
-        self, distances: torch.Tensor, num_samples: int, generator: torch.Generator
-    ) -> torch.Tensor:
+    def sample_groups(self, num_samples: int) -> np.ndarray:
+        return self.components(num_samples)
+
+    def sample(self, distances: Lengths, num_samples: int, generator: Generator) -> Lengths:
         unit = _unit_exponentials(distances, num_samples, generator)
         picked = self.components(num_samples)
         # shape: (S,), one component per sample index, the same on every edge
-        kappa = torch.tensor(np.asarray(self.kappas)[picked], dtype=distances.dtype,
-                             device=distances.device)
-        scale = torch.tensor(np.asarray(self.scales)[picked], dtype=distances.dtype,
-                             device=distances.device)
-        return distances.unsqueeze(-1) * scale * (kappa + (1.0 - kappa) * unit)
+        kappa, scale = np.asarray(self.kappas)[picked], np.asarray(self.scales)[picked]
+        if not isinstance(generator, np.random.Generator):
+            import torch
+            kappa, scale = (torch.tensor(v, dtype=distances.dtype, device=distances.device)
+                            for v in (kappa, scale))
+        return distances[..., None] * scale * (kappa + (1.0 - kappa) * unit)
 
     def moments(self, distances: np.ndarray) -> tuple[np.ndarray, ...]:
         distances = np.asarray(distances, dtype=np.float64)[..., None]

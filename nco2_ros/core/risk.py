@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from nco2_ros.core.costs import exact_failure
+from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.core.problem import Problem
+
+if TYPE_CHECKING:
+    import torch
 
 EVALUATION_SAMPLES = 10_000  # the paper's fresh samples per edge for evaluation
 
@@ -25,13 +28,13 @@ class FailureEstimate:
 
 def score(reward: torch.Tensor, failure: torch.Tensor, p_f: torch.Tensor | float) -> torch.Tensor:
     """Score paths with the paper's ``f_s = R * (1 - max(0, F_hat - P_f))`` (broadcasts)."""
-    return reward * (1.0 - (failure - p_f).clamp_min(0.0))
+    return reward * (1.0 - (failure - p_f).clip(min=0.0))  # tensors or arrays
 
 
 def failure_monte_carlo(
     problem: Problem,
     path: Sequence[int],
-    generator: torch.Generator,
+    generator: Seed,
     num_samples: int = EVALUATION_SAMPLES,
 ) -> FailureEstimate:
     """
@@ -40,9 +43,10 @@ def failure_monte_carlo(
     Each sampled path cost is compared with every budget sample, so a budget
     given as samples is averaged over, not paired with one draw.
     """
-    distances = torch.tensor(problem.path_distances(path), dtype=torch.float64)
-    total = problem.cost_model.sample(distances, num_samples, generator).sum(0)  # shape: (S,)
-    sorted_total = np.sort(total.numpy())
+    distances = np.asarray(problem.path_distances(path), dtype=np.float64)
+    total = problem.cost_model.sample(distances, num_samples,
+                                      numpy_generator(generator)).sum(0)  # shape: (S,)
+    sorted_total = np.sort(total)
     # For each budget b: share of sampled costs strictly above b.
     above = num_samples - np.searchsorted(sorted_total, problem.path_budget(path), side='right')
     probability = float(above.mean() / num_samples)
@@ -53,7 +57,7 @@ def failure_monte_carlo(
 def failure_probability(
     problem: Problem,
     path: Sequence[int],
-    generator: torch.Generator,
+    generator: Seed,
     num_samples: int = EVALUATION_SAMPLES,
 ) -> FailureEstimate:
     """Exact when the cost model has a closed form, else Monte Carlo with fresh samples."""

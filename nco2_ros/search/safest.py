@@ -29,8 +29,8 @@ from typing import Iterable
 
 import numpy as np
 import scipy.special
-import torch
 
+from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
 from nco2_ros.core.stop import Progress, StoppingCriterion
@@ -60,9 +60,9 @@ class EdgeMoments:
     a cost model without closed-form moments is sampled into the tables.
     """
 
-    def __init__(self, problem: Problem, generator: torch.Generator):
+    def __init__(self, problem: Problem, generator: Seed):
         self.problem = problem
-        self.generator = generator
+        self.generator = numpy_generator(generator)
         self.closed_form = problem.cost_model.moments(problem.distances[:1, :1]) is not None
         self._tables: tuple[np.ndarray, ...] | None = None
         budget = np.sort(problem.budget)
@@ -87,8 +87,8 @@ class EdgeMoments:
             moments = problem.cost_model.moments(problem.distances)
             if moments is None:
                 samples = problem.cost_model.sample(
-                    torch.from_numpy(np.array(problem.distances)), _MOMENT_SAMPLES,
-                    self.generator).numpy()  # shape: (N, N, S)
+                    np.array(problem.distances), _MOMENT_SAMPLES,
+                    self.generator)  # shape: (N, N, S)
                 moments = (np.zeros_like(problem.distances), samples.mean(-1), samples.var(-1))
             shift, mean, variance = moments
             shift = shift + problem.service[None, :]
@@ -112,7 +112,7 @@ class EdgeMoments:
 
 def least_risk_path(
     problem: Problem,
-    generator: torch.Generator | None = None,
+    generator: Seed | None = None,
     stop: StoppingCriterion | None = None,
     candidates: Iterable[tuple[int, ...]] = (),
     evaluation_samples: int = EVALUATION_SAMPLES,
@@ -127,7 +127,7 @@ def least_risk_path(
     one step per vertex insertion or removal that lowers the failure).
     """
     started = time.perf_counter()
-    generator = generator if generator is not None else torch.Generator().manual_seed(0)
+    generator = numpy_generator(0 if generator is None else generator)
     known = {} if known is None else known
     moments = EdgeMoments(problem, generator)
 
