@@ -5,7 +5,8 @@ import pytest
 from reference import reference_walk
 import torch
 
-from nco2_ros import Problem
+from nco2_ros import MixtureCost, Problem
+from nco2_ros.core.costs import exact_failure
 from nco2_ros.instances.generate import random_problems
 from nco2_ros.heatmap.heuristics import baseline_heatmap
 from nco2_ros.heatmap.walk import candidate_lists, construct, ProblemBatch
@@ -61,6 +62,22 @@ def test_every_path_is_valid_and_passes_its_own_saa_check():
             if len(path) > 2:
                 assert float(rollouts.saa_failure[i, k]) <= problem.p_f + 1e-6
     assert (rollouts.paths[rollouts.paths >= 0] < 15).all()
+
+
+def test_a_scale_shared_along_the_path_is_not_drawn_anew_per_edge():
+    # Near-deterministic costs at half or 1.5 times the length, one scale per path: a path
+    # fits P_f 0.1 only if it fits at 1.5x.  Shifting samples across the two components
+    # (the walk did) averaged the scale towards 1 and admitted paths failing about half.
+    model = MixtureCost(kappas=(0.99, 0.99), scales=(0.5, 1.5), weights=(0.5, 0.5))
+    problems = random_problems(4, 20, seed=3, budget=2.5, p_f=0.1, cost_model=model)
+    batch = ProblemBatch.from_problems(problems, 100, generator(3))
+    assert batch.sample_groups.tolist() == [[0] * 50 + [1] * 50] * 4
+    rollouts = construct(batch, baseline_heatmap(batch.rewards, batch.costs), 40, generator(4))
+    for i, problem in enumerate(problems):
+        failures = [exact_failure(model, problem.path_distances(path), problem.path_budget(path))
+                    for path in (rollouts.path(i, k) for k in range(40))]
+        assert max(failures) <= 0.1, max(failures)
+        assert max(len(rollouts.path(i, k)) for k in range(40)) > 3  # the walk went somewhere
 
 
 def test_same_seed_same_paths_and_different_seed_different_paths():

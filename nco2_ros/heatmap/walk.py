@@ -78,6 +78,9 @@ class ProblemBatch:
     via_goal_max: torch.Tensor  # shape: (B, N, W)
     max_violations: torch.Tensor  # shape: (B,), long: floor(P_f * S)
     neighbours: torch.Tensor | None = None  # shape: (B, N, W), long: the vertex of each column
+    # shape: (B, S), long: samples that may be re-paired across edges share a label
+    # (CostModel.sample_groups); None: any pairing.
+    sample_groups: torch.Tensor | None = None
 
     @property
     def goal_columns(self) -> torch.Tensor:
@@ -103,6 +106,7 @@ class ProblemBatch:
         costs: torch.Tensor,
         budgets: torch.Tensor,
         neighbours: torch.Tensor | None = None,
+        sample_groups: torch.Tensor | None = None,
     ) -> ProblemBatch:
         """Derive the SAA look-up tensors from sampled costs (of kept edges: ``neighbours``)."""
         b, n, w, s = costs.shape
@@ -125,6 +129,7 @@ class ProblemBatch:
             rewards=rewards, start=start, goal=goal, p_f=p_f, costs=costs, budgets=budgets,
             via_goal=via_goal, via_goal_bound=bound, via_goal_min=via_goal.amin(-1),
             via_goal_max=via_goal.amax(-1), max_violations=max_violations, neighbours=neighbours,
+            sample_groups=sample_groups,
         )
 
     @classmethod
@@ -158,6 +163,10 @@ class ProblemBatch:
                          + torch.tensor(service[targets], dtype=_FLOAT)[..., None])
         budgets = torch.stack([_budget_samples(budget, num_samples, generator)
                                for _, budget, _, _ in scaled])
+        groups = [p.cost_model.sample_groups(num_samples) for p in problems]
+        sample_groups = None if all(g is None for g in groups) else torch.from_numpy(np.stack(
+            [np.zeros(num_samples, np.int64) if g is None else np.asarray(g, np.int64)
+             for g in groups]))
         return cls.from_tensors(
             rewards=torch.tensor(np.stack([rewards for _, _, rewards, _ in scaled]),
                                  dtype=_FLOAT),
@@ -167,6 +176,7 @@ class ProblemBatch:
             costs=torch.stack(costs),
             budgets=budgets,
             neighbours=None if kept is None else torch.from_numpy(np.stack(kept)),
+            sample_groups=sample_groups,
         )
 
 
@@ -251,6 +261,10 @@ def construct(
     rollout after each step: each edge's samples are i.i.d., so any pairing
     with the residual samples is an equally valid SAA draw, and rollouts that
     share the batch's cost samples (greedy ones in particular) still differ.
+    Samples of a model with randomness shared along the path (a mixture's scale,
+    ``batch.sample_groups``) are shifted inside their group: a shift across
+    groups would draw the shared scale anew on every edge, and the walk would
+    take paths whose exact failure the SAA underestimates.
     The goal edge is paired as it was in the check that admitted the last
     vertex, so every path's in-walk SAA failure is <= ``P_f`` (except the
     direct start-goal path when nothing else was ever allowed).
@@ -274,6 +288,7 @@ def construct(
     # One uniform (vertex draw) and one shift (sample pairing) per rollout and step.
     uniforms = torch.rand((m, n + 1), generator=generator, dtype=torch.float64)
     shifts = torch.randint(0, s, (m, n + 1), generator=generator)
+    group_start, group_size = _groups(batch.sample_groups, b, s)  # each (B, S)
     paths = np.full((m, n + 1), -1, dtype=np.int64)
     columns = np.full((m, n + 1), -1, dtype=np.int64)
     lengths = np.zeros(m, dtype=np.int64)
@@ -291,7 +306,7 @@ def construct(
         batch.rewards.to(torch.float64).contiguous().numpy(),
         batch.targets().numpy(), batch.goal_columns.numpy(),
         batch.start.numpy(), batch.goal.numpy(), batch.max_violations.numpy(),
-        batch.budgets.contiguous().numpy(),
+        batch.budgets.contiguous().numpy(), group_start, group_size,
         k, greedy, uniforms.numpy(), shifts.numpy(),
         track_log_probs, allowed, paths, columns, lengths, residual, rewards,
     )
@@ -361,10 +376,27 @@ def _path_log_probs(heatmap: torch.Tensor, paths: torch.Tensor, columns: torch.T
     return torch.where(real, step_log_probs, torch.zeros_like(step_log_probs)).sum(-1)
 
 
+def _groups(sample_groups: torch.Tensor | None, b: int, s: int) -> tuple[np.ndarray, ...]:
+    """Return each sample's group's first index and size, (B, S) each (one group: 0, S)."""
+    if sample_groups is None:
+        return np.zeros((b, s), np.int64), np.full((b, s), s, np.int64)
+    labels = sample_groups.numpy()
+    start = np.empty((b, s), np.int64)
+    size = np.empty((b, s), np.int64)
+    for i in range(b):
+        order = np.argsort(labels[i], kind='stable')
+        if not np.array_equal(order, np.arange(s)):
+            raise ValueError('sample groups must be nondecreasing labels: runs of sample indices')
+        _, first, count = np.unique(labels[i], return_index=True, return_counts=True)
+        start[i] = np.repeat(first, count)
+        size[i] = np.repeat(count, count)
+    return start, size
+
+
 @numba.njit(cache=True, nogil=True)
 def _walk_kernel(
     heat, costs, via_goal, bound, via_min, via_max, vertex_rewards, targets, goal_columns,
-    start, goal, max_violations, budgets,
+    start, goal, max_violations, budgets, group_start, group_size,
     num_rollouts, greedy, uniforms, shifts, record, allowed, paths, columns, lengths, residual,
     rewards, first, stop,
 ):  # pragma: no cover - compiled; exercised through construct()
@@ -441,13 +473,16 @@ def _walk_kernel(
                 # Undo the last shift for the goal edge: the residual then is a permutation of
                 # the vector the SAA check admitted `current` with, so it passes the check too.
                 for t in range(s):
-                    budget[t] -= costs[b, current, goal_column, (t + last_shift) % s]
+                    first = group_start[b, t]
+                    partner = first + (t - first + last_shift) % group_size[b, t]
+                    budget[t] -= costs[b, current, goal_column, partner]
                 break
             last_shift = shifts[r, step]
             for t in range(s):
                 scratch[t] = budget[t] - costs[b, current, choice, t]
             for t in range(s):
-                budget[t] = scratch[(t + last_shift) % s]
+                first = group_start[b, t]
+                budget[t] = scratch[first + (t - first + last_shift) % group_size[b, t]]
             visited[vertex] = True
             current = vertex
         lengths[r] = length
