@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from nco2_ros import Problem, SolveParams
+from nco2_ros.energy import EnergyModel, EnergyPrior
 from nco2_ros.mission.decide import decide, residual_problem
 from nco2_ros.mission.settings import (EstimatorSettings, GaugeSettings, LearningSettings,
                                        MissionSettings, parse_policy, RiskSettings,
@@ -366,3 +367,31 @@ def test_the_missions_plot_labels_its_axes_and_explains_the_mean_markers(tmp_pat
     assert len(means) == 2 and mean_marker.get_marker() == means[0].get_marker()
     assert mean_marker.get_markerfacecolor() == means[0].get_markerfacecolor()
     assert any('P_f' in text.get_text() for text in failures.get_legend().get_texts())
+
+
+def test_a_calibration_from_one_mission_starts_the_next_missions_learner(
+        capsys, tsplib_dir, tmp_path):
+    common = ['--tsplib', str(tsplib_dir / 'berlin52.tsp'), '--budget', '3771', '--method',
+              'baseline', '--rollouts', '20', '--true-energy-scale', '1.15']
+    robot = tmp_path / 'robot.json'
+    assert main([*common, '--policy', 'risk-budget', '--seed', '7',
+                 '--save-calibration', str(robot)]) == 0
+    assert str(robot) in capsys.readouterr().out
+    learned = EnergyModel.load(robot)
+    assert learned.observations > 5 and learned.rate_mean > 1.05  # it drove a costlier robot
+    settings = dataclasses.replace(LOCAL, learning=LearningSettings(calibration_file=str(robot)))
+    start = settings.energy_model(small_problem())
+    assert start.observations == learned.observations and start.rate_mean == learned.rate_mean
+    assert main([*common, '--policy', 'risk-budget', '--missions', '2', '--json',
+                 '--calibration-file', str(robot)]) == 0
+    assert json.loads(capsys.readouterr().out)['calibration_file'] == str(robot)
+    # A node's file is in Wh per meter: refused, not misread as relative rates.
+    node_file = tmp_path / 'node.json'
+    EnergyModel(EnergyPrior(energy_per_meter=0.05)).save(node_file)
+    for path, message in ((node_file, 'units of 0.05 per meter'),
+                          (tmp_path / 'missing.json', 'cannot read')):
+        assert main([*common, '--missions', '1', '--calibration-file', str(path)]) == 2
+        err = capsys.readouterr().err
+        assert '--calibration-file: ' in err and message in err and err.count('\n') == 1
+    assert main([*common, '--no-learn-energy', '--save-calibration', str(robot)]) == 2
+    assert 'learns nothing' in capsys.readouterr().err

@@ -83,6 +83,12 @@ def _parser() -> OneLineParser:
                         help='learn the energy rate and kappa from the legs driven and plan '
                              'with the posterior predictive (nco2_ros.energy), as the node '
                              'does by default')
+    parser.add_argument('--calibration-file', type=Path, metavar='FILE',
+                        help='start every mission\'s learner from this model (the node\'s '
+                             'calibration_file), written by --save-calibration')
+    parser.add_argument('--save-calibration', type=Path, metavar='FILE',
+                        help='drive one mission (mission 0 of --seed, the first --policy), '
+                             'write what the robot learned to FILE and stop')
     parser.add_argument('--energy-rate-cv', type=float,
                         help='coefficient of variation of the rate prior (default: the '
                              'node\'s energy_rate_cv)')
@@ -143,6 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         check(args.workers, args.ray)
         problem = tsplib_problem(args)
         settings = mission_settings(args)
+        if args.save_calibration is not None:
+            return _save_calibration(args, problem, policies[0], settings)
     except (ImportError, OSError, ValueError) as error:
         print(f'{PROG}: error: {flag_names(error)}', file=sys.stderr)
         return 2
@@ -182,6 +190,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _save_calibration(args, problem, policy: str, settings) -> int:
+    """``--save-calibration``: one mission, then what its robot learned, in a file."""
+    from nco2_ros.mission.simulate import calibration_mission
+
+    model = calibration_mission(problem, policy, args.seed, settings)
+    model.save(args.save_calibration)
+    low, high = model.rate_interval()
+    print(f'{args.save_calibration}: {model.observations} legs of mission 0 (seed {args.seed}, '
+          f'{policy}): rate {model.rate_mean:.4g} x the configured (90 % {low:.4g}-{high:.4g}), '
+          f'kappa {model.kappa_mean:.3g}')
+    return 0
+
+
 def mission_settings(args):
     """Return the ``MissionSettings`` the options describe (one robot's, or each fleet robot's)."""
     from nco2_ros.mission.settings import (EstimatorSettings, GaugeSettings, LearningSettings,
@@ -203,6 +224,7 @@ def mission_settings(args):
                             site_energy=args.true_site_energy),
         learning=LearningSettings(
             learn_energy_model=args.learn_energy, site_energy=args.site_energy,
+            calibration_file=str(args.calibration_file or ''),
             **{name: value for name, value in (('energy_rate_cv', args.energy_rate_cv),
                                                ('energy_kappa_sd', args.energy_kappa_sd))
                if value is not None}),
@@ -222,6 +244,7 @@ def world_fields(args, settings) -> dict[str, object]:
         'true_from_prior': world.from_prior,
         'true_site_energy': world.site_energy, 'site_energy': learning.site_energy,
         'learn_energy_model': learning.learn_energy_model,
+        'calibration_file': learning.calibration_file,
         'energy_rate_cv': learning.energy_rate_cv,
         'energy_kappa_sd': learning.energy_kappa_sd, 'max_plan_risk': args.max_plan_risk,
         'gauge_every': args.gauge_every, 'gauge_quantum': args.gauge_quantum,

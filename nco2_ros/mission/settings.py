@@ -11,6 +11,7 @@ an idea (``max_plan_risk``, ``risk_margin``, ``fuse_energy``,
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 
@@ -118,10 +119,36 @@ class LearningSettings:
     # What the planner is configured to expect a visit to spend (the node's site_energy_wh;
     # learning starts there).
     site_energy: float = 0.0
+    # A learned model to start every mission from, instead of the prior (the node's
+    # calibration_file): written by ``save_calibration`` after an earlier mission.
+    calibration_file: str = ''
 
     def __post_init__(self) -> None:
         _check_energy('learning.site_energy', self.site_energy)
         self.prior(0.5, 0.0)  # its range checks
+        if self.calibration_file:
+            self.calibration()  # read once here, so that a bad file fails before any mission
+
+    def calibration(self) -> EnergyModel:
+        """
+        Read ``calibration_file``: a simulated robot's model (rates relative to the planner's).
+
+        The simulator's budgets are meters at the configured rate, which is 1; a
+        node's file (Wh per meter) is refused with a message rather than misread.
+        """
+        try:
+            model = EnergyModel.load(self.calibration_file)
+        except OSError as error:
+            raise ValueError(f'learning.calibration_file: cannot read {self.calibration_file}: '
+                             f'{error.strerror or error}') from None
+        except ValueError as error:
+            raise ValueError(f'learning.calibration_file: {error}') from None
+        if model.prior.energy_per_meter != 1.0:
+            raise ValueError(f'learning.calibration_file: {self.calibration_file} is in units of '
+                             f'{model.prior.energy_per_meter:g} per meter (a node\'s); the '
+                             'simulator reads the models it wrote (rates relative to the '
+                             'configured one, which is 1)')
+        return model
 
     def prior(self, kappa: float, gauge_sd: float) -> EnergyPrior:
         """Return the learner's prior: budgets are meters at the configured rate, which is 1."""
@@ -203,7 +230,13 @@ class MissionSettings:
             raise ValueError('learning.learn_energy_model needs a shifted-exponential cost '
                              'model')
         # A reading's error: the gauge's noise and its rounding (uniform over a quantum).
-        return EnergyModel(self.learning.prior(kappa, self.gauge.reading_sd(problem)))
+        gauge_sd = self.gauge.reading_sd(problem)
+        if not self.learning.calibration_file:
+            return EnergyModel(self.learning.prior(kappa, gauge_sd))
+        model = self.learning.calibration()
+        # The posterior is the robot's; how a reading errs is this mission's gauge.
+        model.prior = dataclasses.replace(model.prior, gauge_sd=gauge_sd)
+        return model
 
 
 def parse_policy(name: str) -> tuple[str, int]:

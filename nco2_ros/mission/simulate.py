@@ -62,6 +62,7 @@ import numpy as np
 import scipy.stats
 
 from nco2_ros.core.problem import Problem
+from nco2_ros.energy import EnergyModel
 from nco2_ros.mission.parallel import map_cases
 from nco2_ros.mission.robot import MissionOutcome, RobotRun
 from nco2_ros.mission.settings import MissionSettings, parse_policy
@@ -149,9 +150,28 @@ def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
 def run_mission(problem: Problem, policy: str, world: World,
                 settings: MissionSettings) -> MissionOutcome:
     """Drive one mission; see the module docstring for the policies."""
-    run = RobotRun(problem, policy, world, settings)
+    return _driven(RobotRun(problem, policy, world, settings)).outcome()
+
+
+def calibration_mission(problem: Problem, policy: str, seed: int,
+                        settings: MissionSettings) -> EnergyModel:
+    """
+    Drive mission 0 of ``seed`` and return what its robot learned: a calibration.
+
+    Saved (``EnergyModel.save``), it is ``learning.calibration_file`` of later
+    missions of the same robot (the world's ``energy_scale`` and ``kappa``; a robot
+    drawn from the prior is another robot every mission).
+    """
+    if not settings.learning.learn_energy_model:
+        raise ValueError('learning.learn_energy_model is off: a mission without learning '
+                         'learns nothing to calibrate with')
+    run = _driven(RobotRun(problem, policy, World(problem, seed, 0, settings), settings))
+    return run.learner
+
+
+def _driven(run: RobotRun) -> RobotRun:
     run.decide_if_due()
     while not run.done:
         run.drive()
         run.decide_if_due()
-    return run.outcome()
+    return run
