@@ -118,6 +118,8 @@ class Graph:
 
     def close(self) -> None:
         self.executor.shutdown()
+        # Spinning on after shutdown, the thread met the executor's destroyed guard condition.
+        self._thread.join(timeout=10.0)
         for node in self.planners:
             node.destroy_node()
         self.tester.destroy_node()
