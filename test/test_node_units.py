@@ -1,5 +1,6 @@
 """The node's translation layer without a running node: messages <-> planner data."""
 
+import dataclasses
 import json
 import math
 import threading
@@ -16,6 +17,7 @@ from visualization_msgs.msg import Marker
 import yaml
 
 from nco2_ros import Problem
+from nco2_ros.core.costs import exact_failure
 from nco2_ros.ros.tools.bags import BagMessage, read_bag, write_bag
 from nco2_ros.energy.fusion import energy_spread
 from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError, MAX_BUDGET_SAMPLES,
@@ -294,6 +296,53 @@ def test_the_mission_allowance_is_not_moved_by_a_map_glitch():
     assert glitch == pytest.approx(allowance) and restored == pytest.approx(allowance)
     assert during.failure <= allowance and after.path == before.path
     assert after.failure == pytest.approx(before.failure)
+
+
+def test_a_replaced_site_set_neither_cuts_nor_restarts_the_mission_allowance():
+    # Finding (a) of issue 38: a DELETEALL, then one new site, while the robot stands still.
+    settings = Settings.from_mapping({'method': 'baseline', 'learn_energy_model': False})
+    old = tuple((('s', i), (float(x), float(y), 0.0), 1.0)
+                for i, (x, y) in enumerate([(5, 0), (10, 0), (10, 5), (5, 5)]))
+    new = ((('n', 0), (3.0, 3.0, 0.0), 1.0),)
+    risk = MissionRisk()
+
+    def decide(start, entries, energy, visited=frozenset()):
+        # The plan is every unvisited site in order (the solver's choice is not the point).
+        request = PlanRequest('map', start, (0.0, 0.0, 0.0), entries, np.full(8, energy),
+                              settings, visited=visited)
+        layout = request.layout()
+        allowance, _ = risk.allowance(request, layout)
+        problem = layout.problem
+        path = tuple(range(problem.num_vertices))
+        failure = exact_failure(problem.cost_model, problem.path_distances(path), problem.budget)
+        assert failure <= allowance
+        result = dataclasses.replace(plan_first(problem, settings).result, path=path,
+                                     failure=failure)
+        risk.follow(request, layout, result, allowance)
+        return allowance, risk.ledger.account
+
+    depot = (0.0, 0.0, 0.0)
+    first, account = decide(depot, old, 40.0)
+    assert first == pytest.approx(0.09) and account.why == 'first plan'
+    # Energy lost standing still: bad news raises the rest's failure, and the allowance.
+    worse, _ = decide(depot, old, 39.0)
+    assert worse > first
+    # The sites replaced at the depot: the plan is emptied, then has the new site. Neither
+    # is news about the energy; a new mission (0.09) would cut the allowance here.
+    for entries in ((), new):
+        allowance, account = decide(depot, entries, 39.0)
+        assert account.continued and allowance == pytest.approx(worse)
+    # Away from the depot, at a site: the sites replaced leave the allowance where it was too.
+    risk = MissionRisk()
+    decide(depot, old, 40.0)
+    reached = risk.followed[0]
+    stop = dict((key, point) for key, point, _ in old)[reached]
+    at_stop, _ = decide(stop, old, 34.0, frozenset([reached]))
+    replaced, account = decide(stop, new, 34.0)
+    assert account.continued and replaced == pytest.approx(at_stop)
+    # Back at the depot with nothing left after a sortie: a new mission.
+    decide(depot, (), 25.0)
+    assert decide(depot, new, 25.0)[1].why == MissionRisk.BACK_AT_DEPOT
 
 
 def test_refinement_stops_when_newer_data_waits():

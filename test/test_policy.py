@@ -44,6 +44,46 @@ def test_a_recharge_restarts_the_mission_and_a_gauge_quantum_does_not():
     assert not ledger.allowance(0.05, 60.0, rest_of(0.05), 0.1, 1.0)[1]  # P_f changed
 
 
+def test_a_changed_problem_goes_on_with_what_the_ledger_holds():
+    # Sites replaced, the depot moved, a new map: the same P_f, no energy risen. The mission
+    # goes on, and what it holds is the slack plus the old rest measured now, whatever the
+    # new problem: the robot has not moved, so the allowance is where it was.
+    ledger = RiskLedger()
+    ledger.allowance(0.1, 100.0, rest_of(0.0), 0.1, 0.0)
+    ledger.follow(0.09, 0.0714, 0.1, 100.0)
+    old_rest = rest_of(0.0714)  # the rest on the graph it was planned on, from here, now
+    allowance, continuing = ledger.allowance(0.1, 100.0, old_rest, 0.1, 0.0)
+    assert continuing and old_rest.calls == 1 and allowance == pytest.approx(0.09)
+    account = ledger.account
+    assert (account.continued, account.why, account.transfer, account.cap) == (True, '', 0.0,
+                                                                               0.1)
+    assert account.slack == pytest.approx(0.0186) and account.rest_failure == 0.0714
+    assert account.uncapped == pytest.approx(0.09) and account.initial == pytest.approx(0.09)
+    # The new problem's plan (one site) is followed within it; the next decision carries it.
+    ledger.follow(allowance, 0.002, 0.1, 100.0)
+    assert ledger.allowance(0.1, 99.0, rest_of(0.002), 0.1, 0.0)[0] == pytest.approx(0.09)
+    # Only the ledger's rules start a new mission, and the account names which.
+    assert not ledger.allowance(0.1, 200.0, rest_of(0.0), 0.1, 0.0)[1]
+    assert (ledger.account.why, ledger.account.allowance) == ('recharge', pytest.approx(0.09))
+    assert np.isnan(ledger.account.rest_failure)
+
+
+def test_a_plan_riskier_than_its_allowance_is_a_debt_carried_not_forgiven():
+    ledger = RiskLedger()
+    ledger.allowance(0.1, 100.0, rest_of(0.0), 0.1, 0.0)
+    # Nothing fits 0.09: the least-risk way home, failing 0.5, is followed.
+    ledger.follow(0.09, 0.5, 0.1, 100.0, transfer=0.01)
+    assert ledger.slack == pytest.approx(-0.41) and ledger.transfer == 0.0
+    # Nothing learned since: the allowance is where it was, not the cap (P_f).
+    assert ledger.allowance(0.1, 100.0, rest_of(0.5), 0.1, 0.0) == (pytest.approx(0.09), True)
+    # Worse news: below 0 the allowance is 0, and what it was below is still owed.
+    assert ledger.allowance(0.1, 95.0, rest_of(0.3), 0.1, 0.0)[0] == 0.0
+    assert ledger.account.uncapped == pytest.approx(-0.11)
+    ledger.follow(0.0, 0.3, 0.1, 95.0)
+    assert ledger.slack == pytest.approx(-0.41)
+    assert ledger.allowance(0.1, 95.0, rest_of(0.45), 0.1, 0.0)[0] == pytest.approx(0.04)
+
+
 def test_the_simulator_and_the_node_decide_through_the_same_ledger(monkeypatch):
     calls = []
     original = RiskLedger.allowance

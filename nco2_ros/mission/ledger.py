@@ -33,6 +33,29 @@ A mission may fail with probability at most ``P_f`` over all its replans, not
   of what the mission started with (a charged or swapped battery; a gauge's
   quantum or noise, a share of the reading, must not restart the mission with
   a fresh allowance at its end, when a quantum is a large share of what is left).
+  Nothing else does: a changed problem (sites replaced, the depot moved, a new
+  map) is no news about the energy, and the mission goes on with what the
+  ledger holds, ``slack + F_rest``, the rest of the followed plan measured on the
+  graph it was planned on, given the newest reading.  That rest is what the
+  supermartingale is made of whether or not the new problem still holds it (its
+  expectation over what is spent is the followed plan's failure, which is why
+  it may be carried): measured on the new graph, where its sites may be gone,
+  the allowance would fall to about the slack, and a fresh ``A_0`` would undo
+  what the readings moved it by, both for good and on no news about the energy.
+  The caller keeps the graph the followed plan was made on
+  (``nco2_ros.ros.planning``); without it, ``slack + F`` (the followed plan's
+  failure when chosen) would be the sound carry-over.
+- A plan riskier than its allowance (nothing fits: the least-risk way home is
+  followed) overdraws it: the slack goes negative and the debt is carried, so
+  the next allowance is ``A - F + F_rest``, the same step as for any plan.
+  Clamping the slack at 0 would forgive the debt: while the way home's rest
+  fails with more than the cap, every later plan of the mission would get the
+  cap, ``P_f``.  An allowance below 0 is 0, and what it is below is carried too.
+  No look-ahead transfer is paid after an overdraft (withholding only lowers
+  the allowance).
+- Each decision's parts are kept in :class:`Account` (``RiskLedger.account``),
+  so that the allowance can be recomputed from outside (the node's
+  ``plan_status``).
 
 The node (``nco2_ros.ros.planning.MissionRisk``) and the simulator
 (``nco2_ros.mission.simulate``) both decide through this class; only how each measures
@@ -42,6 +65,7 @@ the rest's failure (on its own graph) differs.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -60,6 +84,38 @@ REST_SAMPLES = 2048  # costs of the rest from there
 TRUST_SDS = 0.25
 
 
+FIRST_PLAN = 'first plan'  # why a new mission starts: nothing followed yet
+PF_CHANGED = 'P_f changed'
+RECHARGED = 'recharge'
+
+
+@dataclasses.dataclass(frozen=True)
+class Account:
+    """
+    How one decision's allowance was made: its parts, to recompute it from outside.
+
+    A new mission (``continued`` False; ``why`` names the rule that started it)
+    gets ``initial``; one that goes on gets ``min(slack + rest_failure + transfer,
+    cap)``, at least 0 (a debt below that is carried in the slack, not forgiven).
+    """
+
+    allowance: float
+    continued: bool
+    why: str  # '' when the mission goes on
+    initial: float  # (1 - risk_margin) P_f
+    slack: float  # what the plans before left unused; < 0: overdrawn by a plan that did not fit
+    rest_failure: float  # the followed rest's failure now (nan for a new mission: no rest)
+    transfer: float  # the look-ahead transfer paid now
+    cap: float  # max(max_plan_risk, P_f)
+
+    @property
+    def uncapped(self) -> float:
+        """Return the allowance before the cap: ``initial``, or slack + rest + transfer."""
+        if not self.continued:
+            return self.initial
+        return self.slack + self.rest_failure + self.transfer
+
+
 class RiskLedger:
     """The mission's risk allowance across decisions; see the module docstring."""
 
@@ -68,38 +124,58 @@ class RiskLedger:
 
     def __init__(self) -> None:
         self.reset()
+        self.account: Account | None = None  # the last decision's
 
-    def reset(self) -> None:
-        """Forget the mission: the next decision starts a new one."""
+    def reset(self, why: str = FIRST_PLAN) -> None:
+        """Forget the mission: the next decision starts a new one, for the reason ``why``."""
         self.running = False
-        self.slack = 0.0  # allowance the followed plan left unused
+        self.why = why
+        self.slack = 0.0  # allowance the followed plan left unused (< 0: overdrawn)
+        self.debt = 0.0  # what the last allowance was below 0, carried into the slack
         self.transfer = 0.0  # allowance the cap would drop at the next stop, paid there
         self.p_f: float | None = None
         self.energy = 0.0  # mean energy when the followed plan was chosen
         self.start_energy = 0.0  # mean energy at the mission's first plan
         self.belief: tuple[float, float] | None = None  # learned rate (mean, sd) at the first
 
+    def restart(self, p_f: float, energy: float) -> str:
+        """Return why a decision at this ``P_f`` and mean energy starts a new mission, or ''."""
+        if not self.running:
+            return self.why
+        if self.p_f != p_f:
+            return PF_CHANGED
+        if energy > self.energy + self.RECHARGE * self.start_energy:
+            return RECHARGED
+        return ''
+
     def continues(self, p_f: float, energy: float) -> bool:
         """Whether a decision at this ``P_f`` and mean energy belongs to the same mission."""
-        return (self.running and self.p_f == p_f
-                and energy <= self.energy + self.RECHARGE * self.start_energy)
+        return not self.restart(p_f, energy)
 
     def allowance(self, p_f: float, energy: float, rest_failure: Callable[[], float],
                   risk_margin: float, max_plan_risk: float,
                   arrived: bool = False) -> tuple[float, bool]:
         """
-        Return ``(allowance, continuing)`` for a decision now.
+        Return ``(allowance, continuing)`` for a decision now; its parts go to ``account``.
 
         ``rest_failure`` measures the followed rest from here, called only when
         the mission continues (``continuing`` False: a new mission, no rest).
         ``arrived``: the robot is at the stop the followed plan led to, where the
         transfer that plan was chosen with (:func:`transfer`) is paid.
         """
-        if not self.continues(p_f, energy):
-            self.reset()
-            return (1.0 - risk_margin) * p_f, False
+        initial, cap = (1.0 - risk_margin) * p_f, self.cap(p_f, max_plan_risk)
+        why = self.restart(p_f, energy)
+        if why:
+            self.reset(why)
+            self.account = Account(initial, False, why, initial, 0.0, math.nan, 0.0, cap)
+            return initial, False
+        rest = rest_failure()
         bonus = self.transfer if arrived else 0.0
-        return min(self.slack + rest_failure() + bonus, self.cap(p_f, max_plan_risk)), True
+        value = min(self.slack + rest + bonus, cap)
+        self.debt = min(value, 0.0)
+        allowance = max(value, 0.0)
+        self.account = Account(allowance, True, '', initial, self.slack, rest, bonus, cap)
+        return allowance, True
 
     @staticmethod
     def cap(p_f: float, max_plan_risk: float) -> float:
@@ -122,15 +198,17 @@ class RiskLedger:
         Record the plan chosen with ``allowance``: its failure and the energy it saw.
 
         ``transfer`` is added to the allowance at the plan's next stop (see
-        :func:`transfer`; 0 pays nothing); ``rate`` is the learned rate's ``(mean,
-        sd)`` now (None without learning), kept from a mission's first plan.
+        :func:`transfer`; 0 pays nothing), unless the plan overdraws the
+        allowance; ``rate`` is the learned rate's ``(mean, sd)`` now (None
+        without learning), kept from a mission's first plan.
         """
         if not self.running:
             self.start_energy = energy
             self.belief = rate
         self.running = True
-        self.slack = max(allowance - failure, 0.0)
-        self.transfer = transfer
+        self.slack = allowance + self.debt - failure
+        overdrawn = failure > allowance + self.debt + 1e-12  # keeps_rest's tolerance
+        self.transfer = 0.0 if overdrawn else transfer
         self.p_f = p_f
         self.energy = energy
 

@@ -596,7 +596,8 @@ class PlannerNode(LifecycleNode):
     def _publish_status(self, job: Job, level: bytes, stage: str, reason: str,
                         plan: Plan | None = None, published: bool | None = None) -> None:
         settings = job.request.settings if job.request else self._settings
-        summary, values = plan_status(job, settings, stage, reason, plan, published)
+        summary, values = plan_status(job, settings, stage, reason, plan, published,
+                                      self._replanner.account(job))
         self._outputs.publish_status(self._status_name(), level, summary, values)
 
     def _warn(self, reason: str) -> None:

@@ -211,28 +211,44 @@ class MissionRisk:
 
     Besides the ledger's rules (nothing followed yet, ``P_f`` changed, a
     recharge), a new mission starts when the robot is back at the depot with no
-    sites left in its plan.  The allowance never exceeds ``max_plan_risk`` (an
-    estimate revised sharply down would otherwise let the robot follow a plan
-    that is likely to fail); capping only lowers it, so the mission's bound
-    still holds.
+    sites left in its plan, after a sortie: it was away from the depot in this
+    mission, and the depot is the one the followed plan led to.  A robot that
+    never left and whose plan was emptied (its sites replaced, the depot moved
+    onto it) goes on with the allowance it holds.  The allowance never exceeds
+    ``max(max_plan_risk, P_f)`` (an estimate revised sharply down would otherwise
+    let the robot follow a plan that is likely to fail); capping only lowers it,
+    so the mission's bound still holds.
     """
+
+    BACK_AT_DEPOT = 'back at the depot'  # why a new mission starts, besides the ledger's
 
     def __init__(self) -> None:
         self.ledger = RiskLedger()
         self.followed: tuple[SiteKey, ...] = ()  # the stops of the plan followed
         self.layout: Layout | None = None  # the graph the followed plan was made on
         self.paid_at: SiteKey | None = None  # the stop the ledger's transfer is paid at
+        self.away = False  # the robot left the depot in this mission
 
     def allowance(self, request: PlanRequest, layout: Layout) -> tuple[float, tuple | None]:
         """Return the allowance for this plan and the rest of the followed plan, if any."""
         radius = request.settings.arrival_radius
-        if not self.followed and math.dist(request.start[:2], request.goal[:2]) <= radius:
-            self.ledger.reset()
+        at_depot = math.dist(request.start[:2], request.goal[:2]) <= radius
+        if self.returned(request.start, at_depot, radius):
+            self.ledger.reset(self.BACK_AT_DEPOT)
         decision = self.decision(request)
         _, continuing = decision.bound(
             layout.problem, lambda: self.rest_failure(request),
             arrived=self.paid_at is not None and self.paid_at in request.visited)
+        if not continuing:
+            self.away = False
+        self.away = self.away or not at_depot
         return decision.allowance, self.followed_on(layout) if continuing else None
+
+    def returned(self, start: Point, at_depot: bool, radius: float) -> bool:
+        """Whether the robot is back from a sortie: at the depot its plan led to, none left."""
+        if self.layout is None or self.followed or not (self.away and at_depot):
+            return False
+        return math.dist(start[:2], self.layout.points[-1][:2]) <= radius
 
     def decision(self, request: PlanRequest, allowance: float | None = None) -> Decision:
         """Return the mission decision of ``request`` (the simulator's, ``mission.decide``)."""
@@ -273,10 +289,10 @@ class MissionRisk:
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
         seed = request.settings.seed
-        paid = self.decision(request, allowance).follow(
+        self.decision(request, allowance).follow(
             result.failure, lambda slack, cap: plan_transfer(
                 layout.problem, result.path, slack, cap, torch.Generator().manual_seed(seed)))
-        self.paid_at = self.followed[0] if paid > 0.0 else None
+        self.paid_at = self.followed[0] if self.ledger.transfer > 0.0 else None
 
 
 def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:

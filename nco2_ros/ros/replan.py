@@ -3,9 +3,9 @@ The steps of one replan on the planning thread: the job's problem, its bound, it
 
 :class:`Replanner` keeps what lives from plan to plan on the planning thread
 only: the geodesics of the map's graph and the mission's risk ledger.  It lays
-out a job's problem, sets its bound (``P_f``, or the mission's allowance), makes
-the first and the refined plan, and records the plan the robot follows; what is
-published, and when, is the node's.
+out a job's problem, sets its bound (``P_f``, or the mission's allowance, whose
+parts it keeps for the job's status), makes the first and the refined plan, and
+records the plan the robot follows; what is published, and when, is the node's.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import time
 
 from nco2_ros.core.problem import Problem
 from nco2_ros.maps.cache import GeodesicCache
-from nco2_ros.mission.ledger import with_allowance
+from nco2_ros.mission.ledger import Account, with_allowance
 from nco2_ros.ros.job import Job
 from nco2_ros.ros.outputs import ErrorCode
 from nco2_ros.ros.params import LEDGER_RISK_POLICIES
@@ -30,6 +30,7 @@ class Replanner:
         """Start with no graph and no mission."""
         self.geodesics = GeodesicCache()  # the map's graph, kept between plans
         self.risk = MissionRisk()  # the mission's allowance across plans
+        self.last_account: tuple[int, Account] | None = None  # a job's seq, how its bound was made
 
     def prepare(self, job: Job) -> Problem | None:
         """Lay out the job's problem on the graph; None when it has no request or is refused."""
@@ -57,10 +58,17 @@ class Replanner:
         job.allowance = settings.p_f
         if settings.risk_policy in LEDGER_RISK_POLICIES:
             job.allowance, rest = self.risk.allowance(request, job.layout)
+            self.last_account = (job.seq, self.risk.ledger.account)
             problem = with_allowance(problem, job.allowance)
         # The plan followed is where the search starts, also when a new mission begins.
         initial = rest if rest is not None else self.risk.followed_on(job.layout)
         return problem, keep_rest(plan_first(problem, settings, initial), problem, rest)
+
+    def account(self, job: Job) -> Account | None:
+        """Return the parts of the job's allowance (None: no mission allowance was set)."""
+        if self.last_account is None or self.last_account[0] != job.seq:
+            return None
+        return self.last_account[1]
 
     def refine(self, job: Job, problem: Problem, first: Plan,
                interrupt: threading.Event) -> Plan | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from nco2_ros.mission.ledger import Account
 from nco2_ros.ros.job import Job
 from nco2_ros.ros.outputs import ErrorCode, site_list
 from nco2_ros.ros.params import LEDGER_RISK_POLICIES, Settings
@@ -22,15 +23,30 @@ def bound_text(settings: Settings, bound: float) -> str:
     return f'P_f {settings.p_f:g}'
 
 
+def account_values(account: Account) -> dict[str, object]:
+    """
+    Return the parts of a mission allowance, as ``plan_status`` values.
+
+    From outside: ``risk_allowance`` is ``risk_initial`` for a new mission, else
+    ``max(min(risk_slack + risk_rest_failure + risk_transfer, risk_cap), 0)``.
+    """
+    return {'risk_mission': 'continued' if account.continued else 'new',
+            'risk_new_mission_reason': account.why, 'risk_initial': account.initial,
+            'risk_slack': account.slack, 'risk_rest_failure': account.rest_failure,
+            'risk_transfer': account.transfer, 'risk_uncapped': account.uncapped,
+            'risk_cap': account.cap}
+
+
 def plan_status(job: Job, settings: Settings, stage: str, reason: str,
-                plan: Plan | None = None,
-                published: bool | None = None) -> tuple[str, dict[str, object]]:
+                plan: Plan | None = None, published: bool | None = None,
+                account: Account | None = None) -> tuple[str, dict[str, object]]:
     """
     Return the summary and the values of a plan's status at ``stage``.
 
     ``settings`` are the job's (the node's where it has no request); ``plan``
     is the plan the status reports, ``published`` whether it was published
-    (by default: a first or refined plan was).
+    (by default: a first or refined plan was); ``account`` the parts of the
+    job's mission allowance, if it has one.
     """
     values: dict[str, object] = {
         'stage': stage, 'seq': job.seq, 'trigger': job.triggers[-1][0],
@@ -52,6 +68,8 @@ def plan_status(job: Job, settings: Settings, stage: str, reason: str,
         values['bound_name'] = bound_name(settings)
         if plan is not None:
             values['risk_unused'] = max(job.allowance - plan.result.failure, 0.0)
+    if account is not None:
+        values.update(account_values(account))
     if job.layout is not None:
         layout = job.layout
         values['sites_unreachable'] = len(layout.unreachable)
