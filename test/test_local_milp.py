@@ -23,6 +23,8 @@ class DeterministicCost(CostModel):
     """Costs equal to distances: the SAA-MILP becomes the deterministic orienteering MILP."""
 
     def sample(self, distances, num_samples, generator):
+        if isinstance(generator, np.random.Generator):  # the search samples arrays
+            return np.repeat(np.asarray(distances)[..., None], num_samples, axis=-1)
         return distances.unsqueeze(-1).expand(*distances.shape, num_samples).clone()
 
     def exceedance(self, path_distances, budgets):
