@@ -1,4 +1,5 @@
 import dataclasses
+import math
 import subprocess
 import sys
 
@@ -103,7 +104,9 @@ def test_a_cost_model_without_closed_form_is_evaluated_by_monte_carlo():
                                        budget=2.5, p_f=0.1, cost_model=UniformCost())
     result = solve(problem, BASELINE, seed=0)
     problem.check_path(result.path)
-    assert result.failure_method == 'monte_carlo' and result.failure_stderr > 0
+    assert result.failure_method == 'monte_carlo'
+    p = result.failure  # 10,000 fresh samples: a binomial share's standard error
+    assert result.failure_stderr == pytest.approx(math.sqrt(p * (1.0 - p) / 10_000))
     assert result.meets_pf
 
 

@@ -102,7 +102,7 @@ def _insertions(problem: Problem, base: tuple[int, ...], moments: EdgeMoments,
     # Every vertex's cheapest insertion into the path, kept up to date edge by edge: an
     # insertion replaces one edge by two, so only vertices whose best edge it was rescan.
     tails, heads = np.array(base[:-1]), np.array(base[1:])
-    tail, head, added = _cheapest_edges(d, tails, heads)  # each shape: (N,)
+    tail, head, added = cheapest_edges(d, tails, heads)  # each shape: (N,)
     # Distances into b: a row when the graph is symmetric (a column is a strided read).
     into = (lambda b: d[b]) if problem.symmetric else (lambda b: d[:, b])
     path = list(base)
@@ -140,8 +140,8 @@ def _insertions(problem: Problem, base: tuple[int, ...], moments: EdgeMoments,
             # Their best edge is gone: rescan the edges around it (the stale vertices lie
             # near it, and so do these; a rescan of every edge is O(U' m) per insertion).
             window = np.array(path[max(k - _RESCAN_EDGES, 0):k + _RESCAN_EDGES + 2])
-            tail[stale], head[stale], added[stale] = _cheapest_edges(d, window[:-1], window[1:],
-                                                                     stale)
+            tail[stale], head[stale], added[stale] = cheapest_edges(d, window[:-1], window[1:],
+                                                                    stale)
         for a, b in ((before, vertex), (vertex, after)):
             through = d[a, :] + into(b) - d[a, b]  # shape: (N,)
             better = free & (through < added)
@@ -149,9 +149,9 @@ def _insertions(problem: Problem, base: tuple[int, ...], moments: EdgeMoments,
     return sequence
 
 
-def _cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray,
-                    vertices: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray,
+                   vertices: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Return each vertex's cheapest edge ``tails[i] -> heads[i]`` to be inserted into.
 
@@ -286,26 +286,28 @@ def _first_fit(order, tail, head, sums, moments, p_f):
 
 
 def proxy_screen(moments: EdgeMoments, sums, vertices: np.ndarray, tails: np.ndarray,
-                 heads: np.ndarray, limit: float, wanted: int) -> tuple[np.ndarray, list]:
+                 heads: np.ndarray, limit: float, wanted: int,
+                 growth: int = 1) -> tuple[np.ndarray, list]:
     """
     Return the first ``wanted`` candidates, in their order, that the moment proxy admits.
 
     Candidate i inserts ``vertices[i]`` into the edge ``tails[i] -> heads[i]`` of a path
     whose moment sums are ``sums``; it passes when the proxy failure is <= ``limit``.
-    Returns their indices and each one's moment sums after the insertion.
+    Returns their indices and each one's moment sums after the insertion.  Candidates
+    are screened ``_PROXY_CHUNK`` at a time, each chunk ``growth`` times the one before.
     """
     # The proxy costs a regularized gamma per candidate and budget quantile: chunk by
     # chunk, best first, until enough pass.
     passed, passed_sums = [], []
-    for first in range(0, vertices.size, _PROXY_CHUNK):
-        chunk = slice(first, first + _PROXY_CHUNK)
+    first, size = 0, _PROXY_CHUNK
+    while first < vertices.size and len(passed) < wanted:
+        chunk = slice(first, first + size)
         inserted = inserted_sums(moments, sums, tails[chunk], vertices[chunk], heads[chunk])
-        fits = np.flatnonzero(moments.tail(*inserted) <= limit)
+        fits = np.flatnonzero(moments.tail(*inserted) <= limit)[:wanted - len(passed)]
         passed.extend(first + fits)
         passed_sums.extend([float(values[k]) for values in inserted] for k in fits)
-        if len(passed) >= wanted:
-            break
-    return np.asarray(passed[:wanted], dtype=np.int64), passed_sums[:wanted]
+        first, size = first + size, size * growth
+    return np.asarray(passed, dtype=np.int64), passed_sums
 
 
 def inserted_sums(moments: EdgeMoments, sums, tails, vertices, heads) -> list[np.ndarray]:

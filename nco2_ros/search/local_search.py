@@ -1,10 +1,11 @@
 """
-A practitioner's heuristic for SOPCC: ratio insertion, 2-opt and drop/add moves.
+A practitioner's heuristic for SOPCC: ratio insertion, 2-opt, Or-opt and drop/add moves.
 
 The kind of local search one writes without learning anything: insert the
-vertex with the best reward per added length, shorten the path with 2-opt,
-then try to trade one visited vertex for more reward; repeat from perturbed
-paths while the stopping rule allows (iterated local search).
+vertex with the best reward per added length, shorten the path with 2-opt and
+Or-opt (:mod:`nco2_ros.search.tsp_moves`) and insert again while that frees
+room, then try to trade one visited vertex for more reward; repeat from
+perturbed paths while the stopping rule allows (iterated local search).
 
 Every kept path meets the chance constraint exactly (or by fresh Monte Carlo
 when the cost model has no closed form).  Exact checks cost a matrix
@@ -30,14 +31,19 @@ import torch
 
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability, FailureEstimate
-from nco2_ros.search.insertion import proxy_screen
+from nco2_ros.search.insertion import cheapest_edges, proxy_screen
 from nco2_ros.search.safest import EdgeMoments, least_risk_path
+from nco2_ros.search.tsp_moves import or_opt
 from nco2_ros.core.stop import Deadline, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 
 # Exact checks per insertion step: beyond the first few screened candidates the
 # remaining ones are almost always infeasible too, and each check costs ~0.3 ms.
 _CHECKS_PER_STEP = 6
 _PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart drops
+# A restart's local optimum this much below the chain's best is left for the best: a walk from
+# any optimum drifted down (OPLib gen2, 150-300 sites, 2 s: 0.960 of EA4OP's score, 0.965 with
+# this; under uncertainty measured only together with the other moves).
+_WORSE_SHARE = 0.02
 # Drop/add trades tried per step, least reward per saved length first: the successful trade
 # was among the first 10 in all of them on berlin52, 98 % on ch150, 81 % on a280, and every
 # descent ends with a sweep that finds none (a refill per visited vertex without the cap).
@@ -48,6 +54,12 @@ SCREENS = ('auto', 'samples', 'proxy')
 # (the dense scan is O(N m) per step: 2.6 of a descent's 5.1 s at 2,000 sites).
 _DENSE_INSERTION_SITES = 500
 _NEIGHBOURS = 24
+OR_OPT_NEIGHBOURS = 10  # Or-opt moves a segment only beside its ends' this many nearest
+_CLUSTER = 4  # vertices a clustering restart inserts: a random one and its free nearest
+# Each chunk of insertion candidates the proxy screens is this many times the one before: near
+# a full path most fail, and every chunk pays a fixed overhead (three moment look-ups, a gamma
+# tail), so growing chunks reach the first that fit in a few calls.
+_SCREEN_GROWTH = 4
 # screen='auto' samples up to this many edge costs (N = 200 at S = 100): beyond it, drawing
 # them takes longer than the proxy's slower moves save (ILS at equal time, TSPLIB rows:
 # the proxy makes 40 % fewer descents on berlin52, as many on tsp225 and a280).
@@ -137,7 +149,8 @@ class PathChecker:
         nodes = np.asarray(path)
         sums = [float(v.sum()) for v in self.moments.edges(nodes[:-1], nodes[1:])]
         passed, _ = proxy_screen(self.moments, sums, unvisited[order], tails[order],
-                                 heads[order], self.threshold, _CHECKS_PER_STEP)
+                                 heads[order], self.threshold, _CHECKS_PER_STEP,
+                                 _SCREEN_GROWTH)
         return order[passed]
 
     def failure(self, path: list[int]) -> FailureEstimate:
@@ -165,14 +178,16 @@ class SearchChain:
     def step(self, checker: PathChecker, generator: torch.Generator,
              weights: np.ndarray | None) -> None:
         if self.descents > 0:
-            # Walk on from the latest local optimum, not the best: restarts from the best
-            # tend to fall back into it.
+            # Walk on from the latest local optimum, not only the best: restarts from the best
+            # tend to fall back into it (optima far below it are left, see _WORSE_SHARE).
             self.current = _perturb(self.current, checker, generator, weights)
         if checker.feasible(self.current):
             self.current = _descend(self.current, checker)
             reward = checker.problem.path_reward
             if reward(self.current) > reward(self.best) + 1e-12:
                 self.best = self.current
+            elif reward(self.current) < (1.0 - _WORSE_SHARE) * reward(self.best):
+                self.current = self.best
         else:
             # Dropping vertices can make a path riskier: restart from the best instead.
             self.current = self.best
@@ -270,7 +285,7 @@ def next_chain(chains: list[SearchChain], problem: Problem) -> SearchChain:
 def _descend(path: list[int], checker: PathChecker) -> list[int]:
     problem = checker.problem
     while not checker.deadline.passed():
-        path = two_opt(_fill(path, checker), checker)
+        path = _fill_shortened(path, checker)
         traded = _drop_add(path, checker)
         if problem.path_reward(traded) <= problem.path_reward(path) + 1e-12:
             return path
@@ -278,26 +293,40 @@ def _descend(path: list[int], checker: PathChecker) -> list[int]:
     return path
 
 
+def _fill_shortened(path: list[int], checker: PathChecker) -> list[int]:
+    """Insert vertices, shorten the path by tour moves, and insert again while that frees room."""
+    while not checker.deadline.passed():
+        path = _fill(path, checker)
+        shorter = shorten(path, checker)
+        if shorter is path:
+            break
+        path = shorter
+    return path
+
+
 def _fill(path: list[int], checker: PathChecker) -> list[int]:
     """Insert vertices by reward per added length while the chance constraint allows."""
     problem = checker.problem
     d = problem.distances
-    while not checker.deadline.passed():
-        unvisited = checker.outside(path)
-        if unvisited.size == 0:
-            return path
+    free = checker.rewarding.copy()
+    free[path] = False
+    dense = checker.nearest is None
+    if dense:
+        # Every vertex's cheapest insertion (shape (N,) each), kept up to date: an insertion
+        # replaces one edge by two, so only the vertices whose best edge it was rescan the
+        # path (a rescan of all, O(U m) per insertion, took most of a descent).
         tails, heads = np.array(path[:-1]), np.array(path[1:])
-        if checker.nearest is None:
-            # Added length of inserting u between tails[k] and heads[k]: shape (U, m)
-            every = (d[np.ix_(tails, unvisited)].T + d[np.ix_(unvisited, heads)]
-                     - d[tails, heads])
-            position = every.argmin(1)  # shape: (U,), cheapest place for each candidate
-            added = every[np.arange(unvisited.size), position]
+        best_tail, best_head, best_added = cheapest_edges(d, tails, heads)
+    while not checker.deadline.passed():
+        if dense:
+            unvisited = np.flatnonzero(free)
+            tail, head, added = (best_tail[unvisited], best_head[unvisited],
+                                 best_added[unvisited])
         else:
             unvisited, position, added = _near_insertions(path, checker)
-            if unvisited.size == 0:
-                return path
-        tail, head = tails[position], heads[position]
+            tail, head = np.array(path)[position], np.array(path)[position + 1]
+        if unvisited.size == 0:
+            return path
         if checker.params.screen == 'samples':
             sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
                        + checker.costs[unvisited, head] - checker.costs[tail, head])  # (U, S)
@@ -307,13 +336,25 @@ def _fill(path: list[int], checker: PathChecker) -> list[int]:
         else:
             promising = checker.promising(path, unvisited, tail, head, added)
         for index in promising[:_CHECKS_PER_STEP]:
-            k = position[index] + 1
-            candidate = path[:k] + [int(unvisited[index])] + path[k:]
+            vertex, before, after = int(unvisited[index]), int(tail[index]), int(head[index])
+            k = path.index(after, 1)  # a loop's goal is its start too
+            candidate = path[:k] + [vertex] + path[k:]
             if checker.feasible(candidate):
                 path = candidate
                 break
         else:
             return path
+        free[vertex] = False
+        if dense:
+            stale = np.flatnonzero(free & (best_tail == before) & (best_head == after))
+            nodes = np.array(path)
+            if stale.size:
+                best_tail[stale], best_head[stale], best_added[stale] = cheapest_edges(
+                    d, nodes[:-1], nodes[1:], stale)
+            for a, b in ((before, vertex), (vertex, after)):
+                through = d[a, :] + d[:, b] - d[a, b]  # shape: (N,)
+                better = free & (through < best_added)
+                best_tail[better], best_head[better], best_added[better] = a, b, through[better]
     return path
 
 
@@ -347,10 +388,58 @@ def _near_insertions(path: list[int], checker: PathChecker) -> tuple[np.ndarray,
 
 def two_opt(path: list[int], checker: PathChecker) -> list[int]:
     """Shorten the path by best-improvement segment reversals (symmetric distances only)."""
-    d = checker.problem.distances
     if len(path) < 4 or not checker.problem.symmetric:
         return path
-    shortened = np.array(path)
+    candidate = _reversed_until_none(np.array(path), checker).tolist()
+    # A shorter path is almost always less risky; confirm rather than assume.
+    return candidate if checker.feasible(candidate) else path
+
+
+def shorten(path: list[int], checker: PathChecker) -> list[int]:
+    """
+    Shorten the path by 2-opt and Or-opt moves until neither gains; same vertices.
+
+    Returns ``path`` itself when no move gains or when the shorter path breaks
+    ``P_f`` (a shorter path is almost always less risky: confirmed, not assumed).
+    """
+    problem = checker.problem
+    if len(path) < 4:
+        return path
+    nodes = _shortened_nodes(np.array(path), checker)
+    tolerance = 1e-9 * max(_length(problem.distances, nodes), 1.0)
+    candidate = nodes.tolist()
+    if (_length(problem.distances, nodes) >= _length(problem.distances, np.array(path))
+            - tolerance or not checker.feasible(candidate)):
+        return path
+    return candidate
+
+
+def _shortened_nodes(nodes: np.ndarray, checker: PathChecker) -> np.ndarray:
+    """Return the path (shape (m + 1,)) after 2-opt and Or-opt rounds until one gains nothing."""
+    problem = checker.problem
+    d = problem.distances
+    length = _length(d, nodes)
+    tolerance = 1e-9 * max(length, 1.0)
+    while not checker.deadline.passed():
+        if problem.symmetric:
+            nodes = _reversed_until_none(nodes, checker)
+        nodes = or_opt(nodes, d, problem.symmetric, problem.nearest(OR_OPT_NEIGHBOURS),
+                       checker.deadline)
+        # Or-opt's moves can open reversals again; stop when a round gains nothing.
+        shorter, length = length, _length(d, nodes)
+        if length >= shorter - tolerance:
+            break
+    return nodes
+
+
+def _length(distances: np.ndarray, nodes: np.ndarray) -> float:
+    return float(distances[nodes[:-1], nodes[1:]].sum())
+
+
+def _reversed_until_none(shortened: np.ndarray, checker: PathChecker) -> np.ndarray:
+    """Return the path (shape (m + 1,)) after best-improvement 2-opt reversals until none gains."""
+    d = checker.problem.distances
+    shortened = shortened.copy()
     position = np.full(checker.problem.num_vertices, -1)
     position[shortened] = np.arange(shortened.size)  # a loop's start: its last position
     while not checker.deadline.passed():
@@ -368,9 +457,7 @@ def two_opt(path: list[int], checker: PathChecker) -> list[int]:
             break
         shortened[a + 1:b + 1] = shortened[a + 1:b + 1][::-1].copy()
         position[shortened[a + 1:b + 1]] = np.arange(a + 1, b + 1)
-    candidate = shortened.tolist()
-    # A shorter path is almost always less risky; confirm rather than assume.
-    return candidate if checker.feasible(candidate) else path
+    return shortened
 
 
 def _near_two_opt(before, after, position, checker) -> tuple[int, int, float]:
@@ -423,26 +510,88 @@ def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray)
 
 def _perturb(path: list[int], checker: PathChecker, generator: torch.Generator,
              weights: np.ndarray | None = None) -> list[int]:
-    """Drop a random share of the path, then insert random vertices where they fit."""
+    """
+    Restart from the path with a random share of it dropped, or with a cluster added.
+
+    Drops are followed by up to three random vertices inserted where they fit.
+    A third of the restarts drop vertices anywhere on the path, a third a run of
+    consecutive ones: scattered drops are mostly refilled by the vertices just
+    dropped (each is the cheapest insertion where it stood), while a run cut out
+    of the path leaves its stretch far from the path for the refill to leave
+    behind, another part of the graph to fill from.  The last third adds a
+    cluster instead (:func:`_clustered`).
+    """
+    kind = int(torch.randint(3, (), generator=generator))
+    if kind == 2:
+        return _clustered(path, checker, generator)
     interior = len(path) - 2
     if interior > 0:
         # Between one and a share of the vertices (at least two, so short paths can change).
         most = max(2, math.ceil(_PERTURB_SHARE * interior))
-        drop = int(torch.randint(1, most + 1, (), generator=generator))
-        removed = set((torch.randperm(interior, generator=generator)[:drop] + 1).tolist())
+        drop = min(int(torch.randint(1, most + 1, (), generator=generator)), interior)
+        if kind == 1:
+            first = int(torch.randint(interior - drop + 1, (), generator=generator)) + 1
+            removed = set(range(first, first + drop))
+        else:
+            removed = set((torch.randperm(interior, generator=generator)[:drop] + 1).tolist())
         path = [vertex for position, vertex in enumerate(path) if position not in removed]
     d = checker.problem.distances
     outside = checker.outside(path, rewarding_only=False)
     # Random rather than best-ratio vertices: the next descent starts somewhere new.
-    if weights is None or outside.size == 0 or weights[outside].sum() <= 0.0:
-        order = torch.randperm(outside.size, generator=generator).numpy()
-    else:
-        order = torch.multinomial(torch.from_numpy(weights[outside].astype(np.float64)),
-                                  outside.size, generator=generator).numpy()
+    order = _random_order(outside, generator, weights)
     for vertex in outside[order][:3]:
-        added = d[path[:-1], vertex] + d[vertex, path[1:]] - d[path[:-1], path[1:]]
-        k = int(added.argmin()) + 1
+        k = _cheapest_position(d, path, int(vertex))
         candidate = path[:k] + [int(vertex)] + path[k:]
         if checker.feasible(candidate):
             path = candidate
+    return path
+
+
+def _random_order(vertices: np.ndarray, generator: torch.Generator,
+                  weights: np.ndarray | None) -> np.ndarray:
+    """Return a random order of ``vertices``, drawn in proportion to ``weights`` if any."""
+    if weights is None or vertices.size == 0 or weights[vertices].sum() <= 0.0:
+        return torch.randperm(vertices.size, generator=generator).numpy()
+    return torch.multinomial(torch.from_numpy(weights[vertices].astype(np.float64)),
+                             vertices.size, generator=generator).numpy()
+
+
+def _cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
+    """Return where in ``path`` inserting ``vertex`` adds the least length."""
+    added = d[path[:-1], vertex] + d[vertex, path[1:]] - d[path[:-1], path[1:]]
+    return int(added.argmin()) + 1
+
+
+def _clustered(path: list[int], checker: PathChecker, generator: torch.Generator) -> list[int]:
+    """
+    Insert a random vertex and its free nearest neighbours whatever the risk, then repair.
+
+    A lone vertex far from the path costs its whole detour, so ratio insertion
+    never reaches a rich cluster that only pays once several of its vertices
+    are on the path (OPLib's clustered pr graphs).
+    The cluster goes in at its cheapest positions, tour moves shorten the path,
+    and the vertices of least reward per length saved are dropped until the path
+    meets ``P_f`` again (the direct path when nothing else does).
+    """
+    problem = checker.problem
+    outside = checker.outside(path)
+    if outside.size == 0:
+        return path
+    # In proportion to reward, not to the heatmap's visits: those lie where the walk went, and
+    # the cluster worth reaching is one it missed (OPLib gen3, far sites worth most, 150-300
+    # sites at 2 s: 0.975 of EA4OP's score in geometric mean against 0.965 with the visits;
+    # gen1-2 level).
+    seed = int(outside[_random_order(outside, generator, problem.rewards)[0]])
+    free = checker.rewarding.copy()
+    free[path] = False
+    near = problem.nearest(_NEIGHBOURS)[seed]
+    cluster = [seed] + [int(v) for v in near[free[near]][:_CLUSTER - 1]]
+    for vertex in cluster:
+        k = _cheapest_position(problem.distances, path, vertex)
+        path = path[:k] + [vertex] + path[k:]
+    if len(path) >= 4:
+        path = _shortened_nodes(np.array(path), checker).tolist()
+    while len(path) > 2 and not checker.feasible(path) and not checker.deadline.passed():
+        k = int(np.argmin(drop_ratios(path, problem.distances, problem.rewards))) + 1
+        path = path[:k] + path[k + 1:]
     return path
