@@ -6,26 +6,25 @@ vertices (distances, rewards, service): each robot has its own start, goal,
 energy samples, ``P_f`` and cost model (or learned energy model).  Every vertex
 that is no robot's start or goal is a site; a site is visited by at most one
 robot, and no robot drives through another's depot.  :func:`solve_team` returns
-one path per robot, each checked exactly against its robot's ``P_f`` by
-:func:`nco2_ros.solver.solve.solve`, on the robot's *sub-problem*: its start, the
-sites it may visit and its goal (so a path never passes a site it does not
-collect, nor one another robot visits).
+one path per robot, each checked exactly against its robot's ``P_f``: planned
+by :func:`nco2_ros.solver.solve.solve` on the robot's *sub-problem* (its start,
+the sites it may visit and its goal, so a path never passes a site it does not
+collect, nor one another robot visits), and for ``joint`` changed only where
+the robot's exact check (``failure_probability``) admits the changed path.
 
 Methods (``TeamParams.method``):
 
 - ``sequential``: the robots one after another, each planned on the sites the
-  robots before it left, the time split evenly (the comparator);
-- ``joint``: assigns and routes together.  Which robot plans first decides
-  most of the assignment: every order of up to 4 robots (8 of more) is
-  screened by quick sequential plans (iterated local search), then the
-  robots' own order and the best screened one are planned with the robots'
-  method, in ``_ORDERS_SHARE`` of the time; the better one's routes are then
-  improved by a large-neighbourhood search: a move takes a stretch of one
-  robot's sites away, lets another insert with them offered, then the first
-  from what is left, kept when the two together collect more, each within
-  its ``P_f``; at the end each robot's route is polished by iterated local
-  search on the sites no other robot visits.  The team's reward never falls
-  below the better order's.
+  robots before it left, each in its share of the time (the comparator);
+- ``joint``: assigns and routes together.  The robots are first planned as
+  ``sequential`` does in ``_SEQUENTIAL_SHARE`` of the time; the routes are then
+  improved together by the Team Orienteering local search of
+  :mod:`nco2_ros.solver.team_moves` (relocate sites between routes, exchange
+  route ends, insert unvisited sites and trade visited ones for them, 2-opt
+  and Or-opt, ruin and repair), every route changed kept only when its
+  robot's exact check admits it.  The team's reward never falls below the
+  sequential plan's it started from.  A plan or the search that an overrun
+  before it leaves short of time gets at least ``_LEAST_SHARE`` of its share.
 
 One robot: ``solve_team`` is ``solve`` on that robot's problem.
 """
@@ -34,8 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-import itertools
-import math
 import time
 from typing import Sequence
 
@@ -43,23 +40,19 @@ import numpy as np
 import torch
 
 from nco2_ros.core.choices import TEAM_METHODS
-from nco2_ros.search.insertion import greedy_insertion
-from nco2_ros.search.local_search import local_search, LocalSearchParams
 from nco2_ros.core.problem import Problem
+from nco2_ros.core.risk import failure_probability
 from nco2_ros.solver.solve import Result, solve, SolveParams
+from nco2_ros.solver.team_moves import improve_routes
 from nco2_ros.core.stop import Deadline, MaxRuntime, StoppingCriterion, time_limit
 
 DEFAULT_SECONDS = 2.0  # a team solve without a time limit: this long
-# joint: the share of the time spent on the two orders' plans; the rest improves the better.
-_ORDERS_SHARE = 0.7
-_SCREEN_SHARE = 0.25  # of the orders' time: screening every order quickly
-_ORDERS = 24  # every order of up to 4 robots is screened
-_FEW_ORDERS = 8  # the orders screened of more robots
-# A move's replans get this many seconds each at least: shorter ones only repeat the start.
-_MIN_REPLAN = 0.02
-# Of a replan from a route: its insertion's share, local search the rest.
-_REPLAN_INSERTION_SHARE = 0.3
-_POLISH_SHARE = 0.4  # joint: of the improvement's time, the final local search's
+# joint: the share of the time the sequential plan it starts from gets; the rest improves it.
+_SEQUENTIAL_SHARE = 0.1
+# A robot's plan (sequential) and joint's team search get at least this share of their even
+# split of the whole time, so that an overrun before them (a cold process's first solve,
+# a one-robot solve past its limit) does not leave them nothing.
+_LEAST_SHARE = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,8 +139,8 @@ class TeamResult:
     meets_pf: tuple[bool, ...]
     runtime: float
     method: str
-    moves: int = 0  # joint: exchanges tried
-    accepted: int = 0  # joint: exchanges kept
+    moves: int = 0  # joint: ruin-and-repair rounds of the team search
+    accepted: int = 0  # joint: rounds that found better routes
 
     @property
     def total_reward(self) -> float:
@@ -181,10 +174,20 @@ def solve_team(team: Team, params: TeamParams | None = None,
     if params.method == 'sequential' or team.size == 1:
         routes = _sequential(team, params.robot, range(team.size), deadline, generator)
         return _result(team, routes, started, params.method)
-    routes = _best_order(team, params.robot, Deadline(started + _ORDERS_SHARE * seconds), rng,
-                         generator)
-    moves, accepted = _improve(team, params.robot, routes, deadline, rng, generator)
-    return _result(team, routes, started, params.method, moves, accepted)
+    routes = _sequential(team, params.robot, range(team.size),
+                         Deadline(started + _SEQUENTIAL_SHARE * seconds), generator)
+    # A route that breaks P_f gives the search no feasible start: the direct path instead.
+    start = [route.path if route.meets_pf else (robot.start, robot.goal)
+             for route, robot in zip(routes, team.robots)]
+    # The search gets at least _LEAST_SHARE of its time when the plans before overran theirs.
+    least = time.perf_counter() + _LEAST_SHARE * (1.0 - _SEQUENTIAL_SHARE) * seconds
+    found = improve_routes(team, start, Deadline(max(deadline.at, least)), rng, generator,
+                           params.robot.evaluation_samples)
+    improved = [_checked(team, k, path, generator, params.robot.evaluation_samples)
+                for k, path in enumerate(found.paths)]
+    if _total(improved) > _total(routes) - 1e-9:
+        routes = improved
+    return _result(team, routes, started, params.method, found.iterations, found.improvements)
 
 
 def _result(team, routes, started, method, moves=0, accepted=0) -> TeamResult:
@@ -216,141 +219,41 @@ def robot_problem(team: Team, k: int, allowed: Sequence[int]) -> tuple[list[int]
     return vertices, sub
 
 
-def _replan(team, k, allowed, params, seconds, generator, initial=None,
-            polish=True) -> _Route:
-    """
-    Plan robot ``k`` on ``allowed`` sites for ``seconds``.
-
-    From scratch with ``params`` (the robot's method), or from ``initial`` (a
-    global path on allowed sites): the insertion extends or repairs it, then
-    (``polish``) iterated local search goes on from there (a method's own
-    start would forget the route being improved).
-    """
+def _replan(team, k, allowed, params, seconds, generator) -> _Route:
+    """Plan robot ``k`` on the ``allowed`` sites for ``seconds`` with ``params`` (its method)."""
     vertices, sub = robot_problem(team, k, allowed)
-    if initial is None:
-        result: Result = solve(sub, params, MaxRuntime(max(seconds, 1e-3)), seed=generator)
-        path, failure = result.path, result.failure
-    else:
-        index = {v: i for i, v in enumerate(vertices)}
-        deadline = Deadline(time.perf_counter() + seconds)
-        inserting = Deadline(time.perf_counter() + _REPLAN_INSERTION_SHARE * seconds)
-        extended, estimate = greedy_insertion(sub, generator, params.evaluation_samples,
-                                              inserting if polish else deadline,
-                                              [index[v] for v in initial])
-        if not polish:
-            return _Route(tuple(vertices[v] for v in extended), sub.path_reward(extended),
-                          estimate.probability, estimate.probability <= sub.p_f)
-        found = local_search(sub, LocalSearchParams(evaluation_samples=params.evaluation_samples),
-                             MaxRuntime(seconds), generator, initial=extended, deadline=deadline)
-        path, failure = found.path, found.failure.probability
-    return _Route(tuple(vertices[v] for v in path), sub.path_reward(path), failure,
-                  failure <= sub.p_f)
+    result: Result = solve(sub, params, MaxRuntime(max(seconds, 1e-3)), seed=generator)
+    return _Route(tuple(vertices[v] for v in result.path), sub.path_reward(result.path),
+                  result.failure, result.failure <= sub.p_f)
+
+
+def _checked(team, k, path, generator, evaluation_samples) -> _Route:
+    """Return robot ``k``'s route on ``path`` with its exact failure."""
+    robot = team.robots[k]
+    failure = failure_probability(robot, path, generator, evaluation_samples).probability
+    return _Route(tuple(path), robot.path_reward(path), failure, failure <= robot.p_f)
 
 
 def _sequential(team, params, order, deadline, generator) -> list[_Route]:
-    """Plan the robots in ``order``, each on the sites the ones before left; time split evenly."""
+    """
+    Plan the robots in ``order``, each on the sites the ones before left.
+
+    Each robot gets an even split of the time left, and at least ``_LEAST_SHARE``
+    of an even split of the whole time (the team then overruns its time by as
+    much as the robots before overran theirs, not by more).
+    """
     order = list(order)
     routes: list[_Route | None] = [None] * team.size
     taken: set[int] = set()
+    share = deadline.left() / len(order)
     for position, k in enumerate(order):
-        seconds = deadline.left() / (len(order) - position)
+        seconds = max(deadline.left() / (len(order) - position), _LEAST_SHARE * share)
         allowed = [v for v in team.sites if v not in taken]
         routes[k] = _replan(team, k, allowed, params, seconds, generator)
         taken.update(routes[k].path[1:-1])
     return routes
 
 
-def _orders(team, rng) -> list[tuple[int, ...]]:
-    """
-    Return every order of the robots, or ``_FEW_ORDERS`` of many robots.
-
-    Of many: theirs, by energy (most first, and least first), then random ones;
-    fewer orders get more time each, which the screen's quick plans need.
-    """
-    if math.factorial(team.size) <= _ORDERS:
-        return list(itertools.permutations(range(team.size)))
-    energy = [float(np.mean(robot.budget)) for robot in team.robots]
-    most = tuple(sorted(range(team.size), key=lambda k: -energy[k]))
-    orders = list(dict.fromkeys([tuple(range(team.size)), most, most[::-1]]))
-    while len(orders) < _FEW_ORDERS:
-        order = tuple(int(k) for k in rng.permutation(team.size))
-        if order not in orders:
-            orders.append(order)
-    return orders
-
-
-def _best_order(team, params, deadline, rng, generator) -> list[_Route]:
-    """
-    Plan sequentially in the robots' own order and in the best order screened; return the better.
-
-    The screen plans every order (``_orders``) quickly by iterated local search in
-    ``_SCREEN_SHARE`` of the time; the two orders are then planned with ``params``.
-    """
-    quick = dataclasses.replace(params, method='local')
-    candidates = _orders(team, rng)
-    screen = Deadline(time.perf_counter() + _SCREEN_SHARE * deadline.left())
-    scores = []
-    for position, order in enumerate(candidates):
-        share = Deadline(time.perf_counter() + screen.left() / (len(candidates) - position))
-        scores.append(_total(_sequential(team, quick, order, share, generator)))
-    screened = candidates[int(np.argmax(scores))]
-    orders = [tuple(range(team.size))] + ([screened] if screened != candidates[0] else [])
-    best: list[_Route] | None = None
-    for position, order in enumerate(orders):
-        share = Deadline(time.perf_counter() + deadline.left() / (len(orders) - position))
-        routes = _sequential(team, params, order, share, generator)
-        if best is None or _total(routes) > _total(best) + 1e-9:
-            best = routes
-    return best
-
-
 def _total(routes) -> float:
     """Return the reward of the routes that meet their robot's ``P_f``."""
     return sum(route.reward for route in routes if route.meets_pf)
-
-
-def _improve(team, params, routes, deadline, rng, generator) -> tuple[int, int]:
-    """
-    Exchange stretches of sites between robots, then polish each route; routes are updated.
-
-    A move is judged by insertion alone (milliseconds: hundreds of moves a
-    second); the last ``_POLISH_SHARE`` of the time runs iterated local search
-    on each robot's route, on the sites no other robot visits.
-    """
-    moves = accepted = 0
-    polish = Deadline(time.perf_counter() + (1.0 - _POLISH_SHARE) * deadline.left())
-    while not polish.passed():
-        givers = [k for k, route in enumerate(routes) if len(route.path) > 2]
-        if not givers:
-            break
-        giver = int(rng.choice(givers))
-        taker = int(rng.choice([k for k in range(team.size) if k != giver]))
-        inner = list(routes[giver].path[1:-1])
-        length = int(rng.integers(1, max(1, len(inner) // 3) + 1))
-        first = int(rng.integers(0, len(inner) - length + 1))
-        kept_path = (routes[giver].path[0], *inner[:first], *inner[first + length:],
-                     routes[giver].path[-1])
-        seconds = max(_MIN_REPLAN, min(0.05, 0.02 * polish.left()))
-        others = _visited(routes, skip=(giver, taker))
-        offered = [v for v in team.sites if v not in others and v not in kept_path]
-        taken = _replan(team, taker, offered, params, seconds, generator, routes[taker].path,
-                        polish=False)
-        left = [v for v in team.sites if v not in others and v not in taken.path]
-        given = _replan(team, giver, left, params, seconds, generator, kept_path, polish=False)
-        moves += 1
-        before = routes[giver].reward + routes[taker].reward
-        if (taken.meets_pf and given.meets_pf and taken.reward + given.reward > before + 1e-9):
-            routes[giver], routes[taker] = given, taken
-            accepted += 1
-    for k in range(team.size):
-        seconds = max(_MIN_REPLAN, deadline.left() / (team.size - k))
-        offered = [v for v in team.sites if v not in _visited(routes, skip=(k,))]
-        again = _replan(team, k, offered, params, seconds, generator, routes[k].path)
-        if again.meets_pf and again.reward > routes[k].reward + 1e-9:
-            routes[k] = again
-    return moves, accepted
-
-
-def _visited(routes, skip=()) -> set[int]:
-    """Return the sites on the routes of robots not in ``skip``."""
-    return {v for k, route in enumerate(routes) if k not in skip for v in route.path[1:-1]}

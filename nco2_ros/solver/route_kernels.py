@@ -1,0 +1,131 @@
+"""
+Compiled route arithmetic of the team search (numba): shortening, insertions, trades.
+
+The team search (:mod:`nco2_ros.solver.team_moves`) shortens a route after
+every change (2-opt and Or-opt to a local optimum) and prices every
+insertion and trade of the unvisited sites many times a round; in numpy each
+builds a dozen ``m x U`` arrays (0.3 ms at 50 sites, most of a
+ruin-and-repair round), here it is a loop (tens of microseconds).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+EPS = 1e-9  # a move must save at least this much length
+OR_OPT = 3  # the longest stretch Or-opt moves
+
+
+@numba.njit(cache=True, nogil=True)
+def shortened(path: np.ndarray, d: np.ndarray, symmetric: bool) -> np.ndarray:
+    """
+    Return ``path`` after the best shortening 2-opt or Or-opt move, again until none is left.
+
+    Or-opt moves a stretch of 1 to ``OR_OPT`` sites elsewhere in the path (turned
+    round too, on a symmetric graph); 2-opt, which turns a stretch round in
+    place, needs a symmetric graph.  Loop paths (start == goal) work alike.
+    """
+    n = path.size
+    while True:
+        best, kind, first, second, length, flipped = -EPS, 0, 0, 0, 0, False
+        if symmetric:
+            for i in range(n - 3):
+                a, b = path[i], path[i + 1]
+                for j in range(i + 2, n - 1):
+                    c, e = path[j], path[j + 1]
+                    delta = d[a, c] + d[b, e] - d[a, b] - d[c, e]
+                    if delta < best:
+                        best, kind, first, second = delta, 1, i, j
+        for size in range(1, min(OR_OPT, n - 3) + 1):
+            for s in range(1, n - size):
+                t = s + size - 1
+                head, tail = path[s], path[t]
+                saved = d[path[s - 1], head] + d[tail, path[t + 1]] - d[path[s - 1], path[t + 1]]
+                for e in range(n - 1):
+                    if s - 1 <= e <= t:  # an edge of the stretch or next to it
+                        continue
+                    x, y = path[e], path[e + 1]
+                    delta = d[x, head] + d[tail, y] - d[x, y] - saved
+                    if delta < best:
+                        best, kind, first, second, length, flipped = delta, 2, s, e, size, False
+                    if symmetric and size > 1:
+                        delta = d[x, tail] + d[head, y] - d[x, y] - saved
+                        if delta < best:
+                            best, kind, first, second, length, flipped = (delta, 2, s, e, size,
+                                                                          True)
+        if kind == 0:
+            return path
+        if kind == 1:
+            path = np.concatenate((path[:first + 1], path[first + 1:second + 1][::-1],
+                                   path[second + 1:]))
+        else:
+            stretch = path[first:first + length]
+            stretch = stretch[::-1] if flipped else stretch
+            rest = np.concatenate((path[:first], path[first + length:]))
+            at = second if second < first else second - length  # the edge's tail in rest
+            path = np.concatenate((rest[:at + 1], stretch, rest[at + 1:]))
+
+
+@numba.njit(cache=True, nogil=True)
+def cheapest_insertions(path: np.ndarray, vertices: np.ndarray, d: np.ndarray,
+                        service: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return each vertex's cheapest insertion into ``path``: the cost it adds and the edge.
+
+    Edge e is ``path[e] -> path[e + 1]``; the cost is the detour plus the vertex's
+    ``service``.  Shapes (U,) each.
+    """
+    cheapest = np.full(vertices.size, np.inf)
+    edges = np.zeros(vertices.size, dtype=np.int64)
+    for u in range(vertices.size):
+        v = vertices[u]
+        for e in range(path.size - 1):
+            added = d[path[e], v] + d[v, path[e + 1]] - d[path[e], path[e + 1]]
+            if added < cheapest[u]:
+                cheapest[u], edges[u] = added, e
+        cheapest[u] += service[v]
+    return cheapest, edges
+
+
+@numba.njit(cache=True, nogil=True)
+def traded_costs(path: np.ndarray, vertices: np.ndarray, d: np.ndarray, service: np.ndarray,
+                 cost: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the cost of ``path`` (of ``cost``) with inner position i's site traded for each vertex.
+
+    The vertex goes where it adds least: into the edge the removal leaves, or
+    into another edge.  Shapes (n - 2, U): the cost, and the edge of the path
+    without position i's site it goes into (-1: the edge the removal leaves).
+    """
+    n = path.size
+    traded = np.full((n - 2, vertices.size), np.inf)
+    edges = np.full((n - 2, vertices.size), -1, dtype=np.int64)
+    best = np.empty(3)
+    where = np.empty(3, dtype=np.int64)
+    for u in range(vertices.size):
+        v = vertices[u]
+        # The three cheapest edges: one of them is not one of the two a removal takes away.
+        best[:] = np.inf
+        where[:] = -1
+        for e in range(n - 1):
+            added = d[path[e], v] + d[v, path[e + 1]] - d[path[e], path[e + 1]]
+            if added < best[2]:
+                k = 2
+                while k > 0 and added < best[k - 1]:
+                    best[k], where[k] = best[k - 1], where[k - 1]
+                    k -= 1
+                best[k], where[k] = added, e
+        for i in range(1, n - 1):
+            a, x, b = path[i - 1], path[i], path[i + 1]
+            saved = d[a, x] + d[x, b] - d[a, b] + service[x]
+            into, edge = d[a, v] + d[v, b] - d[a, b], -1
+            for k in range(3):
+                if where[k] >= 0 and where[k] != i - 1 and where[k] != i:
+                    if best[k] < into:
+                        # An edge after the removed site is one earlier without it.
+                        into, edge = best[k], where[k] - (where[k] > i)
+                    break
+            traded[i - 1, u] = cost - saved + into + service[v]
+            edges[i - 1, u] = edge
+    return traded, edges
