@@ -1,7 +1,8 @@
 """
 Start-up of the command lines: ``--help`` wall time and the heavy modules it imports.
 
-Runs each command line's ``main(['--help'])`` (and one argument error) in fresh
+Runs each command line's ``main(['--help'])``, one argument error and two whole
+runs of the README's tour (a ``--method local`` map solve, a calibration) in fresh
 processes, ``--repeats`` times each, interleaved, for two trees: BEFORE, the
 committed ``HEAD`` (``git archive`` into a temporary folder) and AFTER, this
 working tree, each first on ``PYTHONPATH``.  Prints the median wall times,
@@ -36,6 +37,13 @@ COMMANDS = (  # (what a user types, module, function, arguments)
     ('nco2-calibrate --help', 'nco2_ros.ros.tools.calibrate', 'main', ['--help']),
     ('nco2-solve --method bogus', 'nco2_ros.cli.solve', 'main',
      ['--tsplib', 'x.tsp', '--method', 'bogus']),
+    # Whole runs, as the README's tour types them (without --plot: matplotlib is the plot's).
+    ('nco2-solve --map ... --method local --json', 'nco2_ros.cli.solve', 'main',
+     ['--map', 'examples/orchard.yaml', '--sites', 'examples/sites.txt', '--budget', '80',
+      '--method', 'local', '--json']),
+    ('nco2-calibrate examples/mission_bag ... --json', 'nco2_ros.ros.tools.calibrate', 'main',
+     ['examples/mission_bag', '--energy-per-meter', '1.0', '--battery-capacity-wh', '500',
+      '--gauge-noise', '0.3', '--out', os.devnull, '--json']),
 )
 WRAPPER = '''
 import contextlib, io, json, sys
@@ -54,6 +62,7 @@ RUNS = (
     ('nco2-calibrate run: nco2_ros.energy', 'import nco2_ros.energy'),
     ('--method local run: nco2_ros.search.local_search', 'import nco2_ros.search.local_search'),
     ('nco2-solve run: nco2_ros.solver.solve', 'import nco2_ros.solver.solve'),
+    ('a heatmap method: nco2_ros.heatmap.walk', 'import nco2_ros.heatmap.walk'),
 )
 
 

@@ -1,5 +1,7 @@
 """Every command line's --help shows the defaults (the shared parser, nco2_ros.cli.args)."""
 
+from pathlib import Path
+
 import pytest
 
 from nco2_ros.cli import mission, solve, train
@@ -98,3 +100,30 @@ def test_the_parsers_choices_are_the_librarys():
 
     assert args.SOLVE_METHODS == METHODS and args.TEAM_METHODS == TEAM_METHODS
     assert args.OBJECTIVES == OBJECTIVES and args.MAX_MAP_CELLS == GridSettings.max_cells
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize('module, argv', [
+    ('nco2_ros.cli.solve', ['--map', 'examples/orchard.yaml', '--sites', 'examples/sites.txt',
+                            '--budget', '80', '--method', 'local', '--json']),
+    ('nco2_ros.cli.solve', ['--tsplib', '../shared/data/tsplib/berlin52.tsp', '--method',
+                            'milp', '--time-limit', '0.5', '--json']),
+    ('nco2_ros.ros.tools.calibrate', ['examples/mission_bag', '--energy-per-meter', '1.0',
+                                      '--battery-capacity-wh', '500', '--gauge-noise', '0.3',
+                                      '--out', '/dev/null', '--json']),
+])
+def test_a_local_search_and_a_calibration_run_without_torch(module, argv):
+    """Whole runs that need no heatmap (local search, the MILP, calibration) never load torch."""
+    import json
+    import subprocess
+    import sys
+
+    script = NO_HEAVY_IMPORTS.format(module=module, function='main', argv=argv,
+                                     heavy=('torch',))
+    completed = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                               timeout=300, cwd=REPO)
+    assert completed.returncode == 0, completed.stderr
+    result = json.loads(completed.stdout.strip().splitlines()[-1])
+    assert result == {'code': 0, 'heavy': []}, completed.stdout[-2000:]

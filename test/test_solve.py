@@ -9,6 +9,7 @@ from reference import brute_force_optimum, simple_paths
 import torch
 
 from nco2_ros import FirstOf, MaxIterations, MaxRuntime, Problem, solve, SolveParams
+from nco2_ros.heatmap.walk import ProblemBatch
 from nco2_ros.solver.solve import warm_up
 from nco2_ros.instances.generate import random_problem
 from nco2_ros.core.risk import failure_monte_carlo, failure_probability
@@ -115,15 +116,14 @@ def test_large_graphs_walk_on_candidate_graphs(method, monkeypatch):
     problem = random_problem(60, seed=8, budget=3.0, p_f=0.1)
     params = SolveParams(method=method, num_rollouts=20, dense_vertices=40, candidates=6)
     drawn = []
-    walk = sys.modules['nco2_ros.solver.solve'].ProblemBatch.from_problems
+    walk = ProblemBatch.from_problems
 
     def recorded(*args, **kwargs):
         batch = walk(*args, **kwargs)
         drawn.append(batch.costs.shape)
         return batch
 
-    monkeypatch.setattr(sys.modules['nco2_ros.solver.solve'].ProblemBatch, 'from_problems',
-                        recorded)
+    monkeypatch.setattr(ProblemBatch, 'from_problems', recorded)
     first, again = solve(problem, params, seed=2), solve(problem, params, seed=2)
     assert drawn and all(shape[:3] == (1, 60, 7) for shape in drawn)
     assert first.path == again.path and first.meets_pf and len(first.path) > 3

@@ -13,14 +13,13 @@ import argparse
 import json
 from pathlib import Path
 import sys
-from typing import Sequence
-
-from typing import TYPE_CHECKING
+from typing import Sequence, TYPE_CHECKING
 
 from nco2_ros.cli.args import (add_fleet_arguments, flag_names, is_fleet, map_problem,
                                MAX_MAP_CELLS, OneLineParser, oplib_problem, SOLVE_METHODS,
                                stopping_rule, TEAM_METHODS, team_problem, top_team,
                                tsplib_problem)
+from nco2_ros.core.choices import TORCH_FREE_METHODS
 
 if TYPE_CHECKING:  # torch and the solver are imported after the arguments are read
     from nco2_ros.solver.solve import SolveParams
@@ -229,7 +228,7 @@ def _team_main(args: argparse.Namespace, params: SolveParams, team: Team | None 
                'p_f': args.pf, 'method': result.method, 'robot_method': params.method,
                'seed': args.seed, 'robots': robots, 'total_reward': result.total_reward,
                'all_meet_pf': all(result.meets_pf), 'time_s': result.runtime,
-               'exchanges_tried': result.moves, 'exchanges_kept': result.accepted,
+               'search_rounds': result.moves, 'improving_rounds': result.accepted,
                **(extra or {})}
     if args.plot is not None:
         from nco2_ros.cli.plotting import plot_team  # matplotlib only when asked for
@@ -252,6 +251,12 @@ def _team_main(args: argparse.Namespace, params: SolveParams, team: Team | None 
     return 0
 
 
+def torch_threads(threads: int) -> None:
+    """Give torch ``threads`` intra-op threads (importing it: only methods that use it call)."""
+    import torch
+    torch.set_num_threads(threads)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -260,17 +265,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check_options(args, parser)
         # Heavy imports (torch, numba, scipy, the solver) after the arguments are read.
         import numpy as np
-        import torch
 
         from nco2_ros.solver.solve import solve
 
         if args.top is not None:
             top, team = top_team(args)
-            torch.set_num_threads(args.threads)
+            torch_threads(args.threads)
             return _team_main(args, _params(args), team,
                               {'format': 'top', 'tmax': top.tmax, 'top_robots': top.robots})
         if is_fleet(args):
-            torch.set_num_threads(args.threads)
+            torch_threads(args.threads)
             return _team_main(args, _params(args))
         oplib = None
         if args.oplib is not None:
@@ -288,7 +292,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             name = problem.name
         params = _params(args)
         stop = stopping_rule(args)
-        torch.set_num_threads(args.threads)
+        if args.method not in TORCH_FREE_METHODS:
+            torch_threads(args.threads)
         if not args.cold:
             warm_up(params)
         result = solve(problem, params, stop, seed=args.seed)
@@ -307,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'goal': problem.goal,
         'method': result.method,
         'seed': args.seed,
-        'threads': torch.get_num_threads(),
+        'threads': args.threads,
         'path': path,
         'reward': result.reward,
         'failure': result.failure,

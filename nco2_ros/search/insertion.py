@@ -23,8 +23,8 @@ import time
 from typing import Sequence
 
 import numpy as np
-import torch
 
+from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
 from nco2_ros.search.safest import EdgeMoments
@@ -39,7 +39,7 @@ _BLIND_DROPS = 16  # drops tried at a time where the proxy sees no risk at all
 
 def greedy_insertion(
     problem: Problem,
-    generator: torch.Generator,
+    generator: Seed,
     evaluation_samples: int = EVALUATION_SAMPLES,
     deadline: Deadline | None = None,
     initial: Sequence[int] | None = None,
@@ -58,6 +58,7 @@ def greedy_insertion(
     exact check allows.
     """
     deadline = deadline or Deadline()
+    generator = numpy_generator(generator)
     # Insertions stop at _INSERTION_SHARE of the time left: the exact checks need the rest (on
     # a 2,000-edge path a check takes ~25 ms and the search for the prefix a handful).
     inserting = Deadline(time.perf_counter() + _INSERTION_SHARE * deadline.left()) \

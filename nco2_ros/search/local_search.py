@@ -27,8 +27,8 @@ import time
 from typing import Sequence
 
 import numpy as np
-import torch
 
+from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability, FailureEstimate
 from nco2_ros.search.insertion import cheapest_edges, proxy_screen
@@ -96,21 +96,20 @@ class LocalSearchResult:
 class PathChecker:
     """Screens paths with common cost samples and confirms them with the exact failure."""
 
-    def __init__(self, problem: Problem, params: LocalSearchParams, generator: torch.Generator,
-                 deadline: Deadline):
+    def __init__(self, problem: Problem, params: LocalSearchParams,
+                 generator: np.random.Generator, deadline: Deadline):
         self.problem = problem
         self.deadline = deadline  # every move loop ends when it passes, keeping its path
         self.params = params
         self.generator = generator
         if params.screen == 'samples':
-            distances = torch.from_numpy(np.array(problem.distances))
             # shape: (N, N, S); float32 halves the memory of the largest TSPLIB graphs
             self.costs = problem.cost_model.sample(
-                distances, params.num_samples, generator).to(torch.float32).numpy()
+                np.array(problem.distances), params.num_samples, generator).astype(np.float32)
             self.costs += problem.service.astype(np.float32)[None, :, None]  # paid on arrival
-            draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
+            draw = generator.integers(problem.budget.size, size=params.num_samples)
             # float32 like the costs; a budget beyond its range is as good as unlimited.
-            self.budget = np.minimum(problem.budget[draw.numpy()],
+            self.budget = np.minimum(problem.budget[draw],
                                      np.finfo(np.float32).max).astype(np.float32)  # shape: (S,)
         self.threshold = params.screen_factor * problem.p_f
         self.moments = EdgeMoments(problem, generator)
@@ -175,7 +174,7 @@ class SearchChain:
     def __post_init__(self) -> None:
         self.best = self.current
 
-    def step(self, checker: PathChecker, generator: torch.Generator,
+    def step(self, checker: PathChecker, generator: np.random.Generator,
              weights: np.ndarray | None) -> None:
         if self.descents > 0:
             # Walk on from the latest local optimum, not only the best: restarts from the best
@@ -198,7 +197,7 @@ def local_search(
     problem: Problem,
     params: LocalSearchParams | None = None,
     stop: StoppingCriterion | None = None,
-    generator: torch.Generator | None = None,
+    generator: Seed | None = None,
     initial: tuple[int, ...] | None = None,
     insertion_weights: np.ndarray | None = None,
     hedge_direct: bool = False,
@@ -229,7 +228,7 @@ def local_search(
     """
     params = params or LocalSearchParams()
     stop = stop or MaxIterations(1)
-    generator = generator if generator is not None else torch.Generator().manual_seed(0)
+    generator = numpy_generator(0 if generator is None else generator)
     deadline = deadline or Deadline()
     if params.screen == 'auto':
         params = dataclasses.replace(
@@ -508,7 +507,7 @@ def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray)
     return rewards[inner] / np.maximum(saving, 1e-12)
 
 
-def _perturb(path: list[int], checker: PathChecker, generator: torch.Generator,
+def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generator,
              weights: np.ndarray | None = None) -> list[int]:
     """
     Restart from the path with a random share of it dropped, or with a cluster added.
@@ -521,19 +520,19 @@ def _perturb(path: list[int], checker: PathChecker, generator: torch.Generator,
     behind, another part of the graph to fill from.  The last third adds a
     cluster instead (:func:`_clustered`).
     """
-    kind = int(torch.randint(3, (), generator=generator))
+    kind = int(generator.integers(3))
     if kind == 2:
         return _clustered(path, checker, generator)
     interior = len(path) - 2
     if interior > 0:
         # Between one and a share of the vertices (at least two, so short paths can change).
         most = max(2, math.ceil(_PERTURB_SHARE * interior))
-        drop = min(int(torch.randint(1, most + 1, (), generator=generator)), interior)
+        drop = min(int(generator.integers(1, most + 1)), interior)
         if kind == 1:
-            first = int(torch.randint(interior - drop + 1, (), generator=generator)) + 1
+            first = int(generator.integers(interior - drop + 1)) + 1
             removed = set(range(first, first + drop))
         else:
-            removed = set((torch.randperm(interior, generator=generator)[:drop] + 1).tolist())
+            removed = set((generator.permutation(interior)[:drop] + 1).tolist())
         path = [vertex for position, vertex in enumerate(path) if position not in removed]
     d = checker.problem.distances
     outside = checker.outside(path, rewarding_only=False)
@@ -547,13 +546,26 @@ def _perturb(path: list[int], checker: PathChecker, generator: torch.Generator,
     return path
 
 
-def _random_order(vertices: np.ndarray, generator: torch.Generator,
+def _random_order(vertices: np.ndarray, generator: np.random.Generator,
                   weights: np.ndarray | None) -> np.ndarray:
-    """Return a random order of ``vertices``, drawn in proportion to ``weights`` if any."""
+    """
+    Return a random order of ``vertices``, drawn in proportion to ``weights`` if any.
+
+    Drawn without replacement (Efraimidis and Spirakis: the order of the keys
+    ``log(U) / w``, the order successive weighted draws give); vertices of weight
+    0 come last, in a uniform order.
+    """
     if weights is None or vertices.size == 0 or weights[vertices].sum() <= 0.0:
-        return torch.randperm(vertices.size, generator=generator).numpy()
-    return torch.multinomial(torch.from_numpy(weights[vertices].astype(np.float64)),
-                             vertices.size, generator=generator).numpy()
+        return generator.permutation(vertices.size)
+    w = weights[vertices].astype(np.float64)
+    keys = np.full(vertices.size, -np.inf)
+    positive = w > 0.0
+    keys[positive] = np.log(generator.random(int(positive.sum()))) / w[positive]
+    order = np.argsort(-keys, kind='stable')
+    zero = np.flatnonzero(~positive)
+    if zero.size:
+        order[-zero.size:] = generator.permutation(zero)
+    return order
 
 
 def _cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
@@ -562,7 +574,8 @@ def _cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
     return int(added.argmin()) + 1
 
 
-def _clustered(path: list[int], checker: PathChecker, generator: torch.Generator) -> list[int]:
+def _clustered(path: list[int], checker: PathChecker,
+               generator: np.random.Generator) -> list[int]:
     """
     Insert a random vertex and its free nearest neighbours whatever the risk, then repair.
 

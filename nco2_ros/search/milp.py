@@ -28,8 +28,8 @@ from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse
-import torch
 
+from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.search.local_search import drop_ratios
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.stop import MaxRuntime, Progress, StoppingCriterion, time_limit
@@ -108,7 +108,7 @@ def solve_milp(
     problem: Problem,
     params: MilpParams,
     stop: StoppingCriterion,
-    generator: torch.Generator,
+    generator: Seed,
     warm_start: Sequence[int] | None = None,
 ) -> MilpOutcome:
     """
@@ -124,18 +124,19 @@ def solve_milp(
     model = _Model(problem)
     alpha = problem.p_f if params.alpha is None else params.alpha
     allowed = math.floor(alpha * params.num_samples + 1e-9)
-    distances = torch.from_numpy(np.array(problem.distances))
-    samples = problem.cost_model.sample(distances, params.num_samples, generator).numpy()
+    generator = numpy_generator(generator)
+    samples = problem.cost_model.sample(np.array(problem.distances), params.num_samples,
+                                        generator)
     samples += problem.service[None, :, None]  # a vertex's service is paid on arrival
-    draw = torch.randint(problem.budget.size, (params.num_samples,), generator=generator)
-    budgets = problem.budget[draw.numpy()]  # shape: (Q,), budget paired with sample q
+    draw = generator.integers(problem.budget.size, size=params.num_samples)
+    budgets = problem.budget[draw]  # shape: (Q,), budget paired with sample q
     arc_costs = samples[model.original[model.tails], model.original[model.heads]]  # (A, Q)
     big_m = _big_m(model, arc_costs, budgets)
 
     highs = highspy.Highs()
     highs.setOptionValue('output_flag', False)
     highs.setOptionValue('threads', params.threads or os.cpu_count() or 1)
-    highs.setOptionValue('random_seed', int(torch.randint(2**31 - 1, (), generator=generator)))
+    highs.setOptionValue('random_seed', int(generator.integers(2**31 - 1)))
     highs.passModel(_lp(problem, model, arc_costs, budgets, big_m, allowed, generator))
 
     warm = _saa_feasible(list(warm_start), problem, model, arc_costs, budgets, allowed) \
@@ -249,7 +250,7 @@ def _lp(problem, model, arc_costs, budgets, big_m, allowed, generator) -> highsp
     # Valid cuts that tighten the relaxation: among any allowed + 1 samples one is met, so
     # the path's cost under the cheapest of their costs per arc fits the largest budget.
     if allowed + 1 <= q:
-        order = torch.randperm(q, generator=generator).numpy()
+        order = generator.permutation(q)
         for group in order[:q - q % (allowed + 1)].reshape(-1, allowed + 1):
             add(arcs, arc_costs[:, group].min(1), -highspy.kHighsInf, budgets[group].max())
 

@@ -13,23 +13,24 @@ from dataclasses import dataclass, field
 import functools
 import math
 import time
-from typing import Sequence
+from typing import Sequence, TYPE_CHECKING
 
-import torch
-
-from nco2_ros.core.choices import METHODS, OBJECTIVES
-from nco2_ros.heatmap.heuristics import baseline_heatmap
+from nco2_ros.core.choices import METHODS, OBJECTIVES, TORCH_FREE_METHODS
+from nco2_ros.core.generators import numpy_generator, Seed, torch_generator
+from nco2_ros.core.problem import Problem
+from nco2_ros.core.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
+from nco2_ros.core.stop import (Deadline, FirstOf, MaxIterations, MaxRuntime, Progress,
+                                StoppingCriterion, time_limit)
 from nco2_ros.search.insertion import greedy_insertion
 from nco2_ros.search.local_search import local_search, LocalSearchParams, screens_with_samples
 from nco2_ros.search.milp import MilpOutcome, MilpParams, solve_milp
-from nco2_ros.heatmap.network import CANDIDATE_WEIGHTS, HeatmapModel, load_model
-from nco2_ros.core.problem import Problem
-from nco2_ros.core.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
 from nco2_ros.search.safest import least_risk_path
-from nco2_ros.heatmap.active_search import active_search, BestFeasible
-from nco2_ros.core.stop import (Deadline, FirstOf, MaxIterations, MaxRuntime, Progress,
-                                StoppingCriterion, time_limit)
-from nco2_ros.heatmap.walk import candidate_width, construct, ProblemBatch
+
+# torch and the heatmap are imported by the phases that walk: a solve with a method of
+# TORCH_FREE_METHODS (local search, the MILP) never loads them (2-3 s of a command's start).
+if TYPE_CHECKING:
+    from nco2_ros.heatmap.network import HeatmapModel
+    from nco2_ros.heatmap.walk import ProblemBatch
 
 MILP_DEFAULT_TIME_LIMIT = 60.0  # seconds, when no stopping rule is given
 LEAST_RISK_SECONDS = 0.5  # bound on the least-risk search when nothing meets p_f
@@ -145,7 +146,7 @@ def solve(
     problem: Problem,
     params: SolveParams | None = None,
     stop: StoppingCriterion | None = None,
-    seed: int | torch.Generator = 0,
+    seed: Seed = 0,
     initial: Sequence[int] | None = None,
 ) -> Result:
     """
@@ -186,7 +187,9 @@ def solve(
     params = params or SolveParams()
     if initial is not None:
         problem.check_path(initial)  # also where no insertion runs: a wrong path is an error
-    generator = seed if isinstance(seed, torch.Generator) else torch.Generator().manual_seed(seed)
+    # The walks draw with torch, the searches with numpy (an int seed fixes either).
+    generator = (numpy_generator(seed) if params.method in TORCH_FREE_METHODS
+                 else torch_generator(seed))
     started = time.perf_counter()
     deadline = Deadline.of(stop, started)
     fallback = (greedy_insertion(problem, generator, params.evaluation_samples, deadline, initial)
@@ -202,6 +205,8 @@ def solve(
 
 def _walks(problem, params, stop, generator, started, deadline, fallback) -> Result:
     """``baseline`` and ``nco2``: walks, their paths re-checked, the best kept."""
+    from nco2_ros.heatmap.active_search import BestFeasible
+
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     search = _baseline if params.method == 'baseline' else _nco2
     iterations, walks, t_model, t_as, t_path = search(problem, params, stop, generator,
@@ -338,6 +343,8 @@ def _heatmap_kind(problem: Problem, params: SolveParams) -> str:
 
 def _walk_edges(problem: Problem, params: SolveParams) -> int:
     """Return the edges that the walks' graph keeps (cost samples and heatmap logits each)."""
+    from nco2_ros.heatmap.walk import candidate_width
+
     n = problem.num_vertices
     candidates = _walk_candidates(problem, params)
     return n * n if candidates is None else n * candidate_width(n, candidates)
@@ -406,6 +413,9 @@ def _time_left(stop, started):
 
 
 def _baseline(problem, params, stop, generator, incumbent, deadline):
+    from nco2_ros.heatmap.heuristics import baseline_heatmap
+    from nco2_ros.heatmap.walk import construct
+
     stop = stop or MaxIterations(1)
     started = time.perf_counter()
     iterations = 0
@@ -424,6 +434,9 @@ def _baseline(problem, params, stop, generator, incumbent, deadline):
 
 
 def _nco2(problem, params, stop, generator, incumbent, deadline):
+    from nco2_ros.heatmap.active_search import active_search
+    from nco2_ros.heatmap.walk import construct
+
     samples = affordable_samples(_walk_edges(problem, params), params.num_samples, deadline,
                                  heatmap=_heatmap_kind(problem, params))
     if samples is None:
@@ -455,6 +468,8 @@ def _nco2(problem, params, stop, generator, incumbent, deadline):
 
 def _sampled_batch(problem, samples, generator, candidates) -> ProblemBatch:
     """Draw the cost samples of a walk, timing them for :class:`_Pace`."""
+    from nco2_ros.heatmap.walk import ProblemBatch
+
     tick = time.perf_counter()
     batch = ProblemBatch.from_problems([problem], samples, generator, candidates)
     edges = batch.costs.shape[1] * batch.costs.shape[2]
@@ -464,6 +479,10 @@ def _sampled_batch(problem, samples, generator, candidates) -> ProblemBatch:
 
 def _predicted_heatmap(problem, params, generator, samples=None):
     """Sample the costs and predict the network's heatmap: (batch, heatmap, seconds)."""
+    import torch
+
+    from nco2_ros.heatmap.network import CANDIDATE_WEIGHTS
+
     tick = time.perf_counter()
     candidates = _walk_candidates(problem, params)
     default = None if candidates is None else str(CANDIDATE_WEIGHTS)
@@ -478,6 +497,8 @@ def _predicted_heatmap(problem, params, generator, samples=None):
 
 @functools.lru_cache(maxsize=4)
 def _cached_model(path: str | None) -> HeatmapModel:
+    from nco2_ros.heatmap.network import load_model
+
     return load_model(path)
 
 
@@ -513,6 +534,12 @@ def _guided(problem, params, stop, generator, started, deadline, fallback) -> Re
     starts from the insertion's plan without the hedge, as ``local`` does,
     screening with the moment proxy when its samples do not fit either.
     """
+    import torch
+
+    from nco2_ros.heatmap.active_search import BestFeasible
+    from nco2_ros.heatmap.heuristics import baseline_heatmap
+    from nco2_ros.heatmap.walk import construct
+
     incumbent = BestFeasible(problem, generator, params.evaluation_samples)
     # The walks' samples, and local search's own when it screens with samples (small graphs).
     copies = 2 if screens_with_samples(problem, LocalSearchParams()) else 1

@@ -23,7 +23,7 @@ from typing import Iterable, Sequence, TYPE_CHECKING
 
 from nco2_ros.cli.args import OneLineParser
 
-if TYPE_CHECKING:  # ROS and the energy model (torch, via core.costs) after the arguments
+if TYPE_CHECKING:  # ROS, the bag reader and the energy model (scipy) after the arguments
     from nco2_ros.energy import EnergyModel, EnergyPrior
     from nco2_ros.energy.legs import Leg, Stay
     from nco2_ros.ros.tools.bags import BagMessage
@@ -155,7 +155,7 @@ def fit(prior: EnergyPrior, observed: Sequence[Leg | Stay],
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    # After the arguments: ROS, the bag reader and the energy model (which imports torch).
+    # After the arguments: ROS, the bag reader and the energy model (scipy, numba; no torch).
     from nco2_ros.energy import EnergyPrior
     from nco2_ros.energy.legs import Leg
     from nco2_ros.ros.tools.bags import read_bag
