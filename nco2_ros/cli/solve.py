@@ -209,12 +209,13 @@ def _team_main(args: argparse.Namespace, params: SolveParams, team: Team | None 
     import numpy as np
 
     from nco2_ros.core.stop import MaxRuntime
-    from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, TeamParams
+    from nco2_ros.solver.team import DEFAULT_SECONDS, solve_team, TeamParams, warm_up_team
 
     team = team_problem(args) if team is None else team
     limit = args.time_limit if args.time_limit is not None else DEFAULT_SECONDS * team.size
     if not args.cold:
         warm_up(params)
+        warm_up_team()
     result = solve_team(team, TeamParams(args.team_method, params), MaxRuntime(limit),
                         seed=args.seed)
     robots = [{'name': name, 'start': robot.start, 'goal': robot.goal,

@@ -129,3 +129,14 @@ def traded_costs(path: np.ndarray, vertices: np.ndarray, d: np.ndarray, service:
             traded[i - 1, u] = cost - saved + into + service[v]
             edges[i - 1, u] = edge
     return traded, edges
+
+
+def warm_up() -> None:
+    """Compile (a fresh install) or load (numba's cache) every kernel, on a 4-vertex route."""
+    d = np.abs(np.arange(5.0)[:, None] - np.arange(5.0)[None, :])
+    path, vertices, service = np.array([0, 2, 1, 4]), np.array([3]), np.zeros(5)
+    for table in (d, service):  # read-only, as a Problem's: numba compiles per flag
+        table.setflags(write=False)
+    shortened(path, d, True)
+    cheapest_insertions(path, vertices, d, service)
+    traded_costs(path, vertices, d, service, 4.0)

@@ -42,6 +42,7 @@ import torch
 from nco2_ros.core.choices import TEAM_METHODS
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability
+from nco2_ros.solver import route_kernels
 from nco2_ros.solver.solve import Result, solve, SolveParams
 from nco2_ros.solver.team_moves import improve_routes
 from nco2_ros.core.stop import Deadline, MaxRuntime, StoppingCriterion, time_limit
@@ -188,6 +189,16 @@ def solve_team(team: Team, params: TeamParams | None = None,
     if _total(improved) > _total(routes) - 1e-9:
         routes = improved
     return _result(team, routes, started, params.method, found.iterations, found.improvements)
+
+
+def warm_up_team() -> None:
+    """
+    Pay a process's one-time costs of the team search outside any timed solve.
+
+    The route kernels compile on a fresh install's first team solve (several
+    seconds) and load from numba's cache after.
+    """
+    route_kernels.warm_up()
 
 
 def _result(team, routes, started, method, moves=0, accepted=0) -> TeamResult:
