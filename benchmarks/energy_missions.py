@@ -100,7 +100,8 @@ def main() -> int:
     parser.add_argument('--cases', default=','.join(DEFAULT_CASES))
     parser.add_argument('--truths', default=','.join(TRUTHS))
     parser.add_argument('--variants', default=','.join(DEFAULT_VARIANTS))
-    parser.add_argument('--method', default='baseline', choices=('baseline', 'nco2', 'local'))
+    parser.add_argument('--method', default='baseline',
+                        choices=('baseline', 'nco2', 'local', 'guided'))
     parser.add_argument('--seed', type=int, default=SEED)
     parser.add_argument('--gauge', action='store_true',
                         help='the planner and the learner see a battery gauge (50 readings per '

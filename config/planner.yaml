@@ -18,7 +18,8 @@
     learn_energy_model: true       # learn energy per meter and kappa per leg, plan with the predictive
     energy_rate_cv: 0.07           # learning: prior coefficient of variation of the energy per meter
     energy_kappa_sd: 0.15          # learning: prior sd of kappa (0: known)
-    gauge_noise_wh: 0.0            # learning: Wh, sd of one energy reading's error
+    gauge_noise_wh: 0.0            # Wh, sd of one energy reading's error (learning; fuse_energy)
+    gauge_correlation: 0.0         # fuse_energy, gauge_noise_wh > 0: AR(1) correlation of errors
     site_energy_wh: 0.0            # Wh a visit spends besides travel (learning: the prior's mean)
     calibration_file: ''           # learning: JSON of the learned model (read at configure, written per leg)
     battery_samples: 20            # battery_status: budget samples (normal quantiles), [1, 1000]

@@ -75,6 +75,22 @@ class RobotRun:
         """Return the learned energy rate's ``(mean, sd)``, or None without learning."""
         return None if self.learner is None else (self.learner.rate_mean, self.learner.rate_sd)
 
+    def leg_moments(self, length: float) -> tuple[float, float]:
+        """Return the mean and variance of a leg of ``length``, as the robot plans now."""
+        moments = self.cost_model().moments(np.array([length]))
+        if moments is None:
+            raise ValueError(f'{type(self.cost_model()).__name__} has no moments to predict '
+                             'a gauge with')
+        return float(moments[1][0]), float(moments[2][0])
+
+    def visit_moments(self) -> tuple[float, float]:
+        """Return the mean and variance of the visit where the robot is (none at the start)."""
+        if self.legs_driven == 0:
+            return 0.0, 0.0
+        if self.learner is None:
+            return self.settings.learning.site_energy, 0.0
+        return self.learner.site_energy_mean, self.learner.site_energy_sd ** 2
+
     def cost_model(self) -> CostModel:
         """Return the cost model the robot plans with now (its learned one, if it learns)."""
         return self.problem.cost_model if self.learner is None else self.learner.cost_model()
@@ -120,7 +136,8 @@ class RobotRun:
         length = float(problem.distances[self.here, following])
         self.estimate.legs.append(length)
         if gauge is not None:
-            for left in gauge.drive(length, leg_cost, self.spent):
+            for left in gauge.drive(length, leg_cost, self.spent, self.leg_moments(length),
+                                    self.visit_moments()):
                 budget = gauge.budget()
                 if self.on_the_way and following != problem.goal and budget is not None:
                     self._decide(budget, self.cost_model(), (following, left))

@@ -164,9 +164,11 @@ class GaugeSettings:
     A reading every ``every`` distance units (0: the exact residual or the
     estimator's), quantized to ``quantum`` of the mission's starting energy, with a
     relative error of sd ``noise`` that is AR(1)-correlated (``correlation``) from
-    reading to reading.  The planner sees the newest reading spread by
-    ``energy_uncertainty`` (the node's), and the learner one leg per arrival
-    (nco2_ros.energy.legs, as the node).
+    reading to reading.  The planner sees the readings through that noise model
+    (nco2_ros.energy.fusion.GaugeFilter, the node's with ``fuse_energy`` and
+    ``gauge_noise_wh``); a gauge without one (``noise`` and ``quantum`` 0), the newest
+    reading spread by ``energy_uncertainty`` (the node's).  The learner sees one leg
+    per arrival (nco2_ros.energy.legs, as the node).
     """
 
     every: float = 0.0

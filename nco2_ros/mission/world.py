@@ -14,7 +14,7 @@ import torch
 
 from nco2_ros.core.costs import CostModel
 from nco2_ros.core.problem import Problem
-from nco2_ros.energy.fusion import energy_spread, EnergyFilter
+from nco2_ros.energy.fusion import energy_spread, EnergyFilter, GaugeFilter
 from nco2_ros.energy.legs import Leg, LegLog, Stay
 from nco2_ros.mission.settings import MissionSettings
 
@@ -44,7 +44,10 @@ class Gauge:
     A battery gauge read while the robot drives: quantized, noisy, correlated.
 
     Its readings go through the node's leg log, so the learner sees what the node's
-    learner would: one leg per arrival.
+    learner would: one leg per arrival.  With a noise model (``noise`` or
+    ``quantum``), the planner sees the readings through it: the belief of
+    :class:`~nco2_ros.energy.fusion.GaugeFilter`, which weighs each reading with the
+    legs driven in between, not the newest reading spread by ``energy_uncertainty``.
     """
 
     def __init__(self, problem: Problem, world: World, settings: MissionSettings):
@@ -54,9 +57,14 @@ class Gauge:
         self.error = self.rng.standard_normal()
         self.legs = LegLog(4.0 * math.sqrt(2.0) * settings.gauge.reading_sd(problem))
         self.stay: Stay | None = None  # the stay the latest leg's first reading closed
+        gauge = settings.gauge
+        self.filter = (GaugeFilter(gauge.correlation, gauge.quantum * self.capacity, gauge.noise)
+                       if gauge.noise > 0.0 or gauge.quantum > 0.0 else None)
+        self.leg_length = 0.0  # of the leg being driven (or just ended)
         self.legs.read(self.read(self.energy))
 
-    def read(self, remaining: float) -> float:
+    def read(self, remaining: float, driven: float = 0.0) -> float:
+        """Return a reading of ``remaining`` energy, ``driven`` into the current leg."""
         gauge = self.settings.gauge
         rho = gauge.correlation
         self.error = rho * self.error + math.sqrt(1.0 - rho * rho) * self.rng.standard_normal()
@@ -65,20 +73,33 @@ class Gauge:
             quantum = gauge.quantum * self.capacity
             value = quantum * round(value / quantum)
         self.latest = max(value, 0.0)
+        if self.filter is not None:
+            self.filter.read(self.latest, driven)
         return self.latest
 
-    def drive(self, length: float, cost: float, spent: float) -> Iterator[float]:
+    def drive(self, length: float, cost: float, spent: float,
+              expected: tuple[float, float] = (0.0, 0.0),
+              visit: tuple[float, float] = (0.0, 0.0)) -> Iterator[float]:
         """
         Read the gauge along a leg, its cost spent evenly (no leg closes on the way).
 
         Yields the distance left to the stop after each reading short of it.  The
-        first reading ends the stay at the stop before (``self.stay``).
+        first reading ends the stay at the stop before (``self.stay``).  The filter
+        predicts the leg's cost by ``expected`` and the stay before it by ``visit``
+        (means and variances, as the planner's model says).
         """
         self.stay = None
+        self.leg_length = length
+        if self.filter is not None:
+            # The filter's leg is one rate per distance: the leg's cost over its length.
+            mean, variance = expected
+            scale = 1.0 / length if length > 0.0 else 0.0
+            self.filter.leg(mean * scale, variance * scale * scale, *visit)
         steps = max(1, math.ceil(length / self.settings.gauge.every))
         for step in range(1, steps + 1):
             self.legs.drove(length / steps)
-            closed = self.legs.read(self.read(self.energy - spent - cost * step / steps))
+            closed = self.legs.read(self.read(self.energy - spent - cost * step / steps,
+                                              length * step / steps))
             if isinstance(closed, Stay):
                 self.stay = closed
             if step < steps:
@@ -87,13 +108,16 @@ class Gauge:
     def arrive(self, spent: float, site: bool) -> Leg | None:
         """Read the gauge at a stop; return the leg that reading closes, as in the node."""
         self.legs.arrive(site)
-        return self.legs.read(self.read(self.energy - spent))
+        return self.legs.read(self.read(self.energy - spent, self.leg_length))
 
     def budget(self) -> np.ndarray | None:
-        """Return the budget samples the node would make of the newest reading."""
+        """Return the budget samples to plan on: the belief, or the newest reading spread."""
         settings = self.settings
         if self.latest <= 0.0:
             return None
+        if self.filter is not None:
+            samples = self.filter.belief().samples(settings.estimator.samples)
+            return samples if samples.size else None
         return energy_spread(self.latest, settings.gauge.energy_uncertainty,
                              settings.estimator.samples)
 

@@ -5,8 +5,11 @@ The planner's energy input: readings to the samples it plans on, and the model i
 energy model learned from the legs between readings (``learn_energy_model``,
 loaded from and saved to ``calibration_file``), the distance driven since the
 last reading, and the filter that fuses a reading with what that distance cost
-(``fuse_energy``).  It is ROS-free (the node passes its logger and its
-throttled warning) and not locked: the node serializes the calls.
+(``fuse_energy``; with ``gauge_noise_wh`` > 0 the readings are seen through the
+gauge's noise model, :class:`~nco2_ros.energy.fusion.GaugeFilter`, the filter the
+mission simulator plans a noisy gauge's readings through).  It is ROS-free (the
+node passes its logger and its throttled warning) and not locked: the node
+serializes the calls.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Callable, TYPE_CHECKING
 import numpy as np
 
 from nco2_ros.energy import EnergyModel
-from nco2_ros.energy.fusion import EnergyFilter
+from nco2_ros.energy.fusion import EnergyFilter, GaugeFilter
 from nco2_ros.energy.legs import learn, LegLog, Stay
 
 if TYPE_CHECKING:  # the parameters' descriptors are ROS messages
@@ -32,6 +35,9 @@ class EnergyInput:
         """Start with no model; ``logger`` has ``info`` and ``warning``, ``warn`` is throttled."""
         self._logger, self._warn = logger, warn
         self.filter: EnergyFilter | None = None  # with fuse_energy
+        self.gauge: GaugeFilter | None = None  # with fuse_energy and gauge_noise_wh > 0
+        self.leg_driven = 0.0  # meters driven since the reading that started the leg
+        self.arrived = False  # the robot reached a stop since the last reading
         self.model: EnergyModel | None = None  # with learn_energy_model
         self.legs = LegLog()  # readings and distances, cut into legs for the model
         self.driven = 0.0  # meters the robot moved since the last energy reading
@@ -78,17 +84,21 @@ class EnergyInput:
     def drove(self, meters: float) -> None:
         """Add the distance between two poses to the leg and to what the next reading fuses."""
         self.driven += meters
+        if math.isfinite(meters) and meters > 0.0:
+            self.leg_driven += meters
         self.legs.drove(meters)
 
     def arrive(self, site: bool) -> None:
         """Mark that the robot reached a stop: a site (a stay follows) or the depot."""
+        self.arrived = True
         self.legs.arrive(site=site)
 
     def reading(self, energy: np.ndarray, settings: Settings) -> tuple[np.ndarray, bool]:
         """Return the samples to plan on after a reading, and whether the model learned."""
         # The reading itself: a fused one leans on the model it would teach.
         learned = self._learn_leg(float(energy.mean()))
-        return self._fused(energy, settings), learned
+        arrived, self.arrived = self.arrived, False
+        return self._fused(energy, settings, arrived), learned
 
     def _learn_leg(self, energy: float) -> bool:
         """Feed a reading to the leg log; learn from the leg it closes."""
@@ -108,19 +118,47 @@ class EnergyInput:
                        'check the configuration')
         return True
 
-    def _fused(self, energy: np.ndarray, settings: Settings) -> np.ndarray:
+    def _fused(self, energy: np.ndarray, settings: Settings, arrived: bool) -> np.ndarray:
         """Return the energy samples to plan on: the reading, or fused (``fuse_energy``)."""
         driven, self.driven = self.driven, 0.0
         if not settings.fuse_energy:
-            self.filter = None
+            self.filter = self.gauge = None
             return energy
         # What the robot is learned to spend predicts the legs (the configuration otherwise).
         learned = self.model
         model = (settings.cost_model if learned is None
                  else learned.cost_model(settings.energy_per_meter))
+        if settings.gauge_noise_wh > 0.0:
+            self.filter = None
+            return self._through_gauge(energy, settings, model, arrived)
+        self.gauge = None
         if self.filter is None:
             self.filter = EnergyFilter(model)
         self.filter.cost_model = model
         # The filter works in the cost model's unit, meters of travel.
         per_meter = settings.energy_per_meter
         return self.filter.update(energy / per_meter, [driven]) * per_meter
+
+    def _through_gauge(self, energy: np.ndarray, settings: Settings, model,
+                       arrived: bool) -> np.ndarray:
+        """Return the gauge filter's belief after a reading (``arrived``: the first at a stop)."""
+        gauge = self.gauge
+        if gauge is None or (gauge.absolute, gauge.correlation) != (
+                settings.gauge_noise_wh, settings.gauge_correlation):
+            gauge = self.gauge = GaugeFilter(settings.gauge_correlation,
+                                             absolute=settings.gauge_noise_wh)
+        moments = model.moments(np.ones(1))  # a leg's rate: its cost per meter, in meters
+        if moments is None:
+            raise ValueError(f'{type(model).__name__} has no moments to predict a gauge with')
+        per_meter = settings.energy_per_meter
+        rate = (float(moments[1][0]) * per_meter, float(moments[2][0]) * per_meter ** 2)
+        if gauge.mean is None:
+            gauge.rate = rate
+        belief = gauge.read(float(energy.mean()), self.leg_driven)
+        if arrived:
+            # The first reading at a stop ends the leg; the next one starts at it.  A
+            # visit's energy is left to the readings at the stop to show.
+            gauge.leg(*rate, ended=self.leg_driven)
+            self.leg_driven = 0.0
+        planned = belief.samples(max(energy.size, settings.battery_samples))
+        return planned if planned.size else energy

@@ -93,8 +93,13 @@ PARAMETERS: dict[str, Spec] = {
                            0.001, 2.0),
     'energy_kappa_sd': Spec(DEFAULT_KAPPA_SD, 'learn_energy_model: sd of the prior of kappa '
                             'around kappa; 0: kappa is known', 0.0, 1.0),
-    'gauge_noise_wh': Spec(0.0, 'learn_energy_model: sd of one energy reading\'s error',
+    'gauge_noise_wh': Spec(0.0, 'sd of one energy reading\'s error: learn_energy_model allows '
+                           'for it, and with fuse_energy the readings are seen through it (a '
+                           'Kalman filter of the energy, the leg\'s rate and the error)',
                            0.0, 1.0e6, unit='Wh'),
+    'gauge_correlation': Spec(0.0, 'fuse_energy with gauge_noise_wh > 0: correlation of one '
+                              'reading\'s error with the one before (AR(1); 0: independent)',
+                              0.0, 0.99),
     'site_energy_wh': Spec(0.0, 'energy a visit to a site spends besides travel (sampling, '
                            'waiting); with learn_energy_model the prior\'s mean, worth one '
                            'stay, learned from the energy spent standing at sites', 0.0, 1.0e6,
@@ -230,6 +235,7 @@ class Settings:
     energy_rate_cv: float
     energy_kappa_sd: float
     gauge_noise_wh: float
+    gauge_correlation: float
     site_energy_wh: float
     calibration_file: str
     battery_samples: int
