@@ -207,10 +207,13 @@ def test_nco2_falls_back_to_baseline_when_the_weights_are_not_finite(tmp_path):
 
 
 def test_guided_plans_first_like_nco2_then_refines_by_local_search(tmp_path):
-    guided = Settings.from_mapping({'method': 'guided'})
+    # A first plan gets half the time limit: time enough that a cold start (the model's first
+    # load) or a loaded machine does not cut either walk short.
+    guided = Settings.from_mapping({'method': 'guided', 'planning_time_limit': 20.0})
     problem = request(guided).problem()
     first = plan_first(problem, guided)
-    nco2_first = plan_first(problem, Settings.from_mapping({'method': 'nco2'}))
+    nco2_first = plan_first(problem, Settings.from_mapping({'method': 'nco2',
+                                                            'planning_time_limit': 20.0}))
     assert (first.method, first.result.path) == ('nco2', nco2_first.result.path)
     refined = plan_refined(problem, guided, 0.2, threading.Event())
     assert refined.method == 'guided' and refined.fallback == ''
