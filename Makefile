@@ -30,11 +30,8 @@ solve-demo: $(STAMP)
 		--start 0 --goal 51 --rewards-seed 0 --method nco2 --as-iters 50 --seed 0 \
 		--plot $(OUT)/berlin52_nco2.png
 
-# The planner-process tests run in a pytest session of their own: after the rest of the suite
-# in one session, 3 of them saw the spawned planner abort in its executor's wait (alone: pass).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --ignore=test/test_node_process.py
-	$(BIN)/python -m pytest -q test/test_node_process.py
+	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/walk_speed.py

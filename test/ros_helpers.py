@@ -41,6 +41,9 @@ from nco2_ros.ros.qos import LATCHED, STATUS_QOS
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / 'test' / 'data'
 PLANNER = Path(sys.executable).with_name('planner')
+# LOCALHOST discovery announces to participant ids 0-31 of the domain on this host only
+# (rmw_fastrtps's maxInitialPeersRange): a closed Graph must leave no DDS participant
+# (one per context) behind, or a later planner process is never discovered.
 DOMAIN_ID = 10 + os.getpid() % 90
 WAIT = 60.0  # seconds for any single expected answer; generous for a loaded machine
 # Importing torch, scipy and numba and a warm-up plan: 7 s here, more where the cores are shared.
@@ -147,7 +150,9 @@ def started(process: subprocess.Popen, ready: Callable[[], bool], log: Path) -> 
         process.send_signal(signal.SIGABRT)
         process.wait(timeout=WAIT)
     status = process.returncode
-    return f'not ready after {START_WAIT:.0f} s, exit status {status}:\n{log.read_text()}'
+    # A status of -6 (and 'Fatal Python error: Aborted' in the log) is this SIGABRT.
+    return (f'not ready after {START_WAIT:.0f} s, exit status {status} (aborted here '
+            f'for its stacks):\n{log.read_text()}')
 
 
 def stop_process(process: subprocess.Popen) -> int:

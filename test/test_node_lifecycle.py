@@ -10,7 +10,7 @@ import time
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
-from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.msg import State, Transition, TransitionEvent
 from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
 import pytest
@@ -24,7 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from nco2_ros.core.costs import ShiftedExponentialCost
 from nco2_ros.ros.tools.bags import wait_until
-from nco2_ros.ros.qos import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SITES_QOS
+from nco2_ros.ros.qos import BUDGET_QOS, DEPOT_QOS, POSE_QOS, SERVICE_QOS, SITES_QOS
 
 # The interface is checked against the configured cost model (learning: its own tests).
 FIRST_ONLY = {'active_search_iterations': 0, 'method': 'baseline', 'learn_energy_model': False}
@@ -164,6 +164,70 @@ def test_lifecycle_transitions_through_the_services(graph):
     assert not response.success and 'no budget' in response.message  # cleanup forgot it
     transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
     assert state() == State.PRIMARY_STATE_FINALIZED
+
+
+def test_a_burst_of_lifecycle_requests_is_answered_in_full(graph):
+    # rcl_lifecycle queues 10 requests per lifecycle service: 10 of these 50 were answered.
+    ns = '/burst'
+    graph.planner({**FIRST_ONLY, 'autostart': False}, namespace=ns)
+    tester = graph.tester
+    events = []
+    event_topic = f'{ns}/nco2_planner/transition_event'
+    tester.create_subscription(TransitionEvent, event_topic, events.append,
+                               QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    assert wait_until(lambda: tester.count_publishers(event_topic) > 0, WAIT)
+    time.sleep(0.3)  # matched here does not yet mean matched at the planner's end
+    assert tester.count_publishers(event_topic) == 1  # rcl_lifecycle's, not a second one
+    services = dict(tester.get_service_names_and_types_by_node('nco2_planner', ns))
+    for name, srv_type in (('change_state', 'ChangeState'), ('get_state', 'GetState'),
+                           ('get_available_states', 'GetAvailableStates'),
+                           ('get_available_transitions', 'GetAvailableTransitions'),
+                           ('get_transition_graph', 'GetAvailableTransitions')):
+        assert services[f'{ns}/nco2_planner/{name}'] == [f'lifecycle_msgs/srv/{srv_type}']
+    # A client as deep as the service, so that only the planner's queue is measured.
+    change_state = tester.create_client(ChangeState, f'{ns}/nco2_planner/change_state',
+                                        qos_profile=SERVICE_QOS)
+    for transition_id in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+        request = ChangeState.Request(transition=Transition(id=transition_id))
+        assert graph.call(change_state, request).success
+
+    # Sent without waiting; an invalid id (99) in each group is refused, not fatal.
+    group = [Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE, 99,
+             Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE]
+    futures = [change_state.call_async(ChangeState.Request(transition=Transition(id=i)))
+               for i in group * 10]
+    wait_until(lambda: all(future.done() for future in futures), WAIT)
+    answered = [future.result().success for future in futures if future.done()]
+    assert len(answered) == 50, f'{len(answered)} of 50 requests answered'
+    assert answered == [True, True, False, True, True] * 10
+    get_state = tester.create_client(GetState, f'{ns}/nco2_planner/get_state')
+    assert graph.call(get_state, GetState.Request()).current_state.id == (
+        State.PRIMARY_STATE_ACTIVE)
+    # Each transition is still announced, in two steps (via the transition state).
+    steps = [('active', 'deactivating'), ('deactivating', 'inactive'),
+             ('inactive', 'activating'), ('activating', 'active')]
+    expected = [('unconfigured', 'configuring'), ('configuring', 'inactive')] + steps[2:] + (
+        steps * 20)
+    assert wait_until(lambda: len(events) >= len(expected), WAIT), len(events)
+    assert [(e.start_state.label, e.goal_state.label) for e in events] == expected
+
+
+def test_a_destroyed_planner_leaves_the_graph(graph):
+    # rclpy's state machine held the rcl node, and after configure's gc.freeze() nothing
+    # collected it: each test's planner and its DDS participant stayed for the session, and
+    # past 32 participants LOCALHOST discovery no longer reached a new planner process.
+    ns = '/destroyed'
+    planner = graph.planner(FIRST_ONLY, namespace=ns)
+    tester = graph.tester
+
+    def present():
+        return ('nco2_planner', ns) in tester.get_node_names_and_namespaces()
+
+    assert wait_until(present, WAIT)
+    graph.executor.remove_node(planner)
+    graph.planners.remove(planner)
+    planner.destroy_node()
+    assert wait_until(lambda: not present(), WAIT)
 
 
 def test_battery_status_is_turned_into_budget_samples(graph):

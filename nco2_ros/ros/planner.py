@@ -16,8 +16,9 @@ The node is a facade over one-job helpers: the QoS profiles (``ros.qos``), the
 latest data and the job a plan is made on (``ros.job``), the energy readings and
 the learned energy model (``ros.energy_input``), the stamp checks
 (``ros.stamps``), the planning thread's graph, ledger and plans (``ros.replan``),
-the status values (``ros.status``), the publishers (``ros.publishers``) and the
-lifecycle services' guards (``ros.lifecycle_guard``).  What stays here (about
+the status values (``ros.status``), the publishers (``ros.publishers``), the
+lifecycle services (``ros.lifecycle_interface``) and their guards
+(``ros.lifecycle_guard``).  What stays here (about
 600 lines, not 500) is what shares the node's lock, trigger queue, flags and
 fleet: the lifecycle transitions, the parameter and input callbacks, and the
 planning thread's control flow; moved out, each would take the node back.
@@ -55,6 +56,7 @@ from nco2_ros.ros.inputs import (battery_energy, energy_samples, InputError, key
                                  occupancy_map, pose_point, stale)
 from nco2_ros.ros.job import Job, LatestData, StartupError
 from nco2_ros.ros.lifecycle_guard import guard_lifecycle_services, guard_responses
+from nco2_ros.ros.lifecycle_interface import create_lifecycle_services
 from nco2_ros.ros.outputs import ERROR, ErrorCode, OK, WARN
 from nco2_ros.ros.params import descriptor, PARAMETERS, Settings, validate
 from nco2_ros.ros.planning import Plan, warm_up
@@ -84,7 +86,9 @@ class PlannerNode(LifecycleNode):
         """
         if fleet is not None:
             kwargs.setdefault('namespace', fleet.robot_namespace(robot_name))
-        super().__init__(NODE_NAME, **kwargs)
+        # The lifecycle services come from ros.lifecycle_interface, with deep request queues:
+        # rcl_lifecycle's (depth 10) dropped most of a burst (transition_event stays rcl's).
+        super().__init__(NODE_NAME, enable_communication_interface=False, **kwargs)
         self._fleet, self._robot_name = fleet, robot_name
         self._fleet_timer = None
         self._dropped = False  # fleet: this robot's plan was released (its pose went stale)
@@ -111,6 +115,7 @@ class PlannerNode(LifecycleNode):
         self._settings = self._read_settings()
         self.add_post_set_parameters_callback(self._parameters_changed)
         self._configure_error: str | None = None
+        create_lifecycle_services(self, SERVICE_QOS)
         guard_lifecycle_services(self, self._warn)
         if self._settings.autostart:
             if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
@@ -241,6 +246,10 @@ class PlannerNode(LifecycleNode):
         self._stop_worker()
         self._save_energy_model()
         super().destroy_node()
+        # rclpy leaves the state machine, which holds the rcl node, to the collector: after
+        # gc.freeze() (configure) never, so the node stayed in the graph and kept its DDS
+        # participant, which LOCALHOST discovery (peers 0-31 per domain) can run out of.
+        self._state_machine.destroy_when_not_in_use()
 
     def _save_energy_model(self) -> None:
         self._energy_input.save(self._settings.calibration_file)
