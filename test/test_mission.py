@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -395,3 +396,21 @@ def test_a_calibration_from_one_mission_starts_the_next_missions_learner(
         assert '--calibration-file: ' in err and message in err and err.count('\n') == 1
     assert main([*common, '--no-learn-energy', '--save-calibration', str(robot)]) == 2
     assert 'learns nothing' in capsys.readouterr().err
+
+
+def test_the_ledger_accounts_for_the_risk_it_does_not_spend():
+    # Under the planner's own model the mission's failure, what the cap cut and what was left
+    # at the goal (negative: a way home that overdrew it) add up to the first allowance.
+    problem = small_problem(seed=2, n=14, budget=2.0)
+    capped = dataclasses.replace(LOCAL, risk=RiskSettings(max_plan_risk=0.0, risk_margin=0.1))
+    summary = simulate(problem, 'risk-budget', 200, seed=3, settings=capped)
+    reached = [o for o in summary.outcomes if not o.failed]
+    assert all(o.risk_cut >= 0.0 for o in summary.outcomes)
+    assert all(o.risk_left is not None for o in reached)
+    assert all(o.risk_left is None for o in summary.outcomes if o.failed)
+    assert summary.risk_cut_mean > 0.01  # the cap binds after costly legs
+    spent = summary.failure_rate + summary.risk_cut_mean + (
+        summary.risk_left_mean * len(reached) / summary.missions)
+    assert spent == pytest.approx(0.9 * problem.p_f, abs=0.04)  # 200 missions' error
+    once = simulate(problem, 'plan-once', 5, seed=3, settings=LOCAL)
+    assert once.risk_cut_mean == 0.0 and math.isnan(once.risk_left_mean)

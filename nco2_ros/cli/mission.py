@@ -17,7 +17,7 @@ from nco2_ros.core.stop import MaxIterations
 PROG = 'nco2-mission'
 COLUMNS = ('policy', 'missions', 'failures', 'failure_rate', 'failure_wilson_lo',
            'failure_wilson_hi', 'reward_mean', 'reward_zero_on_fail_mean', 'decisions_mean',
-           'decision_time_mean', 'decision_time_p95')
+           'decision_time_mean', 'decision_time_p95', 'risk_cut_mean', 'risk_left_mean')
 
 
 def _parser() -> OneLineParser:

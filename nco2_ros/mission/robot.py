@@ -31,6 +31,10 @@ class MissionOutcome:
     first_failure: float  # the first plan's failure probability
     decision_time: float = field(compare=False)  # seconds, summed (a clock, not an outcome)
     decision_times: tuple[float, ...] = field(compare=False, default=())  # each planned one's
+    # Where the mission's risk allowance went (risk-budget, look-ahead): what the cap cut,
+    # summed over its decisions, and the slack left at the goal (None: failed or no ledger).
+    risk_cut: float = 0.0
+    risk_left: float | None = None
 
 
 class RobotRun:
@@ -54,6 +58,8 @@ class RobotRun:
         self.decision_times: list[float] = []
         self.plan: list[int] = []  # the rest of the followed plan, from ``here`` to the goal
         self.ledger = RiskLedger() if self.kind in LEDGER_POLICIES else None
+        self.risk_cut = 0.0
+        self._counted = None  # the ledger's account risk_cut last counted
         self.first_failure = math.nan
         self.legs_driven = 0
         self.failed = self.done = False
@@ -170,9 +176,13 @@ class RobotRun:
             self.done = True
 
     def outcome(self) -> MissionOutcome:
+        left = None
+        if self.ledger is not None and self.done and not self.failed:
+            left = self.ledger.slack
         return MissionOutcome(self.failed, self.reward, self.spent, self.world.budget,
                               self.decisions, tuple(self.visited), self.first_failure,
-                              self.decision_time, tuple(self.decision_times))
+                              self.decision_time, tuple(self.decision_times), self.risk_cut,
+                              left)
 
     def _decide(self, budget, cost_model, approach=None) -> None:
         tick = time.perf_counter()
@@ -184,6 +194,10 @@ class RobotRun:
             rate=self.learned_rate())
         seconds = time.perf_counter() - tick
         self.decision_times.append(seconds)
+        account = None if self.ledger is None else self.ledger.account
+        if account is not None and account is not self._counted and account.continued:
+            self.risk_cut += max(account.uncapped - account.cap, 0.0)
+        self._counted = account
         self._count_decision(failure, seconds)
 
     def _count_decision(self, failure: float, seconds: float) -> None:

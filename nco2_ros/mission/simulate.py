@@ -56,6 +56,7 @@ Shapes: N vertices, M missions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -90,6 +91,10 @@ class PolicySummary:
     decisions_mean: float
     decision_time_mean: float  # seconds per decision
     decision_time_p95: float  # seconds, over the decisions planned here (a fleet's: elsewhere)
+    # The ledger's risk (risk-budget, look-ahead; 0 / nan otherwise): what the cap cut per
+    # mission, and the slack left at the goal per mission that got there.
+    risk_cut_mean: float
+    risk_left_mean: float
     outcomes: tuple[MissionOutcome, ...]
 
     def as_dict(self) -> dict[str, object]:
@@ -144,7 +149,15 @@ def summarize(policy: str, outcomes: Sequence[MissionOutcome]) -> PolicySummary:
         decisions_mean=decisions / count,
         decision_time_mean=sum(o.decision_time for o in outcomes) / max(decisions, 1),
         decision_time_p95=float(np.percentile(times, 95)) if times else 0.0,
+        risk_cut_mean=float(np.mean([o.risk_cut for o in outcomes])),
+        risk_left_mean=_mean_known([o.risk_left for o in outcomes]),
         outcomes=tuple(outcomes))
+
+
+def _mean_known(values: Sequence[float | None]) -> float:
+    """Return the mean of the values that are not None (nan if none are)."""
+    known = [value for value in values if value is not None]
+    return float(np.mean(known)) if known else math.nan
 
 
 def run_mission(problem: Problem, policy: str, world: World,
