@@ -55,7 +55,21 @@ SCREENS = ('auto', 'samples', 'proxy')
 _DENSE_INSERTION_SITES = 500
 _NEIGHBOURS = 24
 OR_OPT_NEIGHBOURS = 10  # Or-opt moves a segment only beside its ends' this many nearest
-_CLUSTER = 4  # vertices a clustering restart inserts: a random one and its free nearest
+# Vertices a clustering restart inserts: a random one and its free nearest, _CLUSTER of them;
+# once a chain's best has not improved for _CLUSTER_PATIENCE descents, between _CLUSTER and
+# _CLUSTER_MAX (uniform), replacing a run of as many consecutive path vertices, or with
+# probability _CLUSTER_REBUILD all of them (a path rebuilt from the cluster); such a bold
+# restart is undone unless its descent beats the chain's best.  Bold restarts from the start
+# cost kroB100-gen2 at 30 descents (test_search_moves) 0.96-0.98 of EA4OP's score in median
+# (0.996 without).  OPLib's weak instances (pr264-gen3, pr226-gen2, gr96-gen3, ...: the
+# route must move from one cluster to another), 5 s, seeds 0-4: 0.959-0.963 of EA4OP's score
+# in geometric mean with clusters of 4 only, 0.979-0.986 with sizes to 30 and the cut;
+# pr264-gen3 over 11 seeds 0.942 on average without rebuilds, 0.976 with 0.2 of them
+# (benchmarks/results/oplib/cluster_restarts.md).
+_CLUSTER = 4
+_CLUSTER_MAX = 30
+_CLUSTER_REBUILD = 0.2
+_CLUSTER_PATIENCE = 20
 # Each chunk of insertion candidates the proxy screens is this many times the one before: near
 # a full path most fail, and every chunk pays a fixed overhead (three moment look-ups, a gamma
 # tail), so growing chunks reach the first that fit in a few calls.
@@ -170,6 +184,7 @@ class SearchChain:
     current: list[int]
     best: list[int] = field(init=False)
     descents: int = 0
+    stale: int = 0  # descents since the best path last improved
 
     def __post_init__(self) -> None:
         self.best = self.current
@@ -179,17 +194,22 @@ class SearchChain:
         if self.descents > 0:
             # Walk on from the latest local optimum, not only the best: restarts from the best
             # tend to fall back into it (optima far below it are left, see _WORSE_SHARE).
-            self.current = _perturb(self.current, checker, generator, weights)
+            previous = self.current
+            self.current, bold = _perturb(self.current, checker, generator, weights, self.stale)
         if checker.feasible(self.current):
             self.current = _descend(self.current, checker)
             reward = checker.problem.path_reward
+            self.stale += 1
             if reward(self.current) > reward(self.best) + 1e-12:
-                self.best = self.current
+                self.best, self.stale = self.current, 0
+            elif self.descents > 0 and bold:
+                self.current = previous  # a bold restart that found nothing better is undone
             elif reward(self.current) < (1.0 - _WORSE_SHARE) * reward(self.best):
                 self.current = self.best
         else:
             # Dropping vertices can make a path riskier: restart from the best instead.
             self.current = self.best
+            self.stale += 1
         self.descents += 1
 
 
@@ -508,7 +528,7 @@ def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray)
 
 
 def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generator,
-             weights: np.ndarray | None = None) -> list[int]:
+             weights: np.ndarray | None = None, stale: int = 0) -> tuple[list[int], bool]:
     """
     Restart from the path with a random share of it dropped, or with a cluster added.
 
@@ -522,7 +542,7 @@ def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generat
     """
     kind = int(generator.integers(3))
     if kind == 2:
-        return _clustered(path, checker, generator)
+        return _clustered(path, checker, generator, stale), stale >= _CLUSTER_PATIENCE
     interior = len(path) - 2
     if interior > 0:
         # Between one and a share of the vertices (at least two, so short paths can change).
@@ -543,7 +563,7 @@ def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generat
         candidate = path[:k] + [int(vertex)] + path[k:]
         if checker.feasible(candidate):
             path = candidate
-    return path
+    return path, False
 
 
 def _random_order(vertices: np.ndarray, generator: np.random.Generator,
@@ -574,14 +594,19 @@ def _cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
     return int(added.argmin()) + 1
 
 
-def _clustered(path: list[int], checker: PathChecker,
-               generator: np.random.Generator) -> list[int]:
+def _clustered(path: list[int], checker: PathChecker, generator: np.random.Generator,
+               stale: int = 0) -> list[int]:
     """
     Insert a random vertex and its free nearest neighbours whatever the risk, then repair.
 
     A lone vertex far from the path costs its whole detour, so ratio insertion
     never reaches a rich cluster that only pays once several of its vertices
     are on the path (OPLib's clustered pr graphs).
+    After ``stale >= _CLUSTER_PATIENCE`` descents without a better path the
+    cluster has a random size, and one of more than ``_CLUSTER`` vertices
+    takes the place of a random run of as many consecutive path vertices (or,
+    now and then, of the whole path), so the route can move from one cluster
+    to another.
     The cluster goes in at its cheapest positions, tour moves shorten the path,
     and the vertices of least reward per length saved are dropped until the path
     meets ``P_f`` again (the direct path when nothing else does).
@@ -597,9 +622,25 @@ def _clustered(path: list[int], checker: PathChecker,
     seed = int(outside[_random_order(outside, generator, problem.rewards)[0]])
     free = checker.rewarding.copy()
     free[path] = False
-    near = problem.nearest(_NEIGHBOURS)[seed]
-    cluster = [seed] + [int(v) for v in near[free[near]][:_CLUSTER - 1]]
-    for vertex in cluster:
+    size = _CLUSTER
+    if stale >= _CLUSTER_PATIENCE:
+        size = int(generator.integers(_CLUSTER, max(_CLUSTER, _CLUSTER_MAX) + 1))
+        if generator.random() < _CLUSTER_REBUILD:
+            path = [path[0], path[-1]]
+    near = problem.nearest(_NEIGHBOURS if size <= _NEIGHBOURS else _CLUSTER_MAX)[seed]
+    cluster = [seed] + [int(v) for v in near[free[near]][:size - 1]]
+    interior = len(path) - 2
+    if interior > 0 and size > _CLUSTER:
+        cut = min(len(cluster), interior)
+        first = int(generator.integers(interior - cut + 1)) + 1
+        path = path[:first] + path[first + cut:]
+    return _repaired(path, cluster, checker)
+
+
+def _repaired(path: list[int], vertices: Sequence[int], checker: PathChecker) -> list[int]:
+    """Insert ``vertices`` at their cheapest positions, shorten, drop until ``P_f`` is met."""
+    problem = checker.problem
+    for vertex in vertices:
         k = _cheapest_position(problem.distances, path, vertex)
         path = path[:k] + [vertex] + path[k:]
     if len(path) >= 4:

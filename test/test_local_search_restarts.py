@@ -1,0 +1,60 @@
+"""Iterated local search's restarts: clusters of random size, the partner chain's route."""
+
+import numpy as np
+import pytest
+import torch
+
+from nco2_ros.core.problem import Problem
+from nco2_ros.core.stop import Deadline, MaxIterations
+from nco2_ros.search import local_search as ls
+from nco2_ros.search.local_search import local_search, LocalSearchParams, PathChecker
+
+
+def clustered_problem(seed: int = 0) -> Problem:
+    """Sixty sites in four tight clusters around the depot, rewards growing with distance."""
+    rng = np.random.default_rng(seed)
+    centres = np.array([[5.0, 0.0], [-6.0, 1.0], [0.0, 7.0], [1.0, -8.0]])
+    sites = [c + 0.4 * rng.standard_normal((15, 2)) for c in centres]
+    points = np.concatenate([[[0.0, 0.0]]] + sites)
+    rewards = np.concatenate([[0.0], np.round(np.linalg.norm(points[1:], axis=1))])
+    return Problem.from_coordinates(points, rewards, start=0, goal=0, budget=30.0, p_f=0.1)
+
+
+def checker(problem: Problem) -> PathChecker:
+    return PathChecker(problem, LocalSearchParams(), np.random.default_rng(0), Deadline())
+
+
+def test_cluster_restarts_of_any_size_keep_a_feasible_loop():
+    problem = clustered_problem()
+    check = checker(problem)
+    path = local_search(problem, generator=torch.Generator().manual_seed(0)).path
+    generator = np.random.default_rng(1)
+    sizes = set()
+    for _ in range(40):
+        restarted = ls._clustered(list(path), check, generator, ls._CLUSTER_PATIENCE)
+        assert restarted[0] == restarted[-1] == 0
+        assert len(set(restarted[1:])) == len(restarted) - 1  # every site at most once
+        assert check.feasible(restarted)
+        sizes.add(len(set(restarted) - set(path)))
+    assert max(sizes) > ls._CLUSTER  # some restarts bring in more than the small cluster
+
+
+def test_a_repair_meets_p_f_even_from_every_site():
+    problem = clustered_problem(1)
+    check = checker(problem)
+    repaired = ls._repaired([0, 0], list(range(1, problem.num_vertices)), check)
+    assert check.feasible(repaired)
+    assert len(repaired) > 2
+    assert len(set(repaired[1:])) == len(repaired) - 1
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_hedged_search_from_a_poor_start_finds_a_feasible_rich_path(seed):
+    problem = clustered_problem(seed)
+    poor = [0, 1, 0]
+    found = local_search(problem, stop=MaxIterations(40),
+                         generator=torch.Generator().manual_seed(seed), initial=tuple(poor),
+                         hedge_direct=True)
+    assert found.failure.probability <= problem.p_f
+    assert found.reward > problem.path_reward(poor)
+    assert found.descents == 40
