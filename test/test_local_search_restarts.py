@@ -31,18 +31,18 @@ def test_cluster_restarts_of_any_size_keep_a_feasible_loop():
     generator = np.random.default_rng(1)
     sizes = set()
     for _ in range(40):
-        restarted = ls._clustered(list(path), check, generator, ls._CLUSTER_PATIENCE)
+        restarted = ls.clustered(list(path), check, generator, ls.CLUSTER_PATIENCE)
         assert restarted[0] == restarted[-1] == 0
         assert len(set(restarted[1:])) == len(restarted) - 1  # every site at most once
         assert check.feasible(restarted)
         sizes.add(len(set(restarted) - set(path)))
-    assert max(sizes) > ls._CLUSTER  # some restarts bring in more than the small cluster
+    assert max(sizes) > ls.CLUSTER_SIZE  # some restarts bring in more than the small cluster
 
 
 def test_a_repair_meets_p_f_even_from_every_site():
     problem = clustered_problem(1)
     check = checker(problem)
-    repaired = ls._repaired([0, 0], list(range(1, problem.num_vertices)), check)
+    repaired = ls.repaired([0, 0], list(range(1, problem.num_vertices)), check)
     assert check.feasible(repaired)
     assert len(repaired) > 2
     assert len(set(repaired[1:])) == len(repaired) - 1

@@ -55,10 +55,10 @@ SCREENS = ('auto', 'samples', 'proxy')
 _DENSE_INSERTION_SITES = 500
 _NEIGHBOURS = 24
 OR_OPT_NEIGHBOURS = 10  # Or-opt moves a segment only beside its ends' this many nearest
-# Vertices a clustering restart inserts: a random one and its free nearest, _CLUSTER of them;
-# once a chain's best has not improved for _CLUSTER_PATIENCE descents, between _CLUSTER and
-# _CLUSTER_MAX (uniform), replacing a run of as many consecutive path vertices, or with
-# probability _CLUSTER_REBUILD all of them (a path rebuilt from the cluster); such a bold
+# Vertices a clustering restart inserts: a random one and its free nearest, CLUSTER_SIZE of them;
+# once a chain's best has not improved for CLUSTER_PATIENCE descents, between CLUSTER_SIZE and
+# CLUSTER_MAX (uniform), replacing a run of as many consecutive path vertices, or with
+# probability CLUSTER_REBUILD all of them (a path rebuilt from the cluster); such a bold
 # restart is undone unless its descent beats the chain's best.  Bold restarts from the start
 # cost kroB100-gen2 at 30 descents (test_search_moves) 0.96-0.98 of EA4OP's score in median
 # (0.996 without).  OPLib's weak instances (pr264-gen3, pr226-gen2, gr96-gen3, ...: the
@@ -66,10 +66,10 @@ OR_OPT_NEIGHBOURS = 10  # Or-opt moves a segment only beside its ends' this many
 # in geometric mean with clusters of 4 only, 0.979-0.986 with sizes to 30 and the cut;
 # pr264-gen3 over 11 seeds 0.942 on average without rebuilds, 0.976 with 0.2 of them
 # (benchmarks/results/oplib/cluster_restarts.md).
-_CLUSTER = 4
-_CLUSTER_MAX = 30
-_CLUSTER_REBUILD = 0.2
-_CLUSTER_PATIENCE = 20
+CLUSTER_SIZE = 4
+CLUSTER_MAX = 30
+CLUSTER_REBUILD = 0.2
+CLUSTER_PATIENCE = 20
 # Each chunk of insertion candidates the proxy screens is this many times the one before: near
 # a full path most fail, and every chunk pays a fixed overhead (three moment look-ups, a gamma
 # tail), so growing chunks reach the first that fit in a few calls.
@@ -538,11 +538,11 @@ def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generat
     dropped (each is the cheapest insertion where it stood), while a run cut out
     of the path leaves its stretch far from the path for the refill to leave
     behind, another part of the graph to fill from.  The last third adds a
-    cluster instead (:func:`_clustered`).
+    cluster instead (:func:`clustered`).
     """
     kind = int(generator.integers(3))
     if kind == 2:
-        return _clustered(path, checker, generator, stale), stale >= _CLUSTER_PATIENCE
+        return clustered(path, checker, generator, stale), stale >= CLUSTER_PATIENCE
     interior = len(path) - 2
     if interior > 0:
         # Between one and a share of the vertices (at least two, so short paths can change).
@@ -594,16 +594,16 @@ def _cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
     return int(added.argmin()) + 1
 
 
-def _clustered(path: list[int], checker: PathChecker, generator: np.random.Generator,
-               stale: int = 0) -> list[int]:
+def clustered(path: list[int], checker: PathChecker, generator: np.random.Generator,
+              stale: int = 0) -> list[int]:
     """
     Insert a random vertex and its free nearest neighbours whatever the risk, then repair.
 
     A lone vertex far from the path costs its whole detour, so ratio insertion
     never reaches a rich cluster that only pays once several of its vertices
     are on the path (OPLib's clustered pr graphs).
-    After ``stale >= _CLUSTER_PATIENCE`` descents without a better path the
-    cluster has a random size, and one of more than ``_CLUSTER`` vertices
+    After ``stale >= CLUSTER_PATIENCE`` descents without a better path the
+    cluster has a random size, and one of more than ``CLUSTER_SIZE`` vertices
     takes the place of a random run of as many consecutive path vertices (or,
     now and then, of the whole path), so the route can move from one cluster
     to another.
@@ -622,22 +622,22 @@ def _clustered(path: list[int], checker: PathChecker, generator: np.random.Gener
     seed = int(outside[_random_order(outside, generator, problem.rewards)[0]])
     free = checker.rewarding.copy()
     free[path] = False
-    size = _CLUSTER
-    if stale >= _CLUSTER_PATIENCE:
-        size = int(generator.integers(_CLUSTER, max(_CLUSTER, _CLUSTER_MAX) + 1))
-        if generator.random() < _CLUSTER_REBUILD:
+    size = CLUSTER_SIZE
+    if stale >= CLUSTER_PATIENCE:
+        size = int(generator.integers(CLUSTER_SIZE, max(CLUSTER_SIZE, CLUSTER_MAX) + 1))
+        if generator.random() < CLUSTER_REBUILD:
             path = [path[0], path[-1]]
-    near = problem.nearest(_NEIGHBOURS if size <= _NEIGHBOURS else _CLUSTER_MAX)[seed]
+    near = problem.nearest(_NEIGHBOURS if size <= _NEIGHBOURS else CLUSTER_MAX)[seed]
     cluster = [seed] + [int(v) for v in near[free[near]][:size - 1]]
     interior = len(path) - 2
-    if interior > 0 and size > _CLUSTER:
+    if interior > 0 and size > CLUSTER_SIZE:
         cut = min(len(cluster), interior)
         first = int(generator.integers(interior - cut + 1)) + 1
         path = path[:first] + path[first + cut:]
-    return _repaired(path, cluster, checker)
+    return repaired(path, cluster, checker)
 
 
-def _repaired(path: list[int], vertices: Sequence[int], checker: PathChecker) -> list[int]:
+def repaired(path: list[int], vertices: Sequence[int], checker: PathChecker) -> list[int]:
     """Insert ``vertices`` at their cheapest positions, shorten, drop until ``P_f`` is met."""
     problem = checker.problem
     for vertex in vertices:

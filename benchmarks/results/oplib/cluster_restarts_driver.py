@@ -1,9 +1,10 @@
 """
 Interleave local-search variants solve by solve in one process (cluster_restarts.md).
 
-``before`` is ``nco2_ros/search/local_search.py`` as git's HEAD holds it, ``after`` the
-working tree; further variants set the working tree's module constants, e.g.
-``--set c60:_CLUSTER_MAX=60``.  Each solve is ``benchmarks/oplib.py``'s ``run()``.
+``before`` is ``nco2_ros/search/local_search.py`` as commit ``BEFORE`` holds it (the
+search before the bold cluster restarts), ``after`` the working tree; further variants
+set the working tree's module constants, e.g. ``--set c60:CLUSTER_MAX=60``.  Each
+solve is ``benchmarks/oplib.py``'s ``run()``.
 """
 
 import argparse
@@ -17,12 +18,13 @@ import tempfile
 import time
 
 REPO = Path(__file__).resolve().parents[3]
+BEFORE = 'b2c5a84'
 
 
 def load_before(ls):
-    """Return HEAD's local-search module, loaded beside the working tree's ``ls``."""
-    source = subprocess.run(['git', 'show', 'HEAD:nco2_ros/search/local_search.py'], cwd=REPO,
-                            capture_output=True, text=True, check=True).stdout
+    """Return ``BEFORE``'s local-search module, loaded beside the working tree's ``ls``."""
+    source = subprocess.run(['git', 'show', f'{BEFORE}:nco2_ros/search/local_search.py'],
+                            cwd=REPO, capture_output=True, text=True, check=True).stdout
     path = Path(tempfile.mkdtemp()) / 'ls_before.py'
     path.write_text(source)
     spec = importlib.util.spec_from_file_location('ls_before', path)
