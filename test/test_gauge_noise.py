@@ -103,7 +103,7 @@ def test_the_simulator_plans_on_the_gauge_through_its_noise_model():
     errors = []
     for leg in (0.3, 0.2, 0.4, 0.25):
         cost = 0.5 * leg + rng.exponential(0.5 * leg)
-        list(gauge.drive(leg, cost, spent, (leg, (0.5 * leg) ** 2)))
+        list(gauge.drive(leg, cost, spent, (1.0, 0.25)))  # kappa 0.5: a rate of 0.5 + Exp(0.5)
         spent += cost
         gauge.arrive(spent, True)
         budget = gauge.budget()

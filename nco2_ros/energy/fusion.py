@@ -136,6 +136,14 @@ class EnergyFilter:
         return planned
 
 
+def rate_moments(cost_model: CostModel) -> tuple[float, float]:
+    """Return the mean and variance of a leg's cost per unit length (the gauge filter's rate)."""
+    moments = cost_model.moments(np.ones(1))
+    if moments is None:
+        raise ValueError(f'{type(cost_model).__name__} has no moments to predict a gauge with')
+    return float(moments[1][0]), float(moments[2][0])
+
+
 class GaugeFilter:
     """
     The remaining energy given a gauge's readings, seen through the gauge's known noise model.

@@ -11,6 +11,7 @@ import numpy as np
 
 from nco2_ros.core.costs import CostModel
 from nco2_ros.core.problem import Problem
+from nco2_ros.energy.fusion import rate_moments
 from nco2_ros.energy.legs import learn, Leg, Stay
 from nco2_ros.mission.decide import decide
 from nco2_ros.mission.ledger import RiskLedger
@@ -81,14 +82,6 @@ class RobotRun:
         """Return the learned energy rate's ``(mean, sd)``, or None without learning."""
         return None if self.learner is None else (self.learner.rate_mean, self.learner.rate_sd)
 
-    def leg_moments(self, length: float) -> tuple[float, float]:
-        """Return the mean and variance of a leg of ``length``, as the robot plans now."""
-        moments = self.cost_model().moments(np.array([length]))
-        if moments is None:
-            raise ValueError(f'{type(self.cost_model()).__name__} has no moments to predict '
-                             'a gauge with')
-        return float(moments[1][0]), float(moments[2][0])
-
     def visit_moments(self) -> tuple[float, float]:
         """Return the mean and variance of the visit where the robot is (none at the start)."""
         if self.legs_driven == 0:
@@ -142,8 +135,8 @@ class RobotRun:
         length = float(problem.distances[self.here, following])
         self.estimate.legs.append(length)
         if gauge is not None:
-            for left in gauge.drive(length, leg_cost, self.spent, self.leg_moments(length),
-                                    self.visit_moments()):
+            for left in gauge.drive(length, leg_cost, self.spent,
+                                    rate_moments(self.cost_model()), self.visit_moments()):
                 budget = gauge.budget()
                 if self.on_the_way and following != problem.goal and budget is not None:
                     self._decide(budget, self.cost_model(), (following, left))

@@ -78,23 +78,20 @@ class Gauge:
         return self.latest
 
     def drive(self, length: float, cost: float, spent: float,
-              expected: tuple[float, float] = (0.0, 0.0),
+              rate: tuple[float, float] = (0.0, 0.0),
               visit: tuple[float, float] = (0.0, 0.0)) -> Iterator[float]:
         """
         Read the gauge along a leg, its cost spent evenly (no leg closes on the way).
 
         Yields the distance left to the stop after each reading short of it.  The
         first reading ends the stay at the stop before (``self.stay``).  The filter
-        predicts the leg's cost by ``expected`` and the stay before it by ``visit``
-        (means and variances, as the planner's model says).
+        predicts the leg's cost per unit length by ``rate`` and the stay before it by
+        ``visit`` (means and variances, as the planner's model says).
         """
         self.stay = None
         self.leg_length = length
         if self.filter is not None:
-            # The filter's leg is one rate per distance: the leg's cost over its length.
-            mean, variance = expected
-            scale = 1.0 / length if length > 0.0 else 0.0
-            self.filter.leg(mean * scale, variance * scale * scale, *visit)
+            self.filter.leg(*rate, *visit)
         steps = max(1, math.ceil(length / self.settings.gauge.every))
         for step in range(1, steps + 1):
             self.legs.drove(length / steps)

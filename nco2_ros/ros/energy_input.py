@@ -21,7 +21,7 @@ from typing import Callable, TYPE_CHECKING
 import numpy as np
 
 from nco2_ros.energy import EnergyModel
-from nco2_ros.energy.fusion import EnergyFilter, GaugeFilter
+from nco2_ros.energy.fusion import EnergyFilter, GaugeFilter, rate_moments
 from nco2_ros.energy.legs import learn, LegLog, Stay
 
 if TYPE_CHECKING:  # the parameters' descriptors are ROS messages
@@ -147,11 +147,9 @@ class EnergyInput:
                 settings.gauge_noise_wh, settings.gauge_correlation):
             gauge = self.gauge = GaugeFilter(settings.gauge_correlation,
                                              absolute=settings.gauge_noise_wh)
-        moments = model.moments(np.ones(1))  # a leg's rate: its cost per meter, in meters
-        if moments is None:
-            raise ValueError(f'{type(model).__name__} has no moments to predict a gauge with')
+        mean, variance = rate_moments(model)  # per meter, in meters of travel
         per_meter = settings.energy_per_meter
-        rate = (float(moments[1][0]) * per_meter, float(moments[2][0]) * per_meter ** 2)
+        rate = (mean * per_meter, variance * per_meter ** 2)
         if gauge.mean is None:
             gauge.rate = rate
         belief = gauge.read(float(energy.mean()), self.leg_driven)
