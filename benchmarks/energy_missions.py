@@ -12,11 +12,12 @@ per leg from a prior of rate cv CV and kappa sd 0.15, plus the cap: ``learn``
 is the node's default prior), ``learn<CV>-cap<C>`` (a cap of C x P_f), any
 ``learn`` variant with ``-look`` (the ``look-ahead`` policy: what the cap drops
 after a costly leg is paid after the cheaper ones; the node's ``risk_policy:
-look_ahead``), and ``oracle`` (plans with the true cost model, with the cap).  ``--gauge``: the
-planner sees a battery gauge instead of the exact residual and decides on every
-reading.  Common random numbers: mission m of every variant sees the same
-world.  Every finished row goes to ``records.jsonl`` at once; a rerun skips
-them.
+look_ahead``), any variant with ``-closed`` (the ``closed-loop`` policy: plans
+measured by what they fail with under replanning), and ``oracle`` (plans with
+the true cost model, with the cap).  ``--gauge``: the planner sees a battery
+gauge instead of the exact residual and decides on every reading.  Common
+random numbers: mission m of every variant sees the same world.  Every finished
+row goes to ``records.jsonl`` at once; a rerun skips them.
 
     .venv/bin/python benchmarks/energy_missions.py [--missions 200] [--workers 2]
         [--cases ...] [--truths ...] [--variants ...] [--method baseline] [--gauge]
@@ -48,7 +49,8 @@ OUT = Path(__file__).resolve().parent / 'results' / 'energy'
 TRUTHS = {'config': (1.0, None), 'prior': (1.0, None), 'x0.8': (0.8, None),
           'x1.2': (1.2, None), 'x1.3': (1.3, None), 'kappa0.2': (1.0, 0.2),
           'kappa0.8': (1.0, 0.8)}
-VARIANT = re.compile(r'today|cap|oracle|learn(?P<cv>[0-9.]+)?(-cap(?P<cap>[0-9.]+))?(-look)?$')
+VARIANT = re.compile(r'(today|cap|oracle|learn(?P<cv>[0-9.]+)?(-cap(?P<cap>[0-9.]+))?)'
+                     r'(-look|-closed)?$')
 DEFAULT_VARIANTS = ('today', 'cap', 'learn', 'oracle')
 DEFAULT_CASES = ('random20_pf0.1', 'random50_pf0.05', 'random100_pf0.1', 'berlin52_pf0.1',
                  'st70_pf0.1', 'orchard_pf0.1')
@@ -59,6 +61,7 @@ def variant_fields(variant, p_f):
     match = VARIANT.match(variant)
     if match is None:
         raise ValueError(variant)
+    variant = variant.removesuffix('-closed')
     if variant == 'today':
         return LearningSettings(learn_energy_model=False), 1.0
     if variant in ('cap', 'oracle'):
@@ -123,7 +126,8 @@ def main() -> int:
     unknown = [v for v in variants if VARIANT.match(v) is None]
     if unknown:
         parser.error(f'unknown variants: {", ".join(unknown)} (today, cap, oracle, learn, '
-                     'learn<CV>, learn<CV>-cap<C>, any learn variant with -look)')
+                     'learn<CV>, learn<CV>-cap<C>, any learn variant with -look, any with '
+                     '-closed)')
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
     done = read_records(records, _key)
@@ -140,7 +144,8 @@ def main() -> int:
                 problem, settings = settings_for(variant, truth, table[case](), args.method,
                                                  args.gauge, args.gauge_uncertainty)
                 tick = time.perf_counter()
-                policy = 'look-ahead' if variant.endswith('-look') else 'risk-budget'
+                policy = ('look-ahead' if variant.endswith('-look') else 'closed-loop'
+                          if variant.endswith('-closed') else 'risk-budget')
                 summary = simulate(problem, policy, args.missions, args.seed, settings,
                                    workers=args.workers)
                 row = {'case': case, 'truth': truth, 'variant': variant,

@@ -45,7 +45,8 @@ POLICIES = {'plan-once': ('plan-once', 0.0, 0.0),
             'risk-budget': ('risk-budget', 0.0, 0.1),
             'risk-budget, max_plan_risk 1': ('risk-budget', 1.0, 0.1),
             'risk-budget, max_plan_risk 1, risk_margin 0': ('risk-budget', 1.0, 0.0),
-            'look-ahead': ('look-ahead', 0.0, 0.1)}
+            'look-ahead': ('look-ahead', 0.0, 0.1),
+            'closed-loop': ('closed-loop', 0.0, 0.1)}
 
 
 def problem_of(n: int, budget: float):

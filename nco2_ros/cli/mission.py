@@ -48,7 +48,8 @@ def _parser() -> OneLineParser:
     parser.add_argument('--policy', default='plan-once,replan,risk-budget',
                         help='comma-separated: plan-once, replan, replan:K (every K-th '
                              'vertex), risk-budget (default of the node), look-ahead '
-                             '(risk-budget paying the next stop what the cap would drop)')
+                             '(risk-budget paying the next stop what the cap would drop), '
+                             'closed-loop (plans measured under replanning: simulator only)')
     parser.add_argument('--missions', type=int, default=200, help='missions per policy')
     parser.add_argument('--seed', type=int, default=0, help='mission seed (same seed, same '
                         'worlds)')

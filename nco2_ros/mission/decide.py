@@ -19,10 +19,14 @@ import torch
 from nco2_ros.core.costs import CostModel
 from nco2_ros.core.problem import EMPTY_BUDGET, Problem
 from nco2_ros.core.risk import failure_probability
+from nco2_ros.mission.closed_loop import certified, closed_loop, ClosedLoop
 from nco2_ros.mission.ledger import (keeps_rest, plan_transfer, RiskLedger, stop_transfer,
                                      with_allowance)
 from nco2_ros.mission.settings import MissionSettings
 from nco2_ros.solver.solve import Result, solve
+
+# The closed loop seeks a plan at this many times the allowance (open loop), then drops sites.
+BOLDNESS = 1.5
 
 
 class Decision:
@@ -91,7 +95,7 @@ class Decision:
 def decide(problem: Problem, settings: MissionSettings, *, here: int, visited: Sequence[int],
            plan: Sequence[int], budget: np.ndarray, ledger: RiskLedger | None, seed: int,
            cost_model: CostModel, visit: float, approach: tuple[int, float] | None = None,
-           look_ahead: bool = False,
+           look_ahead: bool = False, closed_loop: bool = False,
            rate: tuple[float, float] | None = None) -> tuple[list[int], float]:
     """
     Plan the rest of the mission from ``here`` (between ``here`` and a stop: ``approach``).
@@ -102,34 +106,97 @@ def decide(problem: Problem, settings: MissionSettings, *, here: int, visited: S
     as in the node; without it every plan gets ``P_f``.  ``visit`` is the energy
     a visit to a site is expected to spend.  ``look_ahead`` pays the plan's next
     stop what the cap would drop there (``nco2_ros.mission.ledger.transfer``) while the
-    learned ``rate`` (mean, sd) is as the mission began with.  Returns
-    ``(plan, failure)``, the chosen plan's conditional failure probability.
+    learned ``rate`` (mean, sd) is as the mission began with.  ``closed_loop``
+    (with a ledger) measures plans by what they fail with under replanning
+    (:func:`closed_loop_decision`).  Returns ``(plan, failure)``, the chosen
+    plan's conditional failure probability.
     """
     vertices, residual = residual_problem(problem, here, visited, budget, cost_model, approach,
                                           visit)
     index = {v: k for k, v in enumerate(vertices)}
-    generator = torch.Generator().manual_seed(seed)
     decision = Decision(ledger, problem.p_f, float(np.mean(budget)), settings.risk.risk_margin,
                         settings.risk.max_plan_risk, look_ahead, rate)
-    rest, rest_failure = None, math.nan
 
-    def measure_rest() -> float:
-        nonlocal rest, rest_failure
+    def followed() -> tuple[int, ...]:
         # On the way, the stop is where the robot's vertex leads: not a vertex of its own.
-        rest = (0, *(index[v] for v in plan[1 if approach is None else 2:]))
-        rest_failure = failure_probability(residual, rest, generator,
-                                           settings.params.evaluation_samples).probability
-        return rest_failure
+        return (0, *(index[v] for v in plan[1 if approach is None else 2:]))
 
-    residual, _ = decision.bound(residual, measure_rest, arrived=approach is None)
-    result = solve(residual, settings.params, settings.stop, seed=seed)
-    chosen, failure = decision.choose(residual, result, rest, lambda: rest_failure)
-    decision.follow(failure, lambda slack, cap: next_stop_transfer(residual, chosen, slack, cap,
-                                                                   generator, approach))
+    if closed_loop and ledger is not None:
+        chosen, failure = closed_loop_decision(residual, decision, followed, settings, seed,
+                                               arrived=approach is None)
+    else:
+        chosen, failure = open_loop_decision(residual, decision, followed, settings, seed,
+                                             approach)
     path = [vertices[v] for v in chosen]
     if approach is not None:
         path.insert(1, approach[0])  # every way on drives through the leg's stop
     return path, failure
+
+
+def open_loop_decision(residual: Problem, decision: Decision,
+                       followed: Callable[[], tuple[int, ...]], settings: MissionSettings,
+                       seed: int, approach=None) -> tuple[tuple[int, ...], float]:
+    """Return ``(path, failure)`` on ``residual``, plans measured as if followed to the end."""
+    generator = torch.Generator().manual_seed(seed)
+    rest, rest_failure = None, math.nan
+
+    def measure_rest() -> float:
+        nonlocal rest, rest_failure
+        rest = followed()
+        rest_failure = failure_probability(residual, rest, generator,
+                                           settings.params.evaluation_samples).probability
+        return rest_failure
+
+    bounded, _ = decision.bound(residual, measure_rest, arrived=approach is None)
+    result = solve(bounded, settings.params, settings.stop, seed=seed)
+    chosen, failure = decision.choose(bounded, result, rest, lambda: rest_failure)
+    decision.follow(failure, lambda slack, cap: next_stop_transfer(bounded, chosen, slack, cap,
+                                                                   generator, approach))
+    return chosen, failure
+
+
+def closed_loop_decision(residual: Problem, decision: Decision,
+                         followed: Callable[[], tuple[int, ...]], settings: MissionSettings,
+                         seed: int, arrived: bool) -> tuple[tuple[int, ...], float]:
+    """
+    Return ``(path, failure)`` on ``residual``, plans measured under replanning.
+
+    The ledger keeps each plan's failure under the drop rule of
+    ``nco2_ros.mission.closed_loop`` (for the rest followed: its value where a
+    rollout reached this stop), so an allowance admits bolder plans: the plan is
+    sought at ``BOLDNESS`` times the allowance (open loop), then sites are
+    dropped in the rule's order until its closed-loop failure is within the
+    allowance.  The rest followed is kept unless the new plan collects more.
+    Once the learned rate is above what the mission began with
+    (``RiskLedger.trusts``), plans are sought at the allowance itself.
+    """
+    rng = np.random.default_rng(seed)
+    cap = RiskLedger.cap(decision.p_f, decision.max_plan_risk)
+    rest: ClosedLoop | None = None
+
+    def measure_rest() -> float:
+        nonlocal rest
+        rest = closed_loop(residual, followed(), cap, rng)
+        return rest.failure(drop_now=True)
+
+    bounded, _ = decision.bound(residual, measure_rest, arrived)
+    allowance = decision.allowance
+    # A robot spending more than it was planned for (the ledger's trust rule) plans as
+    # without the closed loop: the rule's drops come late when the model is wrong.
+    boldness = BOLDNESS if decision.ledger.trusts(decision.rate) else 1.0
+    bold = with_allowance(residual, min(allowance * boldness, 1.0))
+    result = solve(bold, settings.params, settings.stop, seed=seed)
+    kept = certified(residual, result.path, allowance, cap, rng)
+    if kept is None:  # nothing of it fits: as without the closed loop
+        result = solve(bounded, settings.params, settings.stop, seed=seed)
+        kept = result.path, result.failure
+    path, failure = kept
+    if rest is not None and residual.path_reward(rest.path) >= residual.path_reward(path) - 1e-9:
+        rest_failure = rest.failure()
+        if rest_failure <= allowance + 1e-12:
+            path, failure = rest.path, rest_failure
+    decision.follow(failure, lambda slack, cap: 0.0)
+    return tuple(path), failure
 
 
 def next_stop_transfer(residual: Problem, path: Sequence[int], slack: float, cap: float,

@@ -184,6 +184,7 @@ class RobotRun:
             plan=self.plan, budget=budget, ledger=self.ledger,
             seed=self.world.solver_seed + self.decisions, cost_model=cost_model,
             visit=self.visit_energy, approach=approach, look_ahead=self.kind == 'look-ahead',
+            closed_loop=self.kind == 'closed-loop',
             rate=self.learned_rate())
         seconds = time.perf_counter() - tick
         self.decision_times.append(seconds)

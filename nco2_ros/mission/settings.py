@@ -23,8 +23,9 @@ from nco2_ros.core.stop import StoppingCriterion
 from nco2_ros.energy import DEFAULT_KAPPA_SD, DEFAULT_RATE_CV, EnergyModel, EnergyPrior
 from nco2_ros.solver.solve import SolveParams
 
-POLICIES = ('plan-once', 'replan', 'risk-budget', 'look-ahead')
-LEDGER_POLICIES = ('risk-budget', 'look-ahead')  # the ones that keep the mission's allowance
+POLICIES = ('plan-once', 'replan', 'risk-budget', 'look-ahead', 'closed-loop')
+# the ones that keep the mission's allowance
+LEDGER_POLICIES = ('risk-budget', 'look-ahead', 'closed-loop')
 DEFAULT_POLICY = 'risk-budget'
 
 

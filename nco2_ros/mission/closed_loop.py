@@ -1,0 +1,189 @@
+"""
+What a plan fails with when the robot replans: the closed-loop certificate.
+
+A plan's failure as if followed to the end (open loop, ``core.risk``) overstates
+what the mission risks with it: after costly legs the robot drops sites.  This
+module measures a plan under a fixed replanning rule, cheap enough for every
+decision: follow the plan, and at every later stop drop its sites in one order
+(least reward per length saved first) while the rest's open-loop failure, given
+the energy left there, is above the cap.  The robot's own replanning does at
+least what this rule does after bad news (the cap holds every allowance), so the
+rule's failure is the risk the plan buys; the ledger keeps it instead of the
+open-loop failure (``policy: closed-loop``).
+
+Both come from one table and common random numbers: for every stop and every
+number of sites dropped, the energy below which the rest fails with more than
+the cap (a quantile of sampled rest costs), then rollouts that draw each leg
+from the cost model (a mixture's component is one per rollout: a rate common to
+the whole mission, as the predictive says) and energies from the budget samples.
+The rule knows the energy left exactly at each stop, where the robot knows its
+reading: a gauge's noise is left out.
+
+Shapes: L path vertices, J + 1 nested plans (0 to J sites dropped), S rest
+samples, N rollouts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Sequence
+
+import numpy as np
+
+from nco2_ros.core.problem import Problem
+
+REST_SAMPLES = 512
+ROLLOUTS = 2048
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A plan under the drop rule: failure and reward, given how many sites go now."""
+
+    path: tuple[int, ...]
+    order: tuple[int, ...]  # positions in ``path`` the rule drops, first to last
+    thresholds: np.ndarray  # shape: (L, J + 1): energy below which a rest fails > cap
+    following: np.ndarray  # shape: (L, J + 1): position of the next stop kept
+    problem: Problem
+    legs: np.ndarray  # shape: (L, N): unit-length leg costs of step t, rollout n
+    energies: np.ndarray  # shape: (N,): each rollout's energy now
+
+    def taken(self, dropped: int) -> tuple[int, ...]:
+        """Return the plan with its first ``dropped`` sites of the order left out."""
+        gone = set(self.order[:dropped])
+        return tuple(v for p, v in enumerate(self.path) if p not in gone)
+
+    def failure(self, dropped: int = 0, drop_now: bool = False) -> float:
+        """Return the mission's failure with ``dropped`` sites left out now."""
+        return self.rollout(dropped, drop_now)[0]
+
+    def rollout(self, dropped: int = 0, drop_now: bool = False) -> tuple[float, float]:
+        """
+        Return ``(failure, expected reward)`` of the rule from ``taken(dropped)``.
+
+        ``drop_now``: the rule acts at the robot's vertex too (the value of a
+        plan already followed, measured at the next decision as a rollout
+        reached it); otherwise the plan is taken as it is and the rule acts
+        from its next stop on.
+        """
+        problem, path = self.problem, np.asarray(self.path)
+        count = self.energies.size
+        energy = self.energies.copy()
+        position = np.zeros(count, dtype=np.int64)
+        dropped_now = np.full(count, dropped, dtype=np.int64)
+        failed = np.zeros(count, dtype=bool)
+        reward = np.zeros(count)
+        steps = np.arange(self.thresholds.shape[1])
+        goal = len(path) - 1
+        for step in range(goal):
+            moving = ~failed & (position < goal)
+            if not moving.any():
+                break
+            if step > 0 or drop_now:
+                fits = ((energy[:, None] >= self.thresholds[position])  # shape: (N, J + 1)
+                        & (steps[None, :] >= dropped_now[:, None]))
+                dropped_now = np.where(fits.any(axis=1), fits.argmax(axis=1), steps[-1])
+            ahead = self.following[position, dropped_now]  # shape: (N,)
+            here, there = path[position], path[ahead]
+            cost = (problem.distances[here, there] * self.legs[step]
+                    + problem.service[there])
+            energy = np.where(moving, energy - cost, energy)
+            failed |= moving & (energy < 0.0)
+            reward += np.where(moving & ~failed, problem.rewards[there], 0.0)
+            position = np.where(moving, ahead, position)
+        return float(failed.mean()), float(reward.mean())
+
+    def fewest_drops(self, allowance: float) -> int | None:
+        """Return the fewest sites to leave out now for a failure within ``allowance``."""
+        low, high = 0, len(self.order)
+        if self.failure(low) <= allowance + 1e-12:
+            return low
+        if self.failure(high) > allowance + 1e-12:
+            return None
+        while low < high:  # the failure falls with each site dropped, nearly always
+            middle = (low + high) // 2
+            if self.failure(middle) <= allowance + 1e-12:
+                high = middle
+            else:
+                low = middle + 1
+        return low
+
+
+def drop_order(problem: Problem, path: Sequence[int]) -> tuple[int, ...]:
+    """Return the positions of ``path``'s sites, least reward per length saved first."""
+    kept = list(range(len(path)))
+    order = []
+    vertices = np.asarray(path)
+    distances, rewards = problem.distances, problem.rewards
+    while len(kept) > 2:
+        before, inner, after = (vertices[kept[:-2]], vertices[kept[1:-1]],
+                                vertices[kept[2:]])
+        saving = (distances[before, inner] + distances[inner, after]
+                  - distances[before, after] + problem.service[inner])
+        worst = int(np.argmin(rewards[inner] / np.maximum(saving, 1e-12)))
+        order.append(kept[worst + 1])
+        del kept[worst + 1]
+    return tuple(order)
+
+
+def closed_loop(problem: Problem, path: Sequence[int], cap: float,
+                rng: np.random.Generator, rest_samples: int = REST_SAMPLES,
+                rollouts: int = ROLLOUTS) -> ClosedLoop:
+    """
+    Build the drop rule's table for ``path`` on ``problem`` (the robot at ``path[0]``).
+
+    ``cap``: the rest's open-loop failure above which the rule drops a site.
+    """
+    path = tuple(int(v) for v in path)
+    order = drop_order(problem, path)
+    size, plans = len(path), len(order) + 1
+    vertices = np.asarray(path)
+    # kept[j, p]: position p is in the plan with the first j sites of the order dropped
+    kept = np.ones((plans, size), dtype=bool)
+    for j, position in enumerate(order):
+        kept[j + 1:, position] = False
+    following = np.full((size, plans), size - 1, dtype=np.int64)
+    for j in range(plans):
+        nearest = size - 1
+        for position in range(size - 2, -1, -1):
+            following[position, j] = nearest
+            if kept[j, position]:
+                nearest = position
+    # Every leg a rest can take is from a position to the next one kept after it.
+    starts, ends = np.nonzero(np.triu(np.ones((size, size), dtype=bool), 1))
+    index = np.full((size, size), -1, dtype=np.int64)
+    index[starts, ends] = np.arange(starts.size)
+    lengths = problem.distances[vertices[starts], vertices[ends]]
+    unit = np.asarray(problem.cost_model.sample(np.ones(starts.size), rest_samples, rng))
+    edge_costs = (lengths[:, None] * unit
+                  + problem.service[vertices[ends]][:, None])  # shape: (E, S)
+    positions = np.arange(size - 1)
+    rest = np.zeros((plans, size, rest_samples))  # rest[j, p]: cost on from position p
+    for j in range(plans):
+        stops = np.flatnonzero(kept[j])  # the goal is always kept
+        legs = edge_costs[index[stops[:-1], stops[1:]]]  # shape: (len(stops) - 1, S)
+        from_stop = np.zeros((size, rest_samples))  # rest cost from each kept position
+        from_stop[stops[:-1]] = np.cumsum(legs[::-1], axis=0)[::-1]
+        ahead = following[:-1, j]
+        rest[j, :-1] = edge_costs[index[positions, ahead]] + from_stop[ahead]
+    # The rest fails with more than the cap below its (1 - cap) quantile.
+    rank = min(max(math.ceil((1.0 - cap) * rest_samples) - 1, 0), rest_samples - 1)
+    thresholds = np.partition(rest, rank, axis=2)[:, :, rank].T  # shape: (L, J + 1)
+    legs = np.asarray(problem.cost_model.sample(np.ones(size), rollouts, rng))
+    energies = np.resize(np.asarray(problem.budget, dtype=np.float64), rollouts)
+    return ClosedLoop(path, order, thresholds, following, problem, legs, energies)
+
+
+def certified(problem: Problem, path: Sequence[int], allowance: float, cap: float,
+              rng: np.random.Generator) -> tuple[tuple[int, ...], float] | None:
+    """
+    Return ``path`` with the fewest sites dropped that fails within ``allowance``, and its failure.
+
+    None when even the direct way to the goal fails with more under the rule.
+    """
+    table = closed_loop(problem, path, cap, rng)
+    drops = table.fewest_drops(allowance)
+    if drops is None:
+        return None
+    return table.taken(drops), table.failure(drops)
