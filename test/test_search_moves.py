@@ -95,11 +95,13 @@ def test_oplib_routes_stay_within_the_cost_limit_and_near_ea4op():
     # Descents, not seconds: the same paths on a busy machine as on an idle one.
     scores = []
     for seed in range(5):
-        result = solve(instance.to_problem(), SolveParams(method='local'), MaxIterations(30),
+        result = solve(instance.to_problem(), SolveParams(method='local'), MaxIterations(60),
                        seed=seed)
         assert result.meets_pf
         assert instance.route_cost(result.path) <= instance.cost_limit
         scores.append(instance.route_score(result.path) / best.score)
-    # Without Or-opt and the clustering restarts: 0.879 of EA4OP's score (seed 0); with them
-    # 0.971, 0.979, 0.996, 0.997, 0.996 for seeds 0-4.
+    # Without Or-opt and the clustering restarts: 0.879 of EA4OP's score (seed 0, 30 descents);
+    # with them 0.971, 0.979, 0.996, 0.997, 0.996 for seeds 0-4.  Two drop/add tries per step
+    # make a descent cheaper and weaker (30 descents: median 0.967): 60 descents give 0.967,
+    # 0.996, 0.989, 0.996, 0.994, in about the time 30 took with ten tries.
     assert np.median(scores) >= 0.99, scores

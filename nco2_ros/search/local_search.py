@@ -44,10 +44,14 @@ _PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart d
 # any optimum drifted down (OPLib gen2, 150-300 sites, 2 s: 0.960 of EA4OP's score, 0.965 with
 # this; under uncertainty measured only together with the other moves).
 _WORSE_SHARE = 0.02
-# Drop/add trades tried per step, least reward per saved length first: the successful trade
-# was among the first 10 in all of them on berlin52, 98 % on ch150, 81 % on a280, and every
-# descent ends with a sweep that finds none (a refill per visited vertex without the cap).
-_DROP_TRIES = 10
+# Drop/add trades tried per step, least reward per saved length first.  Every descent ends
+# with a sweep that finds none, a refill per try: with 10 tries drop/add took more than half of
+# a descent.  With 2 a clock-bound search makes 1.5 times as many descents and still trades
+# where the least-ratio vertices pay: OPLib gen1-3 (96 instances, seed 0), geometric mean of
+# EA4OP's score at 2 s / 5 s 0.994 / 0.999 with 2 tries, 0.993 / 0.998 with 10, 0.993 / 0.997
+# without drop/add; worst at 5 s 0.944, 0.817, 0.939 (benchmarks/results/oplib/drop_add.md).
+# Per descent it is weaker: kroB100-gen2, 30 descents, median 0.967 (0.996 with 10 tries).
+_DROP_TRIES = 2
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
 SCREENS = ('auto', 'samples', 'proxy')
 # Beyond this many vertices an insertion step scans only the nearest neighbours of the path
