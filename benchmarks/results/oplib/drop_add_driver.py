@@ -27,18 +27,16 @@ Variants (the gate is asked before each drop/add sweep of a descent):
 import argparse
 import collections
 import contextlib
-import importlib.util
 import json
 import math
 from pathlib import Path
-import subprocess
 import sys
-import tempfile
-import time
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[3]
+from interleaved import (add_unit_arguments, chosen_units, local_search_at, oplib_module,
+                         run_interleaved)
+
 VARIANTS = ('full', 'none', 'tries2', 'near_best', 'every4', 'current')
 NEAR_BEST = 0.99
 EVERY = 4
@@ -60,19 +58,6 @@ def _gated_descend(ls, gate, chain_of):
         return path
 
     return descend
-
-
-def load_commit(commit: str):
-    """Return ``nco2_ros/search/local_search.py`` as ``commit`` holds it, as a module."""
-    source = subprocess.run(['git', 'show', f'{commit}:nco2_ros/search/local_search.py'],
-                            cwd=REPO, capture_output=True, text=True, check=True).stdout
-    path = Path(tempfile.mkdtemp()) / 'ls_commit.py'
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location('ls_commit', path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['ls_commit'] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def _near_best(chain, path, problem) -> bool:
@@ -198,8 +183,7 @@ def main() -> int:
         print(report(args.report) if args.per_instance is None
               else per_instance(args.report, args.per_instance), end='')
         return 0
-    sys.path.insert(0, str(REPO / 'benchmarks'))
-    import oplib
+    oplib = oplib_module()
     import torch
 
     from nco2_ros import SolveParams
@@ -207,38 +191,20 @@ def main() -> int:
     import nco2_ros.solver.solve as solve_module
 
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--units', nargs='+', help='stems, e.g. pr264-gen3-50')
-    parser.add_argument('--all', action='store_true', help='all of gen1-3 up to 400 sites')
-    parser.add_argument('--times', type=float, nargs='+', default=[5.0])
-    parser.add_argument('--seeds', type=int, nargs='+', default=[0])
+    add_unit_arguments(parser)
     parser.add_argument('--variants', nargs='+', default=['full', 'none'], choices=VARIANTS)
     parser.add_argument('--full-from', help='commit whose local_search.py variant full runs')
-    parser.add_argument('--out', type=Path, required=True)
     args = parser.parse_args()
-    reference = load_commit(args.full_from) if args.full_from else None
-    chosen = oplib.instances([1, 2, 3], 400)
-    if not args.all:
-        chosen = [unit for unit in chosen if unit[1].stem in args.units]
-        missing = set(args.units) - {unit[1].stem for unit in chosen}
-        if missing:
-            raise SystemExit(f'unknown units: {sorted(missing)}')
+    reference = local_search_at(args.full_from) if args.full_from else None
+
+    def solve(variant, unit):
+        generation, path, solution, seconds, seed = unit
+        with variant_patches(variant, ls, solve_module, reference):
+            return oplib.run((generation, path, solution, seconds, 'guided', seed))
+
     torch.set_num_threads(1)
     oplib.warm_up(SolveParams(method='guided'))
-    with open(args.out, 'a') as file:
-        for generation, path, solution in chosen:
-            for seconds in args.times:
-                for seed in args.seeds:
-                    cells = []
-                    for variant in args.variants:
-                        with variant_patches(variant, ls, solve_module, reference):
-                            record = oplib.run((generation, path, solution, seconds, 'guided',
-                                                seed))
-                        record['variant'] = variant
-                        file.write(json.dumps(record) + '\n')
-                        file.flush()
-                        cells.append(f'{variant}={record["ratio"]:.3f}')
-                    print(path.stem, f'{seconds:g}', seed, ' '.join(cells),
-                          time.strftime('%H:%M:%S'), flush=True)
+    run_interleaved(oplib, chosen_units(oplib, args), args, args.variants, solve)
     return 0
 
 

@@ -38,11 +38,11 @@ import json
 import math
 from pathlib import Path
 import sys
-import time
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[3]
+from interleaved import add_unit_arguments, chosen_units, oplib_module, run_interleaved
+
 VARIANTS = ('full', 'no_oropt', 'no_2opt', 'no_dropadd', 'no_bold', 'no_cluster', 'no_hedge',
             'local')
 
@@ -195,8 +195,7 @@ def main() -> int:
         args = parser.parse_args()
         print(report(args.report, args.by_time, args.png), end='')
         return 0
-    sys.path.insert(0, str(REPO / 'benchmarks'))
-    import oplib
+    oplib = oplib_module()
     import torch
 
     from nco2_ros import SolveParams
@@ -204,34 +203,19 @@ def main() -> int:
     import nco2_ros.solver.solve as solve_module
 
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--units', nargs='+', required=True, help='stems, e.g. pr264-gen3-50')
-    parser.add_argument('--times', type=float, nargs='+', default=[5.0])
-    parser.add_argument('--seeds', type=int, nargs='+', default=[0])
+    add_unit_arguments(parser, all_units=False)
     parser.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=VARIANTS)
-    parser.add_argument('--out', type=Path, required=True)
     args = parser.parse_args()
-    chosen = [unit for unit in oplib.instances([1, 2, 3], 400) if unit[1].stem in args.units]
-    missing = set(args.units) - {unit[1].stem for unit in chosen}
-    if missing:
-        raise SystemExit(f'unknown units: {sorted(missing)}')
+
+    def solve(variant, unit):
+        generation, path, solution, seconds, seed = unit
+        with variant_patches(variant, ls, solve_module) as method:
+            return oplib.run((generation, path, solution, seconds, method, seed))
+
     torch.set_num_threads(1)
     oplib.warm_up(SolveParams(method='guided'))
     oplib.warm_up(SolveParams(method='local'))
-    with open(args.out, 'a') as file:
-        for generation, path, solution in chosen:
-            for seconds in args.times:
-                for seed in args.seeds:
-                    cells = []
-                    for variant in args.variants:
-                        with variant_patches(variant, ls, solve_module) as method:
-                            record = oplib.run((generation, path, solution, seconds, method,
-                                                seed))
-                        record['variant'] = variant
-                        file.write(json.dumps(record) + '\n')
-                        file.flush()
-                        cells.append(f'{variant}={record["ratio"]:.3f}')
-                    print(path.stem, f'{seconds:g}', seed, ' '.join(cells),
-                          time.strftime('%H:%M:%S'), flush=True)
+    run_interleaved(oplib, chosen_units(oplib, args), args, args.variants, solve)
     return 0
 
 
