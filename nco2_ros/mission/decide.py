@@ -10,6 +10,7 @@ the functions of this module and of the ledger.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable, Sequence
 
@@ -189,12 +190,11 @@ def closed_loop_decision(residual: Problem, decision: Decision,
     kept = certified(residual, result.path, allowance, cap, rng)
     if kept is None:  # nothing of it fits: as without the closed loop
         result = solve(bounded, settings.params, settings.stop, seed=seed)
-        kept = result.path, result.failure
-    path, failure = kept
-    if rest is not None and residual.path_reward(rest.path) >= residual.path_reward(path) - 1e-9:
-        rest_failure = rest.failure()
-        if rest_failure <= allowance + 1e-12:
-            path, failure = rest.path, rest_failure
+    else:
+        result = dataclasses.replace(result, path=kept[0], reward=residual.path_reward(kept[0]),
+                                     failure=kept[1], meets_pf=True)
+    path, failure = decision.choose(bounded, result, None if rest is None else rest.path,
+                                    lambda: rest.failure())
     decision.follow(failure, lambda slack, cap: 0.0)
     return tuple(path), failure
 
