@@ -81,6 +81,39 @@ def test_mission_risk_policy_carries_the_allowance_across_replans(graph, policy)
     assert all(f <= a * (1 + 1e-5) for f, a in zip(replay.failures, tracker.allowances))
 
 
+class ClosedLoopTracker(Tracker):
+    """A tracker for plans certified under replanning: their failure is the closed loop's."""
+
+    def check(self, path, status):
+        if status['failure_method'] != 'closed_loop':
+            return super().check(path, status)
+        # Not the route's failure followed to its end (Tracker.check): below it, by design.
+        bound = float(status['risk_allowance'])
+        assert float(status['failure_probability']) <= bound + 1e-12
+        self.allowances.append(bound)
+        return float(status['failure_probability'])
+
+
+def test_closed_loop_keeps_the_certified_failures_in_the_mission_allowance(graph):
+    parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': 'closed_loop'}
+    items, recorder, replayer, _ = start(graph, 'replan', parameters)
+    replay = replay_lockstep(replayer, recorder, items, ClosedLoopTracker(parameters))
+    replay.assert_expected()
+    statuses_ = [status for _, status in replay.plans]
+    assert all(status['risk_policy'] == 'closed_loop' for status in statuses_)
+    assert statuses_[0]['failure_method'] == 'closed_loop'
+    first = (1.0 - NODE_PARAMETERS['risk_margin'].default) * parameters['p_f']
+    assert float(statuses_[0]['risk_allowance']) == pytest.approx(first)
+    # The ledger's step (docs/node.md) from what it keeps: the failure under replanning.
+    for before, after in zip(statuses_, statuses_[1:]):
+        assert after['risk_mission'] == 'continued'
+        spent = float(before['risk_allowance']) - float(before['failure_probability'])
+        debt = min(float(before['risk_uncapped']), 0.0)
+        assert float(after['risk_slack']) == pytest.approx(spent + debt, abs=1e-9)
+    messages = [r.message.status[0].message for r in recorder.received('/plan_status')]
+    assert any('under replanning <= allowance' in message for message in messages)
+
+
 def test_bad_input_is_answered_with_reasons_and_never_an_unsafe_plan(graph):
     # replan: the bag's energies are test values, not a mission that spends them.
     parameters = {**make_bags().PARAMETERS['bad_input'], **FIRST_ONLY, 'risk_policy': 'replan'}

@@ -540,14 +540,165 @@ def test_the_node_and_the_simulator_make_the_same_mission_decisions():
 
 
 def test_risk_policy_values_name_the_simulators_policies():
-    from nco2_ros.mission.settings import parse_policy
+    from nco2_ros.mission.settings import LEDGER_POLICIES, parse_policy
+    from nco2_ros.ros.params import LEDGER_RISK_POLICIES
 
     for value, policy in (('risk_budget', 'risk-budget'), ('look_ahead', 'look-ahead'),
-                          ('replan', 'replan')):
+                          ('closed_loop', 'closed-loop'), ('replan', 'replan')):
         assert Settings.from_mapping({'risk_policy': value}).risk_policy == value
         assert parse_policy(value) == (policy, 1)  # nco2-mission --policy takes either spelling
+        assert (value in LEDGER_RISK_POLICIES) == (policy in LEDGER_POLICIES)
+    assert validate('risk_policy', 'closed_loop') is None
+    assert 'closed_loop' in descriptor('risk_policy').additional_constraints
     # The earlier names still work, as what they always meant.
     assert Settings.from_mapping({'risk_policy': 'mission'}).risk_policy == 'risk_budget'
     assert Settings.from_mapping({'risk_policy': 'per_plan'}).risk_policy == 'replan'
     assert Settings.defaults().risk_policy == 'risk_budget'
-    assert validate('risk_policy', 'sometimes') is not None
+    for nonsense in ('sometimes', 'closed-loop', 'closed', '', 1):  # the simulator's spelling too
+        assert validate('risk_policy', nonsense) is not None
+        with pytest.raises(ValueError, match='risk_policy'):
+            Settings.from_mapping({'risk_policy': nonsense})
+
+
+def closed_loop_scene(energy_scale=0.7):
+    """Return sites, a goal and energy where planning under replanning picks other sites."""
+    rng = np.random.default_rng(11)
+    points = [(float(x), float(y), 0.0) for x, y in rng.random((9, 2)) * 10.0]
+    rewards = rng.random(len(points) - 2) + 0.5
+    keys = [('s', i) for i in range(len(points) - 2)]
+    return points, rewards, keys, np.linspace(28.0, 32.0, 9) * energy_scale
+
+
+def closed_loop_job(points, rewards, keys, here, visited, energy, settings, seq=0):
+    """Return a node's job from ``here`` with the sites of ``visited`` (vertex numbers) reached."""
+    from nco2_ros.ros.job import Job
+
+    request = PlanRequest('map', points[here], points[-1],
+                          tuple((keys[v - 1], points[v], float(rewards[v - 1]))
+                                for v in range(1, len(points) - 1) if v not in visited),
+                          energy, settings,
+                          visited=frozenset(keys[v - 1] for v in visited if v != 0))
+    return Job(seq, [('test', 0.0)], {}, request=request)
+
+
+# A long limit: the first walk in a process compiles, and a deadline would cut it.
+CLOSED_LOOP = {'method': 'baseline', 'num_rollouts': 20, 'risk_policy': 'closed_loop',
+               'learn_energy_model': False, 'seed': 3, 'planning_time_limit': 30.0}
+
+
+@pytest.mark.parametrize('energy_scale', [0.7, 1.0])  # 1.0: the new plans keep the rest
+def test_the_node_and_the_simulator_make_the_same_closed_loop_decisions(energy_scale):
+    # The node's decision (Replanner.first on its own graph, MissionRisk) and the simulator's
+    # (mission.decide, closed-loop) on the same sites, energy, ledger and seed.
+    from nco2_ros import ShiftedExponentialCost, SolveParams
+    from nco2_ros.core.stop import MaxIterations
+    from nco2_ros.mission.decide import decide
+    from nco2_ros.mission.settings import LearningSettings, MissionSettings
+    from nco2_ros.ros.replan import Replanner
+
+    points, rewards, keys, energy = closed_loop_scene(energy_scale)
+    settings = Settings.from_mapping(CLOSED_LOOP)
+    simulated = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),
+                                stop=MaxIterations(1),
+                                learning=LearningSettings(learn_energy_model=False))
+    full = Problem.from_coordinates(np.array(points)[:, :2], [0.0, *rewards, 0.0], 0,
+                                    len(points) - 1, 30.0, 0.1, ShiftedExponentialCost(0.5))
+    replanner, ledger = Replanner(), RiskLedger()
+    here, visited, plan = 0, [0], []
+    for seq in range(3):
+        job = closed_loop_job(points, rewards, keys, here, visited, energy, settings, seq)
+        _, first = replanner.first(job, replanner.prepare(job))
+        replanner.follow(job, first)
+        node_stops = [keys.index(key) + 1 for key in job.layout.path_keys(first.result.path)]
+
+        plan, failure = decide(full, simulated, here=here, visited=visited, plan=plan,
+                               budget=energy, ledger=ledger, seed=settings.seed,
+                               cost_model=full.cost_model, visit=0.0, closed_loop=True)
+        assert plan[1:-1] == node_stops and plan[-1] == full.goal
+        assert first.result.failure_method == 'closed_loop' and job.closed_loop
+        assert failure == pytest.approx(first.result.failure, rel=1e-9)
+        assert job.allowance == pytest.approx(ledger.account.allowance, rel=1e-9)
+        assert ledger.slack == pytest.approx(replanner.risk.ledger.slack, rel=1e-9, abs=1e-15)
+        if seq == 0 and energy_scale < 1.0:
+            # Open loop at the allowance the plan would be another one: the closed loop chose.
+            open_loop = plan_first(with_allowance(job.layout.problem, job.allowance), settings)
+            assert open_loop.result.path != first.result.path
+        # Drive to the first stop at the mean cost: both see the same energy left.
+        here, plan = plan[1], plan[1:]
+        visited = [*visited, here]
+        energy = energy - full.distances[visited[-2], here]
+    assert replanner.risk.ledger.running and ledger.running
+
+
+def test_closed_loop_allowances_follow_the_ledger_from_closed_loop_failures():
+    from nco2_ros.mission.closed_loop import closed_loop
+    from nco2_ros.mission.decide import BOLDNESS
+    from nco2_ros.ros.replan import Replanner
+
+    points, rewards, keys, energy = closed_loop_scene()
+    settings = Settings.from_mapping(CLOSED_LOOP)
+    replanner = Replanner()
+    job = closed_loop_job(points, rewards, keys, 0, [0], energy, settings)
+    searched, first = replanner.first(job, replanner.prepare(job))
+    replanner.follow(job, first)
+    result, problem = first.result, job.layout.problem
+    assert job.allowance == pytest.approx(0.09)  # a new mission: (1 - risk_margin) P_f
+    assert searched.p_f == pytest.approx(BOLDNESS * job.allowance)  # sought bolder
+    # What the ledger keeps is the failure under replanning, below the open loop's.
+    open_loop = exact_failure(problem.cost_model, problem.path_distances(result.path),
+                              problem.budget)
+    assert result.failure_method == 'closed_loop' and result.failure < open_loop - 0.01
+    assert result.failure <= job.allowance
+
+    # At the first stop, after a leg at the mean cost: slack + the rest's failure under
+    # replanning, measured from the robot on the followed plan's graph with the seed's draws.
+    stop = keys.index(job.layout.path_keys(result.path)[0]) + 1
+    energy = energy - math.dist(points[0][:2], points[stop][:2])
+    later = closed_loop_job(points, rewards, keys, stop, [0, stop], energy, settings, 1)
+    replanner.first(later, replanner.prepare(later))
+    account = replanner.risk.ledger.account
+    assert account.continued and account.slack == pytest.approx(job.allowance - result.failure)
+    rest = [stop, *(keys.index(key) + 1 for key in job.layout.path_keys(result.path)[1:]),
+            len(points) - 1]
+    rest_problem = Problem.from_coordinates(np.array([points[v] for v in rest])[:, :2],
+                                            [0.0, *rewards[np.array(rest[1:-1]) - 1], 0.0],
+                                            0, len(rest) - 1, energy, 0.1,
+                                            settings.cost_model)
+    rest_failure = closed_loop(rest_problem, range(len(rest)), 0.1,
+                               np.random.default_rng(settings.seed)).failure(drop_now=True)
+    assert account.rest_failure == pytest.approx(rest_failure, abs=1e-12)
+    assert later.allowance == pytest.approx(min(max(account.slack + rest_failure, 0.0), 0.1))
+
+
+def test_closed_loop_certifies_the_refined_plan_and_warns_when_out_of_time():
+    from nco2_ros.ros.replan import Replanner
+
+    points, rewards, keys, energy = closed_loop_scene()
+    settings = Settings.from_mapping({**CLOSED_LOOP, 'active_search_iterations': 3})
+    replanner = Replanner()
+    job = closed_loop_job(points, rewards, keys, 0, [0], energy, settings)
+    searched, first = replanner.first(job, replanner.prepare(job))
+    refined = replanner.refine(job, searched, first, threading.Event())
+    assert refined.result.failure_method == 'closed_loop'
+    assert refined.result.failure <= job.allowance and refined.result.meets_pf
+    # A certificate that cannot fit the first plan's time: a warning, and the plan the
+    # allowance itself gives open loop, refined open loop too.
+    warnings = []
+    replanner = Replanner(warnings.append)
+    replanner.certify_rate = 1e3  # seconds per squared stop
+    job = closed_loop_job(points, rewards, keys, 0, [0], energy, settings)
+    searched, first = replanner.first(job, replanner.prepare(job))
+    assert warnings and 'closed_loop' in warnings[0] and job.issues == warnings
+    assert not job.closed_loop and searched.p_f == pytest.approx(job.allowance)
+    assert first.result.failure_method == 'exact' and first.result.failure <= job.allowance
+    assert first.result.path == plan_first(searched, settings).result.path
+    refined = replanner.refine(job, searched, first, threading.Event())
+    assert refined.result.failure_method == 'exact' and refined.result.meets_pf
+    # The ledger measures that plan's rest open loop, as the plan was measured.
+    replanner.follow(job, first)
+    later = closed_loop_job(points, rewards, keys, 0, [0], energy - 0.5, settings, 1)
+    replanner.first(later, replanner.prepare(later))
+    problem, path = later.layout.problem, first.result.path
+    assert replanner.risk.rest_loop is None
+    assert replanner.risk.ledger.account.rest_failure == pytest.approx(exact_failure(
+        problem.cost_model, problem.path_distances(path), problem.budget), rel=1e-9)

@@ -187,3 +187,8 @@ def certified(problem: Problem, path: Sequence[int], allowance: float, cap: floa
     if drops is None:
         return None
     return table.taken(drops), table.failure(drops)
+
+
+def rollout_stderr(failure: float, rollouts: int = ROLLOUTS) -> float:
+    """Return the standard error of a failure estimated from ``rollouts`` rollouts."""
+    return math.sqrt(failure * (1.0 - failure) / rollouts)

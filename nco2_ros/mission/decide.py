@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -20,7 +21,7 @@ import torch
 from nco2_ros.core.costs import CostModel
 from nco2_ros.core.problem import EMPTY_BUDGET, Problem
 from nco2_ros.core.risk import failure_probability
-from nco2_ros.mission.closed_loop import certified, closed_loop, ClosedLoop
+from nco2_ros.mission.closed_loop import certified, closed_loop, ClosedLoop, rollout_stderr
 from nco2_ros.mission.ledger import (keeps_rest, plan_transfer, RiskLedger, stop_transfer,
                                      with_allowance)
 from nco2_ros.mission.settings import MissionSettings
@@ -169,7 +170,9 @@ def closed_loop_decision(residual: Problem, decision: Decision,
     dropped in the rule's order until its closed-loop failure is within the
     allowance.  The rest followed is kept unless the new plan collects more.
     Once the learned rate is above what the mission began with
-    (``RiskLedger.trusts``), plans are sought at the allowance itself.
+    (``RiskLedger.trusts``), plans are sought at the allowance itself
+    (:func:`bold_allowance`, :func:`certify`: the node's ``risk_policy:
+    closed_loop`` plans through them too).
     """
     rng = np.random.default_rng(seed)
     cap = RiskLedger.cap(decision.p_f, decision.max_plan_risk)
@@ -181,22 +184,43 @@ def closed_loop_decision(residual: Problem, decision: Decision,
         return rest.failure(drop_now=True)
 
     bounded, _ = decision.bound(residual, measure_rest, arrived)
-    allowance = decision.allowance
-    # A robot spending more than it was planned for (the ledger's trust rule) plans as
-    # without the closed loop: the rule's drops come late when the model is wrong.
-    boldness = BOLDNESS if decision.ledger.trusts(decision.rate) else 1.0
-    bold = with_allowance(residual, min(allowance * boldness, 1.0))
-    result = solve(bold, settings.params, settings.stop, seed=seed)
-    kept = certified(residual, result.path, allowance, cap, rng)
-    if kept is None:  # nothing of it fits: as without the closed loop
+    bold = with_allowance(residual, bold_allowance(decision))
+    result = certify(residual, solve(bold, settings.params, settings.stop, seed=seed),
+                     decision.allowance, cap, rng)
+    if result is None:  # nothing of it fits: as without the closed loop
         result = solve(bounded, settings.params, settings.stop, seed=seed)
-    else:
-        result = dataclasses.replace(result, path=kept[0], reward=residual.path_reward(kept[0]),
-                                     failure=kept[1], meets_pf=True)
     path, failure = decision.choose(bounded, result, None if rest is None else rest.path,
                                     lambda: rest.failure())
     decision.follow(failure, lambda slack, cap: 0.0)
     return tuple(path), failure
+
+
+def bold_allowance(decision: Decision) -> float:
+    """Return what a closed-loop plan is sought at: ``BOLDNESS`` times the allowance, at most 1."""
+    # A robot spending more than it was planned for (the ledger's trust rule) plans as
+    # without the closed loop: the rule's drops come late when the model is wrong.
+    boldness = BOLDNESS if decision.ledger.trusts(decision.rate) else 1.0
+    return min(decision.allowance * boldness, 1.0)
+
+
+def certify(problem: Problem, result: Result, allowance: float, cap: float,
+            rng: np.random.Generator) -> Result | None:
+    """
+    Return ``result`` less the fewest sites that make it fail within ``allowance``, replanning.
+
+    Its failure is the closed-loop one (``closed_loop.certified``; ``cap`` is the
+    drop rule's), as the node's plans and the simulator's are measured; None when
+    even the direct way to the goal fails with more.
+    """
+    started = time.perf_counter()
+    kept = certified(problem, result.path, allowance, cap, rng)
+    if kept is None:
+        return None
+    path, failure = kept
+    return dataclasses.replace(result, path=path, reward=problem.path_reward(path),
+                               failure=failure, failure_method='closed_loop',
+                               failure_stderr=rollout_stderr(failure), meets_pf=True,
+                               runtime=result.runtime + time.perf_counter() - started)
 
 
 def next_stop_transfer(residual: Problem, path: Sequence[int], slack: float, cap: float,

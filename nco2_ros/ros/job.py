@@ -37,6 +37,7 @@ class Job:
     request: PlanRequest | None = None
     layout: Layout | None = None
     allowance: float | None = None  # the plan's failure bound (P_f, or the mission's allowance)
+    closed_loop: bool = False  # plans certified under replanning (closed_loop, in time)
     prepared: float = 0.0  # monotonic time the graph (map grid, geodesics) was ready
     preparation: float | None = None  # seconds it took
     energy_model: dict[str, float] | None = None  # what the learned energy model says

@@ -22,9 +22,10 @@ from nco2_ros.maps.grid import GridSettings
 METHODS = ('guided', 'nco2', 'baseline')
 DISTANCE_SOURCES = ('euclidean', 'map')
 # The simulator's policies of the same names (nco2-mission --policy risk-budget, look-ahead,
-# replan), spelled as ROS parameter values.
-RISK_POLICIES = ('risk_budget', 'look_ahead', 'replan')
-LEDGER_RISK_POLICIES = ('risk_budget', 'look_ahead')  # the ones that keep the mission's allowance
+# closed-loop, replan), spelled as ROS parameter values.
+RISK_POLICIES = ('risk_budget', 'look_ahead', 'closed_loop', 'replan')
+# the ones that keep the mission's allowance
+LEDGER_RISK_POLICIES = ('risk_budget', 'look_ahead', 'closed_loop')
 RISK_POLICY_ALIASES = {'mission': 'risk_budget', 'per_plan': 'replan'}  # their earlier names
 CHOICES = {'method': METHODS, 'distance_source': DISTANCE_SOURCES, 'risk_policy': RISK_POLICIES}
 MAX_SEED = 2 ** 31 - 1
@@ -140,15 +141,18 @@ PARAMETERS: dict[str, Spec] = {
                         'plan being followed (plus what earlier plans left unused), so the '
                         'whole mission stays within P_f; look_ahead: risk_budget, and what the '
                         'cap (max_plan_risk) would drop at the next stop after a costly leg is '
-                        'paid there after the cheaper ones; replan: every plan meets P_f on its '
-                        'own (mission and per_plan: the earlier names of risk_budget and '
-                        'replan)'),
-    'risk_margin': Spec(0.1, 'risk_policy risk_budget, look_ahead: share of P_f held back from '
-                        'the mission (its first plan gets (1 - this) P_f), against estimator '
-                        'and cost-model error', 0.0, 0.9),
-    'max_plan_risk': Spec(0.0, 'risk_policy risk_budget, look_ahead: no plan may fail with a '
-                          'higher probability than this or P_f, whichever is higher (0: P_f; '
-                          'bad energy news cuts sites instead of raising the risk)', 0.0, 1.0),
+                        'paid there after the cheaper ones; closed_loop: risk_budget with each '
+                        'plan measured by what it fails with when the robot drops sites after '
+                        'costly legs (sought at 1.5 times the allowance, then trimmed to fit '
+                        'it); replan: every plan meets P_f on its own (mission and per_plan: '
+                        'the earlier names of risk_budget and replan)'),
+    'risk_margin': Spec(0.1, 'risk_policy risk_budget, look_ahead, closed_loop: share of P_f '
+                        'held back from the mission (its first plan gets (1 - this) P_f), '
+                        'against estimator and cost-model error', 0.0, 0.9),
+    'max_plan_risk': Spec(0.0, 'risk_policy risk_budget, look_ahead, closed_loop: no plan may '
+                          'fail with a higher probability than this or P_f, whichever is higher '
+                          '(0: P_f; bad energy news cuts sites instead of raising the risk)',
+                          0.0, 1.0),
     'autostart': Spec(True, 'configure and activate at start (lifecycle); false: wait for '
                       'a lifecycle manager'),
     'route_resolution': Spec(0.5, 'map: most distance between consecutive poses of '

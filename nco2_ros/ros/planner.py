@@ -130,7 +130,7 @@ class PlannerNode(LifecycleNode):
         self._data = LatestData()
         self._sites_seen = None
         self._energy_input = EnergyInput(self.get_logger(), self._warn)
-        self._replanner = Replanner()  # used by the planning thread only
+        self._replanner = Replanner(self._warn)  # used by the planning thread only
         self._stamps = StampCheck(self._wake)
 
     # Lifecycle.

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 import torch
@@ -30,6 +30,7 @@ from nco2_ros.maps.geodesics import warm_up as warm_up_grid
 from nco2_ros.maps.instance import map_instance, MapInstance
 from nco2_ros.maps.occupancy import MapError, OccupancyMap
 from nco2_ros.maps.polylines import densify
+from nco2_ros.mission.closed_loop import closed_loop, ClosedLoop, rollout_stderr
 from nco2_ros.mission.decide import Decision
 from nco2_ros.mission.ledger import plan_transfer, RiskLedger
 from nco2_ros.ros.inputs import Point, SiteKey
@@ -193,7 +194,7 @@ class Layout:
 
 class MissionRisk:
     """
-    The mission's risk allowance across replans (``risk_policy: risk_budget``, ``look_ahead``).
+    The mission's risk allowance across replans (``risk_policy``: the ledger's policies).
 
     The arithmetic and when a new mission starts are the library's
     (``nco2_ros.mission.ledger.RiskLedger``, which the mission simulator runs too); this
@@ -207,7 +208,12 @@ class MissionRisk:
     about the energy; measured on the new graph, a depot glitched away and back,
     or a map briefly blocked, ratcheted the allowance up for good, and a deleted
     site shrank it for good.  The new plan still has to fit the allowance on the
-    graph as it is now.
+    graph as it is now.  The rest of a plan decided under replanning
+    (``risk_policy: closed_loop``) is measured under replanning too
+    (``nco2_ros.mission.closed_loop``), on the same graph, and its table is kept
+    (``rest_loop``) for what the rest fails with if it is kept; the rest of an
+    open-loop plan (the certificate did not fit its time) open loop, cheaply: the
+    allowance is a supermartingale only when a rest is measured as its plan was.
 
     Besides the ledger's rules (nothing followed yet, ``P_f`` changed, a
     recharge), a new mission starts when the robot is back at the depot with no
@@ -228,16 +234,25 @@ class MissionRisk:
         self.layout: Layout | None = None  # the graph the followed plan was made on
         self.paid_at: SiteKey | None = None  # the stop the ledger's transfer is paid at
         self.away = False  # the robot left the depot in this mission
+        self.closed_loop = False  # the followed plan was decided under replanning
+        self.rest_loop: ClosedLoop | None = None  # its rest's table, at this decision
 
-    def allowance(self, request: PlanRequest, layout: Layout) -> tuple[float, tuple | None]:
-        """Return the allowance for this plan and the rest of the followed plan, if any."""
+    def allowance(self, request: PlanRequest, layout: Layout,
+                  rng: np.random.Generator | None = None) -> tuple[float, tuple | None]:
+        """
+        Return the allowance for this plan and the rest of the followed plan, if any.
+
+        ``rng`` draws the closed loop's costs (default: from the seed), the stream
+        the plan's certificate goes on with, as in the simulator.
+        """
+        self.rest_loop = None
         radius = request.settings.arrival_radius
         at_depot = math.dist(request.start[:2], request.goal[:2]) <= radius
         if self.returned(request.start, at_depot, radius):
             self.ledger.reset(self.BACK_AT_DEPOT)
         decision = self.decision(request)
         _, continuing = decision.bound(
-            layout.problem, lambda: self.rest_failure(request),
+            layout.problem, lambda: self.rest_failure(request, rng),
             arrived=self.paid_at is not None and self.paid_at in request.visited)
         if not continuing:
             self.away = False
@@ -265,29 +280,66 @@ class MissionRisk:
         goal = layout.problem.num_vertices - 1
         return (0, *(vertex[key] for key in self.followed if key in vertex), goal)
 
-    def rest_failure(self, request: PlanRequest) -> float:
+    def rest_failure(self, request: PlanRequest, rng: np.random.Generator | None = None) -> float:
         """Return the failure of the followed rest on its own graph, from the robot, now."""
         followed = self.layout
         index = {key: v for v, (key, _, _) in enumerate(followed.sites, start=1)}
         goal = followed.problem.num_vertices - 1
         remaining = [key for key in self.followed if key not in request.visited]
         rest = [*(index[key] for key in remaining), goal]
-        first = followed.distance_from(request.start, rest[0])
-        if not math.isfinite(first):
-            # Off the followed graph (where its map had an obstacle): the straight line, the
-            # shortest any map can give, so that this never raises the allowance.
-            first = math.dist(request.start[:2], followed.points[rest[0]][:2])
-        legs = np.array([first, *followed.problem.path_distances(rest)])
         # The newest cost model: what was learned since is energy information too.
         cost_model = request.cost_model or request.settings.cost_model
+        settings = request.settings
+        if self.closed_loop:
+            rng = rng if rng is not None else np.random.default_rng(settings.seed)
+            problem = self.rest_problem(request, rest, cost_model)
+            self.rest_loop = closed_loop(problem, range(problem.num_vertices),
+                                         RiskLedger.cap(settings.p_f, settings.max_plan_risk),
+                                         rng)
+            # As a rollout that reached this stop: the rule may drop sites here already.
+            return self.rest_loop.failure(drop_now=True)
+        legs = np.array([self.reach(request, rest[0]), *followed.problem.path_distances(rest)])
         service = float(followed.problem.service[rest].sum())
         return float(exact_failure(cost_model, legs, request.budget - service))
 
+    def reach(self, request: PlanRequest, vertex: int) -> float:
+        """Return how far the robot is from a vertex of the followed graph."""
+        distance = self.layout.distance_from(request.start, vertex)
+        if not math.isfinite(distance):
+            # Off the followed graph (where its map had an obstacle): the straight line, the
+            # shortest any map can give, so that this never raises the allowance.
+            distance = math.dist(request.start[:2], self.layout.points[vertex][:2])
+        return distance
+
+    def rest_problem(self, request: PlanRequest, rest: Sequence[int],
+                     cost_model: CostModel) -> Problem:
+        """
+        Return the followed rest as a problem of its own: the robot, then ``rest``'s vertices.
+
+        The drop rule may skip from the robot to any later stop, so every stop's
+        distance from the robot is needed, not only the first one's.
+        """
+        graph = self.layout.problem
+        size = len(rest) + 1
+        distances = np.zeros((size, size))
+        distances[1:, 1:] = graph.distances[np.ix_(rest, rest)]
+        distances[0, 1:] = distances[1:, 0] = [self.reach(request, v) for v in rest]
+        rewards = np.concatenate([[0.0], graph.rewards[rest]])
+        service = np.concatenate([[0.0], graph.service[rest]])
+        return Problem(distances, rewards, 0, size - 1, request.budget, request.settings.p_f,
+                       cost_model, name=graph.name, service=service)
+
     def follow(self, request: PlanRequest, layout: Layout, result: Result,
-               allowance: float) -> None:
-        """Record the plan just published (``look_ahead``: and what its next stop is paid)."""
+               allowance: float, closed_loop: bool = False) -> None:
+        """
+        Record the plan just published (``look_ahead``: and what its next stop is paid).
+
+        ``closed_loop``: it was decided under replanning, and its failure is the
+        closed loop's (or, where nothing fitted under replanning, the open loop's).
+        """
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
+        self.closed_loop = closed_loop
         seed = request.settings.seed
         self.decision(request, allowance).follow(
             result.failure, lambda slack, cap: plan_transfer(
@@ -295,17 +347,33 @@ class MissionRisk:
         self.paid_at = self.followed[0] if self.ledger.transfer > 0.0 else None
 
 
-def keep_rest(plan: Plan, problem: Problem, rest: tuple | None) -> Plan:
-    """Return the followed plan's rest instead of ``plan`` when it fits and collects as much."""
+def keep_rest(plan: Plan, problem: Problem, rest: tuple | None,
+              rest_loop: ClosedLoop | None = None) -> Plan:
+    """
+    Return the followed plan's rest instead of ``plan`` when it fits and collects as much.
+
+    ``rest_loop`` (``closed_loop``): the rest's table, whose failure (the rest
+    taken as it is, the rule acting from its next stop) is what a kept rest fails
+    with; without it, the rest's exact failure on ``problem``.
+    """
     result = plan.result
-    if rest is None or result.path == rest:
+    # The same path from the closed loop keeps the rest's failure, as the simulator's
+    # decision does: the certificate's draws differ from the rest table's.
+    if rest is None or (result.path == rest and rest_loop is None):
         return plan
-    path, failure = Decision.choose(problem, result, rest, lambda: exact_failure(
-        problem.cost_model, problem.path_distances(rest), problem.path_budget(rest)))
+    if rest_loop is None:
+        def failure_of() -> float:
+            return exact_failure(problem.cost_model, problem.path_distances(rest),
+                                 problem.path_budget(rest))
+    else:
+        failure_of = rest_loop.failure
+    path, failure = Decision.choose(problem, result, rest, failure_of)
     if path != tuple(rest):
         return plan
+    method, stderr = ('exact', 0.0) if rest_loop is None else ('closed_loop',
+                                                               rollout_stderr(failure))
     kept = dataclasses.replace(result, path=rest, reward=problem.path_reward(rest),
-                               failure=failure, failure_method='exact', failure_stderr=0.0,
+                               failure=failure, failure_method=method, failure_stderr=stderr,
                                meets_pf=True)
     return Plan(kept, plan.stage, plan.method, plan.fallback)
 
@@ -333,13 +401,15 @@ class WhenSet:
 FIRST_PLAN_SHARE = 0.5  # of planning_time_limit: the first plan's, the rest refines
 
 
-def plan_first(problem: Problem, settings: Settings, initial: tuple | None = None) -> Plan:
+def plan_first(problem: Problem, settings: Settings, initial: tuple | None = None,
+               seconds: float | None = None) -> Plan:
     """
     Return the fast plan: one baseline walk, or the heatmap without active search.
 
-    Within half of ``planning_time_limit`` (when it is > 0): on a large graph the
-    cost samples and the heatmap do not fit, and the first plan is the greedy
-    insertion's (``nco2_ros.search.insertion``) or what a share of the samples gives.
+    Within half of ``planning_time_limit``, or ``seconds`` (when the limit is
+    > 0): on a large graph the cost samples and the heatmap do not fit, and the
+    first plan is the greedy insertion's (``nco2_ros.search.insertion``) or what a
+    share of the samples gives.
     ``initial`` (the rest of the plan followed) is where the insertion starts:
     after a budget update it is repaired and extended in milliseconds.
     """
@@ -352,7 +422,8 @@ def plan_first(problem: Problem, settings: Settings, initial: tuple | None = Non
                                  dense_vertices=max(problem.num_vertices, DENSE_VERTICES))
     stop = MaxIterations(1)
     if settings.planning_time_limit > 0.0:
-        stop = FirstOf(stop, MaxRuntime(FIRST_PLAN_SHARE * settings.planning_time_limit))
+        limit = FIRST_PLAN_SHARE * settings.planning_time_limit if seconds is None else seconds
+        stop = FirstOf(stop, MaxRuntime(max(limit, 0.0)))
     return _solve(problem, params, stop, settings, 'first', initial)
 
 

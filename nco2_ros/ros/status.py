@@ -98,10 +98,12 @@ def plan_status(job: Job, settings: Settings, stage: str, reason: str,
     values['latency_s'] = time.monotonic() - job.triggered
     summary = reason
     if values['published'] and stage != 'failed':
+        # closed_loop: the plan's failure under the drop rule, not as if followed to its end.
+        how = ' under replanning' if values['failure_method'] == 'closed_loop' else ''
         summary = '; '.join(filter(None, [
             f'{stage} plan: {values["sites_planned"]} sites, reward '
             f'{values["expected_reward"]:.3f}, failure {values["failure_probability"]:.4f}'
-            f' <= {bound_text(settings, job.allowance)}', reason]))
+            f'{how} <= {bound_text(settings, job.allowance)}', reason]))
     return summary, values
 
 

@@ -134,7 +134,7 @@ class Result:
     path: tuple[int, ...]
     reward: float
     failure: float
-    failure_method: str  # 'exact' or 'monte_carlo'
+    failure_method: str  # 'exact' or 'monte_carlo' ('closed_loop': mission.decide.certify)
     failure_stderr: float
     meets_pf: bool
     runtime: float  # seconds
