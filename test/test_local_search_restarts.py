@@ -58,3 +58,44 @@ def test_hedged_search_from_a_poor_start_finds_a_feasible_rich_path(seed):
     assert found.failure.probability <= problem.p_f
     assert found.reward > problem.path_reward(poor)
     assert found.descents == 40
+
+
+def line_problem(near_reward: float) -> Problem:
+    """Return a depot, two sites on a line, one far off it and one of ``near_reward`` beside."""
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [1.5, 3.0], [1.5, 0.1]])
+    rewards = np.array([0.0, 1.0, 1.0, 1.0, near_reward])
+    return Problem.from_coordinates(points, rewards, start=0, goal=0, budget=12.0, p_f=0.1)
+
+
+def test_an_equal_reward_swap_shortens_the_path():
+    problem = line_problem(near_reward=1.0)
+    check = checker(problem)
+    path = [0, 1, 3, 2, 0]  # the far site 3 visited, the near site 4 of equal reward free
+    swapped = ls.exchanged(path, check)
+    assert sorted(swapped) == [0, 0, 1, 2, 4]
+    assert problem.path_reward(swapped) == problem.path_reward(path)
+    assert (problem.path_distances(swapped).sum() < problem.path_distances(path).sum() - 1.0)
+    assert check.feasible(swapped)
+
+
+def test_no_swap_gives_up_reward_for_length():
+    problem = line_problem(near_reward=0.5)
+    path = [0, 1, 3, 2, 0]
+    assert ls.exchanged(path, checker(problem)) is path
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_a_sampled_rebuild_is_a_feasible_loop_of_sites_from_across_the_graph(seed):
+    problem = clustered_problem(seed)
+    check = checker(problem)
+    path = list(local_search(problem, generator=torch.Generator().manual_seed(seed)).path)
+    generator = np.random.default_rng(seed)
+    clusters = set()
+    for _ in range(10):
+        rebuilt = ls.sampled_rebuild(path, check, generator)
+        assert rebuilt[0] == rebuilt[-1] == 0
+        assert len(set(rebuilt[1:])) == len(rebuilt) - 1
+        assert check.feasible(rebuilt)
+        assert len(rebuilt) > 2
+        clusters |= {(site - 1) // 15 for site in rebuilt[1:-1]}
+    assert len(clusters) >= 2  # not one cluster's neighbourhood, as a cluster restart is

@@ -54,6 +54,11 @@ _WORSE_SHARE = 0.02
 _DROP_TRIES = 2
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
 SCREENS = ('auto', 'samples', 'proxy')
+# An equal-reward swap scores every (visited, free) pair up to this many pairs (N <= 500:
+# every OPLib graph); beyond, the _SWAP_SIDE biggest savings against as many cheapest
+# insertions (field-scale paths meet thousands of free sites near them).
+_SWAP_PAIRS = 250_000
+_SWAP_SIDE = 64
 # Beyond this many vertices an insertion step scans only the nearest neighbours of the path
 # (the dense scan is O(N m) per step: 2.6 of a descent's 5.1 s at 2,000 sites).
 _DENSE_INSERTION_SITES = 500
@@ -74,6 +79,12 @@ CLUSTER_SIZE = 4
 CLUSTER_MAX = 30
 CLUSTER_REBUILD = 0.2
 CLUSTER_PATIENCE = 20
+# Of the rebuilds, this share starts from a random sample of sites across the graph
+# (sampled_rebuild), the others from one cluster.  Six of OPLib's weakest instances, seeds 0-5,
+# 5 s, geometric mean of EA4OP's score: 0.965 before, 0.975 with equal-reward swaps, 0.966 with
+# sampled rebuilds, 0.976 with both; pr136-gen1 0.958 / 0.967 / 0.974 / 0.979
+# (benchmarks/results/oplib/basin_moves.md).
+SAMPLED_REBUILD = 0.5
 # Each chunk of insertion candidates the proxy screens is this many times the one before: near
 # a full path most fail, and every chunk pays a fixed overhead (three moment look-ups, a gamma
 # tail), so growing chunks reach the first that fit in a few calls.
@@ -322,8 +333,65 @@ def _fill_shortened(path: list[int], checker: PathChecker) -> list[int]:
         path = _fill(path, checker)
         shorter = shorten(path, checker)
         if shorter is path:
-            break
+            shorter = exchanged(path, checker)
+            if shorter is path:
+                break
         path = shorter
+    return path
+
+
+def exchanged(path: list[int], checker: PathChecker) -> list[int]:
+    """
+    Swap visited sites for free ones of at least their reward while that shortens the path.
+
+    Returns ``path`` itself when no swap shortens it.  Where every site is worth
+    as much (OPLib's gen1), which sites are visited decides how short the tour
+    can be, and neither insertion (which adds) nor drop/add (which must gain
+    reward at once) moves the visited set at equal reward; the length a swap
+    saves is room for the next insertion.
+    """
+    problem = checker.problem
+    d, rewards = problem.distances, problem.rewards
+    while len(path) > 2 and not checker.deadline.passed():
+        nodes = np.asarray(path)
+        before, inner, after = nodes[:-2], nodes[1:-1], nodes[2:]
+        saving = d[before, inner] + d[inner, after] - d[before, after]  # shape: (m - 1,)
+        if checker.nearest is None:
+            free = checker.outside(path)
+            _, _, added = cheapest_edges(d, nodes[:-1], nodes[1:], free)
+        else:
+            free, _, added = _near_insertions(path, checker)
+        if free.size == 0:
+            break
+        drops, adds = np.arange(inner.size), np.arange(free.size)
+        if inner.size * free.size > _SWAP_PAIRS:
+            # Large graphs: only the biggest savings against the cheapest insertions.
+            drops = np.argsort(-saving, kind='stable')[:_SWAP_SIDE]
+            adds = np.argsort(added, kind='stable')[:_SWAP_SIDE]
+        # gain[i, j]: dropping inner[drops[i]] and inserting free[adds[j]] (into the path with
+        # the dropped site: an estimate where the insertion's edge touches it, so each
+        # candidate is rebuilt and measured)
+        gain = saving[drops, None] - added[None, adds]  # shape: (D, A)
+        gain[rewards[free[adds]][None, :] < rewards[inner[drops]][:, None]] = -np.inf
+        length = _length(d, nodes)
+        tolerance = 1e-9 * max(length, 1.0)
+        swapped = None
+        for flat in np.argsort(-gain, axis=None)[:_CHECKS_PER_STEP]:
+            i, j = divmod(int(flat), adds.size)
+            if gain[i, j] <= tolerance:
+                break
+            i = int(drops[i])
+            dropped = path[:i + 1] + path[i + 2:]
+            vertex = int(free[adds[j]])
+            k = _cheapest_position(d, dropped, vertex)
+            candidate = dropped[:k] + [vertex] + dropped[k:]
+            if (_length(d, np.asarray(candidate)) < length - tolerance
+                    and checker.feasible(candidate)):
+                swapped = candidate
+                break
+        if swapped is None:
+            break
+        path = swapped
     return path
 
 
@@ -630,6 +698,8 @@ def clustered(path: list[int], checker: PathChecker, generator: np.random.Genera
     if stale >= CLUSTER_PATIENCE:
         size = int(generator.integers(CLUSTER_SIZE, max(CLUSTER_SIZE, CLUSTER_MAX) + 1))
         if generator.random() < CLUSTER_REBUILD:
+            if generator.random() < SAMPLED_REBUILD:
+                return sampled_rebuild(path, checker, generator)
             path = [path[0], path[-1]]
     near = problem.nearest(_NEIGHBOURS if size <= _NEIGHBOURS else CLUSTER_MAX)[seed]
     cluster = [seed] + [int(v) for v in near[free[near]][:size - 1]]
@@ -639,6 +709,26 @@ def clustered(path: list[int], checker: PathChecker, generator: np.random.Genera
         first = int(generator.integers(interior - cut + 1)) + 1
         path = path[:first] + path[first + cut:]
     return repaired(path, cluster, checker)
+
+
+def sampled_rebuild(path: list[int], checker: PathChecker,
+                    generator: np.random.Generator) -> list[int]:
+    """
+    Return a path rebuilt from a random sample of sites, as EA4OP seeds its population.
+
+    Between half and twice as many sites as ``path`` visits, drawn in proportion
+    to reward, go in at their cheapest positions; tour moves shorten the path and
+    the least reward per length saved is dropped until ``P_f`` is met.  Unlike a
+    cluster, the sample spans the graph, so the rebuilt path can be one loop
+    through regions the current one never joins (pr136's unit scores: two blocks
+    of sites, the best route a loop through both).
+    """
+    problem = checker.problem
+    free = checker.outside([path[0], path[-1]])
+    interior = max(len(path) - 2, CLUSTER_SIZE)
+    count = min(int(generator.integers(interior // 2, 2 * interior + 1)), free.size)
+    sample = free[_random_order(free, generator, problem.rewards)[:count]]
+    return repaired([path[0], path[-1]], [int(v) for v in sample], checker)
 
 
 def repaired(path: list[int], vertices: Sequence[int], checker: PathChecker) -> list[int]:
