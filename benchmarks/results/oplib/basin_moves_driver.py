@@ -20,39 +20,26 @@ Variants:
 """
 
 import argparse
-import contextlib
 
-from interleaved import (add_unit_arguments, chosen_units, local_search_at, oplib_module,
-                         run_interleaved)
+from interleaved import (add_unit_arguments, local_search_at, oplib_module, patched,
+                         run_guided_variants)
 
 VARIANTS = ('before', 'both', 'swap', 'rebuild')
 
 
-@contextlib.contextmanager
 def variant_patches(variant, ls, solve_module, reference):
-    """Patch the modules for ``variant`` and restore every patched name afterwards."""
-    patches = {
+    """Return the ``(module, name, value)`` patches of ``variant``."""
+    return {
         'before': [(solve_module, 'local_search', getattr(reference, 'local_search', None))],
         'both': [],
         'swap': [(ls, 'SAMPLED_REBUILD', 0.0)],
         'rebuild': [(ls, 'exchanged', lambda path, checker: path)],
     }[variant]
-    saved = [(module, name, getattr(module, name)) for module, name, _ in patches]
-    try:
-        for module, name, value in patches:
-            setattr(module, name, value)
-        yield
-    finally:
-        for module, name, value in saved:
-            setattr(module, name, value)
 
 
 def main() -> int:
     """Run every chosen unit under every variant, appending records to ``--out``."""
     oplib = oplib_module()
-    import torch
-
-    from nco2_ros import SolveParams
     import nco2_ros.search.local_search as ls
     import nco2_ros.solver.solve as solve_module
 
@@ -64,15 +51,8 @@ def main() -> int:
     if 'before' in args.variants and not args.before:
         parser.error('variant before needs --before COMMIT')
     reference = local_search_at(args.before) if args.before else None
-
-    def solve(variant, unit):
-        generation, path, solution, seconds, seed = unit
-        with variant_patches(variant, ls, solve_module, reference):
-            return oplib.run((generation, path, solution, seconds, 'guided', seed))
-
-    torch.set_num_threads(1)
-    oplib.warm_up(SolveParams(method='guided'))
-    run_interleaved(oplib, chosen_units(oplib, args), args, args.variants, solve)
+    run_guided_variants(oplib, args, lambda variant: patched(
+        variant_patches(variant, ls, solve_module, reference)))
     return 0
 
 

@@ -34,8 +34,8 @@ import sys
 
 import numpy as np
 
-from interleaved import (add_unit_arguments, chosen_units, local_search_at, oplib_module,
-                         run_interleaved)
+from interleaved import (add_unit_arguments, local_search_at, oplib_module, patched,
+                         run_guided_variants)
 
 VARIANTS = ('full', 'none', 'tries2', 'near_best', 'every4', 'current')
 NEAR_BEST = 0.99
@@ -95,14 +95,8 @@ def variant_patches(variant, ls, solve_module, reference):
         patches.append((ls, '_descend', _gated_descend(ls, gate, chain_of)))
     if variant == 'full' and reference is not None:
         patches.append((solve_module, 'local_search', reference.local_search))
-    saved = [(module, name, getattr(module, name)) for module, name, _ in patches]
-    try:
-        for module, name, value in patches:
-            setattr(module, name, value)
+    with patched(patches):
         yield
-    finally:
-        for module, name, value in saved:
-            setattr(module, name, value)
 
 
 def _geometric_mean(values) -> float:
@@ -184,9 +178,6 @@ def main() -> int:
               else per_instance(args.report, args.per_instance), end='')
         return 0
     oplib = oplib_module()
-    import torch
-
-    from nco2_ros import SolveParams
     import nco2_ros.search.local_search as ls
     import nco2_ros.solver.solve as solve_module
 
@@ -196,15 +187,8 @@ def main() -> int:
     parser.add_argument('--full-from', help='commit whose local_search.py variant full runs')
     args = parser.parse_args()
     reference = local_search_at(args.full_from) if args.full_from else None
-
-    def solve(variant, unit):
-        generation, path, solution, seconds, seed = unit
-        with variant_patches(variant, ls, solve_module, reference):
-            return oplib.run((generation, path, solution, seconds, 'guided', seed))
-
-    torch.set_num_threads(1)
-    oplib.warm_up(SolveParams(method='guided'))
-    run_interleaved(oplib, chosen_units(oplib, args), args, args.variants, solve)
+    run_guided_variants(oplib, args,
+                        lambda variant: variant_patches(variant, ls, solve_module, reference))
     return 0
 
 

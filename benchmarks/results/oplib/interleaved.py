@@ -6,6 +6,7 @@ one process, so that load hits all variants alike.  Each solve is ``benchmarks/o
 ``run()``.
 """
 
+import contextlib
 import importlib.util
 import json
 from pathlib import Path
@@ -81,3 +82,37 @@ def local_search_at(commit: str):
     sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
+
+
+@contextlib.contextmanager
+def patched(patches):
+    """Set each ``(module, name, value)`` of ``patches``; put the originals back afterwards."""
+    saved = [(module, name, getattr(module, name)) for module, name, _ in patches]
+    try:
+        for module, name, value in patches:
+            setattr(module, name, value)
+        yield
+    finally:
+        for module, name, value in saved:
+            setattr(module, name, value)
+
+
+def run_guided_variants(oplib, args, patches) -> None:
+    """
+    Run ``guided`` on every unit of ``args`` under every variant, interleaved.
+
+    ``patches(variant)`` is a context manager around each solve (one torch thread,
+    after ``oplib.warm_up``); records go to ``args.out`` (:func:`run_interleaved`).
+    """
+    import torch
+
+    from nco2_ros import SolveParams
+
+    def solve(variant, unit):
+        generation, path, solution, seconds, seed = unit
+        with patches(variant):
+            return oplib.run((generation, path, solution, seconds, 'guided', seed))
+
+    torch.set_num_threads(1)
+    oplib.warm_up(SolveParams(method='guided'))
+    run_interleaved(oplib, chosen_units(oplib, args), args, args.variants, solve)
