@@ -85,8 +85,11 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     within = [s for s in published if s['stage'] != 'failed']
     assert all(s['reason'].startswith('return to depot') for s in published
                if s['stage'] == 'failed')
-    assert all(float(s['failure_probability']) <= float(s['risk_allowance']) * (1 + 1e-5)
-               for s in within)
+    over = [{key: s[key] for key in ('seq', 'stage', 'failure_probability', 'failure_method',
+                                     'failure_stderr', 'risk_allowance', 'reason') if key in s}
+            for s in within
+            if float(s['failure_probability']) > float(s['risk_allowance']) * (1 + 1e-5)]
+    assert not over, over  # the statuses, so that a rare breach shows where it came from
     assert all(float(s['risk_allowance']) <= float(s['p_f']) + 1e-9 for s in published)
     # Independently: each published route's legs, stop to stop, meet P_f exactly with the
     # budget samples of the update that triggered it.
