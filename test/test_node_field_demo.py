@@ -11,6 +11,7 @@ import torch
 
 from nco2_ros import ShiftedExponentialCost
 from nco2_ros.maps.grid import DrivableGrid, GridSettings
+from nco2_ros.mission.ledger import SMALLEST_PF
 from nco2_ros.ros.tools.bags import read_bag
 from nco2_ros.ros.params import PARAMETERS as NODE_PARAMETERS
 from nco2_ros.ros.tools.field_demo import (orchard, PARAMETERS, plot_field, POSE_PERIOD, scenario,
@@ -81,14 +82,16 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     assert float(published[0]['risk_allowance']) == pytest.approx(
         (1.0 - NODE_PARAMETERS['risk_margin'].default) * float(published[0]['p_f']))
     # No plan above P_f (max_plan_risk 0): bad luck may leave none within the allowance,
-    # and the robot heads home the least risky way.
+    # and the robot heads home the least risky way.  An allowance of 0 admits the plans a
+    # problem can hold, those within SMALLEST_PF (a plan failing 1.2e-10 was one).
     within = [s for s in published if s['stage'] != 'failed']
     assert all(s['reason'].startswith('return to depot') for s in published
                if s['stage'] == 'failed')
     over = [{key: s[key] for key in ('seq', 'stage', 'failure_probability', 'failure_method',
                                      'failure_stderr', 'risk_allowance', 'reason') if key in s}
             for s in within
-            if float(s['failure_probability']) > float(s['risk_allowance']) * (1 + 1e-5)]
+            if float(s['failure_probability'])
+            > float(s['risk_allowance']) * (1 + 1e-5) + SMALLEST_PF]
     assert not over, over  # the statuses, so that a rare breach shows where it came from
     assert all(float(s['risk_allowance']) <= float(s['p_f']) + 1e-9 for s in published)
     # Independently: each published route's legs, stop to stop, meet P_f exactly with the
@@ -113,7 +116,7 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
         budget = energies[int(status['budget_updates']) - 1] / rate
         assert sum(legs) == pytest.approx(float(status['route_length_m']), rel=1e-4)
         assert cost.exceedance(np.array(legs), budget) <= float(
-            status['risk_allowance']) * (1 + 1e-5) + 1e-9
+            status['risk_allowance']) * (1 + 1e-5) + SMALLEST_PF
 
 
 def leg_lengths(route, stops):
