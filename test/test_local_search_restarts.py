@@ -99,32 +99,3 @@ def test_a_sampled_rebuild_is_a_feasible_loop_of_sites_from_across_the_graph(see
         assert len(rebuilt) > 2
         clusters |= {(site - 1) // 15 for site in rebuilt[1:-1]}
     assert len(clusters) >= 2  # not one cluster's neighbourhood, as a cluster restart is
-
-
-def test_a_crossover_child_is_a_feasible_loop_from_both_parents_sites():
-    problem = clustered_problem()
-    check = checker(problem)
-    # Two parents in different clusters (sites 1-15 and 16-30), both feasible.
-    east = ls.repaired([0, 0], list(range(1, 16)), check)
-    west = ls.repaired([0, 0], list(range(16, 31)), check)
-    assert check.feasible(east) and check.feasible(west)
-    generator = np.random.default_rng(0)
-    children = [ls.crossover(east, west, check, generator) for _ in range(20)]
-    for child in children:
-        assert child[0] == child[-1] == 0 and check.feasible(child)
-        assert len(set(child[1:])) == len(child) - 1
-        assert set(child[1:-1]) <= set(east[1:-1]) | set(west[1:-1])
-    assert any(set(child) & set(east[1:-1]) and set(child) & set(west[1:-1])
-               for child in children)
-
-
-def test_the_elite_keeps_the_best_distinct_site_sets():
-    problem = clustered_problem()
-    elite = ls.ElitePool(problem, size=2)
-    poor, rich, richer = [0, 1, 0], [0, 20, 21, 0], [0, 40, 41, 42, 0]
-    for path in (poor, rich, [0, 21, 20, 0], richer):
-        elite.offer(path)
-    assert elite.paths == sorted([rich, richer], key=problem.path_reward, reverse=True)
-    generator = np.random.default_rng(0)
-    assert elite.partner(richer, generator) == rich
-    assert ls.ElitePool(problem).partner(rich, generator) is None

@@ -85,11 +85,6 @@ CLUSTER_PATIENCE = 20
 # sampled rebuilds, 0.976 with both; pr136-gen1 0.958 / 0.967 / 0.974 / 0.979
 # (benchmarks/results/oplib/basin_moves.md).
 SAMPLED_REBUILD = 0.5
-# Once a chain is stale (CLUSTER_PATIENCE), this share of its restarts crosses its latest
-# local optimum with another of the search's ELITE_SIZE best distinct ones (EA4OP's
-# crossover): the sites both visit, each of the others with probability 1/2.
-CROSSOVER = 0.25
-ELITE_SIZE = 8
 # Each chunk of insertion candidates the proxy screens is this many times the one before: near
 # a full path most fail, and every chunk pays a fixed overhead (three moment look-ups, a gamma
 # tail), so growing chunks reach the first that fit in a few calls.
@@ -210,13 +205,12 @@ class SearchChain:
         self.best = self.current
 
     def step(self, checker: PathChecker, generator: np.random.Generator,
-             weights: np.ndarray | None, elite: ElitePool | None = None) -> None:
+             weights: np.ndarray | None) -> None:
         if self.descents > 0:
             # Walk on from the latest local optimum, not only the best: restarts from the best
             # tend to fall back into it (optima far below it are left, see _WORSE_SHARE).
             previous = self.current
-            self.current, bold = _perturb(self.current, checker, generator, weights, self.stale,
-                                          elite)
+            self.current, bold = _perturb(self.current, checker, generator, weights, self.stale)
         if checker.feasible(self.current):
             self.current = _descend(self.current, checker)
             reward = checker.problem.path_reward
@@ -232,30 +226,6 @@ class SearchChain:
             self.current = self.best
             self.stale += 1
         self.descents += 1
-        if elite is not None:
-            elite.offer(self.current)
-
-
-class ElitePool:
-    """The best local optima of distinct site sets a search reached: crossover partners."""
-
-    def __init__(self, problem: Problem, size: int = ELITE_SIZE) -> None:
-        self.problem, self.size = problem, size
-        self.paths: list[list[int]] = []
-
-    def offer(self, path: list[int]) -> None:
-        sites = set(path[1:-1])
-        if any(set(kept[1:-1]) == sites for kept in self.paths):
-            return
-        self.paths.append(path)
-        self.paths.sort(key=self.problem.path_reward, reverse=True)
-        del self.paths[self.size:]
-
-    def partner(self, path: list[int], generator: np.random.Generator) -> list[int] | None:
-        """Return a random kept path whose sites differ from ``path``'s, or None."""
-        sites = set(path[1:-1])
-        others = [kept for kept in self.paths if set(kept[1:-1]) != sites]
-        return others[int(generator.integers(len(others)))] if others else None
 
 
 def local_search(
@@ -301,7 +271,6 @@ def local_search(
     checker = PathChecker(problem, params, generator, deadline)
     direct, origin = [problem.start, problem.goal], 'direct'
     chains = [SearchChain(direct)]
-    elite = ElitePool(problem)
     if initial is not None and checker.feasible(list(initial)):
         origin = 'initial'
         chains = [SearchChain(list(initial))]
@@ -321,7 +290,7 @@ def local_search(
     fits = not (checker.near_only and deadline.bounded
                 and problem.nearest_cost(_NEIGHBOURS) > deadline.left())
     while fits:
-        next_chain(chains, problem).step(checker, generator, insertion_weights, elite)
+        next_chain(chains, problem).step(checker, generator, insertion_weights)
         descents += 1
         if stop(Progress(descents, time.perf_counter() - started)) or deadline.passed():
             break
@@ -631,8 +600,7 @@ def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray)
 
 
 def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generator,
-             weights: np.ndarray | None = None, stale: int = 0,
-             elite: ElitePool | None = None) -> tuple[list[int], bool]:
+             weights: np.ndarray | None = None, stale: int = 0) -> tuple[list[int], bool]:
     """
     Restart from the path with a random share of it dropped, or with a cluster added.
 
@@ -644,10 +612,6 @@ def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generat
     behind, another part of the graph to fill from.  The last third adds a
     cluster instead (:func:`clustered`).
     """
-    if stale >= CLUSTER_PATIENCE and elite is not None and generator.random() < CROSSOVER:
-        partner = elite.partner(path, generator)
-        if partner is not None:
-            return crossover(path, partner, checker, generator), True
     kind = int(generator.integers(3))
     if kind == 2:
         return clustered(path, checker, generator, stale), stale >= CLUSTER_PATIENCE
@@ -765,22 +729,6 @@ def sampled_rebuild(path: list[int], checker: PathChecker,
     count = min(int(generator.integers(interior // 2, 2 * interior + 1)), free.size)
     sample = free[_random_order(free, generator, problem.rewards)[:count]]
     return repaired([path[0], path[-1]], [int(v) for v in sample], checker)
-
-
-def crossover(path: list[int], partner: list[int], checker: PathChecker,
-              generator: np.random.Generator) -> list[int]:
-    """
-    Return a child of two paths: the sites both visit and half of the others, repaired.
-
-    The child keeps ``path``'s order for its sites (its tour's structure) and
-    inserts ``partner``'s at their cheapest positions; tour moves shorten it and
-    the least reward per length saved is dropped until ``P_f`` is met.
-    """
-    mine, theirs = set(path[1:-1]), set(partner[1:-1])
-    kept = [v for v in path[1:-1] if v in theirs or generator.random() < 0.5]
-    extra = [v for v in partner[1:-1] if v not in mine and generator.random() < 0.5]
-    order = generator.permutation(len(extra))
-    return repaired([path[0], *kept, path[-1]], [extra[i] for i in order], checker)
 
 
 def repaired(path: list[int], vertices: Sequence[int], checker: PathChecker) -> list[int]:
