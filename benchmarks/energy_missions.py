@@ -13,7 +13,10 @@ is the node's default prior), ``learn<CV>-cap<C>`` (a cap of C x P_f), any
 ``learn`` variant with ``-look`` (the ``look-ahead`` policy: what the cap drops
 after a costly leg is paid after the cheaper ones; the node's ``risk_policy:
 look_ahead``), any variant with ``-closed`` (the ``closed-loop`` policy: plans
-measured by what they fail with under replanning), and ``oracle`` (plans with
+measured by what they fail with under replanning), any ``learn`` variant with ``-cal``
+before those (the robot starts from what it learned in one earlier mission of its own,
+mission 0 of seed ``--seed`` - 1: ``nco2_ros.mission.simulate.calibration_mission``, its
+file in ``--out``), and ``oracle`` (plans with
 the true cost model, with the cap).  ``--gauge``: the planner sees a battery
 gauge instead of the exact residual and decides on every reading.  Common
 random numbers: mission m of every variant sees the same world.  Every finished
@@ -41,7 +44,7 @@ from nco2_ros import SolveParams
 from nco2_ros.energy import DEFAULT_RATE_CV
 from nco2_ros.mission.settings import (GaugeSettings, LearningSettings, MissionSettings,
                                        RiskSettings, WorldSettings)
-from nco2_ros.mission.simulate import simulate
+from nco2_ros.mission.simulate import calibration_mission, simulate
 from nco2_ros.mission.parallel import append_record, read_records
 from nco2_ros.core.stop import MaxIterations
 
@@ -50,7 +53,7 @@ TRUTHS = {'config': (1.0, None), 'prior': (1.0, None), 'x0.8': (0.8, None),
           'x1.2': (1.2, None), 'x1.3': (1.3, None), 'kappa0.2': (1.0, 0.2),
           'kappa0.8': (1.0, 0.8)}
 VARIANT = re.compile(r'(today|cap|oracle|learn(?P<cv>[0-9.]+)?(-cap(?P<cap>[0-9.]+))?)'
-                     r'(-look|-closed)?$')
+                     r'(?P<cal>-cal)?(-look|-closed)?$')
 DEFAULT_VARIANTS = ('today', 'cap', 'learn', 'oracle')
 DEFAULT_CASES = ('random20_pf0.1', 'random50_pf0.05', 'random100_pf0.1', 'berlin52_pf0.1',
                  'st70_pf0.1', 'orchard_pf0.1')
@@ -61,7 +64,7 @@ def variant_fields(variant, p_f):
     match = VARIANT.match(variant)
     if match is None:
         raise ValueError(variant)
-    variant = variant.removesuffix('-closed')
+    variant = variant.removesuffix('-closed').removesuffix('-look').removesuffix('-cal')
     if variant == 'today':
         return LearningSettings(learn_energy_model=False), 1.0
     if variant in ('cap', 'oracle'):
@@ -86,6 +89,8 @@ def settings_for(variant, truth, problem, method, gauge, gauge_uncertainty=0.05)
                                world=WorldSettings(energy_scale=scale, kappa=kappa,
                                                    from_prior=truth == 'prior'),
                                learning=learning, gauge=readings)
+    if VARIANT.match(variant)['cal'] and truth == 'prior':
+        raise ValueError('no calibration for robots drawn per mission')
     if variant == 'oracle':
         if truth == 'prior':
             raise ValueError('no oracle for robots drawn per mission')
@@ -137,7 +142,8 @@ def main() -> int:
         for case, truth, variant in units:
             key = (case, truth, variant, args.method, args.missions, args.seed, args.gauge,
                    args.gauge_uncertainty)
-            if key not in done and variant == 'oracle' and truth == 'prior':
+            if key not in done and truth == 'prior' and (variant == 'oracle'
+                                                         or '-cal' in variant):
                 bar.update()
                 continue
             if key not in done:
@@ -146,12 +152,17 @@ def main() -> int:
                 tick = time.perf_counter()
                 policy = ('look-ahead' if variant.endswith('-look') else 'closed-loop'
                           if variant.endswith('-closed') else 'risk-budget')
+                if '-cal' in variant:
+                    settings = calibrated(problem, policy, settings, args.seed - 1,
+                                          args.out / f'calibration_{case}_{truth}_'
+                                          f'{args.method}_{args.seed - 1}.json')
                 summary = simulate(problem, policy, args.missions, args.seed, settings,
                                    workers=args.workers)
                 row = {'case': case, 'truth': truth, 'variant': variant,
                        'method': args.method, 'seed': args.seed, 'gauge': args.gauge,
                        'gauge_uncertainty': args.gauge_uncertainty,
                        'p_f': problem.p_f,
+                       'calibration_file': settings.learning.calibration_file,
                        'seconds': time.perf_counter() - tick, **summary.as_dict()}
                 done[key] = row
                 append_record(records, row)
@@ -159,6 +170,14 @@ def main() -> int:
             bar.update()
     print(report(rows, names, truths, variants))
     return 0
+
+
+def calibrated(problem, policy, settings, seed, path):
+    """Return ``settings`` starting from mission 0 of ``seed``'s calibration, saved at ``path``."""
+    learner = calibration_mission(problem, policy, seed, settings)
+    learner.save(path)
+    return dataclasses.replace(settings, learning=dataclasses.replace(
+        settings.learning, calibration_file=str(path)))
 
 
 def _key(row):
