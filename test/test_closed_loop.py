@@ -68,7 +68,8 @@ def test_the_same_seed_gives_the_same_certificate():
 def test_the_closed_loop_policy_spends_the_allowance_within_pf():
     # Under the planner's own model, with the cap: the risk-budget policy leaves most of the
     # allowance unspent (test_mission.py: the cap cuts it); measured under replanning the
-    # plans are bolder, the mission fails more often and still within the bound.
+    # plans leave more of it to later plans, the mission fails more often and still within
+    # the bound.
     problem = small_problem(seed=2)
     budget = simulate(problem, 'risk-budget', 300, seed=3, settings=CAPPED)
     closed = simulate(problem, 'closed-loop', 300, seed=3, settings=CAPPED)
@@ -86,3 +87,51 @@ def test_the_mission_command_runs_the_closed_loop_policy(capsys, tsplib_dir):
     row = result['policies']['closed-loop']
     assert row['missions'] == 3 and row['decisions_mean'] > 1
     assert row['risk_cut_mean'] >= 0.0
+
+
+def test_a_doubted_rate_measures_plans_with_costlier_costs():
+    from nco2_ros.mission.decide import Decision, DOUBT_SDS
+    from nco2_ros.mission.ledger import RiskLedger
+
+    problem = small_problem(seed=2)
+    ledger = RiskLedger()
+    belief = (1.0, 0.07)
+    assert Decision(ledger, 0.1, 2.0, 0.1, 0.0, rate=belief).doubted(problem) is problem
+    ledger.follow(0.09, 0.05, 0.1, 2.0, rate=belief)  # the mission's first plan
+    # As learned when the mission began, or a little above: measured as the model says.
+    assert Decision(ledger, 0.1, 1.8, 0.1, 0.0, rate=(1.01, 0.07)).doubted(problem) is problem
+    assert Decision(ledger, 0.1, 1.8, 0.1, 0.0).doubted(problem) is problem  # no learning
+    # Risen past the trust rule: every cost DOUBT_SDS sds above the learned mean.
+    doubted = Decision(ledger, 0.1, 1.8, 0.1, 0.0, rate=(1.05, 0.07)).doubted(problem)
+    scale = 1.0 + DOUBT_SDS * 0.07 / 1.05
+    np.testing.assert_allclose(doubted.budget, problem.budget / scale)
+    np.testing.assert_allclose(doubted.service, problem.service / scale)
+    path = a_plan(problem, 0.1)
+    # The drop rule cuts sites earlier, at the same draws: less reward, no less failure.
+    model = closed_loop(problem, path, 0.1, np.random.default_rng(0)).rollout()
+    costlier = closed_loop(doubted, path, 0.1, np.random.default_rng(0)).rollout()
+    assert costlier[0] >= model[0] and costlier[1] < model[1] - 0.05
+
+
+def test_a_closed_loop_decision_under_doubt_keeps_the_costlier_failure():
+    from nco2_ros.mission.decide import decide
+    from nco2_ros.mission.ledger import RiskLedger
+
+    problem = small_problem(seed=2)
+
+    def first_plan(rate):
+        ledger = RiskLedger()
+        ledger.follow(0.09, 0.0, 0.1, 2.0, rate=(1.0, 0.07))
+        plan = [problem.start, problem.goal]  # what it followed: straight to the goal
+        path, failure = decide(problem, CAPPED, here=problem.start, visited=[problem.start],
+                               plan=plan, budget=problem.budget, ledger=ledger, seed=0,
+                               cost_model=problem.cost_model, visit=0.0, closed_loop=True,
+                               rate=rate)
+        return path, failure, ledger
+
+    trusted, trusted_failure, _ = first_plan((1.0, 0.07))
+    doubted, doubted_failure, ledger = first_plan((1.3, 0.1))
+    # The same plan (sought at the same allowance), but the ledger keeps what it fails with
+    # at costlier costs: less allowance is left for later plans.
+    assert doubted == trusted and ledger.closed_loop
+    assert trusted_failure + 0.005 < doubted_failure <= ledger.account.allowance

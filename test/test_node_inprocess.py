@@ -109,7 +109,8 @@ def test_closed_loop_keeps_the_certified_failures_in_the_mission_allowance(graph
         assert after['risk_mission'] == 'continued'
         spent = float(before['risk_allowance']) - float(before['failure_probability'])
         debt = min(float(before['risk_uncapped']), 0.0)
-        assert float(after['risk_slack']) == pytest.approx(spent + debt, abs=1e-9)
+        # Each number is published to 6 significant digits.
+        assert float(after['risk_slack']) == pytest.approx(spent + debt, abs=2e-7)
     messages = [r.message.status[0].message for r in recorder.received('/plan_status')]
     assert any('under replanning <= allowance' in message for message in messages)
 

@@ -619,10 +619,6 @@ def test_the_node_and_the_simulator_make_the_same_closed_loop_decisions(energy_s
         assert failure == pytest.approx(first.result.failure, rel=1e-9)
         assert job.allowance == pytest.approx(ledger.account.allowance, rel=1e-9)
         assert ledger.slack == pytest.approx(replanner.risk.ledger.slack, rel=1e-9, abs=1e-15)
-        if seq == 0 and energy_scale < 1.0:
-            # Open loop at the allowance the plan would be another one: the closed loop chose.
-            open_loop = plan_first(with_allowance(job.layout.problem, job.allowance), settings)
-            assert open_loop.result.path != first.result.path
         # Drive to the first stop at the mean cost: both see the same energy left.
         here, plan = plan[1], plan[1:]
         visited = [*visited, here]
@@ -632,7 +628,6 @@ def test_the_node_and_the_simulator_make_the_same_closed_loop_decisions(energy_s
 
 def test_closed_loop_allowances_follow_the_ledger_from_closed_loop_failures():
     from nco2_ros.mission.closed_loop import closed_loop
-    from nco2_ros.mission.decide import BOLDNESS
     from nco2_ros.ros.replan import Replanner
 
     points, rewards, keys, energy = closed_loop_scene()
@@ -643,7 +638,7 @@ def test_closed_loop_allowances_follow_the_ledger_from_closed_loop_failures():
     replanner.follow(job, first)
     result, problem = first.result, job.layout.problem
     assert job.allowance == pytest.approx(0.09)  # a new mission: (1 - risk_margin) P_f
-    assert searched.p_f == pytest.approx(BOLDNESS * job.allowance)  # sought bolder
+    assert searched.p_f == pytest.approx(job.allowance)
     # What the ledger keeps is the failure under replanning, below the open loop's.
     open_loop = exact_failure(problem.cost_model, problem.path_distances(result.path),
                               problem.budget)

@@ -155,9 +155,9 @@ def test_look_ahead_follows_plans_within_their_allowance_and_the_cap(monkeypatch
     followed = []
     original = RiskLedger.follow
 
-    def spy(self, allowance, failure, p_f, energy, transfer=0.0, rate=None):
+    def spy(self, allowance, failure, p_f, energy, transfer=0.0, rate=None, closed_loop=False):
         followed.append((allowance, failure, transfer, self.trusts(rate)))
-        return original(self, allowance, failure, p_f, energy, transfer, rate)
+        return original(self, allowance, failure, p_f, energy, transfer, rate, closed_loop)
 
     monkeypatch.setattr(RiskLedger, 'follow', spy)
     settings = MissionSettings(params=SolveParams(method='baseline', num_rollouts=20),

@@ -27,8 +27,9 @@ from nco2_ros.mission.ledger import (keeps_rest, plan_transfer, RiskLedger, stop
 from nco2_ros.mission.settings import MissionSettings
 from nco2_ros.solver.solve import Result, solve
 
-# The closed loop seeks a plan at this many times the allowance (open loop), then drops sites.
-BOLDNESS = 1.5
+# Once the learned rate is not trusted, the closed loop measures plans with every cost this
+# many learned sds above the learned mean: the learner lags a robot costlier than its prior.
+DOUBT_SDS = 3.0
 
 
 class Decision:
@@ -68,21 +69,23 @@ class Decision:
 
     @staticmethod
     def choose(problem: Problem, result: Result, rest: Sequence[int] | None,
-               rest_failure: Callable[[], float]) -> tuple[tuple[int, ...], float]:
-        """Return ``(path, failure)``: the rest when it is kept (``keeps_rest``), else the plan."""
+               rest_failure: Callable[[], float]) -> tuple[tuple[int, ...], float, bool]:
+        """Return ``(path, failure, kept)``: the rest if kept (``keeps_rest``), or the plan."""
         if rest is not None and not (result.meets_pf
                                      and result.reward > problem.path_reward(rest) + 1e-9):
             failure = rest_failure()
             if keeps_rest(problem, result, rest, failure):
-                return tuple(rest), failure
-        return result.path, result.failure
+                return tuple(rest), failure, True
+        return result.path, result.failure, False
 
-    def follow(self, failure: float, next_stop: Callable[[float, float], float]) -> float:
+    def follow(self, failure: float, next_stop: Callable[[float, float], float],
+               closed_loop: bool = False) -> float:
         """
         Record the chosen plan of ``failure``; return what its next stop is paid.
 
         ``next_stop(slack, cap)`` computes the look-ahead's transfer for the plan
-        (``plan_transfer``), called only when looking ahead with a trusted rate.
+        (``plan_transfer``), called only when looking ahead with a trusted rate;
+        ``closed_loop``: ``failure`` is the plan's under replanning.
         """
         if self.ledger is None:
             return 0.0
@@ -90,8 +93,28 @@ class Decision:
         if self.look_ahead and self.ledger.trusts(self.rate):
             paid = next_stop(max(self.allowance - failure, 0.0),
                              RiskLedger.cap(self.p_f, self.max_plan_risk))
-        self.ledger.follow(self.allowance, failure, self.p_f, self.energy, paid, self.rate)
+        self.ledger.follow(self.allowance, failure, self.p_f, self.energy, paid, self.rate,
+                           closed_loop)
         return paid
+
+    def doubted(self, problem: Problem) -> Problem:
+        """
+        Return ``problem`` as the closed loop measures it now: costlier once the rate is doubted.
+
+        While the learned rate is as the mission began with (``RiskLedger.trusts``)
+        that is ``problem``; after that, every cost (travel and visits) is
+        ``1 + DOUBT_SDS sd / mean`` of the learned rate's times the model's, as a
+        smaller budget.  The learner shrinks towards its prior, so a robot much
+        costlier than configured is learned late, and the drop rule, cutting sites
+        by the model, cuts them too late; open-loop plans keep a margin that the
+        closed loop would spend.
+        """
+        if self.ledger is None or self.ledger.trusts(self.rate):
+            return problem
+        mean, sd = self.rate
+        scale = 1.0 + DOUBT_SDS * sd / mean
+        return dataclasses.replace(problem, budget=problem.budget / scale,
+                                   service=problem.service / scale)
 
 
 def decide(problem: Problem, settings: MissionSettings, *, here: int, visited: Sequence[int],
@@ -140,21 +163,55 @@ def open_loop_decision(residual: Problem, decision: Decision,
                        seed: int, approach=None) -> tuple[tuple[int, ...], float]:
     """Return ``(path, failure)`` on ``residual``, plans measured as if followed to the end."""
     generator = torch.Generator().manual_seed(seed)
-    rest, rest_failure = None, math.nan
-
-    def measure_rest() -> float:
-        nonlocal rest, rest_failure
-        rest = followed()
-        rest_failure = failure_probability(residual, rest, generator,
-                                           settings.params.evaluation_samples).probability
-        return rest_failure
-
-    bounded, _ = decision.bound(residual, measure_rest, arrived=approach is None)
+    rest = FollowedRest(residual, decision, settings, np.random.default_rng(seed), generator)
+    bounded, _ = decision.bound(residual, lambda: rest.measure(followed()),
+                                arrived=approach is None)
     result = solve(bounded, settings.params, settings.stop, seed=seed)
-    chosen, failure = decision.choose(bounded, result, rest, lambda: rest_failure)
+    # A rest kept is measured open loop from here on, also one planned under replanning.
+    chosen, failure, _ = decision.choose(bounded, result, rest.path, rest.open_loop)
     decision.follow(failure, lambda slack, cap: next_stop_transfer(bounded, chosen, slack, cap,
                                                                    generator, approach))
     return chosen, failure
+
+
+class FollowedRest:
+    """
+    The rest of the plan followed, measured as its plan was: open loop or under replanning.
+
+    The ledger's allowance is a supermartingale only when a rest is measured as
+    its plan's failure was (``RiskLedger.closed_loop``), also when this decision
+    is taken otherwise.
+    """
+
+    def __init__(self, residual: Problem, decision: Decision, settings: MissionSettings,
+                 rng: np.random.Generator, generator: torch.Generator) -> None:
+        self.residual, self.settings = residual, settings
+        self.rng, self.generator = rng, generator
+        self.cap = RiskLedger.cap(decision.p_f, decision.max_plan_risk)
+        self.closed_loop = decision.ledger is not None and decision.ledger.closed_loop
+        self.path: tuple[int, ...] | None = None  # None until measured: a new mission has none
+        self.table: ClosedLoop | None = None
+        self.followed_to_end = math.nan
+
+    def measure(self, path: tuple[int, ...]) -> float:
+        """Return the ledger's measure of the rest ``path`` (under replanning: from here)."""
+        self.path = path
+        if self.closed_loop:
+            self.table = closed_loop(self.residual, path, self.cap, self.rng)
+            return self.table.failure(drop_now=True)
+        return self.open_loop()
+
+    def kept(self) -> float:
+        """Return what the rest fails with if kept, as it is measured (replanning: from here)."""
+        return self.open_loop() if self.table is None else self.table.failure()
+
+    def open_loop(self) -> float:
+        """Return what the rest fails with if kept and followed to its end."""
+        if math.isnan(self.followed_to_end):
+            self.followed_to_end = failure_probability(
+                self.residual, self.path, self.generator,
+                self.settings.params.evaluation_samples).probability
+        return self.followed_to_end
 
 
 def closed_loop_decision(residual: Problem, decision: Decision,
@@ -163,44 +220,28 @@ def closed_loop_decision(residual: Problem, decision: Decision,
     """
     Return ``(path, failure)`` on ``residual``, plans measured under replanning.
 
-    The ledger keeps each plan's failure under the drop rule of
-    ``nco2_ros.mission.closed_loop`` (for the rest followed: its value where a
-    rollout reached this stop), so an allowance admits bolder plans: the plan is
-    sought at ``BOLDNESS`` times the allowance (open loop), then sites are
-    dropped in the rule's order until its closed-loop failure is within the
-    allowance.  The rest followed is kept unless the new plan collects more.
-    Once the learned rate is above what the mission began with
-    (``RiskLedger.trusts``), plans are sought at the allowance itself
-    (:func:`bold_allowance`, :func:`certify`: the node's ``risk_policy:
-    closed_loop`` plans through them too).
+    The plan is sought at the allowance (open loop) and the ledger keeps its
+    failure under the drop rule of ``nco2_ros.mission.closed_loop`` (for the rest
+    followed: its value where a rollout reached this stop), which is lower: what
+    the open loop counts as spent on the outcomes the robot replans after is
+    left for later plans.  Once the learned rate is doubted
+    (:meth:`Decision.doubted`) both are measured with costlier costs, and sites
+    are dropped in the rule's order until the plan fits (:func:`certify`).  The
+    rest followed is kept unless the new plan collects more.  The node's
+    ``risk_policy: closed_loop`` plans through the same functions.
     """
     rng = np.random.default_rng(seed)
-    cap = RiskLedger.cap(decision.p_f, decision.max_plan_risk)
-    rest: ClosedLoop | None = None
-
-    def measure_rest() -> float:
-        nonlocal rest
-        rest = closed_loop(residual, followed(), cap, rng)
-        return rest.failure(drop_now=True)
-
-    bounded, _ = decision.bound(residual, measure_rest, arrived)
-    bold = with_allowance(residual, bold_allowance(decision))
-    result = certify(residual, solve(bold, settings.params, settings.stop, seed=seed),
-                     decision.allowance, cap, rng)
-    if result is None:  # nothing of it fits: as without the closed loop
-        result = solve(bounded, settings.params, settings.stop, seed=seed)
-    path, failure = decision.choose(bounded, result, None if rest is None else rest.path,
-                                    lambda: rest.failure())
-    decision.follow(failure, lambda slack, cap: 0.0)
+    measured = decision.doubted(residual)
+    rest = FollowedRest(measured, decision, settings, rng, torch.Generator().manual_seed(seed))
+    bounded, _ = decision.bound(residual, lambda: rest.measure(followed()), arrived)
+    searched = solve(bounded, settings.params, settings.stop, seed=seed)
+    result = certify(measured, searched, decision.allowance, rest.cap, rng)
+    closed = result is not None
+    if not closed:  # not even the way home fits under replanning: as without the closed loop
+        result = searched
+    path, failure, kept = decision.choose(bounded, result, rest.path, rest.kept)
+    decision.follow(failure, lambda slack, cap: 0.0, rest.closed_loop if kept else closed)
     return tuple(path), failure
-
-
-def bold_allowance(decision: Decision) -> float:
-    """Return what a closed-loop plan is sought at: ``BOLDNESS`` times the allowance, at most 1."""
-    # A robot spending more than it was planned for (the ledger's trust rule) plans as
-    # without the closed loop: the rule's drops come late when the model is wrong.
-    boldness = BOLDNESS if decision.ledger.trusts(decision.rate) else 1.0
-    return min(decision.allowance * boldness, 1.0)
 
 
 def certify(problem: Problem, result: Result, allowance: float, cap: float,

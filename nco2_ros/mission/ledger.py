@@ -137,6 +137,7 @@ class RiskLedger:
         self.energy = 0.0  # mean energy when the followed plan was chosen
         self.start_energy = 0.0  # mean energy at the mission's first plan
         self.belief: tuple[float, float] | None = None  # learned rate (mean, sd) at the first
+        self.closed_loop = False  # the followed plan's failure is the one under replanning
 
     def restart(self, p_f: float, energy: float) -> str:
         """Return why a decision at this ``P_f`` and mean energy starts a new mission, or ''."""
@@ -182,25 +183,29 @@ class RiskLedger:
         """Return the most any plan may fail with: ``max(max_plan_risk, P_f)``."""
         return max(max_plan_risk, p_f)
 
-    def trusts(self, rate: tuple[float, float] | None) -> bool:
+    def trusts(self, rate: tuple[float, float] | None, sds: float = TRUST_SDS) -> bool:
         """
         Whether a transfer may be paid: the learned rate ``(mean, sd)`` is as planned for.
 
-        True for a mission's first plan, and without learning (``rate`` None).
+        That is: at most ``sds`` of the mission's first posterior sds above its
+        mean.  True for a mission's first plan, and without learning (``rate`` None).
         """
         if rate is None or not self.running or self.belief is None:
             return True
-        return rate[0] <= self.belief[0] + TRUST_SDS * self.belief[1]
+        return rate[0] <= self.belief[0] + sds * self.belief[1]
 
     def follow(self, allowance: float, failure: float, p_f: float, energy: float,
-               transfer: float = 0.0, rate: tuple[float, float] | None = None) -> None:
+               transfer: float = 0.0, rate: tuple[float, float] | None = None,
+               closed_loop: bool = False) -> None:
         """
         Record the plan chosen with ``allowance``: its failure and the energy it saw.
 
         ``transfer`` is added to the allowance at the plan's next stop (see
         :func:`transfer`; 0 pays nothing), unless the plan overdraws the
         allowance; ``rate`` is the learned rate's ``(mean, sd)`` now (None
-        without learning), kept from a mission's first plan.
+        without learning), kept from a mission's first plan.  ``closed_loop``:
+        ``failure`` is the plan's under replanning (``nco2_ros.mission.closed_loop``),
+        and its rest is measured so at the next decision.
         """
         if not self.running:
             self.start_energy = energy
@@ -211,6 +216,7 @@ class RiskLedger:
         self.transfer = 0.0 if overdrawn else transfer
         self.p_f = p_f
         self.energy = energy
+        self.closed_loop = closed_loop
 
 
 def with_allowance(problem: Problem, allowance: float) -> Problem:

@@ -143,9 +143,9 @@ PARAMETERS: dict[str, Spec] = {
                         'cap (max_plan_risk) would drop at the next stop after a costly leg is '
                         'paid there after the cheaper ones; closed_loop: risk_budget with each '
                         'plan measured by what it fails with when the robot drops sites after '
-                        'costly legs (sought at 1.5 times the allowance, then trimmed to fit '
-                        'it); replan: every plan meets P_f on its own (mission and per_plan: '
-                        'the earlier names of risk_budget and replan)'),
+                        'costly legs (measured with costlier costs once the learned rate rose, '
+                        'and trimmed to fit); replan: every plan meets P_f on its own (mission '
+                        'and per_plan: the earlier names of risk_budget and replan)'),
     'risk_margin': Spec(0.1, 'risk_policy risk_budget, look_ahead, closed_loop: share of P_f '
                         'held back from the mission (its first plan gets (1 - this) P_f), '
                         'against estimator and cost-model error', 0.0, 0.9),

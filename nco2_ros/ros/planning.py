@@ -234,7 +234,6 @@ class MissionRisk:
         self.layout: Layout | None = None  # the graph the followed plan was made on
         self.paid_at: SiteKey | None = None  # the stop the ledger's transfer is paid at
         self.away = False  # the robot left the depot in this mission
-        self.closed_loop = False  # the followed plan was decided under replanning
         self.rest_loop: ClosedLoop | None = None  # its rest's table, at this decision
 
     def allowance(self, request: PlanRequest, layout: Layout,
@@ -290,9 +289,10 @@ class MissionRisk:
         # The newest cost model: what was learned since is energy information too.
         cost_model = request.cost_model or request.settings.cost_model
         settings = request.settings
-        if self.closed_loop:
+        if self.ledger.closed_loop:
             rng = rng if rng is not None else np.random.default_rng(settings.seed)
-            problem = self.rest_problem(request, rest, cost_model)
+            # As the simulator: measured with costlier costs once the learned rate is doubted.
+            problem = self.decision(request).doubted(self.rest_problem(request, rest, cost_model))
             self.rest_loop = closed_loop(problem, range(problem.num_vertices),
                                          RiskLedger.cap(settings.p_f, settings.max_plan_risk),
                                          rng)
@@ -339,11 +339,11 @@ class MissionRisk:
         """
         self.followed = tuple(layout.path_keys(result.path))
         self.layout = layout
-        self.closed_loop = closed_loop
         seed = request.settings.seed
         self.decision(request, allowance).follow(
             result.failure, lambda slack, cap: plan_transfer(
-                layout.problem, result.path, slack, cap, torch.Generator().manual_seed(seed)))
+                layout.problem, result.path, slack, cap, torch.Generator().manual_seed(seed)),
+            closed_loop)
         self.paid_at = self.followed[0] if self.ledger.transfer > 0.0 else None
 
 
@@ -367,8 +367,8 @@ def keep_rest(plan: Plan, problem: Problem, rest: tuple | None,
                                  problem.path_budget(rest))
     else:
         failure_of = rest_loop.failure
-    path, failure = Decision.choose(problem, result, rest, failure_of)
-    if path != tuple(rest):
+    _, failure, kept = Decision.choose(problem, result, rest, failure_of)
+    if not kept:
         return plan
     method, stderr = ('exact', 0.0) if rest_loop is None else ('closed_loop',
                                                                rollout_stderr(failure))

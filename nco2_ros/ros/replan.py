@@ -7,9 +7,9 @@ out a job's problem, sets its bound (``P_f``, or the mission's allowance, whose
 parts it keeps for the job's status), makes the first and the refined plan, and
 records the plan the robot follows; what is published, and when, is the node's.
 
-Under ``risk_policy: closed_loop`` a plan is sought at ``BOLDNESS`` times the
-allowance and certified under replanning (``nco2_ros.mission.decide``: the
-simulator's ``closed-loop`` decision, through the same functions).  The
+Under ``risk_policy: closed_loop`` a plan is sought at the allowance and
+certified under replanning (``nco2_ros.mission.decide``: the simulator's
+``closed-loop`` decision, through the same functions).  The
 certificate's table grows with the square of the plan's stops (tens of ms at 50,
 about 1 s at 200), so it is only made when it fits the plan's time; otherwise the
 plan is the open-loop one at the allowance, with a warning.
@@ -27,7 +27,7 @@ import numpy as np
 
 from nco2_ros.core.problem import Problem
 from nco2_ros.maps.cache import GeodesicCache
-from nco2_ros.mission.decide import bold_allowance, certify
+from nco2_ros.mission.decide import certify
 from nco2_ros.mission.ledger import Account, RiskLedger, with_allowance
 from nco2_ros.ros.job import Job
 from nco2_ros.ros.outputs import ErrorCode
@@ -44,7 +44,6 @@ CERTIFY_STOPS = 10
 # A refined plan adds sites to the first: its certificate is timed for this many times the
 # first plan's stops.
 REFINED_GROWTH = 1.25
-REPAIR_SECONDS = 0.05  # at least, for a plan at the allowance once the certificate is given up
 
 
 class Replanner:
@@ -77,12 +76,7 @@ class Replanner:
         return problem
 
     def first(self, job: Job, problem: Problem) -> tuple[Problem, Plan]:
-        """
-        Set the job's bound; return the problem to refine on and the first plan.
-
-        The problem has the job's bound, or under ``closed_loop`` with a
-        certified plan the bolder one its plans are sought at.
-        """
+        """Set the job's bound; return the problem to refine on (with it) and the first plan."""
         started = time.monotonic()
         request = job.request
         settings = request.settings
@@ -97,51 +91,46 @@ class Replanner:
             problem = with_allowance(problem, job.allowance)
         # The plan followed is where the search starts, also when a new mission begins.
         initial = rest if rest is not None else self.risk.followed_on(job.layout)
-        searched, plan = problem, None
         if settings.risk_policy == 'closed_loop':
-            searched, plan = self.closed_loop_first(job, problem, initial, rng, started)
+            plan = self.closed_loop_first(job, problem, initial, rng, started)
         else:
             plan = plan_first(problem, settings, initial)
         # A rest measured under replanning (its plan was) fails with its table's value if kept.
-        return searched, keep_rest(plan, problem, rest, self.risk.rest_loop)
+        return problem, keep_rest(plan, problem, rest, self.risk.rest_loop)
 
     def closed_loop_first(self, job: Job, problem: Problem, initial: tuple | None,
-                          rng: np.random.Generator, started: float) -> tuple[Problem, Plan]:
+                          rng: np.random.Generator, started: float) -> Plan:
         """
-        Return the bolder problem and the first plan sought on it, certified.
+        Return the first plan, certified under replanning.
 
         When even the way home fails the allowance under replanning, the plan
-        is the open-loop one at the allowance, as the simulator's.  When the
-        certificate does not fit the first plan's time (warned), the decision is
-        open loop (``job.closed_loop`` False): the plan, the problem to refine on
-        and the ledger's measure of it.
+        is the open-loop one, as the simulator's.  When the certificate does not
+        fit the first plan's time (warned), the decision is open loop
+        (``job.closed_loop`` False): the plan and the ledger's measure of it.
         """
         settings = job.request.settings
-        bold = with_allowance(problem, bold_allowance(self.risk.decision(job.request,
-                                                                         job.allowance)))
-        # Half of what is left searches: the certificate, or the plan that replaces it, the rest.
-        plan = plan_first(bold, settings, initial, self.first_seconds(settings, started) / 2)
+        # Half of what is left searches, the certificate (or the plan that replaces it) the rest.
+        plan = plan_first(problem, settings, initial, self.first_seconds(settings, started) / 2)
         stops, left = len(plan.result.path), self.first_seconds(settings, started)
         if self.certify_seconds(stops) > left:
             self.warn_job(job, f'closed_loop: a first plan of {stops - 2} sites and its '
                           'certificate do not fit the first plan\'s share of '
                           'planning_time_limit; planned open loop at the allowance')
-            # From the bold plan, whose sites the insertion drops until it fits (ms); a share
-            # spent to 0 would leave only the way home.
-            return problem, plan_first(problem, settings, plan.result.path,
-                                       max(left, REPAIR_SECONDS))
+            return plan
         job.closed_loop = True
-        result = self.certify(problem, plan.result, job.allowance, settings, rng)
-        if result is None:  # nothing of it fits: as without the closed loop
-            return bold, plan_first(problem, settings, initial,
-                                    max(self.first_seconds(settings, started), REPAIR_SECONDS))
-        return bold, Plan(result, plan.stage, plan.method, plan.fallback)
+        result = self.certify(job, problem, plan.result, rng)
+        if result is None:  # not even the way home fits under replanning: the open-loop plan
+            return plan
+        return Plan(result, plan.stage, plan.method, plan.fallback)
 
-    def certify(self, problem: Problem, result: Result, allowance: float, settings: Settings,
+    def certify(self, job: Job, problem: Problem, result: Result,
                 rng: np.random.Generator) -> Result | None:
-        """Return ``result`` certified within ``allowance`` (``decide.certify``), timed."""
+        """Return ``result`` certified within the job's allowance (``decide.certify``), timed."""
         started = time.monotonic()
-        certified = certify(problem, result, allowance,
+        settings = job.request.settings
+        # As the simulator: measured with costlier costs once the learned rate is doubted.
+        measured = self.risk.decision(job.request, job.allowance).doubted(problem)
+        certified = certify(measured, result, job.allowance,
                             RiskLedger.cap(settings.p_f, settings.max_plan_risk), rng)
         self.certify_rate = ((time.monotonic() - started)
                              / max(len(result.path), CERTIFY_STOPS) ** 2)
@@ -190,14 +179,14 @@ class Replanner:
                       'within planning_time_limit; the first plan stays')
             return None
         # A seeded stream of its own: the same data and seed, the same refined plan.
-        result = self.certify(problem, plan.result, job.allowance, settings,
-                              np.random.default_rng(settings.seed))
+        result = self.certify(job, problem, plan.result, np.random.default_rng(settings.seed))
         if result is None:  # not even the way home fits: not to be published
             result = dataclasses.replace(plan.result, meets_pf=False)
         return Plan(result, plan.stage, plan.method, plan.fallback)
 
     def follow(self, job: Job, plan: Plan) -> None:
         """Record ``plan``, just published, as the one the robot follows."""
-        # A rest kept with its closed-loop failure is measured so on, whatever the decision.
-        closed = job.closed_loop or plan.result.failure_method == 'closed_loop'
+        # A plan certified under replanning, or a rest kept with its closed-loop failure, is
+        # measured so on, whatever the next decision; the open-loop plan where none fitted not.
+        closed = plan.result.failure_method == 'closed_loop'
         self.risk.follow(job.request, job.layout, plan.result, job.allowance, closed)
