@@ -167,10 +167,10 @@ def open_loop_decision(residual: Problem, decision: Decision,
     bounded, _ = decision.bound(residual, lambda: rest.measure(followed()),
                                 arrived=approach is None)
     result = solve(bounded, settings.params, settings.stop, seed=seed)
-    # A rest kept is measured open loop from here on, also one planned under replanning.
-    chosen, failure, _ = decision.choose(bounded, result, rest.path, rest.open_loop)
+    chosen, failure, kept = decision.choose(bounded, result, rest.path, rest.kept)
     decision.follow(failure, lambda slack, cap: next_stop_transfer(bounded, chosen, slack, cap,
-                                                                   generator, approach))
+                                                                   generator, approach),
+                    rest.closed_loop and kept)
     return chosen, failure
 
 
@@ -206,7 +206,7 @@ class FollowedRest:
         return self.open_loop() if self.table is None else self.table.failure()
 
     def open_loop(self) -> float:
-        """Return what the rest fails with if kept and followed to its end."""
+        """Return what the rest fails with if followed to its end."""
         if math.isnan(self.followed_to_end):
             self.followed_to_end = failure_probability(
                 self.residual, self.path, self.generator,

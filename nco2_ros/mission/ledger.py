@@ -183,16 +183,15 @@ class RiskLedger:
         """Return the most any plan may fail with: ``max(max_plan_risk, P_f)``."""
         return max(max_plan_risk, p_f)
 
-    def trusts(self, rate: tuple[float, float] | None, sds: float = TRUST_SDS) -> bool:
+    def trusts(self, rate: tuple[float, float] | None) -> bool:
         """
         Whether a transfer may be paid: the learned rate ``(mean, sd)`` is as planned for.
 
-        That is: at most ``sds`` of the mission's first posterior sds above its
-        mean.  True for a mission's first plan, and without learning (``rate`` None).
+        True for a mission's first plan, and without learning (``rate`` None).
         """
         if rate is None or not self.running or self.belief is None:
             return True
-        return rate[0] <= self.belief[0] + sds * self.belief[1]
+        return rate[0] <= self.belief[0] + TRUST_SDS * self.belief[1]
 
     def follow(self, allowance: float, failure: float, p_f: float, energy: float,
                transfer: float = 0.0, rate: tuple[float, float] | None = None,
