@@ -697,3 +697,36 @@ def test_closed_loop_certifies_the_refined_plan_and_warns_when_out_of_time():
     assert replanner.risk.rest_loop is None
     assert replanner.risk.ledger.account.rest_failure == pytest.approx(exact_failure(
         problem.cost_model, problem.path_distances(path), problem.budget), rel=1e-9)
+
+
+def test_closed_loop_measures_the_rest_with_costlier_costs_once_the_rate_is_doubted():
+    # As the simulator (mission.decide, Decision.doubted): the node's rest of a certified plan
+    # is measured under replanning with every cost DOUBT_SDS learned sds above the mean once
+    # the learned rate has risen past the trust rule, and so is the new plan's certificate.
+    import copy
+
+    from nco2_ros.ros.replan import Replanner
+
+    points, rewards, keys, energy = closed_loop_scene()
+    settings = Settings.from_mapping(CLOSED_LOOP)
+    replanner = Replanner()
+    job = closed_loop_job(points, rewards, keys, 0, [0], energy, settings)
+    job.request = dataclasses.replace(job.request, rate=(1.0, 0.07))
+    _, first = replanner.first(job, replanner.prepare(job))
+    replanner.follow(job, first)
+    stop = keys.index(job.layout.path_keys(first.result.path)[0]) + 1
+    left = energy - math.dist(points[0][:2], points[stop][:2])
+    measured = {}
+    for name, rate in (('trusted', (1.0, 0.07)), ('doubted', (1.3, 0.1))):
+        later = closed_loop_job(points, rewards, keys, stop, [0, stop], left, settings, 1)
+        later.request = dataclasses.replace(later.request, rate=rate)
+        copied = copy.deepcopy(replanner)
+        _, plan = copied.first(later, copied.prepare(later))
+        measured[name] = (copied.risk.ledger.account.rest_failure, plan.result)
+    # The rule acting on costlier costs drops sites sooner: another measure of the same rest.
+    assert measured['doubted'][0] != pytest.approx(measured['trusted'][0], abs=1e-6)
+    doubted, trusted = measured['doubted'][1], measured['trusted'][1]
+    assert doubted.failure_method == 'closed_loop' and doubted.meets_pf
+    assert doubted.reward <= trusted.reward + 1e-9
+    if doubted.path == trusted.path:  # the same plan fails more at costlier costs
+        assert doubted.failure > trusted.failure + 0.01
