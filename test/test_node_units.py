@@ -730,3 +730,27 @@ def test_closed_loop_measures_the_rest_with_costlier_costs_once_the_rate_is_doub
     assert doubted.reward <= trusted.reward + 1e-9
     if doubted.path == trusted.path:  # the same plan fails more at costlier costs
         assert doubted.failure > trusted.failure + 0.01
+
+
+def test_a_kept_rest_fails_with_its_table_only_on_the_graph_its_plan_was_made_on():
+    # The rest's table is made on the followed plan's graph (a changed problem is no news
+    # about the energy); a depot moved makes the kept rest drive elsewhere, so its failure
+    # if kept is the one on the graph as it is now.
+    import copy
+
+    from nco2_ros.ros.replan import Replanner
+
+    points, rewards, keys, energy = closed_loop_scene(1.0)
+    settings = Settings.from_mapping(CLOSED_LOOP)
+    replanner = Replanner()
+    job = closed_loop_job(points, rewards, keys, 0, [0], energy, settings)
+    _, first = replanner.first(job, replanner.prepare(job))
+    replanner.follow(job, first)
+    x, y, z = points[-1]
+    for goal, same in ((points[-1], True), ((x + 3.0, y, z), False)):
+        later = closed_loop_job([*points[:-1], goal], rewards, keys, 0, [0], energy, settings, 1)
+        copied = copy.deepcopy(replanner)
+        problem = copied.prepare(later)
+        _, rest = copied.risk.allowance(later.request, later.layout)
+        assert copied.risk.rest_loop is not None
+        assert (copied.risk.kept_rest_loop(problem, rest) is copied.risk.rest_loop) == same

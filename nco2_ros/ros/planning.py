@@ -302,6 +302,22 @@ class MissionRisk:
         service = float(followed.problem.service[rest].sum())
         return float(exact_failure(cost_model, legs, request.budget - service))
 
+    def kept_rest_loop(self, problem: Problem, rest: Sequence[int]) -> ClosedLoop | None:
+        """
+        Return the rest's table if ``rest`` is the same route on ``problem``'s graph, else None.
+
+        A changed depot, map or site moves what the rest drives now: kept, it fails
+        with its exact failure on the graph as it is (and is then measured open loop).
+        """
+        loop = self.rest_loop
+        if loop is None:
+            return None
+        rest = list(rest)
+        same = (problem.distances[np.ix_(rest, rest)].shape == loop.problem.distances.shape
+                and np.allclose(problem.distances[np.ix_(rest, rest)], loop.problem.distances)
+                and np.array_equal(problem.rewards[rest[1:]], loop.problem.rewards[1:]))
+        return loop if same else None
+
     def reach(self, request: PlanRequest, vertex: int) -> float:
         """Return how far the robot is from a vertex of the followed graph."""
         distance = self.layout.distance_from(request.start, vertex)

@@ -96,7 +96,8 @@ class Replanner:
         else:
             plan = plan_first(problem, settings, initial)
         # A rest measured under replanning (its plan was) fails with its table's value if kept.
-        return problem, keep_rest(plan, problem, rest, self.risk.rest_loop)
+        rest_loop = None if rest is None else self.risk.kept_rest_loop(problem, rest)
+        return problem, keep_rest(plan, problem, rest, rest_loop)
 
     def closed_loop_first(self, job: Job, problem: Problem, initial: tuple | None,
                           rng: np.random.Generator, started: float) -> Plan:
