@@ -11,7 +11,7 @@ first ``planned_path`` (target: p95 <= 100 ms) and to the refinement's
 ``plan_status`` (target: within ``planning_time_limit``, 1 s).
 
     .venv/bin/python benchmarks/node_latency.py [--updates 30] [--method guided|nco2|baseline]
-        [--sites 50]
+        [--sites 50] [--risk-policy closed_loop|risk_budget|look_ahead|replan]
 """
 
 import argparse
@@ -28,6 +28,7 @@ from planner_process import Bench, percentiles, TIMEOUT
 
 from nco2_ros.ros.tools.bags import wait_until
 from nco2_ros.ros.outputs import status_values
+from nco2_ros.ros.params import PARAMETERS, RISK_POLICIES
 from nco2_ros.ros.qos import BUDGET_QOS, LATCHED, POSE_QOS
 
 
@@ -37,6 +38,8 @@ def main() -> int:
     parser.add_argument('--sites', type=int, default=50)
     parser.add_argument('--method', choices=('guided', 'nco2', 'baseline'), default='guided')
     parser.add_argument('--planning-time-limit', type=float, default=1.0)
+    parser.add_argument('--risk-policy', choices=RISK_POLICIES,
+                        default=PARAMETERS['risk_policy'].default)
     parser.add_argument('--samples', type=int, default=20, help='budget samples per update')
     parser.add_argument('--model-path', default='',
                         help='heatmap weights (default: the shipped model)')
@@ -45,7 +48,7 @@ def main() -> int:
         parser.error('--updates must be >= 20 for a p95')
 
     overrides = [f'method:={args.method}', f'planning_time_limit:={args.planning_time_limit}',
-                 f'max_sites:={max(args.sites, 200)}']
+                 f'max_sites:={max(args.sites, 200)}', f'risk_policy:={args.risk_policy}']
     overrides += [f'model_path:={args.model_path}'] if args.model_path else []
     bench = Bench(overrides, 'node_latency')
     log_dir, node = bench.log_dir, bench.node
@@ -69,7 +72,7 @@ def main() -> int:
         # A pose stream, as a localization node would publish it (best effort may lose one).
         node.create_timer(0.1, lambda: pose_pub.publish(pose))
         time.sleep(1.0)
-        first, refined, planning, preparation, inside = [], [], [], [], []
+        first, refined, planning, preparation, inside, methods = [], [], [], [], [], []
         # Update 1 plans the site set from scratch; the others replan what the robot follows.
         for update in range(1, args.updates + 2):
             # The robot drives on between updates (0.2 m a time, the pose stream says so).
@@ -93,16 +96,21 @@ def main() -> int:
             planning.append(float(values['planning_time_s']))
             preparation.append(float(values['preparation_s']))
             inside.append(float(values['latency_s']))
+            methods.append(values['failure_method'])
         ran = (status_values(status('first').message)['method'],
                status_values((status('refined') or status('first')).message)['method'])
     finally:
         bench.close()
     print(f'{args.updates} budget updates, {args.sites} sites, {args.samples} budget samples, '
-          f'method {args.method} (first plan ran {ran[0]}, refined {ran[1]}), planning_time_limit '
-          f'{args.planning_time_limit:g} s, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
+          f'method {args.method} (first plan ran {ran[0]}, refined {ran[1]}), risk_policy '
+          f'{args.risk_policy}, planning_time_limit {args.planning_time_limit:g} s, '
+          f'{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}')
     print(f'first budget -> first path on this site set: {first.pop(0) * 1e3:.1f} ms '
           f'(first solve {planning.pop(0) * 1e3:.1f} ms); {args.updates} updates after it:')
-    refined.pop(0), preparation.pop(0), inside.pop(0)
+    refined.pop(0), preparation.pop(0), inside.pop(0), methods.pop(0)
+    if args.risk_policy == 'closed_loop':
+        print(f'first plans certified under replanning: {methods.count("closed_loop")} of '
+              f'{len(methods)}')
     print(f'update -> first path:      {percentiles(first)}   (target p95 <= 100 ms)')
     print(f'  in the node (trigger to status): {percentiles(inside)}')
     print(f'  of which the graph:      {percentiles(preparation)}')

@@ -37,7 +37,7 @@
     outside_is_occupied: true      # beyond the map's edge is an obstacle for inflation (as Nav2)
     snap_tolerance: 0.5            # m: points inside obstacles move this far at most, [0, 10]
     max_map_cells: 4000000         # larger maps are refused
-    risk_policy: risk_budget       # risk_budget: risk over replans | look_ahead | closed_loop | replan: P_f each
+    risk_policy: closed_loop       # closed_loop: risk over replans, measured under replanning | risk_budget | look_ahead | replan
     risk_margin: 0.1               # mission: share of P_f held back (first plan: 0.9 P_f), [0, 0.9]
     max_plan_risk: 0.0             # mission: cap of any plan's failure probability (0: P_f), [0, 1]
     autostart: true                # configure + activate at start; false: a lifecycle manager does

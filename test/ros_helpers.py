@@ -230,11 +230,12 @@ class Tracker:
 
     def check(self, path: PathMsg, status: dict[str, str]) -> float:
         """
-        Assert ``path`` is a valid plan for what was sent; return its failure, recomputed.
+        Assert ``path`` is a valid plan for what was sent; return its failure.
 
         Valid: from a robot pose to the goal, through known sites not visited by
-        then, none twice, failure within P_f under the energy the status names,
-        each pose facing the next.
+        then, none twice, each pose facing the next, failure within the status's
+        bound: recomputed under the energy the status names, or (certified under
+        replanning) the closed loop's as published.
         """
         points = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
         assert path.header.frame_id == self.frame
@@ -253,6 +254,15 @@ class Tracker:
                 yaw = 2.0 * math.atan2(pose.pose.orientation.z, pose.pose.orientation.w)
                 heading = math.atan2(after[1] - here[1], after[0] - here[0])
                 assert abs(math.remainder(yaw - heading, 2.0 * math.pi)) < 1e-6
+        # risk_policy closed_loop: a certified plan's failure is the one under replanning,
+        # below the route's followed to its end by design.
+        bound = float(status.get('risk_allowance', self.p_f))
+        if status.get('failure_method') == 'closed_loop':
+            assert status['stage'] != 'failed'
+            failure = float(status['failure_probability'])
+            assert failure <= bound * (1 + 1e-5) + 1e-12
+            self.allowances.append(bound)
+            return failure
         # Under a burst some updates are dropped unread, so find the energy by its summary.
         energy = next(e for e in reversed(self.energies) if e.size == int(status['budget_samples'])
                       and math.isclose(e.mean() / self.energy_per_meter,
@@ -263,8 +273,6 @@ class Tracker:
             cost_model=ShiftedExponentialCost(self.kappa))
         failure = failure_probability(problem, tuple(range(len(points))),
                                       torch.Generator()).probability
-        # risk_policy risk_budget: a plan may use the mission's allowance (P_f for the first one).
-        bound = float(status.get('risk_allowance', self.p_f))
         if status['stage'] == 'failed':
             # Return to depot: nothing meets the bound; the route home is the least risky
             # found, never riskier than the direct way.

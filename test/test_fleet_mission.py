@@ -6,8 +6,8 @@ from test_cli import write_tsp
 from test_team import field
 
 from nco2_ros.mission.fleet import FleetSettings, run_fleet_mission, simulate_fleet
-from nco2_ros.mission.settings import (EstimatorSettings, GaugeSettings, LearningSettings,
-                                       MissionSettings, WorldSettings)
+from nco2_ros.mission.settings import (DEFAULT_POLICY, EstimatorSettings, GaugeSettings,
+                                       LearningSettings, MissionSettings, WorldSettings)
 from nco2_ros.mission.simulate import simulate
 from nco2_ros.cli.mission import main as mission_main
 from nco2_ros.solver.solve import SolveParams
@@ -68,7 +68,7 @@ def test_a_fleet_robot_drives_as_one_robot_does_under_a_wrong_model_and_a_noisy_
     team = field(robots=1, sites=16, seed=3, budget=3.0)
     settings = MissionSettings(params=SolveParams(method='local'), stop=MaxIterations(1),
                                **world)
-    alone = simulate(team.robots[0], 'risk-budget', 4, seed=5, settings=settings)
+    alone = simulate(team.robots[0], DEFAULT_POLICY, 4, seed=5, settings=settings)
     fleet = simulate_fleet(team, 'independent', 4, seed=5, settings=FleetSettings(settings))
     assert [(o.failed, o.visited) for o in alone.outcomes] == [
         (o.failed[0], o.visited[0]) for o in fleet.outcomes]

@@ -127,7 +127,7 @@ def test_cli_json_and_files(capsys, tsplib_dir, tmp_path):
                  '--plot', str(tmp_path / 'm.png')])
     assert code == 0
     result = json.loads(capsys.readouterr().out)
-    assert result['default_policy'] == 'risk-budget'
+    assert result['default_policy'] == 'closed-loop'
     assert set(result['policies']) == {'plan-once', 'risk-budget'}
     for row in result['policies'].values():
         assert row['missions'] == 4

@@ -70,14 +70,14 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
     assert completed.returncode == 0, completed.stdout + completed.stderr
     lines = completed.stdout.splitlines()
     assert any(' first ' in line and 'latency' in line for line in lines), completed.stdout
-    assert any(line.split()[:3] == ['risk-budget', 'mission', 'failure'] for line in lines)
+    assert any(line.split()[:3] == ['closed-loop', 'mission', 'failure'] for line in lines)
     assert (out / 'field_plan.png').stat().st_size > 10_000
     recorded = read_bag(out / 'plans')
     statuses = [status_values(m.message) for m in recorded if m.topic == '/plan_status']
     published = [s for s in statuses if s['published'] == 'true']
     paths = [m.message for m in recorded if m.topic == '/planned_path']
     assert published and len(paths) == len(published)
-    # risk_policy risk_budget: the first plan within (1 - risk_margin) P_f, each later one within
+    # risk_policy closed_loop: the first plan within (1 - risk_margin) P_f, each later one within
     # the allowance.
     assert float(published[0]['risk_allowance']) == pytest.approx(
         (1.0 - NODE_PARAMETERS['risk_margin'].default) * float(published[0]['p_f']))

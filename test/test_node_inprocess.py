@@ -81,23 +81,10 @@ def test_mission_risk_policy_carries_the_allowance_across_replans(graph, policy)
     assert all(f <= a * (1 + 1e-5) for f, a in zip(replay.failures, tracker.allowances))
 
 
-class ClosedLoopTracker(Tracker):
-    """A tracker for plans certified under replanning: their failure is the closed loop's."""
-
-    def check(self, path, status):
-        if status['failure_method'] != 'closed_loop':
-            return super().check(path, status)
-        # Not the route's failure followed to its end (Tracker.check): below it, by design.
-        bound = float(status['risk_allowance'])
-        assert float(status['failure_probability']) <= bound + 1e-12
-        self.allowances.append(bound)
-        return float(status['failure_probability'])
-
-
 def test_closed_loop_keeps_the_certified_failures_in_the_mission_allowance(graph):
     parameters = {**make_bags().PARAMETERS['replan'], **FIRST_ONLY, 'risk_policy': 'closed_loop'}
     items, recorder, replayer, _ = start(graph, 'replan', parameters)
-    replay = replay_lockstep(replayer, recorder, items, ClosedLoopTracker(parameters))
+    replay = replay_lockstep(replayer, recorder, items, Tracker(parameters))
     replay.assert_expected()
     statuses_ = [status for _, status in replay.plans]
     assert all(status['risk_policy'] == 'closed_loop' for status in statuses_)

@@ -329,9 +329,11 @@ def test_qos_overrides_let_a_volatile_sites_publisher_through(graph):
 
 
 def test_status_names_the_mission_allowance_it_checked_against(graph):
-    # A cap above P_f, so that bad energy news may raise the allowance past it.
-    recorder, inputs = start(graph, '/honest', {**FIRST_ONLY, 'max_plan_risk': 0.25}, 'sites',
-                             'pose', 'budget')
+    # A cap above P_f, so that bad energy news may raise the allowance past it; risk_budget,
+    # whose rest fails as followed to its end (closed_loop's, under replanning, stays below).
+    recorder, inputs = start(graph, '/honest', {**FIRST_ONLY, 'max_plan_risk': 0.25,
+                                                'risk_policy': 'risk_budget'},
+                             'sites', 'pose', 'budget')
     inputs.send_sites()
     inputs.send_pose()
     inputs.send_budget(20.0)
@@ -351,28 +353,40 @@ def test_status_names_the_mission_allowance_it_checked_against(graph):
     assert 'P_f 0.1,' not in message and '<= P_f' not in message
 
 
-def test_the_allowance_moves_with_energy_not_with_the_problem(graph):
-    recorder, inputs = start(graph, '/glitch', FIRST_ONLY, 'sites', 'pose', 'budget', 'depot')
+@pytest.mark.parametrize('policy', ['risk_budget', 'closed_loop'])
+def test_the_allowance_moves_with_energy_not_with_the_problem(graph, policy):
+    recorder, inputs = start(graph, f'/glitch_{policy}', {**FIRST_ONLY, 'risk_policy': policy},
+                             'sites', 'pose', 'budget', 'depot')
     inputs.send_sites()
     inputs.send_pose()
     inputs.depot.publish(inputs.stamped(0.0, 0.0))
     inputs.send_budget(20.0)
     before = next_answer(recorder, 0, 'first')
     allowance = float(before['risk_allowance'])
+    seen = [before]
+
+    def unchanged(answer):
+        # closed_loop: every failure is a rollout estimate, so the allowance a change of the
+        # problem leaves is the same up to their noise (exact under risk_budget).
+        seen.append(answer)
+        noise = 4.0 * max(float(a['failure_stderr']) for a in seen)
+        return float(answer['risk_allowance']) == pytest.approx(allowance, rel=1e-4, abs=noise)
+
     # The depot pose glitches 12 m away and back: not news about the energy.
     inputs.depot.publish(inputs.stamped(12.0, 0.0))
     glitch = next_answer(recorder, 1)
     assert glitch['trigger'] == 'depot_pose'
-    assert float(glitch['risk_allowance']) == pytest.approx(allowance, rel=1e-4)
+    assert unchanged(glitch)
     inputs.depot.publish(inputs.stamped(0.0, 0.0))
     after = next_answer(recorder, 2, 'first')
-    assert float(after['risk_allowance']) == pytest.approx(allowance, rel=1e-4)
-    assert after['failure_probability'] == before['failure_probability']
+    assert unchanged(after)
     assert after['plan_sites'] == before['plan_sites']
+    if policy == 'risk_budget':
+        assert after['failure_probability'] == before['failure_probability']
     # A deleted site does not shrink it either.
     inputs.sites.publish(MarkerArray(markers=[Marker(ns='site', id=1, action=Marker.DELETE)]))
     deleted = next_answer(recorder, 3, 'first')
-    assert float(deleted['risk_allowance']) == pytest.approx(allowance, rel=1e-4)
+    assert unchanged(deleted)
     assert ['site', 1] not in json.loads(deleted['plan_sites'])
     # Energy does move it: less energy, a riskier rest, a larger allowance.
     inputs.send_budget(15.0)

@@ -124,7 +124,9 @@ def test_map_plans_follow_drivable_routes_within_pf(graph, orchard):
     assert len(stops) == len(planned) + 1 and np.allclose(stops[-1], (1.0, 1.5))
     order = [id_ for _, id_ in planned]
     assert np.allclose(stops[:-1], sites[order])
-    # The exact failure on the drivable distances it planned with is within P_f.
+    # The exact failure on the drivable distances it planned with is within P_f (a mission's
+    # first plan is sought at its allowance; risk_policy closed_loop then publishes its
+    # failure under replanning, within it too).
     points = np.vstack([ROBOT, sites[order], [(1.0, 1.5)]])
     legs = geodesics(grid, points).distances
     length = sum(legs[i, i + 1] for i in range(len(points) - 1))
@@ -134,7 +136,12 @@ def test_map_plans_follow_drivable_routes_within_pf(graph, orchard):
                       ShiftedExponentialCost(0.5))
     failure = problem.cost_model.exceedance(
         problem.path_distances(range(len(points))), problem.budget)
-    assert failure <= 0.1 and float(status['failure_probability']) == pytest.approx(failure)
+    assert failure <= float(status['risk_allowance']) * (1 + 1e-6) <= 0.1
+    published = float(status['failure_probability'])
+    if status['failure_method'] == 'closed_loop':
+        assert published <= float(status['risk_allowance']) * (1 + 1e-6)
+    else:
+        assert published == pytest.approx(failure)
 
 
 def test_bad_maps_are_refused_and_the_last_plan_stays(graph, orchard):

@@ -59,7 +59,7 @@ def test_executable_replays_a_bag_and_records_valid_plans(graph, tmp_path):
         updates = [i for i, _ in items if i.topic in ('/budget_samples', '/remaining_energy')]
         assert len(firsts) == len(updates) + 1  # and the changed site set
         assert int(firsts[0]['sites_known']) == 30  # the latched sites arrived
-        # risk_policy risk_budget (the config's): the first plan within (1 - risk_margin) P_f,
+        # risk_policy closed_loop (the config's): the first plan within (1 - risk_margin) P_f,
         # later ones within the mission's allowance (checked by the tracker).
         first = (1.0 - PARAMETERS['risk_margin'].default) * 0.08
         assert replay.failures[0] <= first and tracker.allowances[0] == pytest.approx(first)

@@ -553,7 +553,7 @@ def test_risk_policy_values_name_the_simulators_policies():
     # The earlier names still work, as what they always meant.
     assert Settings.from_mapping({'risk_policy': 'mission'}).risk_policy == 'risk_budget'
     assert Settings.from_mapping({'risk_policy': 'per_plan'}).risk_policy == 'replan'
-    assert Settings.defaults().risk_policy == 'risk_budget'
+    assert Settings.defaults().risk_policy == 'closed_loop'
     for nonsense in ('sometimes', 'closed-loop', 'closed', '', 1):  # the simulator's spelling too
         assert validate('risk_policy', nonsense) is not None
         with pytest.raises(ValueError, match='risk_policy'):

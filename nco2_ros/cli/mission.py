@@ -45,11 +45,13 @@ def _parser() -> OneLineParser:
     parser.add_argument('--iterations', type=int, default=1,
                         help='iterations per decision (guided, local: descents; nco2, '
                              'baseline: walks), so that a seed gives the same missions')
-    parser.add_argument('--policy', default='plan-once,replan,risk-budget',
+    parser.add_argument('--policy', default='plan-once,replan,closed-loop',
                         help='comma-separated: plan-once, replan, replan:K (every K-th '
-                             'vertex), risk-budget (default of the node), look-ahead '
+                             'vertex), risk-budget (the mission\'s allowance over replans, '
+                             'plans measured as if followed to the end), look-ahead '
                              '(risk-budget paying the next stop what the cap would drop), '
-                             'closed-loop (plans measured under replanning: simulator only)')
+                             'closed-loop (risk-budget with plans measured under replanning: '
+                             'the node\'s default)')
     parser.add_argument('--missions', type=int, default=200, help='missions per policy')
     parser.add_argument('--seed', type=int, default=0, help='mission seed (same seed, same '
                         'worlds)')
@@ -63,8 +65,9 @@ def _parser() -> OneLineParser:
                         help='plan on the estimates fused with the distance driven (the '
                              'node\'s fuse_energy), not the newest alone')
     parser.add_argument('--risk-margin', type=float, default=0.1,
-                        help='risk-budget: share of P_f held back from the mission (the first '
-                             'allowance is (1 - this) P_f), [0, 1); the node\'s default')
+                        help='risk-budget, look-ahead, closed-loop: share of P_f held back '
+                             'from the mission (the first allowance is (1 - this) P_f), [0, 1); '
+                             'the node\'s default')
     parser.add_argument('--true-energy-scale', type=float, default=1.0,
                         help='the world: the robot really spends this many times what the '
                              'planner\'s cost model says (a wrong energy_per_meter)')
@@ -97,8 +100,9 @@ def _parser() -> OneLineParser:
                         help='sd of the kappa prior around --kappa, 0: known (default: the '
                              'node\'s energy_kappa_sd)')
     parser.add_argument('--max-plan-risk', type=float, default=0.0,
-                        help='risk-budget: no plan may fail with a higher probability than '
-                             'this or P_f (the node\'s max_plan_risk; 0: P_f, 1: no cap)')
+                        help='risk-budget, look-ahead, closed-loop: no plan may fail with a '
+                             'higher probability than this or P_f (the node\'s max_plan_risk; '
+                             '0: P_f, 1: no cap)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
     parser.add_argument('--gauge-every', type=float, default=0.0,
@@ -117,8 +121,8 @@ def _parser() -> OneLineParser:
     add_fleet_arguments(parser).add_argument(
         '--fleet-policy', default='independent,joint',
         help='--robots > 1: comma-separated fleet policies (nco2_ros.mission.fleet: '
-             'independent, joint); every robot replans risk-budget on arrival, with the '
-             'configured energy model')
+             'independent, joint); every robot replans closed-loop (the node\'s default) '
+             'on arrival, with the configured energy model')
     add_arguments(parser)  # missions stop after one iteration per decision, not on a clock
     parser.add_argument('--csv', type=Path, help='write one row per policy here')
     parser.add_argument('--markdown', type=Path, help='write a Markdown table here')

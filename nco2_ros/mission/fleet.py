@@ -12,7 +12,7 @@ time) moves next.  On arrival a robot replans alone, as the node would, on the
 sites nobody visited and no other robot's current plan holds (``claims``): a
 site is visited at most once, and a robot that must cut its plan short hands
 the sites it drops back to the others' next decisions.  A fleet of one robot is
-the one-robot ``risk-budget`` mission.
+the one-robot mission under the node's default policy (``DEFAULT_POLICY``).
 
 Policies differ in the first plans only:
 
@@ -36,7 +36,7 @@ from nco2_ros.core.stop import MaxRuntime
 from nco2_ros.mission.ledger import with_allowance
 from nco2_ros.mission.parallel import map_cases
 from nco2_ros.mission.robot import RobotRun
-from nco2_ros.mission.settings import MissionSettings
+from nco2_ros.mission.settings import DEFAULT_POLICY, MissionSettings
 from nco2_ros.mission.simulate import wilson_interval
 from nco2_ros.mission.world import World
 from nco2_ros.solver.team import solve_team, Team, TeamParams
@@ -129,7 +129,7 @@ def run_fleet_mission(team: Team, policy: str, seed: int, mission: int,
 
     for k, problem in enumerate(team.robots):
         world = World(problem, seed, mission * team.size + k, robot_settings)
-        runs.append(RobotRun(problem, 'risk-budget', world, robot_settings, blocked(k)))
+        runs.append(RobotRun(problem, DEFAULT_POLICY, world, robot_settings, blocked(k)))
     if policy == 'joint':
         _first_team_plans(team, runs, settings)
     else:

@@ -26,7 +26,7 @@ from nco2_ros.solver.solve import SolveParams
 POLICIES = ('plan-once', 'replan', 'risk-budget', 'look-ahead', 'closed-loop')
 # the ones that keep the mission's allowance
 LEDGER_POLICIES = ('risk-budget', 'look-ahead', 'closed-loop')
-DEFAULT_POLICY = 'risk-budget'
+DEFAULT_POLICY = 'closed-loop'  # the node's risk_policy default, and the fleet's
 
 
 def _check_share(name: str, value: float, limit: float = 1.0) -> None:

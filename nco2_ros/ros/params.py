@@ -137,19 +137,20 @@ PARAMETERS: dict[str, Spec] = {
                            'nearest drivable cell within this distance, else it is unreachable',
                            0.0, 10.0, unit='m'),
     'max_map_cells': Spec(4_000_000, 'map: larger maps are refused', 1, 100_000_000),
-    'risk_policy': Spec('risk_budget', 'risk_budget: a replan may be as risky as the rest of the '
+    'risk_policy': Spec('closed_loop', 'closed_loop: risk_budget with each plan measured by '
+                        'what it fails with when the robot drops sites after costly legs '
+                        '(measured with costlier costs once the learned rate rose, and trimmed '
+                        'to fit); risk_budget: a replan may be as risky as the rest of the '
                         'plan being followed (plus what earlier plans left unused), so the '
                         'whole mission stays within P_f; look_ahead: risk_budget, and what the '
                         'cap (max_plan_risk) would drop at the next stop after a costly leg is '
-                        'paid there after the cheaper ones; closed_loop: risk_budget with each '
-                        'plan measured by what it fails with when the robot drops sites after '
-                        'costly legs (measured with costlier costs once the learned rate rose, '
-                        'and trimmed to fit); replan: every plan meets P_f on its own (mission '
-                        'and per_plan: the earlier names of risk_budget and replan)'),
-    'risk_margin': Spec(0.1, 'risk_policy risk_budget, look_ahead, closed_loop: share of P_f '
+                        'paid there after the cheaper ones; replan: every plan meets P_f on its '
+                        'own (mission and per_plan: the earlier names of risk_budget and '
+                        'replan)'),
+    'risk_margin': Spec(0.1, 'risk_policy closed_loop, risk_budget, look_ahead: share of P_f '
                         'held back from the mission (its first plan gets (1 - this) P_f), '
                         'against estimator and cost-model error', 0.0, 0.9),
-    'max_plan_risk': Spec(0.0, 'risk_policy risk_budget, look_ahead, closed_loop: no plan may '
+    'max_plan_risk': Spec(0.0, 'risk_policy closed_loop, risk_budget, look_ahead: no plan may '
                           'fail with a higher probability than this or P_f, whichever is higher '
                           '(0: P_f; bad energy news cuts sites instead of raising the risk)',
                           0.0, 1.0),

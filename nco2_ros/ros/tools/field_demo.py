@@ -402,8 +402,8 @@ def summarize(run: Run, field: Orchard, messages: list[BagMessage], out: Path) -
 
 
 def repeated_missions(field: Orchard, method: str, missions: int, seed: int) -> None:
-    """Print mission failure and reward of plan-once and risk-budget on the field's map."""
-    from nco2_ros.mission.settings import MissionSettings
+    """Print mission failure and reward of plan-once and the node's policy on the field's map."""
+    from nco2_ros.mission.settings import DEFAULT_POLICY, MissionSettings
     from nco2_ros.mission.simulate import simulate
     from nco2_ros.solver.solve import SolveParams
     from nco2_ros.core.stop import MaxIterations
@@ -412,7 +412,7 @@ def repeated_missions(field: Orchard, method: str, missions: int, seed: int) -> 
     settings = MissionSettings(params=SolveParams(method=method), stop=MaxIterations(1))
     print(f'{missions} simulated missions per policy on the field (drivable distances, '
           f'{method}, true energy {INITIAL_ENERGY} Wh):', flush=True)
-    for policy in ('plan-once', 'risk-budget'):
+    for policy in ('plan-once', DEFAULT_POLICY):
         summary = simulate(problem, policy, missions, seed, settings)
         print(f'  {policy:11s}  mission failure {summary.failure_rate:.3f} (95% Wilson '
               f'{summary.failure_wilson_lo:.3f}-{summary.failure_wilson_hi:.3f}, P_f '
@@ -430,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--method', choices=('nco2', 'baseline'), default='nco2')
     parser.add_argument('--missions', type=int, default=50,
                         help='then simulate this many missions per policy on the field '
-                             '(plan once vs the node\'s risk-budget policy); 0: skip')
+                             '(plan once vs the node\'s default policy); 0: skip')
     parser.add_argument('--domain-id', type=int, default=10 + os.getpid() % 90,
                         help='DDS domain of the run (default: from the process id)')
     args = parser.parse_args(argv)
