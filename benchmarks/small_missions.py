@@ -3,19 +3,21 @@ Missions on small graphs with tight budgets (issue 24): where a closed-loop peer
 
 Cases: uniform random graphs of 10, 20 and 30 vertices (instance seeds [7700, N, B],
 not tuned on), budget 1.0 (tight) or 2.0 (the paper's), P_f 0.1.  Policies, all
-nco2 with one iteration per decision and the node's defaults otherwise (learning
-the energy rate, risk margin 0.1): plan once; ``risk-budget`` with the node's
-default ``max_plan_risk`` (no plan riskier than P_f: bad news cuts sites); and
-``risk-budget`` with ``max_plan_risk`` 1 (bad news may take the mission's whole
-allowance, as the ledger's bound allows), also without the margin (its first plan
-then gets P_f, as plan-once's does).  The world is the planner's cost model
+planning with ``--method`` (default nco2) for one iteration per decision and the
+node's defaults otherwise (learning the energy rate, risk margin 0.1): plan once;
+``risk-budget`` with the node's default ``max_plan_risk`` (no plan riskier than
+P_f: bad news cuts sites); ``risk-budget`` with ``max_plan_risk`` 1 (bad news may
+take the mission's whole allowance, as the ledger's bound allows), also without
+the margin (its first plan then gets P_f, as plan-once's does); ``look-ahead``;
+and ``closed-loop`` (the node's default).  The world is the planner's cost model
 (``--true-from-prior``: each mission a robot drawn from the learner's prior);
 missions use common random numbers (mission m of every policy sees the same world),
 seeds from ``--seed`` (default 7000; the policies were looked at on 5000).  Every
 finished row goes to ``records.jsonl`` at once; a rerun skips it.
 
     .venv/bin/python benchmarks/small_missions.py [--missions 1000] [--workers 2]
-        [--true-from-prior] [--sizes 10,20,30] [--budgets 1,2]
+        [--true-from-prior] [--sizes 10,20,30] [--budgets 1,2] [--method nco2]
+        [--policies plan-once,risk-budget,closed-loop]
 """
 
 from __future__ import annotations
@@ -67,22 +69,34 @@ def main() -> int:
     parser.add_argument('--budgets', default='1,2')
     parser.add_argument('--true-from-prior', action='store_true',
                         help='each mission a robot drawn from the learner\'s prior')
+    parser.add_argument('--method', choices=('nco2', 'guided', 'baseline', 'local'),
+                        default='nco2', help='planner at every decision (guided: the node\'s)')
+    parser.add_argument('--policies', default=','.join(POLICIES),
+                        help='comma-separated labels of the rows to run (plan-once and '
+                             'risk-budget always: the ratios are of them)')
     parser.add_argument('--out', type=Path, default=OUT)
     add_arguments(parser)
     args = parse_args(parser)
+    labels = [label for label in POLICIES
+              if label in ('plan-once', 'risk-budget') or label in args.policies.split(',')]
+    unknown = set(args.policies.split(',')) - set(POLICIES)
+    if unknown:
+        parser.error(f'unknown policies: {", ".join(sorted(unknown))} ({", ".join(POLICIES)})')
     torch.set_num_threads(1)
     sizes = [int(n) for n in args.sizes.split(',')]
     budgets = [float(b) for b in args.budgets.split(',')]
-    base = MissionSettings(params=SolveParams(method='nco2'), stop=MaxIterations(1),
+    base = MissionSettings(params=SolveParams(method=args.method), stop=MaxIterations(1),
                            world=WorldSettings(from_prior=args.true_from_prior))
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
+    # Rows recorded before --method planned with nco2.
     done = read_records(records, lambda row: _key(row['n'], row['budget'], row['label'],
                                                   row['missions'], row['seed'],
-                                                  row['true_from_prior']))
-    units = [(n, b, label) for n in sizes for b in budgets for label in POLICIES]
-    todo = [u for u in units if _key(*u, args.missions, args.seed, args.true_from_prior)
-            not in done]
+                                                  row['true_from_prior'],
+                                                  row.get('method', 'nco2')))
+    units = [(n, b, label) for n in sizes for b in budgets for label in labels]
+    todo = [u for u in units if _key(*u, args.missions, args.seed, args.true_from_prior,
+                                     args.method) not in done]
     problems = {(n, b): problem_of(n, b) for n, b, _ in todo}
     # Every row's missions in one stream: the workers never wait for a row to end.
     outcomes = map_cases(mission_case, [
@@ -94,20 +108,22 @@ def main() -> int:
         summary = summarize(POLICIES[label][0], [next(outcomes) for _ in range(args.missions)])
         row = {'n': n, 'budget': budget, 'label': label, 'missions': args.missions,
                'seed': args.seed, 'true_from_prior': args.true_from_prior,
+               'method': args.method,
                **{k: v for k, v in summary.as_dict().items() if k != 'outcomes'}}
-        done[_key(n, budget, label, args.missions, args.seed, args.true_from_prior)] = row
+        done[_key(n, budget, label, args.missions, args.seed, args.true_from_prior,
+                  args.method)] = row
         append_record(records, row)
     world = 'robots from the learner\'s prior' if args.true_from_prior else 'the cost model'
-    print(f'$ benchmarks/small_missions.py --missions {args.missions} --seed {args.seed}'
-          f'  # world: {world}; P_f {P_F}\n')
+    print(f'$ benchmarks/small_missions.py --missions {args.missions} --seed {args.seed} '
+          f'--method {args.method}  # world: {world}; P_f {P_F}\n')
     print('| case | policy | failure (95% Wilson) | within P_f + 0.01 | reward | '
           'ms / decision | p95 ms | vs risk-budget | vs plan-once |')
     print('|---|---|---|---|---|---|---|---|---|')
-    ratios = {label: [] for label in POLICIES}
+    ratios = {label: [] for label in labels}
     for n in sizes:
         for budget in budgets:
             rows = {label: done[_key(n, budget, label, args.missions, args.seed,
-                                     args.true_from_prior)] for label in POLICIES}
+                                     args.true_from_prior, args.method)] for label in labels}
             reference, once = rows['risk-budget']['reward_mean'], rows['plan-once']['reward_mean']
             for label, row in rows.items():
                 ratios[label].append(row['reward_mean'] / reference)
@@ -129,8 +145,8 @@ def _p95(row) -> str:
     return f'{1000 * row["decision_time_p95"]:.1f}' if 'decision_time_p95' in row else '-'
 
 
-def _key(n, budget, label, missions, seed, prior):
-    return int(n), float(budget), label, int(missions), int(seed), bool(prior)
+def _key(n, budget, label, missions, seed, prior, method):
+    return int(n), float(budget), label, int(missions), int(seed), bool(prior), method
 
 
 if __name__ == '__main__':
