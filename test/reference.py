@@ -86,3 +86,31 @@ def reference_walk(batch: ProblemBatch, heatmap: torch.Tensor, num_rollouts: int
             path.append(current)
         results.append((path, budget, log_prob))
     return results
+
+
+def reference_rollout(table, dropped: int = 0, drop_now: bool = False) -> tuple[float, float]:
+    """``ClosedLoop.rollout`` one rollout and one stop at a time, in plain Python."""
+    problem, path = table.problem, table.path
+    plans, goal = table.thresholds.shape[1], len(path) - 1
+    failures, rewards = [], []
+    for n, energy in enumerate(table.energies):
+        position, gone, failed, reward = 0, dropped, False, 0.0
+        for step in range(goal):
+            if position == goal:
+                break
+            if step > 0 or drop_now:  # the fewest sites dropped whose rest fits the cap
+                fitting = [j for j in range(gone, plans)
+                           if energy >= table.thresholds[position, j]]
+                gone = fitting[0] if fitting else plans - 1
+            ahead = int(table.following[position, gone])
+            here, there = path[position], path[ahead]
+            energy = energy - (problem.distances[here, there] * table.legs[step, n]
+                               + problem.service[there])
+            if energy < 0.0:
+                failed = True
+                break
+            reward += problem.rewards[there]
+            position = ahead
+        failures.append(failed)
+        rewards.append(reward)
+    return float(np.mean(failures)), float(np.mean(rewards))

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from reference import reference_rollout
 
 from nco2_ros import Problem, SolveParams
 from nco2_ros.cli.mission import main
@@ -55,6 +56,18 @@ def test_drops_go_least_reward_per_length_first_and_end_at_the_direct_path():
     fewest = table.fewest_drops(0.05)
     assert fewest is not None and table.failure(fewest) <= 0.05
     assert fewest == 0 or table.failure(fewest - 1) > 0.05
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_the_compiled_rollouts_are_the_rule_one_rollout_at_a_time(seed):
+    problem = dataclasses.replace(small_problem(seed=seed),
+                                  service=np.full(14, 0.02))  # visits cost energy too
+    path = a_plan(problem, 0.3)
+    table = closed_loop(problem, path, problem.p_f, np.random.default_rng(seed), rollouts=300)
+    for dropped in (0, len(table.order) // 2, len(table.order)):
+        for drop_now in (False, True):
+            assert table.rollout(dropped, drop_now) == reference_rollout(table, dropped,
+                                                                         drop_now)
 
 
 def test_the_same_seed_gives_the_same_certificate():

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import math
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from nco2_ros.core.problem import Problem
@@ -67,31 +68,10 @@ class ClosedLoop:
         reached it); otherwise the plan is taken as it is and the rule acts
         from its next stop on.
         """
-        problem, path = self.problem, np.asarray(self.path)
-        count = self.energies.size
-        energy = self.energies.copy()
-        position = np.zeros(count, dtype=np.int64)
-        dropped_now = np.full(count, dropped, dtype=np.int64)
-        failed = np.zeros(count, dtype=bool)
-        reward = np.zeros(count)
-        steps = np.arange(self.thresholds.shape[1])
-        goal = len(path) - 1
-        for step in range(goal):
-            moving = ~failed & (position < goal)
-            if not moving.any():
-                break
-            if step > 0 or drop_now:
-                fits = ((energy[:, None] >= self.thresholds[position])  # shape: (N, J + 1)
-                        & (steps[None, :] >= dropped_now[:, None]))
-                dropped_now = np.where(fits.any(axis=1), fits.argmax(axis=1), steps[-1])
-            ahead = self.following[position, dropped_now]  # shape: (N,)
-            here, there = path[position], path[ahead]
-            cost = (problem.distances[here, there] * self.legs[step]
-                    + problem.service[there])
-            energy = np.where(moving, energy - cost, energy)
-            failed |= moving & (energy < 0.0)
-            reward += np.where(moving & ~failed, problem.rewards[there], 0.0)
-            position = np.where(moving, ahead, position)
+        problem = self.problem
+        failed, reward = _rollouts(np.asarray(self.path, dtype=np.int64), problem.distances,
+                                   problem.service, problem.rewards, self.thresholds,
+                                   self.following, self.legs, self.energies, dropped, drop_now)
         return float(failed.mean()), float(reward.mean())
 
     def fewest_drops(self, allowance: float) -> int | None:
@@ -108,6 +88,45 @@ class ClosedLoop:
             else:
                 low = middle + 1
         return low
+
+
+@numba.njit(cache=True, nogil=True)
+def _rollouts(path: np.ndarray, distances: np.ndarray, service: np.ndarray,
+              rewards: np.ndarray, thresholds: np.ndarray, following: np.ndarray,
+              legs: np.ndarray, energies: np.ndarray, dropped: int,
+              drop_now: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Return each rollout's failure and reward under the rule (``ClosedLoop.rollout``)."""
+    # A loop per rollout: the rule mostly keeps the plan, so the search for the fewest sites
+    # to drop ends at once, where numpy compared every rollout with every nested plan.
+    count, goal, plans = energies.size, path.size - 1, thresholds.shape[1]
+    failed = np.zeros(count, dtype=np.bool_)
+    reward = np.zeros(count)
+    for n in range(count):
+        energy, position, gone = energies[n], 0, dropped
+        for step in range(goal):
+            if position >= goal:
+                break
+            if step > 0 or drop_now:
+                plan = gone
+                while plan < plans and not energy >= thresholds[position, plan]:
+                    plan += 1
+                gone = plan if plan < plans else plans - 1
+            ahead = following[position, gone]
+            here, there = path[position], path[ahead]
+            energy = energy - (distances[here, there] * legs[step, n] + service[there])
+            if energy < 0.0:
+                failed[n] = True
+                break
+            reward[n] += rewards[there]
+            position = ahead
+    return failed, reward
+
+
+def warm_up() -> None:
+    """Compile (a fresh install) or load (numba's cache) the rollouts, on a 3-vertex plan."""
+    problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
+                                       start=0, goal=2, budget=10.0, p_f=0.1)
+    closed_loop(problem, (0, 1, 2), 0.1, np.random.default_rng(0), 8, 8).failure()
 
 
 def drop_order(problem: Problem, path: Sequence[int]) -> tuple[int, ...]:

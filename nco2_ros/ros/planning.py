@@ -30,7 +30,8 @@ from nco2_ros.maps.geodesics import warm_up as warm_up_grid
 from nco2_ros.maps.instance import map_instance, MapInstance
 from nco2_ros.maps.occupancy import MapError, OccupancyMap
 from nco2_ros.maps.polylines import densify
-from nco2_ros.mission.closed_loop import closed_loop, ClosedLoop, rollout_stderr
+from nco2_ros.mission.closed_loop import (closed_loop, ClosedLoop, rollout_stderr,
+                                          warm_up as warm_up_closed_loop)
 from nco2_ros.mission.decide import Decision
 from nco2_ros.mission.ledger import plan_transfer, RiskLedger
 from nco2_ros.ros.inputs import Point, SiteKey
@@ -506,11 +507,13 @@ def warm_up(settings: Settings) -> Plan:
 
     The first solve of a process loads the compiled walk, the model and the
     autograd kernels of active search (and on a map the bounded search of
-    large site sets); doing it before any trigger keeps that out of the
-    latency of the first real plans.
+    large site sets, under ``closed_loop`` the compiled rollouts); doing it
+    before any trigger keeps that out of the latency of the first real plans.
     """
     if settings.distance_source == 'map':
         warm_up_grid()
+    if settings.risk_policy == 'closed_loop':
+        warm_up_closed_loop()
     problem = warm_up_problem(settings.p_f)
     first = plan_first(problem, settings)
     if settings.refines:
