@@ -122,6 +122,31 @@ def _rollouts(path: np.ndarray, distances: np.ndarray, service: np.ndarray,
     return failed, reward
 
 
+@numba.njit(cache=True, nogil=True)
+def _rest_costs(kept: np.ndarray, following: np.ndarray, index: np.ndarray,
+                edge_costs: np.ndarray) -> np.ndarray:
+    """Return ``rest[j, p, s]``: sample s of the cost on from position p, j sites dropped."""
+    plans, size = kept.shape
+    samples = edge_costs.shape[1]
+    rest = np.zeros((plans, size, samples))
+    from_stop = np.zeros((size, samples))  # the rest's cost from each kept position
+    for j in range(plans):
+        following_kept = size - 1  # the goal is always kept and costs nothing on
+        for position in range(size - 2, -1, -1):
+            if kept[j, position]:
+                edge = index[position, following_kept]
+                for s in range(samples):
+                    from_stop[position, s] = (edge_costs[edge, s]
+                                              + from_stop[following_kept, s])
+                following_kept = position
+        for position in range(size - 1):  # from here (kept or not) to the next stop kept
+            ahead = following[position, j]
+            edge = index[position, ahead]
+            for s in range(samples):
+                rest[j, position, s] = edge_costs[edge, s] + from_stop[ahead, s]
+    return rest
+
+
 def warm_up() -> None:
     """Compile (a fresh install) or load (numba's cache) the rollouts, on a 3-vertex plan."""
     problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
@@ -177,15 +202,7 @@ def closed_loop(problem: Problem, path: Sequence[int], cap: float,
     unit = np.asarray(problem.cost_model.sample(np.ones(starts.size), rest_samples, rng))
     edge_costs = (lengths[:, None] * unit
                   + problem.service[vertices[ends]][:, None])  # shape: (E, S)
-    positions = np.arange(size - 1)
-    rest = np.zeros((plans, size, rest_samples))  # rest[j, p]: cost on from position p
-    for j in range(plans):
-        stops = np.flatnonzero(kept[j])  # the goal is always kept
-        legs = edge_costs[index[stops[:-1], stops[1:]]]  # shape: (len(stops) - 1, S)
-        from_stop = np.zeros((size, rest_samples))  # rest cost from each kept position
-        from_stop[stops[:-1]] = np.cumsum(legs[::-1], axis=0)[::-1]
-        ahead = following[:-1, j]
-        rest[j, :-1] = edge_costs[index[positions, ahead]] + from_stop[ahead]
+    rest = _rest_costs(kept, following, index, edge_costs)  # shape: (J + 1, L, S)
     # The rest fails with more than the cap below its (1 - cap) quantile.
     rank = min(max(math.ceil((1.0 - cap) * rest_samples) - 1, 0), rest_samples - 1)
     thresholds = np.partition(rest, rank, axis=2)[:, :, rank].T  # shape: (L, J + 1)
