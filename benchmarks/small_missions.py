@@ -17,7 +17,7 @@ finished row goes to ``records.jsonl`` at once; a rerun skips it.
 
     .venv/bin/python benchmarks/small_missions.py [--missions 1000] [--workers 2]
         [--true-from-prior] [--sizes 10,20,30] [--budgets 1,2] [--method nco2]
-        [--policies plan-once,risk-budget,closed-loop]
+        [--policies 'closed-loop;closed-loop, risk_margin 0']
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ POLICIES = {'plan-once': ('plan-once', 0.0, 0.0),
             'risk-budget, max_plan_risk 1': ('risk-budget', 1.0, 0.1),
             'risk-budget, max_plan_risk 1, risk_margin 0': ('risk-budget', 1.0, 0.0),
             'look-ahead': ('look-ahead', 0.0, 0.1),
-            'closed-loop': ('closed-loop', 0.0, 0.1)}
+            'closed-loop': ('closed-loop', 0.0, 0.1),
+            'closed-loop, risk_margin 0': ('closed-loop', 0.0, 0.0)}
 
 
 def problem_of(n: int, budget: float):
@@ -71,15 +72,15 @@ def main() -> int:
                         help='each mission a robot drawn from the learner\'s prior')
     parser.add_argument('--method', choices=('nco2', 'guided', 'baseline', 'local'),
                         default='nco2', help='planner at every decision (guided: the node\'s)')
-    parser.add_argument('--policies', default=','.join(POLICIES),
-                        help='comma-separated labels of the rows to run (plan-once and '
+    parser.add_argument('--policies', default=';'.join(POLICIES),
+                        help='labels of the rows to run, separated by ";" (plan-once and '
                              'risk-budget always: the ratios are of them)')
     parser.add_argument('--out', type=Path, default=OUT)
     add_arguments(parser)
     args = parse_args(parser)
-    labels = [label for label in POLICIES
-              if label in ('plan-once', 'risk-budget') or label in args.policies.split(',')]
-    unknown = set(args.policies.split(',')) - set(POLICIES)
+    named = {label.strip() for label in args.policies.split(';') if label.strip()}
+    labels = [label for label in POLICIES if label in {'plan-once', 'risk-budget', *named}]
+    unknown = named - set(POLICIES)
     if unknown:
         parser.error(f'unknown policies: {", ".join(sorted(unknown))} ({", ".join(POLICIES)})')
     torch.set_num_threads(1)
