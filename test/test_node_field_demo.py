@@ -115,6 +115,12 @@ def test_demo_replays_the_field_into_the_planner_and_records_plans(tmp_path):
         cost = ShiftedExponentialCost(float(status.get('kappa_learned', 0.5)))
         budget = energies[int(status['budget_updates']) - 1] / rate
         assert sum(legs) == pytest.approx(float(status['route_length_m']), rel=1e-4)
+        if status['failure_method'] == 'closed_loop' and route is not paths[0]:
+            # risk_policy closed_loop: a rest kept may fail above its allowance followed to
+            # its end (the drop rule cuts it at a later stop); its failure under replanning
+            # is within the allowance (above). Every plan is sought within it followed to its
+            # end, the mission's first one (no rest to keep) among them.
+            continue
         assert cost.exceedance(np.array(legs), budget) <= float(
             status['risk_allowance']) * (1 + 1e-5) + SMALLEST_PF
 

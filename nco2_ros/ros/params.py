@@ -152,7 +152,8 @@ PARAMETERS: dict[str, Spec] = {
                         'against estimator and cost-model error', 0.0, 0.9),
     'max_plan_risk': Spec(0.0, 'risk_policy closed_loop, risk_budget, look_ahead: no plan may '
                           'fail with a higher probability than this or P_f, whichever is higher '
-                          '(0: P_f; bad energy news cuts sites instead of raising the risk)',
+                          '(closed_loop: under replanning; 0: P_f; bad energy news cuts sites '
+                          'instead of raising the risk)',
                           0.0, 1.0),
     'autostart': Spec(True, 'configure and activate at start (lifecycle); false: wait for '
                       'a lifecycle manager'),
