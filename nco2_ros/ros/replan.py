@@ -36,9 +36,9 @@ from nco2_ros.ros.planning import (FIRST_PLAN_SHARE, keep_rest, MissionRisk, Pla
                                    plan_refined, PlanRefused, time_left)
 from nco2_ros.solver.solve import Result
 
-# Seconds a certificate takes per squared stop of its plan until one was timed (2 cores:
-# 80 ms at 52 stops, 1.0 s at 202), and the fewest stops a timing is scaled by (below it
-# the fixed costs dominate).
+# Seconds a certificate takes per squared stop of its plan until one was timed (2 cores,
+# beside a benchmark: 53 ms at 52 stops, 0.95 s at 202), and the fewest stops a timing is
+# scaled by (below it the fixed costs dominate).
 CERTIFY_SECONDS = 4e-5
 CERTIFY_STOPS = 10
 # A refined plan adds sites to the first: its certificate is timed for this many times the
