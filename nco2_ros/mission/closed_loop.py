@@ -148,7 +148,7 @@ def _rest_costs(kept: np.ndarray, following: np.ndarray, index: np.ndarray,
 
 
 def warm_up() -> None:
-    """Compile (a fresh install) or load (numba's cache) the rollouts, on a 3-vertex plan."""
+    """Compile (a fresh install) or load (numba's cache) the table's and rollouts' kernels."""
     problem = Problem.from_coordinates([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], [0.0, 1.0, 0.0],
                                        start=0, goal=2, budget=10.0, p_f=0.1)
     closed_loop(problem, (0, 1, 2), 0.1, np.random.default_rng(0), 8, 8).failure()

@@ -314,8 +314,9 @@ class MissionRisk:
         if loop is None:
             return None
         rest = list(rest)
-        same = (problem.distances[np.ix_(rest, rest)].shape == loop.problem.distances.shape
-                and np.allclose(problem.distances[np.ix_(rest, rest)], loop.problem.distances)
+        distances = problem.distances[np.ix_(rest, rest)]
+        same = (distances.shape == loop.problem.distances.shape
+                and np.allclose(distances, loop.problem.distances)
                 and np.array_equal(problem.rewards[rest[1:]], loop.problem.rewards[1:]))
         return loop if same else None
 
