@@ -101,8 +101,8 @@ def _parser() -> OneLineParser:
                              'node\'s energy_kappa_sd)')
     parser.add_argument('--max-plan-risk', type=float, default=0.0,
                         help='risk-budget, look-ahead, closed-loop: no plan may fail with a '
-                             'higher probability than this or P_f (the node\'s max_plan_risk; '
-                             '0: P_f, 1: no cap)')
+                             'higher probability than this or P_f (closed-loop: under '
+                             'replanning; the node\'s max_plan_risk; 0: P_f, 1: no cap)')
     parser.add_argument('--rollouts', type=int, default=100, help='paths per walk (K)')
     parser.add_argument('--samples', type=int, default=100, help='SAA samples per edge (S)')
     parser.add_argument('--gauge-every', type=float, default=0.0,
