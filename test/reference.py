@@ -114,3 +114,92 @@ def reference_rollout(table, dropped: int = 0, drop_now: bool = False) -> tuple[
         failures.append(failed)
         rewards.append(reward)
     return float(np.mean(failures)), float(np.mean(rewards))
+
+
+def reference_or_opt(nodes: np.ndarray, d: np.ndarray, symmetric: bool,
+                     nearest: np.ndarray | None = None) -> np.ndarray:
+    """Best-improvement Or-opt in numpy, candidates in the compiled descent's order."""
+    nodes = np.asarray(nodes, dtype=np.int64).copy()
+    while True:
+        edges = nodes.size - 1
+        tails, heads = nodes[:-1], nodes[1:]
+        best, chosen = 1e-9 * max(float(d[tails, heads].max(initial=0.0)), 1.0), None
+        if nearest is not None:
+            position = np.full(d.shape[0], -1)
+            position[nodes] = np.arange(nodes.size)
+            near_at = position[nearest[nodes]]  # shape: (m + 1, K)
+        for count in range(1, 4):
+            first = np.arange(1, edges - count + 1)
+            if first.size == 0:
+                break
+            start, end = nodes[first], nodes[first + count - 1]
+            before, after = nodes[first - 1], nodes[first + count]
+            removed = d[before, start] + d[end, after] - d[before, after]
+            if nearest is None:
+                segment, edge = np.divmod(np.arange(first.size * edges), edges)
+            else:
+                at = np.concatenate([near_at[first], near_at[first + count - 1]], 1)
+                on = at >= 0
+                segment = np.broadcast_to(np.arange(first.size)[:, None], at.shape)[on]
+                edge = at[on]
+                segment = np.concatenate([segment, segment])
+                edge = np.concatenate([edge, edge - 1])
+            place = first[segment]
+            keep = ((edge < place - 1) | (edge > place + count - 1)) & (edge >= 0) & (edge < edges)
+            segment, edge = segment[keep], edge[keep]
+            if edge.size == 0:
+                continue
+            a, b = tails[edge], heads[edge]
+            s, e = start[segment], end[segment]
+            added = d[a, s] + d[e, b] - d[a, b]
+            reverse = np.zeros(added.size, dtype=bool)
+            if symmetric and count > 1:
+                flipped = d[a, e] + d[s, b] - d[a, b]
+                reverse = flipped < added
+                added = np.where(reverse, flipped, added)
+            gain = removed[segment] - added
+            k = int(gain.argmax())
+            if gain[k] > best:
+                best = float(gain[k])
+                chosen = (int(first[segment[k]]), count, int(edge[k]), bool(reverse[k]))
+        if chosen is None:
+            return nodes
+        first, count, edge, reverse = chosen
+        segment = nodes[first:first + count][::-1] if reverse else nodes[first:first + count]
+        if edge < first:
+            nodes = np.concatenate([nodes[:edge + 1], segment, nodes[edge + 1:first],
+                                    nodes[first + count:]])
+        else:
+            nodes = np.concatenate([nodes[:first], nodes[first + count:edge + 1], segment,
+                                    nodes[edge + 1:]])
+
+
+def reference_two_opt(nodes: np.ndarray, d: np.ndarray,
+                      nearest: np.ndarray | None = None) -> np.ndarray:
+    """Best-improvement 2-opt in numpy (the first of equal gains in row-major order)."""
+    nodes = np.asarray(nodes, dtype=np.int64).copy()
+    position = np.full(d.shape[0], -1)
+    position[nodes] = np.arange(nodes.size)
+    while True:
+        before, after = nodes[:-1], nodes[1:]
+        if nearest is None:
+            gain = (d[before, after][:, None] + d[before, after][None, :]
+                    - d[before[:, None], before[None, :]] - d[after[:, None], after[None, :]])
+            gain = np.triu(gain, 1)
+            a, b = np.unravel_index(gain.argmax(), gain.shape)
+            best = gain[a, b]
+        else:
+            a = np.repeat(np.arange(before.size), nearest.shape[1])
+            b = position[nearest[before].ravel()]
+            keep = (b > a) & (b < before.size)
+            a, b = a[keep], b[keep]
+            if a.size == 0:
+                return nodes
+            gains = (d[before[a], after[a]] + d[before[b], after[b]]
+                     - d[before[a], before[b]] - d[after[a], after[b]])
+            k = int(gains.argmax())
+            a, b, best = a[k], b[k], gains[k]
+        if best <= 1e-9 * max(float(d[before, after].max()), 1.0):
+            return nodes
+        nodes[a + 1:b + 1] = nodes[a + 1:b + 1][::-1].copy()
+        position[nodes[a + 1:b + 1]] = np.arange(a + 1, b + 1)

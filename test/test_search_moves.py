@@ -11,7 +11,8 @@ from nco2_ros.core.stop import Deadline, MaxIterations
 from nco2_ros.instances.oplib import read_oplib, read_oplib_solution
 from nco2_ros.search.local_search import (local_search, LocalSearchParams,
                                           OR_OPT_NEIGHBOURS, PathChecker, shorten)
-from nco2_ros.search.tsp_moves import best_or_move, MAX_SEGMENT, moved_segment, or_opt
+from nco2_ros.search.tsp_moves import best_or_move, MAX_SEGMENT, moved_segment, or_opt, two_opt
+from reference import reference_or_opt, reference_two_opt
 from nco2_ros.solver.solve import solve, SolveParams
 
 OPLIB = Path(__file__).resolve().parents[2] / 'shared' / 'data' / 'oplib'
@@ -64,6 +65,28 @@ def test_best_or_move_is_the_best_segment_move(symmetric):
         nearest = np.argsort(d + np.diag(np.full(n, np.inf)), 1)[:, :n - 1]
         near = best_or_move(nodes, d, symmetric, nearest)
         assert base - length(d, moved_segment(nodes, *near)) == pytest.approx(max(gains))
+
+
+@pytest.mark.parametrize('symmetric', [True, False])
+@pytest.mark.parametrize('near', [False, True])
+def test_compiled_descents_take_the_same_moves_as_numpy(symmetric, near):
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        n = int(rng.integers(6, 60))
+        points = rng.integers(0, 20, (n, 2)).astype(float)  # integer points: equal gains too
+        d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+        if not symmetric:
+            d = d + rng.integers(0, 3, (n, n))
+        nearest = np.argsort(d + np.diag(np.full(n, np.inf)), 1, kind='stable')[:, :5]
+        nearest = nearest if near else None
+        inner = rng.permutation(np.arange(1, n))[:int(rng.integers(2, n))]
+        goal = [0] if rng.random() < 0.5 else [int(inner[-1])]  # loops and open paths
+        nodes = np.concatenate([[0], inner if goal == [0] else inner[:-1], goal])
+        assert or_opt(nodes, d, symmetric, nearest).tolist() == reference_or_opt(
+            nodes, d, symmetric, nearest).tolist()
+        if symmetric:
+            assert two_opt(nodes, d, nearest).tolist() == reference_two_opt(
+                nodes, d, nearest).tolist()
 
 
 def oplib(name: str, generation: int = 2):

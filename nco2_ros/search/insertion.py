@@ -22,6 +22,7 @@ import math
 import time
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from nco2_ros.core.generators import numpy_generator, Seed
@@ -157,26 +158,28 @@ def cheapest_edges(d: np.ndarray, tails: np.ndarray, heads: np.ndarray,
     Return each vertex's cheapest edge ``tails[i] -> heads[i]`` to be inserted into.
 
     For ``vertices`` (default: all), shape (V,) each: the edge's tail, head and
-    the length the insertion adds.
+    the length the insertion adds (the first edge of equal cost).  Compiled: the
+    search asks for it after most insertions, a dozen arrays each in numpy.
     """
-    count = d.shape[0] if vertices is None else vertices.size
-    tail, head = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
-    added = np.empty(count)
-    # Blocks of vertices keep the (edges, vertices) temporary small on long paths.
-    block = max(1, 4_000_000 // max(tails.size, 1))
-    for first in range(0, count, block):
-        part = slice(first, first + block)
-        # All vertices: slices (a gather of the same rows is ~2x slower at 10,000 sites).
-        if vertices is None:
-            into, out_of = d[tails, part], d[part, heads].T
-        else:
-            into, out_of = d[np.ix_(tails, vertices[part])], d[np.ix_(vertices[part], heads)].T
-        # shape: (m, block), inserting each vertex into each path edge
-        costs = into + out_of - d[tails, heads][:, None]
-        position = costs.argmin(0)
-        tail[part], head[part] = tails[position], heads[position]
-        added[part] = costs[position, np.arange(position.size)]
-    return tail, head, added
+    vertices = np.arange(d.shape[0]) if vertices is None else vertices
+    return _cheapest_edges(np.ascontiguousarray(d, dtype=np.float64),
+                           np.ascontiguousarray(tails, dtype=np.int64),
+                           np.ascontiguousarray(heads, dtype=np.int64),
+                           np.ascontiguousarray(vertices, dtype=np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _cheapest_edges(d, tails, heads, vertices):
+    added = np.full(vertices.size, np.inf)
+    position = np.zeros(vertices.size, dtype=np.int64)
+    for e in range(tails.size):  # edge by edge: a row of d at a time
+        a, b = tails[e], heads[e]
+        for i in range(vertices.size):
+            v = vertices[i]
+            cost = d[a, v] + d[v, b] - d[a, b]
+            if cost < added[i]:
+                added[i], position[i] = cost, e
+    return tails[position], heads[position], added
 
 
 def _repaired(problem: Problem, initial: tuple[int, ...], moments: EdgeMoments, failure,

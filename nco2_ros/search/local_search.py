@@ -26,6 +26,7 @@ import math
 import time
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from nco2_ros.core.generators import numpy_generator, Seed
@@ -33,6 +34,7 @@ from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability, FailureEstimate
 from nco2_ros.search.insertion import cheapest_edges, proxy_screen
 from nco2_ros.search.safest import EdgeMoments, least_risk_path
+from nco2_ros.search import tsp_moves
 from nco2_ros.search.tsp_moves import or_opt
 from nco2_ros.core.stop import Deadline, MaxIterations, MaxRuntime, Progress, StoppingCriterion
 
@@ -157,12 +159,15 @@ class PathChecker:
         free[path] = False
         return np.flatnonzero(free)
 
-    def path_costs(self, path: list[int]) -> np.ndarray:
-        return self.costs[path[:-1], path[1:]].sum(0)  # shape: (S,)
+    def screened(self, path: list[int], tails: np.ndarray, vertices: np.ndarray,
+                 heads: np.ndarray) -> np.ndarray:
+        """
+        Which insertions (of ``vertices[i]`` between ``tails[i]`` and ``heads[i]``) to check.
 
-    def screened(self, candidate_costs: np.ndarray) -> np.ndarray:
-        """Which candidates (rows of ``[U, S]`` sampled costs) are worth an exact check."""
-        return (candidate_costs > self.budget).mean(-1) <= self.threshold
+        Shape (U,): those whose sampled failure is at most the threshold.
+        """
+        return _screened_insertions(self.costs, np.asarray(path, dtype=np.int64), tails,
+                                    vertices, heads, self.budget, self.threshold)
 
     def promising(self, path: list[int], unvisited: np.ndarray, tails: np.ndarray,
                   heads: np.ndarray, added: np.ndarray) -> np.ndarray:
@@ -190,6 +195,27 @@ class PathChecker:
 
     def feasible(self, path: list[int]) -> bool:
         return self.failure(path).probability <= self.problem.p_f
+
+
+@numba.njit(cache=True, nogil=True)
+def _screened_insertions(costs, nodes, tails, vertices, heads, budget, threshold):
+    # float32 sums in the path's order, as numpy's costs[nodes[:-1], nodes[1:]].sum(0) adds
+    # them: the same screen as the (U, S) arrays it replaces, without building them.
+    samples = costs.shape[2]
+    path = np.zeros(samples, dtype=np.float32)  # shape: (S,), the path's sampled costs
+    for i in range(nodes.size - 1):
+        for s in range(samples):
+            path[s] += costs[nodes[i], nodes[i + 1], s]
+    passed = np.zeros(vertices.size, dtype=np.bool_)
+    for u in range(vertices.size):
+        tail, vertex, head = tails[u], vertices[u], heads[u]
+        over = 0
+        for s in range(samples):
+            if (path[s] + costs[tail, vertex, s] + costs[vertex, head, s]
+                    - costs[tail, head, s] > budget[s]):
+                over += 1
+        passed[u] = over / samples <= threshold
+    return passed
 
 
 @dataclass
@@ -376,7 +402,7 @@ def exchanged(path: list[int], checker: PathChecker) -> list[int]:
         length = _length(d, nodes)
         tolerance = 1e-9 * max(length, 1.0)
         swapped = None
-        for flat in np.argsort(-gain, axis=None)[:_CHECKS_PER_STEP]:
+        for flat in _largest(gain, _CHECKS_PER_STEP):
             i, j = divmod(int(flat), adds.size)
             if gain[i, j] <= tolerance:
                 break
@@ -393,6 +419,13 @@ def exchanged(path: list[int], checker: PathChecker) -> list[int]:
             break
         path = swapped
     return path
+
+
+def _largest(values: np.ndarray, count: int) -> np.ndarray:
+    """Flat indices of the ``count`` largest ``values``, largest first (a full sort: 0.5 ms)."""
+    flat = values.ravel()
+    top = np.argpartition(-flat, count - 1)[:count] if flat.size > count else np.arange(flat.size)
+    return top[np.lexsort((top, -flat[top]))]
 
 
 def _fill(path: list[int], checker: PathChecker) -> list[int]:
@@ -419,9 +452,7 @@ def _fill(path: list[int], checker: PathChecker) -> list[int]:
         if unvisited.size == 0:
             return path
         if checker.params.screen == 'samples':
-            sampled = (checker.path_costs(path) + checker.costs[tail, unvisited]
-                       + checker.costs[unvisited, head] - checker.costs[tail, head])  # (U, S)
-            promising = np.flatnonzero(checker.screened(sampled))
+            promising = np.flatnonzero(checker.screened(path, tail, unvisited, head))
             ratio = problem.rewards[unvisited[promising]] / np.maximum(added[promising], 1e-12)
             promising = promising[np.argsort(-ratio, kind='stable')]
         else:
@@ -529,48 +560,8 @@ def _length(distances: np.ndarray, nodes: np.ndarray) -> float:
 
 def _reversed_until_none(shortened: np.ndarray, checker: PathChecker) -> np.ndarray:
     """Return the path (shape (m + 1,)) after best-improvement 2-opt reversals until none gains."""
-    d = checker.problem.distances
-    shortened = shortened.copy()
-    position = np.full(checker.problem.num_vertices, -1)
-    position[shortened] = np.arange(shortened.size)  # a loop's start: its last position
-    while not checker.deadline.passed():
-        # Reversing shortened[a+1..b] swaps edges (a, a+1), (b, b+1) for (a, b), (a+1, b+1).
-        before, after = shortened[:-1], shortened[1:]
-        if checker.nearest is None:
-            gain = (d[before, after][:, None] + d[before, after][None, :]
-                    - d[before[:, None], before[None, :]] - d[after[:, None], after[None, :]])
-            gain = np.triu(gain, 1)  # shape: (m, m), edge pairs a < b
-            a, b = np.unravel_index(gain.argmax(), gain.shape)
-            best = gain[a, b]
-        else:
-            a, b, best = _near_two_opt(before, after, position, checker)
-        if best <= 1e-9 * max(float(d[before, after].max()), 1.0):
-            break
-        shortened[a + 1:b + 1] = shortened[a + 1:b + 1][::-1].copy()
-        position[shortened[a + 1:b + 1]] = np.arange(a + 1, b + 1)
-    return shortened
-
-
-def _near_two_opt(before, after, position, checker) -> tuple[int, int, float]:
-    """
-    Return ``(a, b, gain)``: the best reversal whose new edge (a, b) joins near neighbours.
-
-    O(m K) instead of the dense O(m^2): on large graphs a shortening reversal
-    almost always joins a vertex to one of its nearest.
-    """
-    d = checker.problem.distances
-    edges = before.size
-    near = checker.nearest[before]  # shape: (m, K)
-    a = np.repeat(np.arange(edges), near.shape[1])
-    b = position[near.ravel()]  # where each neighbour stands on the path (-1: not on it)
-    keep = (b > a) & (b < edges)
-    a, b = a[keep], b[keep]
-    if a.size == 0:
-        return 0, 0, 0.0
-    gain = (d[before[a], after[a]] + d[before[b], after[b]]
-            - d[before[a], before[b]] - d[after[a], after[b]])  # shape: (P,)
-    best = int(gain.argmax())
-    return int(a[best]), int(b[best]), float(gain[best])
+    return tsp_moves.two_opt(shortened, checker.problem.distances, checker.nearest,
+                             checker.deadline)
 
 
 def _drop_add(path: list[int], checker: PathChecker) -> list[int]:

@@ -1,23 +1,26 @@
 """
-Moves that shorten a start-goal path without changing its vertices: Or-opt.
+Moves that shorten a start-goal path without changing its vertices: 2-opt and Or-opt.
 
 An orienteering path is filled until its length (or its risk) is at the
 budget; every unit of length a tour move saves is room for one more site.
-2-opt reversals (:func:`nco2_ros.search.local_search.two_opt`) miss the
-moves that carry a short run of vertices to another part of the path; Or-opt
-moves a segment of one to ``MAX_SEGMENT`` consecutive vertices between two
-other neighbours, reversed where that is shorter (symmetric distances only).
+2-opt reverses a stretch of the path (symmetric distances only); it misses the
+moves that carry a short run of vertices to another part of the path, which
+Or-opt makes: it moves a segment of one to ``MAX_SEGMENT`` consecutive vertices
+between two other neighbours, reversed where that is shorter (symmetric
+distances only).  Both descend by best improvement, compiled (numba): in numpy
+each move built a dozen arrays, and shortening took a third of a descent.
 
 The path's ends stay fixed, its vertex set too (so its reward and service),
 and these moves know only the distances: the caller checks the chance
 constraint of what they return.
 
-Shapes: m path edges (m + 1 vertices), C segments, P candidate moves, K
-nearest neighbours per vertex.
+Shapes: N vertices, m path edges (m + 1 vertices), K nearest neighbours per
+vertex (``nearest``: shape (N, K); shape (0, 0) to try every move).
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from nco2_ros.core.stop import Deadline
@@ -26,6 +29,9 @@ MAX_SEGMENT = 3  # Or-opt's longest segment: longer ones rarely gain and cost O(
 # Relative to the path's longest edge: gains below it are rounding, not shortening (a move
 # and its undoing could otherwise alternate).
 _TOLERANCE = 1e-9
+# Moves per compiled call between deadline checks: a few milliseconds of the largest paths.
+_MOVES_PER_CALL = 32
+_EVERY_MOVE = np.zeros((0, 0), dtype=np.int64)
 
 
 def or_opt(nodes: np.ndarray, distances: np.ndarray, symmetric: bool,
@@ -37,13 +43,30 @@ def or_opt(nodes: np.ndarray, distances: np.ndarray, symmetric: bool,
     ends' nearest neighbours are tried, O(m K) per move instead of O(m^2) (large
     graphs); ``deadline`` ends the descent early, with the path it reached.
     """
-    nodes = np.asarray(nodes, dtype=np.int64).copy()
+    return _descended(_or_opt_moves, nodes, distances, symmetric, nearest, deadline)
+
+
+def two_opt(nodes: np.ndarray, distances: np.ndarray, nearest: np.ndarray | None = None,
+            deadline: Deadline | None = None) -> np.ndarray:
+    """
+    Return ``nodes`` (shape (m + 1,)) after best-improvement 2-opt reversals until none gains.
+
+    Symmetric distances only.  ``nearest`` (shape (N, K)): only reversals whose
+    new edge joins a vertex to one of its nearest neighbours, O(m K) per move
+    instead of O(m^2): on large graphs a shortening reversal almost always does.
+    """
+    return _descended(_two_opt_moves, nodes, distances, True, nearest, deadline)
+
+
+def _descended(moves, nodes, distances, symmetric, nearest, deadline) -> np.ndarray:
+    nodes = np.array(nodes, dtype=np.int64)  # a copy: the caller's path stays as it was
+    distances = np.ascontiguousarray(distances, dtype=np.float64)
+    nearest = _EVERY_MOVE if nearest is None else np.ascontiguousarray(nearest, dtype=np.int64)
     deadline = deadline or Deadline()
     while not deadline.passed():
-        move = best_or_move(nodes, distances, symmetric, nearest)
-        if move is None:
+        nodes, settled = moves(nodes, distances, symmetric, nearest, _MOVES_PER_CALL)
+        if settled:
             break
-        nodes = moved_segment(nodes, *move)
     return nodes
 
 
@@ -55,59 +78,131 @@ def best_or_move(nodes: np.ndarray, distances: np.ndarray, symmetric: bool,
     The segment ``nodes[first:first + count]`` (interior vertices only) moves into
     the edge ``nodes[edge] -> nodes[edge + 1]``, reversed when ``reverse``.
     """
-    d = distances
+    nodes = np.ascontiguousarray(nodes, dtype=np.int64)
+    nearest = _EVERY_MOVE if nearest is None else np.ascontiguousarray(nearest, dtype=np.int64)
+    first, count, edge, reverse = _best_or_move(
+        nodes, np.ascontiguousarray(distances, dtype=np.float64), symmetric, nearest,
+        _positions(nodes, distances.shape[0]))
+    return None if count == 0 else (int(first), int(count), int(edge), bool(reverse))
+
+
+@numba.njit(cache=True, nogil=True)
+def _positions(nodes: np.ndarray, num_vertices: int) -> np.ndarray:
+    """Where each vertex stands on the path (shape (N,); -1 off it; a loop's start: its end)."""
+    position = np.full(num_vertices, -1, dtype=np.int64)
+    for i in range(nodes.size):
+        position[nodes[i]] = i
+    return position
+
+
+@numba.njit(cache=True, nogil=True)
+def _longest_edge(nodes: np.ndarray, d: np.ndarray) -> float:
+    longest = 0.0
+    for i in range(nodes.size - 1):
+        longest = max(longest, d[nodes[i], nodes[i + 1]])
+    return longest
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_or_move(nodes, d, symmetric, nearest, position):
+    """Return ``(first, count, edge, reverse)``, count 0 when no move saves length."""
     edges = nodes.size - 1
-    tails, heads = nodes[:-1], nodes[1:]
-    best, chosen = _TOLERANCE * max(float(d[tails, heads].max(initial=0.0)), 1.0), None
-    if nearest is not None:
-        position = np.full(nearest.shape[0], -1)
-        position[nodes] = np.arange(nodes.size)
-        near_at = position[nearest[nodes]]  # shape: (m + 1, K), -1: the neighbour is off the path
+    near = nearest.shape[0] > 0
+    best = _TOLERANCE * max(_longest_edge(nodes, d), 1.0)
+    chosen = (0, 0, 0, False)
     for count in range(1, MAX_SEGMENT + 1):
-        first = np.arange(1, edges - count + 1)  # shape: (C,), segments of interior vertices
-        if first.size == 0:
+        if edges - count < 1:
             break
-        start, end = nodes[first], nodes[first + count - 1]
-        before, after = nodes[first - 1], nodes[first + count]
-        removed = d[before, start] + d[end, after] - d[before, after]  # shape: (C,)
-        if nearest is None:
-            segment, edge = np.divmod(np.arange(first.size * edges), edges)
-        else:
-            # The edges into and out of each neighbour of the segment's ends on the path.
-            at = np.concatenate([near_at[first], near_at[first + count - 1]], 1)  # (C, 2K)
-            on = at >= 0
-            segment = np.broadcast_to(np.arange(first.size)[:, None], at.shape)[on]
-            edge = at[on]
-            segment, edge = np.concatenate([segment, segment]), np.concatenate([edge, edge - 1])
-        # Not into the edges that touch the segment, nor past the path's ends.
-        place = first[segment]
-        keep = ((edge < place - 1) | (edge > place + count - 1)) & (edge >= 0) & (edge < edges)
-        segment, edge = segment[keep], edge[keep]
-        if edge.size == 0:
-            continue
-        a, b = tails[edge], heads[edge]
-        s, e = start[segment], end[segment]
-        added = d[a, s] + d[e, b] - d[a, b]  # shape: (P,)
-        reverse = np.zeros(added.size, dtype=bool)
-        if symmetric and count > 1:
-            flipped = d[a, e] + d[s, b] - d[a, b]
-            reverse = flipped < added
-            added = np.where(reverse, flipped, added)
-        gain = removed[segment] - added
-        k = int(gain.argmax())
-        if gain[k] > best:
-            best = float(gain[k])
-            chosen = (int(first[segment[k]]), count, int(edge[k]), bool(reverse[k]))
+        # Candidates in a fixed order (into the edge after each near neighbour, then the one
+        # before it), the first of equal gains kept: the same path on every platform.
+        for side in range(2 if near else 1):
+            for place in range(1, edges - count + 1):
+                start, end = nodes[place], nodes[place + count - 1]
+                before, after = nodes[place - 1], nodes[place + count]
+                removed = d[before, start] + d[end, after] - d[before, after]
+                tries = 2 * nearest.shape[1] if near else edges
+                for t in range(tries):
+                    if near:
+                        owner = start if t < nearest.shape[1] else end
+                        edge = position[nearest[owner, t % nearest.shape[1]]]
+                        if edge < 0:
+                            continue
+                        edge -= side
+                    else:
+                        edge = t
+                    if not (edge < place - 1 or edge > place + count - 1) or edge < 0 \
+                            or edge >= edges:
+                        continue
+                    a, b = nodes[edge], nodes[edge + 1]
+                    added = d[a, start] + d[end, b] - d[a, b]
+                    reverse = False
+                    if symmetric and count > 1:
+                        flipped = d[a, end] + d[start, b] - d[a, b]
+                        if flipped < added:
+                            added, reverse = flipped, True
+                    gain = removed - added
+                    if gain > best:
+                        best, chosen = gain, (place, count, edge, reverse)
     return chosen
 
 
+@numba.njit(cache=True, nogil=True)
 def moved_segment(nodes: np.ndarray, first: int, count: int, edge: int,
                   reverse: bool) -> np.ndarray:
     """Return ``nodes`` with ``nodes[first:first + count]`` moved into edge ``edge``."""
-    segment = nodes[first:first + count]
-    segment = segment[::-1] if reverse else segment
+    segment = nodes[first:first + count].copy()
+    if reverse:
+        segment = segment[::-1].copy()
     if edge < first:
-        return np.concatenate([nodes[:edge + 1], segment, nodes[edge + 1:first],
-                               nodes[first + count:]])
-    return np.concatenate([nodes[:first], nodes[first + count:edge + 1], segment,
-                           nodes[edge + 1:]])
+        return np.concatenate((nodes[:edge + 1], segment, nodes[edge + 1:first],
+                               nodes[first + count:]))
+    return np.concatenate((nodes[:first], nodes[first + count:edge + 1], segment,
+                           nodes[edge + 1:]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _or_opt_moves(nodes, d, symmetric, nearest, moves):
+    """Return ``(nodes, settled)`` after at most ``moves`` Or-opt moves; settled: none gains."""
+    for _ in range(moves):
+        first, count, edge, reverse = _best_or_move(
+            nodes, d, symmetric, nearest, _positions(nodes, d.shape[0]))
+        if count == 0:
+            return nodes, True
+        nodes = moved_segment(nodes, first, count, edge, reverse)
+    return nodes, False
+
+
+@numba.njit(cache=True, nogil=True)
+def _two_opt_moves(nodes, d, symmetric, nearest, moves):
+    """Return ``(nodes, settled)`` after at most ``moves`` 2-opt reversals; settled: none gains."""
+    nodes = nodes.copy()
+    edges = nodes.size - 1
+    near = nearest.shape[0] > 0
+    position = _positions(nodes, d.shape[0])
+    for _ in range(moves):
+        # Reversing nodes[a+1..b] swaps edges (a, a+1), (b, b+1) for (a, b), (a+1, b+1).
+        best, first, last = 0.0, 0, 0
+        for a in range(edges):
+            tail, head = nodes[a], nodes[a + 1]
+            if near:
+                for k in range(nearest.shape[1]):
+                    b = position[nearest[tail, k]]
+                    if b <= a or b >= edges:
+                        continue
+                    gain = (d[tail, head] + d[nodes[b], nodes[b + 1]]
+                            - d[tail, nodes[b]] - d[head, nodes[b + 1]])
+                    if gain > best:
+                        best, first, last = gain, a, b
+            else:
+                for b in range(a + 1, edges):
+                    gain = (d[tail, head] + d[nodes[b], nodes[b + 1]]
+                            - d[tail, nodes[b]] - d[head, nodes[b + 1]])
+                    if gain > best:
+                        best, first, last = gain, a, b
+        if best <= _TOLERANCE * max(_longest_edge(nodes, d), 1.0):
+            return nodes, True
+        nodes[first + 1:last + 1] = nodes[first + 1:last + 1][::-1].copy()
+        if near:
+            for i in range(first + 1, last + 1):
+                position[nodes[i]] = i
+    return nodes, False
