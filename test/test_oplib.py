@@ -15,6 +15,7 @@ from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability
 from nco2_ros.instances.oplib import read_oplib, read_oplib_solution, read_top
 from nco2_ros.instances.tsplib import explicit_matrix, read_tsplib
+from nco2_ros.search.local_search import LocalSearchParams, screening_samples
 from nco2_ros.solver.solve import solve, SolveParams
 
 DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data'
@@ -118,6 +119,20 @@ def test_deterministic_cost_fails_exactly_past_the_budget():
     tight = Problem.from_coordinates(points, [0, 1, 1, 0], 0, 3, budget=9.999, p_f=0.05,
                                      cost_model=model)
     assert failure_probability(tight, [0, 1, 2, 3], generator).probability == 1.0
+
+
+def test_one_sample_screens_deterministic_costs_with_one_budget():
+    points = [[0, 0], [3, 0], [3, 4], [0, 4]]
+    params = LocalSearchParams()
+
+    def problem(model, budget):
+        return Problem.from_coordinates(points, [0, 1, 1, 0], 0, 3, budget=budget, p_f=0.05,
+                                        cost_model=model)
+
+    # Every sample the same edge length against the same budget: one is the exact check.
+    assert screening_samples(problem(DeterministicCost(), 10.0), params) == 1
+    assert screening_samples(problem(DeterministicCost(), [9.0, 10.0, 11.0]), params) == 100
+    assert screening_samples(problem(ShiftedExponentialCost(0.5), 10.0), params) == 100
 
 
 def test_kappa_one_is_the_deterministic_model():

@@ -29,6 +29,7 @@ from typing import Sequence
 import numba
 import numpy as np
 
+from nco2_ros.core.costs import DeterministicCost
 from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability, FailureEstimate
@@ -294,6 +295,7 @@ def local_search(
     if params.screen == 'auto':
         params = dataclasses.replace(
             params, screen='samples' if screens_with_samples(problem, params) else 'proxy')
+    params = dataclasses.replace(params, num_samples=screening_samples(problem, params))
     checker = PathChecker(problem, params, generator, deadline)
     direct, origin = [problem.start, problem.goal], 'direct'
     chains = [SearchChain(direct)]
@@ -331,7 +333,18 @@ def screens_with_samples(problem: Problem, params: LocalSearchParams) -> bool:
     """Whether local search screens ``problem`` with cost samples (else the moment proxy)."""
     if params.screen != 'auto':
         return params.screen == 'samples'
-    return problem.num_vertices ** 2 * params.num_samples <= _SAMPLED_SCREEN_WORK
+    return problem.num_vertices ** 2 * screening_samples(problem, params) <= _SAMPLED_SCREEN_WORK
+
+
+def screening_samples(problem: Problem, params: LocalSearchParams) -> int:
+    """
+    Return the cost samples per edge the screen draws: ``params.num_samples``, or 1.
+
+    One where every sample would be the same (deterministic costs, one budget):
+    the screen is then the exact check, at a hundredth of the memory and time.
+    """
+    exact = isinstance(problem.cost_model, DeterministicCost) and problem.budget.size == 1
+    return 1 if exact else params.num_samples
 
 
 def next_chain(chains: list[SearchChain], problem: Problem) -> SearchChain:
