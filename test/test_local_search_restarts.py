@@ -99,3 +99,27 @@ def test_a_sampled_rebuild_is_a_feasible_loop_of_sites_from_across_the_graph(see
         assert len(rebuilt) > 2
         clusters |= {(site - 1) // 15 for site in rebuilt[1:-1]}
     assert len(clusters) >= 2  # not one cluster's neighbourhood, as a cluster restart is
+
+
+def test_a_bold_restart_walks_on_for_its_trial_before_the_chain_goes_back(monkeypatch):
+    problem = clustered_problem()
+    check = checker(problem)
+    best = list(local_search(problem, generator=torch.Generator().manual_seed(0)).path)
+    rebuilt = [0, best[1], 0]  # poorer than the best, feasible
+    chain = ls.SearchChain(best)
+    chain.descents, chain.stale = 5, ls.CLUSTER_PATIENCE
+    walks = []
+
+    def perturbed(path, checker, generator, weights, stale):
+        walks.append(path)
+        return (rebuilt, True) if len(walks) == 1 else (path, False)
+
+    monkeypatch.setattr(ls, '_perturb', perturbed)
+    monkeypatch.setattr(ls, '_descend', lambda path, checker: path)
+    generator = np.random.default_rng(0)
+    chain.step(check, generator, None)
+    assert chain.current == rebuilt and chain.trial == ls.BOLD_TRIAL
+    for _ in range(ls.BOLD_TRIAL):
+        chain.step(check, generator, None)
+    assert walks[1:] == [rebuilt] * ls.BOLD_TRIAL  # every restart of the trial from its path
+    assert chain.current == best and chain.best == best and chain.trial == 0

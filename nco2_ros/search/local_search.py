@@ -82,6 +82,12 @@ CLUSTER_SIZE = 4
 CLUSTER_MAX = 30
 CLUSTER_REBUILD = 0.2
 CLUSTER_PATIENCE = 20
+# A bold restart's path walks on this many descents (ordinary restarts, the trial) before it is
+# judged against the chain's best: one descent from a rebuilt path rarely beats a best that
+# hundreds of descents polished, though its basin may hold a better one.  OPLib gen1-3 at 5 s,
+# seed 0: worst 0.983 of EA4OP's score with 10 (0.958, kroB200-gen1, judged after one), the
+# geometric mean level (1.0042 / 1.0041); 30 was worse on the weakest instances.
+BOLD_TRIAL = 10
 # Of the rebuilds, this share starts from a random sample of sites across the graph
 # (sampled_rebuild), the others from one cluster.  Six of OPLib's weakest instances, seeds 0-5,
 # 5 s, geometric mean of EA4OP's score: 0.965 before, 0.975 with equal-reward swaps, 0.966 with
@@ -227,25 +233,35 @@ class SearchChain:
     best: list[int] = field(init=False)
     descents: int = 0
     stale: int = 0  # descents since the best path last improved
+    trial: int = 0  # descents left to a bold restart's path before it is judged
+    returns_to: list[int] | None = None  # where the chain goes back if the trial finds nothing
 
     def __post_init__(self) -> None:
         self.best = self.current
 
     def step(self, checker: PathChecker, generator: np.random.Generator,
              weights: np.ndarray | None) -> None:
+        bold = False
         if self.descents > 0:
             # Walk on from the latest local optimum, not only the best: restarts from the best
             # tend to fall back into it (optima far below it are left, see _WORSE_SHARE).
             previous = self.current
-            self.current, bold = _perturb(self.current, checker, generator, weights, self.stale)
+            # A trial walks on by ordinary restarts: another rebuild would end it unjudged.
+            self.current, bold = _perturb(self.current, checker, generator, weights,
+                                          0 if self.trial else self.stale)
         if checker.feasible(self.current):
             self.current = _descend(self.current, checker)
             reward = checker.problem.path_reward
             self.stale += 1
             if reward(self.current) > reward(self.best) + 1e-12:
-                self.best, self.stale = self.current, 0
-            elif self.descents > 0 and bold:
-                self.current = previous  # a bold restart that found nothing better is undone
+                self.best, self.stale, self.trial = self.current, 0, 0
+            elif bold:
+                # Walk on from the rebuilt path; undone unless the trial beats the best.
+                self.trial, self.returns_to = BOLD_TRIAL, previous
+            elif self.trial:
+                self.trial -= 1
+                if self.trial == 0:
+                    self.current = self.returns_to
             elif reward(self.current) < (1.0 - _WORSE_SHARE) * reward(self.best):
                 self.current = self.best
         else:
