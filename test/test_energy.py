@@ -85,6 +85,16 @@ def test_an_uncertain_rate_makes_long_plans_riskier_than_a_known_one():
     assert uncertain.exceedance(long, [480.0]) > 10.0 * known.exceedance(long, [480.0])
 
 
+def test_a_mixture_fails_as_the_weighted_sum_of_its_components():
+    mixture = MixtureCost((0.2, 0.5, 0.8, 0.4), (0.8, 1.0, 1.3, 2.0), (0.3, 0.5, 0.2, 0.0))
+    legs = np.array([3.0, 0.0, 4.0, 0.5, 5.0])  # a zero-length leg costs nothing
+    budgets = np.array([9.0, 12.0, 15.5, 30.0])
+    separately = sum(weight * ShiftedExponentialCost(kappa).exceedance(legs, budgets / scale)
+                     for kappa, scale, weight in zip(mixture.kappas, mixture.scales,
+                                                     mixture.weights))
+    assert mixture.exceedance(legs, budgets) == pytest.approx(separately, rel=1e-9, abs=1e-12)
+
+
 def test_a_single_component_mixture_is_a_scaled_shifted_exponential():
     mixture = MixtureCost((0.3,), (1.25,), (1.0,))
     legs = np.array([3.0, 4.0, 5.0])

@@ -228,11 +228,19 @@ class MixtureCost(CostModel):
         return shift, mean, np.maximum(second - mean ** 2, 0.0)
 
     def exceedance(self, path_distances: np.ndarray, budgets: np.ndarray) -> float:
+        distances = np.asarray(path_distances, dtype=np.float64)
         budgets = np.asarray(budgets, dtype=np.float64).ravel()
-        return float(sum(
-            weight * ShiftedExponentialCost(kappa).exceedance(path_distances, budgets / scale)
-            for kappa, scale, weight in zip(self.kappas, self.scales, self.weights)
-            if weight > 0.0))
+        kappas, scales, weights = (np.asarray(v, dtype=np.float64)
+                                   for v in (self.kappas, self.scales, self.weights))
+        used = weights > 0.0
+        kappas, scales, weights = kappas[used], scales[used], weights[used]
+        # Component j's path cost is scale_j (kappa_j D + (1 - kappa_j) sum_i d_i E_i): every
+        # component's tail is that of one sum of Exp(mean d_i), at its own slack (shape (J, B)),
+        # so one pass of the tail serves them all (one per component took 8x as long).
+        slack = ((budgets[None, :] / scales[:, None] - kappas[:, None] * distances.sum())
+                 / (1.0 - kappas[:, None]))
+        tails = hypoexponential_tail(distances[distances > 0.0], slack.ravel())
+        return float(weights @ tails.reshape(slack.shape).mean(1))
 
 
 # Budget values per batched matrix exponential: bounds memory at U * m * m doubles.
@@ -327,13 +335,34 @@ def uniformized_tail(rates: np.ndarray, times: np.ndarray) -> np.ndarray:
     # Poisson(horizon) mass beyond this many jumps is below 1e-16.
     jumps = int(horizon.max() + 10.0 * math.sqrt(horizon.max()) + 40.0)
     alive = _alive_after_jumps(rates / uniform_rate, jumps)  # shape: (J,)
-    # Nor is there mass below this many: budgets near each other share one short band of k.
-    fewest = max(int(horizon.min() - 10.0 * math.sqrt(horizon.min()) - 40.0), 0)
-    k = np.arange(fewest, max(alive.size, fewest))
-    log_pmf = (k * np.log(np.maximum(horizon[:, None], 1e-300)) - horizon[:, None]
-               - scipy.special.gammaln(k + 1.0))  # shape: (U, J)
-    # Jumps past the kernel's early exit leave nothing alive: their terms are 0.
-    return (np.exp(log_pmf) @ alive[fewest:]).clip(0.0, 1.0)
+    return _poisson_averaged(horizon, alive)
+
+
+@numba.njit(cache=True, nogil=True)
+def _poisson_averaged(horizon: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """
+    ``sum_k Poisson(k; horizon[u]) alive[k]`` for each ``u``: shape (U,).
+
+    Only the band of k within 10 sd (+ 40) of each mean carries mass above 1e-16;
+    across it each term is the one before times ``horizon / k``, from the band's
+    first term in logs (about e^-50 at worst: no underflow).  Jumps past
+    ``alive``'s end (the chain's early exit) leave nothing alive: their terms are 0.
+    """
+    averaged = np.zeros(horizon.size)
+    for u in range(horizon.size):
+        mean = horizon[u]
+        spread = 10.0 * math.sqrt(mean) + 40.0
+        first = max(int(mean - spread), 0)
+        last = min(int(mean + spread), alive.size - 1)
+        if first > last:
+            continue
+        term = math.exp(first * math.log(max(mean, 1e-300)) - mean - math.lgamma(first + 1.0))
+        total = term * alive[first]
+        for k in range(first + 1, last + 1):
+            term *= mean / k
+            total += term * alive[k]
+        averaged[u] = min(max(total, 0.0), 1.0)
+    return averaged
 
 
 @numba.njit(cache=True, nogil=True)
@@ -347,16 +376,19 @@ def _alive_after_jumps(leave: np.ndarray, jumps: int) -> np.ndarray:
     phases = np.zeros(leave.size)
     phases[0] = 1.0
     alive = np.zeros(jumps + 1)
+    total = 1.0
     for k in range(jumps + 1):
-        total = phases.sum()
         alive[k] = total
         if total < 1e-17:
             return alive[:k + 1]
-        moving = 0.0
-        for i in range(leave.size):
+        # After k jumps only the first k + 1 phases hold mass.
+        reached = min(k + 2, leave.size)
+        moving, total = 0.0, 0.0
+        for i in range(reached):
             leaving = phases[i] * leave[i]
             phases[i] += moving - leaving
             moving = leaving
+            total += phases[i]
     return alive
 
 
