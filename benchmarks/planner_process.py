@@ -70,7 +70,8 @@ class Bench:
         self.publishers = []
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self._spinning = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spinning.start()
 
     def _path_arrived(self, _serialized: bytes) -> None:
         arrived = time.monotonic()
@@ -100,6 +101,10 @@ class Bench:
     def close(self) -> None:
         self.planner.stop()
         self.executor.shutdown()
+        # The spin must be over before the context goes: a C++ thread of a spin still running
+        # at interpreter exit aborts the process ("terminate called without an active
+        # exception") after its figures are printed.
+        self._spinning.join(TIMEOUT)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
