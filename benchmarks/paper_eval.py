@@ -122,6 +122,10 @@ def solve_record(case) -> dict:
         milp = result.stats.milp
         record.update(bound=milp.bound, gap=milp.gap, status=milp.status, t_first=milp.t_first,
                       t_best=milp.t_best, violated_samples=milp.violated_samples)
+    elif method.startswith('milp'):
+        # The warm start left the MILP too little of its time limit (a loaded machine, a cold
+        # process): the unit's path is local search's, and the table says so.
+        record.update(status='not run')
     return record
 
 
