@@ -11,7 +11,8 @@ from nco2_ros import MaxIterations, MaxRuntime, Problem, solve, SolveParams
 from nco2_ros.core.costs import CostModel
 from nco2_ros.instances.generate import random_problem
 from nco2_ros.search import local_search as local_search_module
-from nco2_ros.search.local_search import SearchChain, next_chain, local_search, LocalSearchParams
+from nco2_ros.search.checker import LocalSearchParams
+from nco2_ros.search.local_search import SearchChain, next_chain, local_search
 from nco2_ros.search.milp import MilpParams, solve_milp
 from test_risk import UniformCost
 
@@ -234,7 +235,8 @@ def test_large_graphs_insert_near_the_path_and_stay_within_pf():
 
 def test_two_opt_on_near_neighbours_undoes_a_crossing():
     from nco2_ros.search.insertion import greedy_insertion
-    from nco2_ros.search.local_search import PathChecker, two_opt
+    from nco2_ros.search.checker import PathChecker
+    from nco2_ros.search.local_search import two_opt
     from nco2_ros.core.stop import Deadline
 
     problem = random_problem(700, seed=7, budget=6.0, p_f=0.1)

@@ -6,8 +6,9 @@ import torch
 
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.stop import Deadline, MaxIterations
-from nco2_ros.search import local_search as ls
-from nco2_ros.search.local_search import local_search, LocalSearchParams, PathChecker
+from nco2_ros.search import local_search as ls, restarts
+from nco2_ros.search.checker import LocalSearchParams, PathChecker
+from nco2_ros.search.local_search import local_search
 
 
 def clustered_problem(seed: int = 0) -> Problem:
@@ -31,18 +32,18 @@ def test_cluster_restarts_of_any_size_keep_a_feasible_loop():
     generator = np.random.default_rng(1)
     sizes = set()
     for _ in range(40):
-        restarted = ls.clustered(list(path), check, generator, ls.CLUSTER_PATIENCE)
+        restarted = restarts.clustered(list(path), check, generator, restarts.CLUSTER_PATIENCE)
         assert restarted[0] == restarted[-1] == 0
         assert len(set(restarted[1:])) == len(restarted) - 1  # every site at most once
         assert check.feasible(restarted)
         sizes.add(len(set(restarted) - set(path)))
-    assert max(sizes) > ls.CLUSTER_SIZE  # some restarts bring in more than the small cluster
+    assert max(sizes) > restarts.CLUSTER_SIZE  # some restarts bring in more than the small cluster
 
 
 def test_a_repair_meets_p_f_even_from_every_site():
     problem = clustered_problem(1)
     check = checker(problem)
-    repaired = ls.repaired([0, 0], list(range(1, problem.num_vertices)), check)
+    repaired = restarts.repaired([0, 0], list(range(1, problem.num_vertices)), check)
     assert check.feasible(repaired)
     assert len(repaired) > 2
     assert len(set(repaired[1:])) == len(repaired) - 1
@@ -92,7 +93,7 @@ def test_a_sampled_rebuild_is_a_feasible_loop_of_sites_from_across_the_graph(see
     generator = np.random.default_rng(seed)
     clusters = set()
     for _ in range(10):
-        rebuilt = ls.sampled_rebuild(path, check, generator)
+        rebuilt = restarts.sampled_rebuild(path, check, generator)
         assert rebuilt[0] == rebuilt[-1] == 0
         assert len(set(rebuilt[1:])) == len(rebuilt) - 1
         assert check.feasible(rebuilt)
@@ -107,14 +108,14 @@ def test_a_bold_restart_walks_on_for_its_trial_before_the_chain_goes_back(monkey
     best = list(local_search(problem, generator=torch.Generator().manual_seed(0)).path)
     rebuilt = [0, best[1], 0]  # poorer than the best, feasible
     chain = ls.SearchChain(best)
-    chain.descents, chain.stale = 5, ls.CLUSTER_PATIENCE
+    chain.descents, chain.stale = 5, restarts.CLUSTER_PATIENCE
     walks = []
 
     def perturbed(path, checker, generator, weights, stale):
         walks.append(path)
         return (rebuilt, True) if len(walks) == 1 else (path, False)
 
-    monkeypatch.setattr(ls, '_perturb', perturbed)
+    monkeypatch.setattr(ls, 'perturbed', perturbed)
     monkeypatch.setattr(ls, '_descend', lambda path, checker: path)
     generator = np.random.default_rng(0)
     chain.step(check, generator, None)

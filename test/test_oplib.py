@@ -15,7 +15,7 @@ from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import failure_probability
 from nco2_ros.instances.oplib import read_oplib, read_oplib_solution, read_top
 from nco2_ros.instances.tsplib import explicit_matrix, read_tsplib
-from nco2_ros.search.local_search import LocalSearchParams, screening_samples
+from nco2_ros.search.checker import LocalSearchParams, screening_samples
 from nco2_ros.solver.solve import solve, SolveParams
 
 DATA = Path(__file__).resolve().parents[2] / 'shared' / 'data'

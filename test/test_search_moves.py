@@ -9,9 +9,10 @@ import torch
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.stop import Deadline, MaxIterations
 from nco2_ros.instances.oplib import read_oplib, read_oplib_solution
-from nco2_ros.search.local_search import (local_search, LocalSearchParams,
-                                          OR_OPT_NEIGHBOURS, PathChecker, shorten)
-from nco2_ros.search.tsp_moves import best_or_move, MAX_SEGMENT, moved_segment, or_opt, two_opt
+from nco2_ros.search.checker import LocalSearchParams, PathChecker
+from nco2_ros.search.local_search import local_search, shorten
+from nco2_ros.search.tsp_moves import (best_or_move, MAX_SEGMENT, moved_segment, or_opt,
+                                       OR_OPT_NEIGHBOURS, two_opt)
 from reference import reference_or_opt, reference_two_opt
 from nco2_ros.solver.solve import solve, SolveParams
 

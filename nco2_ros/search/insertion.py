@@ -228,10 +228,7 @@ def _drops(problem: Problem, path: tuple[int, ...], moments: EdgeMoments, failur
     shrinking, proxies = [], []  # each path one vertex shorter than the one before
     while len(path) > 2 and not deadline.passed() and (
             scale is not None or len(shrinking) < _BLIND_DROPS):
-        inner = np.array(path[1:-1])
-        before, after = np.array(path[:-2]), np.array(path[2:])
-        saved = d[before, inner] + d[inner, after] - d[before, after]  # shape: (m - 1,)
-        k = int(np.argmin(rewards[inner] / np.maximum(saved, 1e-12)))
+        k = int(np.argmin(drop_ratios(path, d, rewards)))
         a, v, b = path[k], path[k + 1], path[k + 2]
         into, out_of, bridge = (moments.edges(np.array([p]), np.array([q]))
                                 for p, q in ((a, v), (v, b), (a, b)))
@@ -319,3 +316,17 @@ def inserted_sums(moments: EdgeMoments, sums, tails, vertices, heads) -> list[np
     into, out_of, replaced = (moments.edges(tails, vertices), moments.edges(vertices, heads),
                               moments.edges(tails, heads))
     return [total + a + b - c for total, a, b, c in zip(sums, into, out_of, replaced)]
+
+
+def cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
+    """Return where in ``path`` inserting ``vertex`` adds the least length."""
+    added = d[path[:-1], vertex] + d[vertex, path[1:]] - d[path[:-1], path[1:]]
+    return int(added.argmin()) + 1
+
+
+def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray) -> np.ndarray:
+    """Reward per length saved by dropping each interior vertex of ``path``: shape (m - 1,)."""
+    path = np.asarray(path)
+    before, inner, after = path[:-2], path[1:-1], path[2:]
+    saving = distances[before, inner] + distances[inner, after] - distances[before, after]
+    return rewards[inner] / np.maximum(saving, 1e-12)

@@ -5,44 +5,36 @@ The kind of local search one writes without learning anything: insert the
 vertex with the best reward per added length, shorten the path with 2-opt and
 Or-opt (:mod:`nco2_ros.search.tsp_moves`) and insert again while that frees
 room, then try to trade one visited vertex for more reward; repeat from
-perturbed paths while the stopping rule allows (iterated local search).
+perturbed paths (:mod:`nco2_ros.search.restarts`) while the stopping rule
+allows (iterated local search).
 
 Every kept path meets the chance constraint exactly (or by fresh Monte Carlo
-when the cost model has no closed form).  Exact checks cost a matrix
-exponential each, so candidate moves are first screened: with ``S`` cost
-samples per edge (common random numbers) on small graphs, with the least-risk
-search's moment-matched proxy (:class:`nco2_ros.search.safest.EdgeMoments`, no
-``N^2 S`` samples to draw) on large ones.  Only candidates whose screened
-failure is below ``screen_factor * P_f`` are checked exactly, best first.
+when the cost model has no closed form); candidate moves are screened first
+(:mod:`nco2_ros.search.checker`).
 
-Shapes: N vertices, S cost samples, U candidate vertices, m path edges.
+Shapes: N vertices, U candidate vertices, m path edges.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-import math
 import time
-from typing import Sequence
 
-import numba
 import numpy as np
 
-from nco2_ros.core.costs import DeterministicCost
 from nco2_ros.core.generators import numpy_generator, Seed
 from nco2_ros.core.problem import Problem
-from nco2_ros.core.risk import failure_probability, FailureEstimate
-from nco2_ros.search.insertion import cheapest_edges, proxy_screen
-from nco2_ros.search.safest import EdgeMoments, least_risk_path
-from nco2_ros.search import tsp_moves
-from nco2_ros.search.tsp_moves import or_opt
+from nco2_ros.core.risk import FailureEstimate
 from nco2_ros.core.stop import Deadline, MaxIterations, MaxRuntime, Progress, StoppingCriterion
+from nco2_ros.search import tsp_moves
+from nco2_ros.search.checker import (CHECKS_PER_STEP, LocalSearchParams, NEIGHBOURS, PathChecker,
+                                     screening_samples, screens_with_samples)
+from nco2_ros.search.insertion import cheapest_edges, cheapest_position, drop_ratios
+from nco2_ros.search.restarts import perturbed
+from nco2_ros.search.safest import least_risk_path
+from nco2_ros.search.tsp_moves import path_length
 
-# Exact checks per insertion step: beyond the first few screened candidates the
-# remaining ones are almost always infeasible too, and each check costs ~0.3 ms.
-_CHECKS_PER_STEP = 6
-_PERTURB_SHARE = 0.3  # most of the path's vertices an iterated-search restart drops
 # A restart's local optimum this much below the chain's best is left for the best: a walk from
 # any optimum drifted down (OPLib gen2, 150-300 sites, 2 s: 0.960 of EA4OP's score, 0.965 with
 # this; under uncertainty measured only together with the other moves).
@@ -56,67 +48,17 @@ _WORSE_SHARE = 0.02
 # Per descent it is weaker: kroB100-gen2, 30 descents, median 0.967 (0.996 with 10 tries).
 _DROP_TRIES = 2
 _TRAILER_SHARE = 3  # hedged search: leader's descents per descent of the other chain
-SCREENS = ('auto', 'samples', 'proxy')
 # An equal-reward swap scores every (visited, free) pair up to this many pairs (N <= 500:
 # every OPLib graph); beyond, the _SWAP_SIDE biggest savings against as many cheapest
 # insertions (field-scale paths meet thousands of free sites near them).
 _SWAP_PAIRS = 250_000
 _SWAP_SIDE = 64
-# Beyond this many vertices an insertion step scans only the nearest neighbours of the path
-# (the dense scan is O(N m) per step: 2.6 of a descent's 5.1 s at 2,000 sites).
-_DENSE_INSERTION_SITES = 500
-_NEIGHBOURS = 24
-OR_OPT_NEIGHBOURS = 10  # Or-opt moves a segment only beside its ends' this many nearest
-# Vertices a clustering restart inserts: a random one and its free nearest, CLUSTER_SIZE of them;
-# once a chain's best has not improved for CLUSTER_PATIENCE descents, between CLUSTER_SIZE and
-# CLUSTER_MAX (uniform), replacing a run of as many consecutive path vertices, or with
-# probability CLUSTER_REBUILD all of them (a path rebuilt from the cluster); such a bold
-# restart is undone unless its descent beats the chain's best.  Bold restarts from the start
-# cost kroB100-gen2 at 30 descents (test_search_moves) 0.96-0.98 of EA4OP's score in median
-# (0.996 without).  OPLib's weak instances (pr264-gen3, pr226-gen2, gr96-gen3, ...: the
-# route must move from one cluster to another), 5 s, seeds 0-4: 0.959-0.963 of EA4OP's score
-# in geometric mean with clusters of 4 only, 0.979-0.986 with sizes to 30 and the cut;
-# pr264-gen3 over 11 seeds 0.942 on average without rebuilds, 0.976 with 0.2 of them
-# (benchmarks/results/oplib/cluster_restarts.md).
-CLUSTER_SIZE = 4
-CLUSTER_MAX = 30
-CLUSTER_REBUILD = 0.2
-CLUSTER_PATIENCE = 20
 # A bold restart's path walks on this many descents (ordinary restarts, the trial) before it is
 # judged against the chain's best: one descent from a rebuilt path rarely beats a best that
 # hundreds of descents polished, though its basin may hold a better one.  OPLib gen1-3 at 5 s,
 # seed 0: worst 0.983 of EA4OP's score with 10 (0.958, kroB200-gen1, judged after one), the
 # geometric mean level (1.0042 / 1.0041); 30 was worse on the weakest instances.
 BOLD_TRIAL = 10
-# Of the rebuilds, this share starts from a random sample of sites across the graph
-# (sampled_rebuild), the others from one cluster.  Six of OPLib's weakest instances, seeds 0-5,
-# 5 s, geometric mean of EA4OP's score: 0.965 before, 0.975 with equal-reward swaps, 0.966 with
-# sampled rebuilds, 0.976 with both; pr136-gen1 0.958 / 0.967 / 0.974 / 0.979
-# (benchmarks/results/oplib/basin_moves.md).
-SAMPLED_REBUILD = 0.5
-# Each chunk of insertion candidates the proxy screens is this many times the one before: near
-# a full path most fail, and every chunk pays a fixed overhead (three moment look-ups, a gamma
-# tail), so growing chunks reach the first that fit in a few calls.
-_SCREEN_GROWTH = 4
-# screen='auto' samples up to this many edge costs (N = 200 at S = 100): beyond it, drawing
-# them takes longer than the proxy's slower moves save (ILS at equal time, TSPLIB rows:
-# the proxy makes 40 % fewer descents on berlin52, as many on tsp225 and a280).
-_SAMPLED_SCREEN_WORK = 4_000_000
-
-
-@dataclass(frozen=True)
-class LocalSearchParams:
-    num_samples: int = 100  # S screening samples per edge
-    screen_factor: float = 1.5  # check exactly when sample failure <= factor * P_f
-    evaluation_samples: int = 10_000  # Monte Carlo check when the model has no closed form
-    # How candidates are screened: 'samples' (S cost samples per edge: N^2 S memory and
-    # time before the first move, the fastest moves), 'proxy' (the moment-matched tail of
-    # the least-risk search: no samples), 'auto' (samples up to _SAMPLED_SCREEN_WORK).
-    screen: str = 'auto'
-
-    def __post_init__(self) -> None:
-        if self.screen not in SCREENS:
-            raise ValueError(f'screen must be one of {", ".join(SCREENS)}, got {self.screen!r}')
 
 
 @dataclass(frozen=True)
@@ -129,100 +71,6 @@ class LocalSearchResult:
     # Where the search started: 'initial', 'direct', or 'least_risk' when the direct
     # edge broke P_f (the path then breaks P_f only if even the safest path found does).
     origin: str = 'direct'
-
-
-class PathChecker:
-    """Screens paths with common cost samples and confirms them with the exact failure."""
-
-    def __init__(self, problem: Problem, params: LocalSearchParams,
-                 generator: np.random.Generator, deadline: Deadline):
-        self.problem = problem
-        self.deadline = deadline  # every move loop ends when it passes, keeping its path
-        self.params = params
-        self.generator = generator
-        if params.screen == 'samples':
-            # shape: (N, N, S); float32 halves the memory of the largest TSPLIB graphs
-            self.costs = problem.cost_model.sample(
-                np.array(problem.distances), params.num_samples, generator).astype(np.float32)
-            self.costs += problem.service.astype(np.float32)[None, :, None]  # paid on arrival
-            draw = generator.integers(problem.budget.size, size=params.num_samples)
-            # float32 like the costs; a budget beyond its range is as good as unlimited.
-            self.budget = np.minimum(problem.budget[draw],
-                                     np.finfo(np.float32).max).astype(np.float32)  # shape: (S,)
-        self.threshold = params.screen_factor * problem.p_f
-        self.moments = EdgeMoments(problem, generator)
-        self.failures: dict[tuple[int, ...], FailureEstimate] = {}
-        self.rewarding = problem.rewards > 0.0  # shape: (N,), the only vertices worth inserting
-        # Large graphs insert only near the path: each vertex's nearest neighbours (N, K).
-        self.near_only = problem.num_vertices > _DENSE_INSERTION_SITES
-
-    @property
-    def nearest(self) -> np.ndarray | None:
-        return self.problem.nearest(_NEIGHBOURS) if self.near_only else None
-
-    def outside(self, path: list[int], rewarding_only: bool = True) -> np.ndarray:
-        """Vertices not on ``path``, ascending (a mask: np.setdiff1d sorts, ~40 % of a descent)."""
-        free = self.rewarding.copy() if rewarding_only else np.ones(len(self.rewarding), bool)
-        free[path] = False
-        return np.flatnonzero(free)
-
-    def screened(self, path: list[int], tails: np.ndarray, vertices: np.ndarray,
-                 heads: np.ndarray) -> np.ndarray:
-        """
-        Which insertions (of ``vertices[i]`` between ``tails[i]`` and ``heads[i]``) to check.
-
-        Shape (U,): those whose sampled failure is at most the threshold.
-        """
-        return _screened_insertions(self.costs, np.asarray(path, dtype=np.int64), tails,
-                                    vertices, heads, self.budget, self.threshold)
-
-    def promising(self, path: list[int], unvisited: np.ndarray, tails: np.ndarray,
-                  heads: np.ndarray, added: np.ndarray) -> np.ndarray:
-        """
-        Return the indices into ``unvisited`` worth an exact check, best ratio first.
-
-        Inserting ``unvisited[i]`` between ``tails[i]`` and ``heads[i]`` adds ``added[i]``;
-        the moment proxy screens them best ratio first until enough pass.
-        """
-        order = np.argsort(-self.problem.rewards[unvisited] / np.maximum(added, 1e-12),
-                           kind='stable')
-        nodes = np.asarray(path)
-        sums = [float(v.sum()) for v in self.moments.edges(nodes[:-1], nodes[1:])]
-        passed, _ = proxy_screen(self.moments, sums, unvisited[order], tails[order],
-                                 heads[order], self.threshold, _CHECKS_PER_STEP,
-                                 _SCREEN_GROWTH)
-        return order[passed]
-
-    def failure(self, path: list[int]) -> FailureEstimate:
-        key = tuple(path)
-        if key not in self.failures:
-            self.failures[key] = failure_probability(
-                self.problem, key, self.generator, self.params.evaluation_samples)
-        return self.failures[key]
-
-    def feasible(self, path: list[int]) -> bool:
-        return self.failure(path).probability <= self.problem.p_f
-
-
-@numba.njit(cache=True, nogil=True)
-def _screened_insertions(costs, nodes, tails, vertices, heads, budget, threshold):
-    # float32 sums in the path's order, as numpy's costs[nodes[:-1], nodes[1:]].sum(0) adds
-    # them: the same screen as the (U, S) arrays it replaces, without building them.
-    samples = costs.shape[2]
-    path = np.zeros(samples, dtype=np.float32)  # shape: (S,), the path's sampled costs
-    for i in range(nodes.size - 1):
-        for s in range(samples):
-            path[s] += costs[nodes[i], nodes[i + 1], s]
-    passed = np.zeros(vertices.size, dtype=np.bool_)
-    for u in range(vertices.size):
-        tail, vertex, head = tails[u], vertices[u], heads[u]
-        over = 0
-        for s in range(samples):
-            if (path[s] + costs[tail, vertex, s] + costs[vertex, head, s]
-                    - costs[tail, head, s] > budget[s]):
-                over += 1
-        passed[u] = over / samples <= threshold
-    return passed
 
 
 @dataclass
@@ -247,8 +95,8 @@ class SearchChain:
             # tend to fall back into it (optima far below it are left, see _WORSE_SHARE).
             previous = self.current
             # A trial walks on by ordinary restarts: another rebuild would end it unjudged.
-            self.current, bold = _perturb(self.current, checker, generator, weights,
-                                          0 if self.trial else self.stale)
+            self.current, bold = perturbed(self.current, checker, generator, weights,
+                                           0 if self.trial else self.stale)
         if checker.feasible(self.current):
             self.current = _descend(self.current, checker)
             reward = checker.problem.path_reward
@@ -332,7 +180,7 @@ def local_search(
     descents = 0
     # Moves near the path need the neighbour lists: on a large graph they may not fit at all.
     fits = not (checker.near_only and deadline.bounded
-                and problem.nearest_cost(_NEIGHBOURS) > deadline.left())
+                and problem.nearest_cost(NEIGHBOURS) > deadline.left())
     while fits:
         next_chain(chains, problem).step(checker, generator, insertion_weights)
         descents += 1
@@ -343,24 +191,6 @@ def local_search(
         path=tuple(best), reward=problem.path_reward(best), failure=checker.failure(best),
         descents=descents, exact_checks=len(checker.failures), origin=origin,
     )
-
-
-def screens_with_samples(problem: Problem, params: LocalSearchParams) -> bool:
-    """Whether local search screens ``problem`` with cost samples (else the moment proxy)."""
-    if params.screen != 'auto':
-        return params.screen == 'samples'
-    return problem.num_vertices ** 2 * screening_samples(problem, params) <= _SAMPLED_SCREEN_WORK
-
-
-def screening_samples(problem: Problem, params: LocalSearchParams) -> int:
-    """
-    Return the cost samples per edge the screen draws: ``params.num_samples``, or 1.
-
-    One where every sample would be the same (deterministic costs, one budget):
-    the screen is then the exact check, at a hundredth of the memory and time.
-    """
-    exact = isinstance(problem.cost_model, DeterministicCost) and problem.budget.size == 1
-    return 1 if exact else params.num_samples
 
 
 def next_chain(chains: list[SearchChain], problem: Problem) -> SearchChain:
@@ -428,19 +258,19 @@ def exchanged(path: list[int], checker: PathChecker) -> list[int]:
         # candidate is rebuilt and measured)
         gain = saving[drops, None] - added[None, adds]  # shape: (D, A)
         gain[rewards[free[adds]][None, :] < rewards[inner[drops]][:, None]] = -np.inf
-        length = _length(d, nodes)
+        length = path_length(d, nodes)
         tolerance = 1e-9 * max(length, 1.0)
         swapped = None
-        for flat in _largest(gain, _CHECKS_PER_STEP):
+        for flat in _largest(gain, CHECKS_PER_STEP):
             i, j = divmod(int(flat), adds.size)
             if gain[i, j] <= tolerance:
                 break
             i = int(drops[i])
             dropped = path[:i + 1] + path[i + 2:]
             vertex = int(free[adds[j]])
-            k = _cheapest_position(d, dropped, vertex)
+            k = cheapest_position(d, dropped, vertex)
             candidate = dropped[:k] + [vertex] + dropped[k:]
-            if (_length(d, np.asarray(candidate)) < length - tolerance
+            if (path_length(d, np.asarray(candidate)) < length - tolerance
                     and checker.feasible(candidate)):
                 swapped = candidate
                 break
@@ -486,7 +316,7 @@ def _fill(path: list[int], checker: PathChecker) -> list[int]:
             promising = promising[np.argsort(-ratio, kind='stable')]
         else:
             promising = checker.promising(path, unvisited, tail, head, added)
-        for index in promising[:_CHECKS_PER_STEP]:
+        for index in promising[:CHECKS_PER_STEP]:
             vertex, before, after = int(unvisited[index]), int(tail[index]), int(head[index])
             k = path.index(after, 1)  # a loop's goal is its start too
             candidate = path[:k] + [vertex] + path[k:]
@@ -541,7 +371,8 @@ def two_opt(path: list[int], checker: PathChecker) -> list[int]:
     """Shorten the path by best-improvement segment reversals (symmetric distances only)."""
     if len(path) < 4 or not checker.problem.symmetric:
         return path
-    candidate = _reversed_until_none(np.array(path), checker).tolist()
+    candidate = tsp_moves.two_opt(np.array(path), checker.problem.distances, checker.nearest,
+                                  checker.deadline).tolist()
     # A shorter path is almost always less risky; confirm rather than assume.
     return candidate if checker.feasible(candidate) else path
 
@@ -556,41 +387,16 @@ def shorten(path: list[int], checker: PathChecker) -> list[int]:
     problem = checker.problem
     if len(path) < 4:
         return path
-    nodes = _shortened_nodes(np.array(path), checker)
-    tolerance = 1e-9 * max(_length(problem.distances, nodes), 1.0)
+    d = problem.distances
+    nodes = tsp_moves.shortened(np.array(path), d, problem.symmetric,
+                                problem.nearest(tsp_moves.OR_OPT_NEIGHBOURS), checker.nearest,
+                                checker.deadline)
+    tolerance = 1e-9 * max(path_length(d, nodes), 1.0)
     candidate = nodes.tolist()
-    if (_length(problem.distances, nodes) >= _length(problem.distances, np.array(path))
-            - tolerance or not checker.feasible(candidate)):
+    if (path_length(d, nodes) >= path_length(d, np.array(path)) - tolerance
+            or not checker.feasible(candidate)):
         return path
     return candidate
-
-
-def _shortened_nodes(nodes: np.ndarray, checker: PathChecker) -> np.ndarray:
-    """Return the path (shape (m + 1,)) after 2-opt and Or-opt rounds until one gains nothing."""
-    problem = checker.problem
-    d = problem.distances
-    length = _length(d, nodes)
-    tolerance = 1e-9 * max(length, 1.0)
-    while not checker.deadline.passed():
-        if problem.symmetric:
-            nodes = _reversed_until_none(nodes, checker)
-        nodes = or_opt(nodes, d, problem.symmetric, problem.nearest(OR_OPT_NEIGHBOURS),
-                       checker.deadline)
-        # Or-opt's moves can open reversals again; stop when a round gains nothing.
-        shorter, length = length, _length(d, nodes)
-        if length >= shorter - tolerance:
-            break
-    return nodes
-
-
-def _length(distances: np.ndarray, nodes: np.ndarray) -> float:
-    return float(distances[nodes[:-1], nodes[1:]].sum())
-
-
-def _reversed_until_none(shortened: np.ndarray, checker: PathChecker) -> np.ndarray:
-    """Return the path (shape (m + 1,)) after best-improvement 2-opt reversals until none gains."""
-    return tsp_moves.two_opt(shortened, checker.problem.distances, checker.nearest,
-                             checker.deadline)
 
 
 def _drop_add(path: list[int], checker: PathChecker) -> list[int]:
@@ -608,158 +414,4 @@ def _drop_add(path: list[int], checker: PathChecker) -> list[int]:
         refilled = _fill(dropped, checker)
         if problem.path_reward(refilled) > base + 1e-12:
             return refilled
-    return path
-
-
-def drop_ratios(path: Sequence[int], distances: np.ndarray, rewards: np.ndarray) -> np.ndarray:
-    """Reward per length saved by dropping each interior vertex of ``path``: shape (m - 1,)."""
-    path = np.asarray(path)
-    before, inner, after = path[:-2], path[1:-1], path[2:]
-    saving = distances[before, inner] + distances[inner, after] - distances[before, after]
-    return rewards[inner] / np.maximum(saving, 1e-12)
-
-
-def _perturb(path: list[int], checker: PathChecker, generator: np.random.Generator,
-             weights: np.ndarray | None = None, stale: int = 0) -> tuple[list[int], bool]:
-    """
-    Restart from the path with a random share of it dropped, or with a cluster added.
-
-    Drops are followed by up to three random vertices inserted where they fit.
-    A third of the restarts drop vertices anywhere on the path, a third a run of
-    consecutive ones: scattered drops are mostly refilled by the vertices just
-    dropped (each is the cheapest insertion where it stood), while a run cut out
-    of the path leaves its stretch far from the path for the refill to leave
-    behind, another part of the graph to fill from.  The last third adds a
-    cluster instead (:func:`clustered`).
-    """
-    kind = int(generator.integers(3))
-    if kind == 2:
-        return clustered(path, checker, generator, stale), stale >= CLUSTER_PATIENCE
-    interior = len(path) - 2
-    if interior > 0:
-        # Between one and a share of the vertices (at least two, so short paths can change).
-        most = max(2, math.ceil(_PERTURB_SHARE * interior))
-        drop = min(int(generator.integers(1, most + 1)), interior)
-        if kind == 1:
-            first = int(generator.integers(interior - drop + 1)) + 1
-            removed = set(range(first, first + drop))
-        else:
-            removed = set((generator.permutation(interior)[:drop] + 1).tolist())
-        path = [vertex for position, vertex in enumerate(path) if position not in removed]
-    d = checker.problem.distances
-    outside = checker.outside(path, rewarding_only=False)
-    # Random rather than best-ratio vertices: the next descent starts somewhere new.
-    order = _random_order(outside, generator, weights)
-    for vertex in outside[order][:3]:
-        k = _cheapest_position(d, path, int(vertex))
-        candidate = path[:k] + [int(vertex)] + path[k:]
-        if checker.feasible(candidate):
-            path = candidate
-    return path, False
-
-
-def _random_order(vertices: np.ndarray, generator: np.random.Generator,
-                  weights: np.ndarray | None) -> np.ndarray:
-    """
-    Return a random order of ``vertices``, drawn in proportion to ``weights`` if any.
-
-    Drawn without replacement (Efraimidis and Spirakis: the order of the keys
-    ``log(U) / w``, the order successive weighted draws give); vertices of weight
-    0 come last, in a uniform order.
-    """
-    if weights is None or vertices.size == 0 or weights[vertices].sum() <= 0.0:
-        return generator.permutation(vertices.size)
-    w = weights[vertices].astype(np.float64)
-    keys = np.full(vertices.size, -np.inf)
-    positive = w > 0.0
-    keys[positive] = np.log(generator.random(int(positive.sum()))) / w[positive]
-    order = np.argsort(-keys, kind='stable')
-    zero = np.flatnonzero(~positive)
-    if zero.size:
-        order[-zero.size:] = generator.permutation(zero)
-    return order
-
-
-def _cheapest_position(d: np.ndarray, path: list[int], vertex: int) -> int:
-    """Return where in ``path`` inserting ``vertex`` adds the least length."""
-    added = d[path[:-1], vertex] + d[vertex, path[1:]] - d[path[:-1], path[1:]]
-    return int(added.argmin()) + 1
-
-
-def clustered(path: list[int], checker: PathChecker, generator: np.random.Generator,
-              stale: int = 0) -> list[int]:
-    """
-    Insert a random vertex and its free nearest neighbours whatever the risk, then repair.
-
-    A lone vertex far from the path costs its whole detour, so ratio insertion
-    never reaches a rich cluster that only pays once several of its vertices
-    are on the path (OPLib's clustered pr graphs).
-    After ``stale >= CLUSTER_PATIENCE`` descents without a better path the
-    cluster has a random size, and one of more than ``CLUSTER_SIZE`` vertices
-    takes the place of a random run of as many consecutive path vertices (or,
-    now and then, of the whole path), so the route can move from one cluster
-    to another.
-    The cluster goes in at its cheapest positions, tour moves shorten the path,
-    and the vertices of least reward per length saved are dropped until the path
-    meets ``P_f`` again (the direct path when nothing else does).
-    """
-    problem = checker.problem
-    outside = checker.outside(path)
-    if outside.size == 0:
-        return path
-    # In proportion to reward, not to the heatmap's visits: those lie where the walk went, and
-    # the cluster worth reaching is one it missed (OPLib gen3, far sites worth most, 150-300
-    # sites at 2 s: 0.975 of EA4OP's score in geometric mean against 0.965 with the visits;
-    # gen1-2 level).
-    seed = int(outside[_random_order(outside, generator, problem.rewards)[0]])
-    free = checker.rewarding.copy()
-    free[path] = False
-    size = CLUSTER_SIZE
-    if stale >= CLUSTER_PATIENCE:
-        size = int(generator.integers(CLUSTER_SIZE, max(CLUSTER_SIZE, CLUSTER_MAX) + 1))
-        if generator.random() < CLUSTER_REBUILD:
-            if generator.random() < SAMPLED_REBUILD:
-                return sampled_rebuild(path, checker, generator)
-            path = [path[0], path[-1]]
-    near = problem.nearest(_NEIGHBOURS if size <= _NEIGHBOURS else CLUSTER_MAX)[seed]
-    cluster = [seed] + [int(v) for v in near[free[near]][:size - 1]]
-    interior = len(path) - 2
-    if interior > 0 and size > CLUSTER_SIZE:
-        cut = min(len(cluster), interior)
-        first = int(generator.integers(interior - cut + 1)) + 1
-        path = path[:first] + path[first + cut:]
-    return repaired(path, cluster, checker)
-
-
-def sampled_rebuild(path: list[int], checker: PathChecker,
-                    generator: np.random.Generator) -> list[int]:
-    """
-    Return a path rebuilt from a random sample of sites, as EA4OP seeds its population.
-
-    Between half and twice as many sites as ``path`` visits, drawn in proportion
-    to reward, go in at their cheapest positions; tour moves shorten the path and
-    the least reward per length saved is dropped until ``P_f`` is met.  Unlike a
-    cluster, the sample spans the graph, so the rebuilt path can be one loop
-    through regions the current one never joins (pr136's unit scores: two blocks
-    of sites, the best route a loop through both).
-    """
-    problem = checker.problem
-    free = checker.outside([path[0], path[-1]])
-    interior = max(len(path) - 2, CLUSTER_SIZE)
-    count = min(int(generator.integers(interior // 2, 2 * interior + 1)), free.size)
-    sample = free[_random_order(free, generator, problem.rewards)[:count]]
-    return repaired([path[0], path[-1]], [int(v) for v in sample], checker)
-
-
-def repaired(path: list[int], vertices: Sequence[int], checker: PathChecker) -> list[int]:
-    """Insert ``vertices`` at their cheapest positions, shorten, drop until ``P_f`` is met."""
-    problem = checker.problem
-    for vertex in vertices:
-        k = _cheapest_position(problem.distances, path, vertex)
-        path = path[:k] + [vertex] + path[k:]
-    if len(path) >= 4:
-        path = _shortened_nodes(np.array(path), checker).tolist()
-    while len(path) > 2 and not checker.feasible(path) and not checker.deadline.passed():
-        k = int(np.argmin(drop_ratios(path, problem.distances, problem.rewards))) + 1
-        path = path[:k] + path[k + 1:]
     return path

@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse
 
 from nco2_ros.core.generators import numpy_generator, Seed
-from nco2_ros.search.local_search import drop_ratios
+from nco2_ros.search.insertion import drop_ratios
 from nco2_ros.core.problem import Problem
 from nco2_ros.core.stop import MaxRuntime, Progress, StoppingCriterion, time_limit
 

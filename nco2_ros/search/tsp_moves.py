@@ -25,6 +25,7 @@ import numpy as np
 
 from nco2_ros.core.stop import Deadline
 
+OR_OPT_NEIGHBOURS = 10  # Or-opt moves a segment only beside its ends' this many nearest
 MAX_SEGMENT = 3  # Or-opt's longest segment: longer ones rarely gain and cost O(m) more each
 # Relative to the path's longest edge: gains below it are rounding, not shortening (a move
 # and its undoing could otherwise alternate).
@@ -56,6 +57,34 @@ def two_opt(nodes: np.ndarray, distances: np.ndarray, nearest: np.ndarray | None
     instead of O(m^2): on large graphs a shortening reversal almost always does.
     """
     return _descended(_two_opt_moves, nodes, distances, True, nearest, deadline)
+
+
+def shortened(nodes: np.ndarray, distances: np.ndarray, symmetric: bool,
+              or_opt_nearest: np.ndarray | None = None,
+              two_opt_nearest: np.ndarray | None = None,
+              deadline: Deadline | None = None) -> np.ndarray:
+    """
+    Return ``nodes`` (shape (m + 1,)) after 2-opt and Or-opt rounds until one gains nothing.
+
+    2-opt only where ``symmetric``; each move set on its own neighbour lists.
+    """
+    deadline = deadline or Deadline()
+    length = path_length(distances, nodes)
+    tolerance = 1e-9 * max(length, 1.0)
+    while not deadline.passed():
+        if symmetric:
+            nodes = two_opt(nodes, distances, two_opt_nearest, deadline)
+        nodes = or_opt(nodes, distances, symmetric, or_opt_nearest, deadline)
+        # Or-opt's moves can open reversals again; stop when a round gains nothing.
+        shorter, length = length, path_length(distances, nodes)
+        if length >= shorter - tolerance:
+            break
+    return nodes
+
+
+def path_length(distances: np.ndarray, nodes: np.ndarray) -> float:
+    """Return the length of the path ``nodes`` (shape (m + 1,))."""
+    return float(distances[nodes[:-1], nodes[1:]].sum())
 
 
 def _descended(moves, nodes, distances, symmetric, nearest, deadline) -> np.ndarray:

@@ -21,8 +21,9 @@ from nco2_ros.core.problem import Problem
 from nco2_ros.core.risk import EVALUATION_SAMPLES, failure_probability, FailureEstimate
 from nco2_ros.core.stop import (Deadline, FirstOf, MaxIterations, MaxRuntime, Progress,
                                 StoppingCriterion, time_limit)
+from nco2_ros.search.checker import LocalSearchParams, screens_with_samples
 from nco2_ros.search.insertion import greedy_insertion
-from nco2_ros.search.local_search import local_search, LocalSearchParams, screens_with_samples
+from nco2_ros.search.local_search import local_search
 from nco2_ros.search.milp import MilpOutcome, MilpParams, solve_milp
 from nco2_ros.search.safest import least_risk_path
 

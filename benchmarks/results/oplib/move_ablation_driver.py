@@ -47,14 +47,14 @@ VARIANTS = ('full', 'no_oropt', 'no_2opt', 'no_dropadd', 'no_bold', 'no_cluster'
             'local')
 
 
-def _perturb_without_clusters(ls):
-    """``ls._perturb`` with only its two drop kinds (no ``clustered`` restart)."""
+def _perturb_without_clusters(restarts, insertion):
+    """``restarts.perturbed`` with only its two drop kinds (no ``clustered`` restart)."""
 
     def perturb(path, checker, generator, weights=None, stale=0):
         kind = int(generator.integers(2))
         interior = len(path) - 2
         if interior > 0:
-            most = max(2, math.ceil(ls._PERTURB_SHARE * interior))
+            most = max(2, math.ceil(restarts._PERTURB_SHARE * interior))
             drop = min(int(generator.integers(1, most + 1)), interior)
             if kind == 1:
                 first = int(generator.integers(interior - drop + 1)) + 1
@@ -64,9 +64,9 @@ def _perturb_without_clusters(ls):
             path = [vertex for position, vertex in enumerate(path) if position not in removed]
         d = checker.problem.distances
         outside = checker.outside(path, rewarding_only=False)
-        order = ls._random_order(outside, generator, weights)
+        order = restarts.random_order(outside, generator, weights)
         for vertex in outside[order][:3]:
-            k = ls._cheapest_position(d, path, int(vertex))
+            k = insertion.cheapest_position(d, path, int(vertex))
             candidate = path[:k] + [int(vertex)] + path[k:]
             if checker.feasible(candidate):
                 path = candidate
@@ -76,22 +76,25 @@ def _perturb_without_clusters(ls):
 
 
 @contextlib.contextmanager
-def variant_patches(variant, ls, solve_module):
+def variant_patches(variant, modules):
     """Patch the modules for ``variant`` and restore every patched name afterwards."""
+    ls, restarts, tsp_moves, insertion, solve_module = modules
     patches = []  # (module, name, value)
     if variant == 'no_oropt':
-        patches.append((ls, 'or_opt',
+        patches.append((tsp_moves, 'or_opt',
                         lambda nodes, distances, symmetric, nearest=None, deadline=None:
                         np.asarray(nodes, dtype=np.int64).copy()))
     elif variant == 'no_2opt':
-        patches.append((ls, '_reversed_until_none', lambda shortened, checker: shortened.copy()))
+        patches.append((tsp_moves, 'two_opt',
+                        lambda nodes, distances, nearest=None, deadline=None:
+                        np.asarray(nodes, dtype=np.int64).copy()))
     elif variant == 'no_dropadd':
         patches.append((ls, '_drop_add', lambda path, checker: path))
     elif variant == 'no_bold':
-        patches.append((ls, 'CLUSTER_PATIENCE', 10 ** 9))
+        patches.append((restarts, 'CLUSTER_PATIENCE', 10 ** 9))
     elif variant == 'no_cluster':
-        patches.append((ls, '_perturb', _perturb_without_clusters(ls)))
-        patches.append((ls, 'CLUSTER_PATIENCE', 10 ** 9))
+        patches.append((ls, 'perturbed', _perturb_without_clusters(restarts, insertion)))
+        patches.append((restarts, 'CLUSTER_PATIENCE', 10 ** 9))
     elif variant == 'no_hedge':
         original = ls.local_search
 
@@ -199,7 +202,7 @@ def main() -> int:
     import torch
 
     from nco2_ros import SolveParams
-    import nco2_ros.search.local_search as ls
+    from nco2_ros.search import insertion, local_search as ls, restarts, tsp_moves
     import nco2_ros.solver.solve as solve_module
 
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
@@ -209,7 +212,8 @@ def main() -> int:
 
     def solve(variant, unit):
         generation, path, solution, seconds, seed = unit
-        with variant_patches(variant, ls, solve_module) as method:
+        modules = (ls, restarts, tsp_moves, insertion, solve_module)
+        with variant_patches(variant, modules) as method:
             return oplib.run((generation, path, solution, seconds, method, seed))
 
     torch.set_num_threads(1)
