@@ -16,7 +16,11 @@ the finished ones) and ``--out``/table.md (score / best-known per instance,
 geometric mean and worst per method and time).
 
     .venv/bin/python benchmarks/chao.py [--method joint sequential] [--seconds-per-robot 1 2]
-        [--limit K] [--seed 0] [--workers 1] [--out benchmarks/results/chao]
+        [--limit K | --instances NAME ...] [--seed 0] [--workers 1]
+        [--out benchmarks/results/chao] [--png FILE]
+
+``--png``: score / best-known against the time per robot, each instance at its
+worst seed and the geometric mean of the seeds' means, per method.
 """
 
 from __future__ import annotations
@@ -146,12 +150,57 @@ def table(rows: list[dict], bks: dict[str, float], methods, seconds) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def plot(rows: list[dict], bks: dict[str, float], methods, seconds, png: Path) -> None:
+    """Plot each instance's and the geometric mean's score / best-known against time."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    ratio: dict[tuple, list[float]] = {}  # (instance, method, seconds) -> ratios of the seeds
+    for row in rows:
+        if bks[row['instance']] > 0.0:
+            ratio.setdefault((row['instance'], row['method'], row['seconds_per_robot']),
+                             []).append(row['score'] / bks[row['instance']])
+    names = sorted({key[0] for key in ratio}, key=lambda n: (len(n), n))
+    times = sorted(seconds)
+    figure, axes = plt.subplots(figsize=(8, 5.5))
+    for method, style in zip(methods, ('-', ':')):
+        for name in names:
+            xs = [t for t in times if (name, method, t) in ratio]
+            axes.plot(xs, [min(ratio[(name, method, t)]) for t in xs], ls=style, lw=1,
+                      marker='o', ms=3, alpha=0.7, label=f'{name} ({method}, worst seed)')
+        means = []
+        for t in times:
+            per_instance = [sum(v) / len(v) for v in
+                            (ratio.get((n, method, t)) for n in names) if v]
+            means.append(math.exp(sum(math.log(max(v, 1e-12)) for v in per_instance)
+                                  / len(per_instance)) if per_instance else math.nan)
+        axes.plot(times, means, ls=style, color='black', lw=3, marker='s',
+                  label=f'{method}: geometric mean')
+    axes.axhline(1.0, color='grey', ls='--', lw=1, label='best known')
+    axes.axhline(0.97, color='red', ls=':', lw=1, label='0.97')
+    axes.set_xscale('log')
+    axes.set_xticks(times)
+    axes.set_xticklabels([f'{t:g}' for t in times])
+    axes.set_xlabel('wall time per robot [s] (log scale)')
+    axes.set_ylabel('total score / best-known score [-]')
+    axes.set_title(f"Chao's set 4: score against time ({len(names)} instances)")
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize=7, loc='lower right', ncol=2)
+    figure.tight_layout()
+    figure.savefig(png, dpi=120)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--method', nargs='+', choices=METHODS, default=list(METHODS))
     parser.add_argument('--seconds-per-robot', nargs='+', type=float, default=[1.0, 2.0],
                         help=f'wall time per robot (of {", ".join(f"{s:g}" for s in SECONDS)})')
     parser.add_argument('--limit', type=int, help='only the first K instances')
+    parser.add_argument('--instances', nargs='+', metavar='NAME',
+                        help='only these instances (e.g. p4.2.e p4.4.h)')
+    parser.add_argument('--png', type=Path,
+                        help='plot score / best-known against the time per robot here')
     parser.add_argument('--seed', type=int, nargs='+', default=[0], help='solver seeds')
     parser.add_argument('--out', type=Path, default=REPO / 'benchmarks' / 'results' / 'chao')
     parallel.add_arguments(parser, timed='every run (each stops on its clock)')
@@ -163,6 +212,11 @@ def main() -> int:
     bks = best_known()
     names = sorted((p.name[:-4] for p in CHAO.glob('p4.*.txt')), key=lambda n: (len(n), n))
     names = names[:args.limit] if args.limit is not None else names
+    if args.instances:
+        unknown = sorted(set(args.instances) - set(names))
+        if unknown:
+            parser.error(f'no such instances under {CHAO}: {", ".join(unknown)}')
+        names = [n for n in names if n in args.instances]
     args.out.mkdir(parents=True, exist_ok=True)
     records = args.out / 'records.jsonl'
     done = parallel.read_records(records, key)
@@ -180,6 +234,8 @@ def main() -> int:
     text = table(rows, bks, args.method, args.seconds_per_robot)
     (args.out / 'table.md').write_text(text)
     print(text)
+    if args.png is not None:
+        plot(rows, bks, args.method, args.seconds_per_robot, args.png)
     broken = sum(bool(r['violations']) for r in rows)
     if broken:
         print(f'{broken} runs broke tmax or visited a customer twice', file=sys.stderr)
