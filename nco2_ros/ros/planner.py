@@ -634,11 +634,13 @@ def main(args=None) -> None:
     rclpy.init(args=args)
     nodes: list[PlannerNode] = []
     try:
+        # Built before the nodes: an interrupt that comes once they are up (subscribed) must
+        # not stop an executor half-built, whose finalizer then fails with a traceback.
+        executor = SingleThreadedExecutor()
         robots, namespace = fleet_robots()
         fleet = FleetClaims(robots, namespace) if robots else None
         for name in robots if fleet is not None else [None]:
             nodes.append(PlannerNode(fleet, name) if name is not None else PlannerNode())
-        executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
         executor.spin()
