@@ -60,18 +60,6 @@ class LocalSearchParams:
             raise ValueError(f'screen must be one of {", ".join(SCREENS)}, got {self.screen!r}')
 
 
-@dataclass(frozen=True)
-class LocalSearchResult:
-    path: tuple[int, ...]
-    reward: float
-    failure: FailureEstimate  # the check that admitted the path (exact, or fresh Monte Carlo)
-    descents: int  # local-search descents of all chains (first descents plus restarts)
-    exact_checks: int
-    # Where the search started: 'initial', 'direct', or 'least_risk' when the direct
-    # edge broke P_f (the path then breaks P_f only if even the safest path found does).
-    origin: str = 'direct'
-
-
 class PathChecker:
     """Screens paths with common cost samples and confirms them with the exact failure."""
 
