@@ -7,7 +7,7 @@ import torch
 from nco2_ros import (DeterministicCost, failure_probability, MaxRuntime, Problem,
                       ShiftedExponentialCost)
 from nco2_ros.core.stop import Deadline
-from nco2_ros.solver.route_kernels import shortened
+from nco2_ros.search.tsp_moves import shortened
 from nco2_ros.solver.team import robot_problem, solve_team, Team, TeamParams
 from nco2_ros.solver.team_moves import improve_routes
 

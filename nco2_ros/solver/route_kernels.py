@@ -1,11 +1,11 @@
 """
-Compiled route arithmetic of the team search (numba): shortening, insertions, trades.
+Compiled route arithmetic of the team search (numba): insertions and trades.
 
-The team search (:mod:`nco2_ros.solver.team_moves`) shortens a route after
-every change (2-opt and Or-opt to a local optimum) and prices every
-insertion and trade of the unvisited sites many times a round; in numpy each
-builds a dozen ``m x U`` arrays (0.3 ms at 50 sites, most of a
-ruin-and-repair round), here it is a loop (tens of microseconds).
+The team search (:mod:`nco2_ros.solver.team_moves`) prices every insertion and
+trade of the unvisited sites many times a round; in numpy each builds a dozen
+``m x U`` arrays (0.3 ms at 50 sites, most of a ruin-and-repair round), here it
+is a loop (tens of microseconds).  Its routes are shortened by the single
+robot's tour moves (:mod:`nco2_ros.search.tsp_moves`).
 """
 
 from __future__ import annotations
@@ -13,58 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-EPS = 1e-9  # a move must save at least this much length
-OR_OPT = 3  # the longest stretch Or-opt moves
-
-
-@numba.njit(cache=True, nogil=True)
-def shortened(path: np.ndarray, d: np.ndarray, symmetric: bool) -> np.ndarray:
-    """
-    Return ``path`` after the best shortening 2-opt or Or-opt move, again until none is left.
-
-    Or-opt moves a stretch of 1 to ``OR_OPT`` sites elsewhere in the path (turned
-    round too, on a symmetric graph); 2-opt, which turns a stretch round in
-    place, needs a symmetric graph.  Loop paths (start == goal) work alike.
-    """
-    n = path.size
-    while True:
-        best, kind, first, second, length, flipped = -EPS, 0, 0, 0, 0, False
-        if symmetric:
-            for i in range(n - 3):
-                a, b = path[i], path[i + 1]
-                for j in range(i + 2, n - 1):
-                    c, e = path[j], path[j + 1]
-                    delta = d[a, c] + d[b, e] - d[a, b] - d[c, e]
-                    if delta < best:
-                        best, kind, first, second = delta, 1, i, j
-        for size in range(1, min(OR_OPT, n - 3) + 1):
-            for s in range(1, n - size):
-                t = s + size - 1
-                head, tail = path[s], path[t]
-                saved = d[path[s - 1], head] + d[tail, path[t + 1]] - d[path[s - 1], path[t + 1]]
-                for e in range(n - 1):
-                    if s - 1 <= e <= t:  # an edge of the stretch or next to it
-                        continue
-                    x, y = path[e], path[e + 1]
-                    delta = d[x, head] + d[tail, y] - d[x, y] - saved
-                    if delta < best:
-                        best, kind, first, second, length, flipped = delta, 2, s, e, size, False
-                    if symmetric and size > 1:
-                        delta = d[x, tail] + d[head, y] - d[x, y] - saved
-                        if delta < best:
-                            best, kind, first, second, length, flipped = (delta, 2, s, e, size,
-                                                                          True)
-        if kind == 0:
-            return path
-        if kind == 1:
-            path = np.concatenate((path[:first + 1], path[first + 1:second + 1][::-1],
-                                   path[second + 1:]))
-        else:
-            stretch = path[first:first + length]
-            stretch = stretch[::-1] if flipped else stretch
-            rest = np.concatenate((path[:first], path[first + length:]))
-            at = second if second < first else second - length  # the edge's tail in rest
-            path = np.concatenate((rest[:at + 1], stretch, rest[at + 1:]))
+from nco2_ros.search.tsp_moves import shortened
 
 
 @numba.njit(cache=True, nogil=True)
@@ -137,6 +86,6 @@ def warm_up() -> None:
     path, vertices, service = np.array([0, 2, 1, 4]), np.array([3]), np.zeros(5)
     for table in (d, service):  # read-only, as a Problem's: numba compiles per flag
         table.setflags(write=False)
-    shortened(path, d, True)
+    shortened(path, d, True)  # the tour moves' kernels, which the team search shortens with
     cheapest_insertions(path, vertices, d, service)
     traded_costs(path, vertices, d, service, 4.0)

@@ -2,7 +2,7 @@
 Moves between a fleet's routes: the iterated local search of the ``joint`` team method.
 
 The Team Orienteering Problem's local search, on every robot's route at once:
-a descent shortens each route (2-opt, Or-opt: :mod:`nco2_ros.solver.route_kernels`),
+a descent shortens each route (2-opt, Or-opt: :mod:`nco2_ros.search.tsp_moves`),
 inserts unvisited sites by reward per added cost into whichever route has
 room, relocates a site to another route or exchanges the ends of two routes
 to one goal (2-opt*) where that shortens the two together, replaces a visited
@@ -35,7 +35,8 @@ import torch
 
 from nco2_ros.core.risk import failure_probability
 from nco2_ros.core.stop import Deadline
-from nco2_ros.solver.route_kernels import cheapest_insertions, shortened, traded_costs
+from nco2_ros.search.tsp_moves import shortened
+from nco2_ros.solver.route_kernels import cheapest_insertions, traded_costs
 
 _EPS = 1e-9  # a move must save at least this much cost to count as shorter
 _CHECKS = 6  # exact checks per move step: the screened candidates after these rarely fit
