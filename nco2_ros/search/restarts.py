@@ -63,12 +63,24 @@ def perturbed(path: list[int], checker: PathChecker, generator: np.random.Genera
     kind = int(generator.integers(3))
     if kind == 2:
         return clustered(path, checker, generator, stale), stale >= CLUSTER_PATIENCE
+    return dropped(path, checker, generator, weights, run=kind == 1), False
+
+
+def dropped(path: list[int], checker: PathChecker, generator: np.random.Generator,
+            weights: np.ndarray | None = None, run: bool = False) -> list[int]:
+    """
+    Return the path with a random share of its vertices dropped and a few random ones added.
+
+    ``run``: the dropped vertices are consecutive.  Up to three vertices (drawn
+    in proportion to ``weights``) go in at their cheapest positions where the
+    path still meets ``P_f``.
+    """
     interior = len(path) - 2
     if interior > 0:
         # Between one and a share of the vertices (at least two, so short paths can change).
         most = max(2, math.ceil(_PERTURB_SHARE * interior))
         drop = min(int(generator.integers(1, most + 1)), interior)
-        if kind == 1:
+        if run:
             first = int(generator.integers(interior - drop + 1)) + 1
             removed = set(range(first, first + drop))
         else:
@@ -83,7 +95,7 @@ def perturbed(path: list[int], checker: PathChecker, generator: np.random.Genera
         candidate = path[:k] + [int(vertex)] + path[k:]
         if checker.feasible(candidate):
             path = candidate
-    return path, False
+    return path
 
 
 def random_order(vertices: np.ndarray, generator: np.random.Generator,

@@ -47,30 +47,12 @@ VARIANTS = ('full', 'no_oropt', 'no_2opt', 'no_dropadd', 'no_bold', 'no_cluster'
             'local')
 
 
-def _perturb_without_clusters(restarts, insertion):
+def _perturb_without_clusters(restarts):
     """``restarts.perturbed`` with only its two drop kinds (no ``clustered`` restart)."""
 
     def perturb(path, checker, generator, weights=None, stale=0):
-        kind = int(generator.integers(2))
-        interior = len(path) - 2
-        if interior > 0:
-            most = max(2, math.ceil(restarts._PERTURB_SHARE * interior))
-            drop = min(int(generator.integers(1, most + 1)), interior)
-            if kind == 1:
-                first = int(generator.integers(interior - drop + 1)) + 1
-                removed = set(range(first, first + drop))
-            else:
-                removed = set((generator.permutation(interior)[:drop] + 1).tolist())
-            path = [vertex for position, vertex in enumerate(path) if position not in removed]
-        d = checker.problem.distances
-        outside = checker.outside(path, rewarding_only=False)
-        order = restarts.random_order(outside, generator, weights)
-        for vertex in outside[order][:3]:
-            k = insertion.cheapest_position(d, path, int(vertex))
-            candidate = path[:k] + [int(vertex)] + path[k:]
-            if checker.feasible(candidate):
-                path = candidate
-        return path, False
+        run = int(generator.integers(2)) == 1
+        return restarts.dropped(path, checker, generator, weights, run), False
 
     return perturb
 
@@ -78,7 +60,7 @@ def _perturb_without_clusters(restarts, insertion):
 @contextlib.contextmanager
 def variant_patches(variant, modules):
     """Patch the modules for ``variant`` and restore every patched name afterwards."""
-    ls, restarts, tsp_moves, insertion, solve_module = modules
+    ls, restarts, tsp_moves, solve_module = modules
     patches = []  # (module, name, value)
     if variant == 'no_oropt':
         patches.append((tsp_moves, 'or_opt',
@@ -93,7 +75,7 @@ def variant_patches(variant, modules):
     elif variant == 'no_bold':
         patches.append((restarts, 'CLUSTER_PATIENCE', 10 ** 9))
     elif variant == 'no_cluster':
-        patches.append((ls, 'perturbed', _perturb_without_clusters(restarts, insertion)))
+        patches.append((ls, 'perturbed', _perturb_without_clusters(restarts)))
         patches.append((restarts, 'CLUSTER_PATIENCE', 10 ** 9))
     elif variant == 'no_hedge':
         original = ls.local_search
@@ -202,7 +184,7 @@ def main() -> int:
     import torch
 
     from nco2_ros import SolveParams
-    from nco2_ros.search import insertion, local_search as ls, restarts, tsp_moves
+    from nco2_ros.search import local_search as ls, restarts, tsp_moves
     import nco2_ros.solver.solve as solve_module
 
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
@@ -212,7 +194,7 @@ def main() -> int:
 
     def solve(variant, unit):
         generation, path, solution, seconds, seed = unit
-        modules = (ls, restarts, tsp_moves, insertion, solve_module)
+        modules = (ls, restarts, tsp_moves, solve_module)
         with variant_patches(variant, modules) as method:
             return oplib.run((generation, path, solution, seconds, method, seed))
 
