@@ -82,8 +82,13 @@ class Graph:
         self.tester = Node('tester', context=self.context)
         self.executor.add_node(self.tester)
         self.planners: list[PlannerNode] = []
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def planner(self, overrides: dict[str, object], namespace: str = '',
                 **kwargs) -> PlannerNode:
@@ -120,9 +125,11 @@ class Graph:
         return next(future for future in futures if future.done()).result()
 
     def close(self) -> None:
-        self.executor.shutdown()
-        # Spinning on after shutdown, the thread met the executor's destroyed guard condition.
+        # The thread stops before the executor shuts down: rclpy 7's Executor.shutdown does not
+        # wait for a callback in progress, which then triggers a guard condition it destroyed.
+        self._stop.set()
         self._thread.join(timeout=10.0)
+        self.executor.shutdown()
         for node in self.planners:
             node.destroy_node()
         self.tester.destroy_node()
